@@ -1,0 +1,884 @@
+"""The displacement-threshold analysis of a failing step (SPEC.md section 3).
+
+Everything works on plain polars tables of grain positions, one row per grain
+per recorded frame, with at least the columns ``t`` (s), ``id``, ``x``, ``y``
+(m), and optionally ``vx``, ``vy`` (m/s), ``frame``, ``run``, ``fixed``. A *run
+object* is anything with ``.frames`` (a polars LazyFrame or DataFrame), ``.meta``
+(a dict with at least ``d`` and ``T``, maybe ``H``, ``R``, ``bond``, ``seed``) and
+optionally ``.grains`` (a DataFrame with ``id``, ``radius``, ``fixed``).
+
+Conventions (see docs/analysis.md):
+
+* the rate ``dN_th(t_k) = N_th(t_{k+1}) - N_th(t_k)`` is attached to the earlier
+  frame t_k (it counts the grains passing during [t_k, t_{k+1}]); the last frame
+  has no rate;
+* the mean speed at t_k is taken from vx, vy when present, else from the forward
+  difference ``|r(t_{k+1}) - r(t_k)| / dt`` (the same interval as the rate);
+* fixed (glued) grains are excluded everywhere.
+
+Runs are processed one at a time: a LazyFrame is scanned for the needed
+columns, reduced to a :class:`FailureMetrics` (a few thousand rows at most) and
+dropped, so a 77-run ensemble never has to sit in memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+G = 9.81
+DISPLACEMENTS = ("path", "net")
+REQUIRED_COLUMNS = ("t", "id", "x", "y")
+DEFAULT_Z = (50, 80, 90)
+
+__all__ = [
+    "FailureMetrics",
+    "LineFit",
+    "RunData",
+    "ThresholdCounts",
+    "add_analyze_parser",
+    "analyze_main",
+    "as_run",
+    "bond_summary",
+    "displacement_field",
+    "ensemble_counts",
+    "failure",
+    "fit_line",
+    "metrics_table",
+    "open_run_dir",
+    "propagation",
+    "propagation_ensemble",
+    "threshold_counts",
+]
+
+
+# ---------------------------------------------------------------------------
+# Run objects
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class RunData:
+    """A minimal run object: frames (lazy or eager), meta dict, optional grains table."""
+
+    frames: pl.LazyFrame | pl.DataFrame
+    meta: dict[str, Any] = field(default_factory=dict)
+    grains: pl.DataFrame | None = None
+
+
+def _is_frames(obj: Any) -> bool:
+    return isinstance(obj, pl.DataFrame | pl.LazyFrame)
+
+
+def as_run(obj: Any, d: float | None = None, T: float | None = None) -> RunData:
+    """Normalise a run object, a ``(meta, frames)`` / ``(frames, meta[, grains])`` tuple,
+    or a bare frames table (then ``d`` and ``T`` are required) into a :class:`RunData`.
+
+    Explicit ``d`` and ``T`` override the meta values.
+    """
+    if _is_frames(obj):
+        run = RunData(frames=obj, meta={})
+    elif isinstance(obj, tuple | list):
+        frames = next((o for o in obj if _is_frames(o)), None)
+        metas = [o for o in obj if isinstance(o, Mapping)]
+        if frames is None or not metas:
+            raise ValueError("frames: a tuple run must hold a frames table and a meta dict")
+        grains = [o for o in obj if _is_frames(o) and o is not frames]
+        meta = dict(metas[0])
+        g = grains[0] if grains else meta.get("grains")
+        run = RunData(frames=frames, meta=meta, grains=_eager(g) if g is not None else None)
+    elif hasattr(obj, "frames") and hasattr(obj, "meta"):
+        grains = getattr(obj, "grains", None)
+        meta = dict(obj.meta)
+        if "path" not in meta and getattr(obj, "path", None) is not None:
+            meta["path"] = str(obj.path)
+        run = RunData(
+            frames=obj.frames, meta=meta, grains=_eager(grains) if grains is not None else None
+        )
+    else:
+        raise ValueError(
+            f"frames: expected a DataFrame, LazyFrame or run object, got {type(obj)!r}"
+        )
+    if d is not None:
+        run.meta["d"] = d
+    if T is not None:
+        run.meta["T"] = T
+    for key in ("d", "T"):
+        if key not in run.meta or run.meta[key] is None:
+            raise ValueError(f"{key}: not given and not in the run's meta")
+        value = float(run.meta[key])
+        if not value > 0:
+            raise ValueError(f"{key} must be > 0, got {value!r}")
+        run.meta[key] = value
+    return run
+
+
+def _eager(table: pl.DataFrame | pl.LazyFrame) -> pl.DataFrame:
+    return table.collect() if isinstance(table, pl.LazyFrame) else table
+
+
+def open_run_dir(path: str | os.PathLike[str]) -> RunData:
+    """Read a run directory directly with polars (fallback for ``granstep.runs.open_run``).
+
+    Layout: ``run.json`` (meta: d, T, H, R, bond, seed, ...), ``grains.parquet``
+    (id, radius, mass, fixed) and ``frames/part-*.parquet`` (frame, t, id, x, y,
+    theta, vx, vy, omega). Frames are scanned lazily.
+    """
+    root = Path(path)
+    meta_file = root / "run.json"
+    if not meta_file.is_file():
+        raise ValueError(f"path: {str(root)!r} has no run.json")
+    meta = json.loads(meta_file.read_text())
+    meta.setdefault("path", str(root))
+    parts = sorted((root / "frames").glob("part-*.parquet"))
+    if not parts:
+        raise ValueError(f"path: {str(root)!r} has no frames/part-*.parquet")
+    frames = pl.scan_parquet([str(p) for p in parts])
+    grains_file = root / "grains.parquet"
+    grains = pl.read_parquet(grains_file) if grains_file.is_file() else None
+    return RunData(frames=frames, meta=meta, grains=grains)
+
+
+def _open_any(path: str) -> Any:
+    """Open a run dir with ``granstep.runs.open_run`` if available, else :func:`open_run_dir`."""
+    try:
+        from granstep.runs import open_run  # type: ignore[import-not-found]
+    except ImportError:
+        return open_run_dir(path)
+    return open_run(path)
+
+
+# ---------------------------------------------------------------------------
+# Per-grain displacement
+# ---------------------------------------------------------------------------
+
+
+def _check_args(r_th: float | Sequence[float], displacement: str) -> None:
+    values = [r_th] if np.isscalar(r_th) else list(r_th)  # type: ignore[arg-type]
+    for r in values:
+        if not (
+            isinstance(r, int | float | np.floating | np.integer) and math.isfinite(r) and r > 0
+        ):
+            raise ValueError(f"r_th must be a finite number > 0 (in units of d), got {r_th!r}")
+    if displacement not in DISPLACEMENTS:
+        raise ValueError(f"displacement must be 'path' or 'net', got {displacement!r}")
+
+
+def _load(run: RunData, with_velocity: bool = True) -> pl.DataFrame:
+    """Collect the needed columns of the free grains, sorted by (id, t)."""
+    lf = run.frames.lazy()
+    names = lf.collect_schema().names()
+    missing = [c for c in REQUIRED_COLUMNS if c not in names]
+    if missing:
+        raise ValueError(f"frames: missing columns {missing} (have {names})")
+    cols = list(REQUIRED_COLUMNS)
+    if with_velocity and "vx" in names and "vy" in names:
+        cols += ["vx", "vy"]
+    if "fixed" in names:
+        lf = lf.filter(~pl.col("fixed"))
+    if run.grains is not None and "fixed" in run.grains.columns:
+        fixed_ids = run.grains.filter(pl.col("fixed"))["id"]
+        if fixed_ids.len() > 0:
+            lf = lf.filter(~pl.col("id").is_in(fixed_ids.implode()))
+    df = lf.select(cols).collect()
+    # numpy's lexsort then a gather is several times faster than polars' two-key sort here
+    order = np.lexsort((df["t"].to_numpy(), df["id"].to_numpy()))
+    return df.select(pl.all().gather(order))
+
+
+_FIRST_OF_GRAIN = pl.col("id") != pl.col("id").shift(1)
+_LAST_OF_GRAIN = pl.col("id") != pl.col("id").shift(-1)
+
+
+def _add_displacement(df: pl.DataFrame, displacement: str) -> pl.DataFrame:
+    """Add ``dr`` (m): path length since the first frame, or net distance from it.
+
+    ``df`` must be sorted by (id, t); the per-grain differences mask the first row
+    of each grain instead of grouping (cheaper than ``diff().over("id")``).
+    """
+    first = _FIRST_OF_GRAIN.fill_null(True)
+    if displacement == "path":
+        dx = pl.when(first).then(0.0).otherwise(pl.col("x").diff())
+        dy = pl.when(first).then(0.0).otherwise(pl.col("y").diff())
+        step = (dx * dx + dy * dy).sqrt()
+        return df.with_columns(step.cum_sum().over("id").alias("dr"))
+    ex = pl.col("x") - pl.when(first).then(pl.col("x")).forward_fill()
+    ey = pl.col("y") - pl.when(first).then(pl.col("y")).forward_fill()
+    return df.with_columns((ex * ex + ey * ey).sqrt().alias("dr"))
+
+
+def displacement_field(
+    frames: Any,
+    times: Sequence[float] | None = None,
+    d: float | None = None,
+    T: float | None = None,
+    displacement: str = "path",
+) -> pl.DataFrame:
+    """Per-grain cumulative displacement at the recorded frames nearest to ``times`` (s).
+
+    Returns columns t, id, x, y, dr (m) and dr_d (= dr/d); all frames if ``times`` is None.
+    """
+    _check_args(1.0, displacement)
+    run = as_run(frames, d, T)
+    df = _add_displacement(_load(run, with_velocity=False), displacement)
+    if times is not None:
+        recorded = np.unique(df["t"].to_numpy())
+        picked = sorted({float(recorded[np.argmin(np.abs(recorded - t))]) for t in times})
+        df = df.filter(pl.col("t").is_in(picked))
+    return df.with_columns((pl.col("dr") / run.meta["d"]).alias("dr_d")).sort("t", "id")
+
+
+# ---------------------------------------------------------------------------
+# Line fit
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LineFit:
+    """Least-squares line ``y = slope x + intercept`` with asymptotic standard errors.
+
+    ``s^2 = SSR / (n - 2)``, ``var(slope) = s^2 / sum((x - xbar)^2)``,
+    ``var(intercept) = s^2 (1/n + xbar^2 / sum((x - xbar)^2))``.
+    """
+
+    slope: float
+    intercept: float
+    slope_stderr: float
+    intercept_stderr: float
+    n: int
+    ssr: float
+
+    @property
+    def alpha_deg(self) -> float:
+        """Angle of the line with the horizontal, degrees: ``atan(|slope|)``."""
+        return math.degrees(math.atan(abs(self.slope)))
+
+    @property
+    def slope_stderr_pct(self) -> float:
+        """Standard error of the slope as a percentage of ``|slope|`` (NaN if slope = 0)."""
+        return 100.0 * self.slope_stderr / abs(self.slope) if self.slope != 0 else math.nan
+
+
+def fit_line(x: np.ndarray, y: np.ndarray) -> LineFit:
+    """Affine least-squares fit; raises ValueError with fewer than 3 points or constant x."""
+    xa = np.asarray(x, dtype=float)
+    ya = np.asarray(y, dtype=float)
+    n = xa.size
+    if n != ya.size:
+        raise ValueError(f"x and y must have the same length, got {n} and {ya.size}")
+    if n < 3:
+        raise ValueError(f"x: need at least 3 points for a line with an error, got {n}")
+    xbar, ybar = xa.mean(), ya.mean()
+    sxx = float(np.sum((xa - xbar) ** 2))
+    if not sxx > 0:
+        raise ValueError("x: all points at the same x, the slope is undefined")
+    slope = float(np.sum((xa - xbar) * (ya - ybar)) / sxx)
+    intercept = float(ybar - slope * xbar)
+    ssr = float(np.sum((ya - (slope * xa + intercept)) ** 2))
+    s2 = ssr / (n - 2)
+    return LineFit(
+        slope=slope,
+        intercept=intercept,
+        slope_stderr=math.sqrt(s2 / sxx),
+        intercept_stderr=math.sqrt(s2 * (1.0 / n + xbar * xbar / sxx)),
+        n=n,
+        ssr=ssr,
+    )
+
+
+# ---------------------------------------------------------------------------
+# Failure metrics of one run
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class FailureMetrics:
+    """What the threshold analysis reads from one run. Times in s; ``*_T`` over T.
+
+    Missing instants are None and have a reason in ``missing``.
+    """
+
+    d: float
+    T: float
+    r_th: float
+    band_width: float
+    displacement: str
+    dt_frame: float
+    n_grains: int
+    t0: float | None
+    t_on: float | None
+    tm: float | None
+    tz: dict[int, float | None]
+    n_peak: int
+    slope: float | None
+    intercept: float | None
+    slope_stderr: float | None
+    slope_stderr_pct: float | None
+    alpha_deg: float | None
+    band: pl.DataFrame
+    counts: pl.DataFrame
+    passing: pl.DataFrame
+    missing: dict[str, str]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def _over_T(self, t: float | None) -> float | None:
+        return None if t is None else t / self.T
+
+    def t_z(self, z: int) -> float | None:
+        """``t_z`` in s (None if missing or not computed)."""
+        return self.tz.get(int(z))
+
+    @property
+    def t50(self) -> float | None:
+        return self.t_z(50)
+
+    @property
+    def t80(self) -> float | None:
+        return self.t_z(80)
+
+    @property
+    def t90(self) -> float | None:
+        return self.t_z(90)
+
+    @property
+    def t0_T(self) -> float | None:
+        return self._over_T(self.t0)
+
+    @property
+    def t_on_T(self) -> float | None:
+        return self._over_T(self.t_on)
+
+    @property
+    def tm_T(self) -> float | None:
+        return self._over_T(self.tm)
+
+    @property
+    def t50_T(self) -> float | None:
+        return self._over_T(self.t50)
+
+    @property
+    def t80_T(self) -> float | None:
+        return self._over_T(self.t80)
+
+    @property
+    def t90_T(self) -> float | None:
+        return self._over_T(self.t90)
+
+    @property
+    def tz_T(self) -> dict[int, float | None]:
+        return {z: self._over_T(t) for z, t in self.tz.items()}
+
+    @property
+    def missing_text(self) -> str:
+        """The missing reasons as one string ``name: reason; ...`` (empty if none)."""
+        return "; ".join(f"{k}: {v}" for k, v in self.missing.items())
+
+    def as_row(self) -> dict[str, Any]:
+        """One flat row for :func:`metrics_table` (None where missing)."""
+        row: dict[str, Any] = {
+            "run": str(self.meta.get("run", self.meta.get("path", ""))),
+            "path": str(self.meta.get("path", "")),
+            "seed": _maybe_int(self.meta.get("seed")),
+            "bond": _maybe_float(self.meta.get("bond")),
+            "d": self.d,
+            "T": self.T,
+            "r_th": self.r_th,
+            "displacement": self.displacement,
+            "n_grains": self.n_grains,
+        }
+        instants = {"t0": self.t0, "t_on": self.t_on, "tm": self.tm}
+        instants.update({f"t{z}": t for z, t in sorted(self.tz.items())})
+        for name, t in instants.items():
+            row[name] = t
+            row[f"{name}_T"] = self._over_T(t)
+        row.update(
+            n_peak=self.n_peak,
+            n_band=self.band.height,
+            alpha_deg=self.alpha_deg,
+            slope=self.slope,
+            intercept=self.intercept,
+            slope_stderr=self.slope_stderr,
+            slope_stderr_pct=self.slope_stderr_pct,
+            missing=self.missing_text,
+        )
+        return row
+
+
+def _maybe_int(v: Any) -> int | None:
+    return None if v is None else int(v)
+
+
+def _maybe_float(v: Any) -> float | None:
+    return None if v is None else float(v)
+
+
+def _first_index(mask: np.ndarray, start: int = 0) -> int | None:
+    hits = np.flatnonzero(mask[start:])
+    return None if hits.size == 0 else int(hits[0]) + start
+
+
+def _speed_expr(has_velocity: bool) -> pl.Expr:
+    if has_velocity:
+        return (pl.col("vx") ** 2 + pl.col("vy") ** 2).sqrt()
+    last = _LAST_OF_GRAIN.fill_null(True)
+    dt = pl.col("t").shift(-1) - pl.col("t")
+    dx = pl.col("x").shift(-1) - pl.col("x")
+    dy = pl.col("y").shift(-1) - pl.col("y")
+    return pl.when(last).then(None).otherwise((dx * dx + dy * dy).sqrt() / dt)
+
+
+def failure(
+    frames: Any,
+    d: float | None = None,
+    T: float | None = None,
+    r_th: float = 0.2,
+    band: float = 0.10,
+    z: Sequence[int] = DEFAULT_Z,
+    displacement: str = "path",
+    onset_count: int = 20,
+    g: float = G,
+) -> FailureMetrics:
+    """Failure instants, rate, mean speed and failure band of one run.
+
+    # Arguments
+    * ``frames``: frames table (DataFrame/LazyFrame, then ``d`` and ``T`` required)
+      or a run object / tuple (see :func:`as_run`).
+    * ``d``: mean grain diameter (m); ``T``: time scale sqrt(H/g) (s).
+    * ``r_th``: displacement threshold in units of d (> 0).
+    * ``band``: relative width of the failure band, grains with
+      ``dr`` in ``[r_th d, r_th d (1 + band)]`` at t80.
+    * ``z``: the percentages for t_z (t50, t80, t90 are always computed).
+    * ``displacement``: ``"path"`` (path length) or ``"net"`` (``|r(t) - r(0)|``).
+    * ``onset_count``: N_th reached at the robust onset t_on.
+    * ``g``: gravity (m/s^2) for V / sqrt(g d).
+
+    # Returns
+    A :class:`FailureMetrics`; instants that cannot be found are None with a reason
+    in ``missing``.
+    """
+    _check_args(r_th, displacement)
+    if not (math.isfinite(band) and band > 0):
+        raise ValueError(f"band must be a finite number > 0, got {band!r}")
+    zs = sorted({int(v) for v in z} | set(DEFAULT_Z))
+    for v in zs:
+        if not 0 < v <= 100:
+            raise ValueError(f"z must hold percentages in (0, 100], got {tuple(z)!r}")
+    if int(onset_count) < 1:
+        raise ValueError(f"onset_count must be >= 1, got {onset_count!r}")
+    run = as_run(frames, d, T)
+    dd, TT = run.meta["d"], run.meta["T"]
+    df = _load(run)
+    if df.height == 0:
+        raise ValueError("frames: no free grain in the table")
+    has_v = "vx" in df.columns
+    thr = r_th * dd
+    df = _add_displacement(df, displacement).with_columns(_speed_expr(has_v).alias("speed"))
+    counts = (
+        df.group_by("t")
+        .agg(
+            (pl.col("dr") > thr).sum().cast(pl.Int64).alias("N_th"),
+            (pl.col("speed").mean() / math.sqrt(g * dd)).alias("V_over_sqrt_gd"),
+        )
+        .sort("t")
+        .with_columns(
+            (pl.col("N_th").shift(-1) - pl.col("N_th")).alias("dN_th"),
+            (pl.col("t") / TT).alias("t_T"),
+        )
+        .select("t", "t_T", "N_th", "dN_th", "V_over_sqrt_gd")
+    )
+    t = counts["t"].to_numpy()
+    n_th = counts["N_th"].to_numpy()
+    rate = counts["dN_th"].fill_null(0).to_numpy()[:-1]  # rate[k] for t[k], k < last
+    dt_frame = float(np.median(np.diff(t))) if t.size > 1 else math.nan
+    missing: dict[str, str] = {}
+
+    def when(k: int | None) -> float | None:
+        return None if k is None else float(t[k])
+
+    k_on = _first_index(n_th >= onset_count)
+    if k_on is None:
+        missing["t_on"] = f"N_th never reached onset_count = {onset_count} (max {int(n_th.max())})"
+    k0 = _first_index(rate > 0)
+    tz: dict[int, float | None] = {}
+    n_peak = 0
+    km: int | None = None
+    if k0 is None:
+        reason = f"no grain passed r_th = {r_th:g} d"
+        for name in ("t0", "tm", *(f"t{v}" for v in zs)):
+            missing[name] = reason
+        tz = {v: None for v in zs}
+    else:
+        km = int(np.argmax(rate))  # first occurrence of the peak
+        n_peak = int(rate[km])
+        for v in zs:
+            level = n_peak * (1.0 - v / 100.0)
+            kz = _first_index(rate <= level, km + 1)
+            tz[v] = when(kz)
+            if kz is None:
+                missing[f"t{v}"] = (
+                    f"dN_th never fell to N_m (1 - {v}/100) = {level:g} after tm "
+                    f"within the recorded time (last rate at t = {t[-2]:.6g} s)"
+                )
+    passing = (
+        df.filter(pl.col("dr") > thr)
+        .group_by("id")
+        .agg(pl.col("t").min().alias("t_pass"))
+        .sort("id")
+    )
+
+    band_df = pl.DataFrame(
+        schema={"id": pl.Int64, "x": pl.Float64, "y": pl.Float64, "dr": pl.Float64}
+    )
+    fit: LineFit | None = None
+    t80 = tz.get(80)
+    if t80 is None:
+        missing["fit"] = "t80 missing, no failure band"
+    else:
+        band_df = df.filter(
+            (pl.col("t") == t80) & (pl.col("dr") >= thr) & (pl.col("dr") <= thr * (1.0 + band))
+        ).select(pl.col("id").cast(pl.Int64), "x", "y", "dr")
+        if band_df.height < 3:
+            missing["fit"] = f"only {band_df.height} band grains at t80 (need 3)"
+        else:
+            try:
+                fit = fit_line(band_df["x"].to_numpy(), band_df["y"].to_numpy())
+            except ValueError as err:
+                missing["fit"] = str(err)
+    requested = {int(v) for v in z}
+    return FailureMetrics(
+        d=dd,
+        T=TT,
+        r_th=float(r_th),
+        band_width=float(band),
+        displacement=displacement,
+        dt_frame=dt_frame,
+        n_grains=int(df["id"].n_unique()),
+        t0=when(k0),
+        t_on=when(k_on),
+        tm=when(km),
+        tz={v: tz[v] for v in zs if v in requested or v in DEFAULT_Z},
+        n_peak=n_peak,
+        slope=None if fit is None else fit.slope,
+        intercept=None if fit is None else fit.intercept,
+        slope_stderr=None if fit is None else fit.slope_stderr,
+        slope_stderr_pct=None if fit is None else fit.slope_stderr_pct,
+        alpha_deg=None if fit is None else fit.alpha_deg,
+        band=band_df,
+        counts=counts,
+        passing=passing,
+        missing=missing,
+        meta={k: v for k, v in run.meta.items() if _is_scalar_meta(v)},
+    )
+
+
+def _is_scalar_meta(v: Any) -> bool:
+    return v is None or isinstance(v, str | int | float | bool)
+
+
+# ---------------------------------------------------------------------------
+# Ensembles
+# ---------------------------------------------------------------------------
+
+
+def _iter_runs(frames_or_runs: Any, d: float | None, T: float | None) -> Iterable[RunData]:
+    if _is_frames(frames_or_runs) or hasattr(frames_or_runs, "frames"):
+        yield as_run(frames_or_runs, d, T)
+        return
+    if isinstance(frames_or_runs, tuple) and any(isinstance(o, Mapping) for o in frames_or_runs):
+        yield as_run(frames_or_runs, d, T)
+        return
+    for item in frames_or_runs:
+        yield as_run(item, d, T)
+
+
+def _run_label(run: RunData, index: int) -> str:
+    return str(run.meta.get("run", run.meta.get("path", f"run{index}")))
+
+
+@dataclass
+class ThresholdCounts:
+    """N_th(t) per run (long table) and its ensemble mean/std at each time."""
+
+    per_run: pl.DataFrame  # run, bond, r_th, t, t_T, N_th
+    ensemble: pl.DataFrame  # r_th, t, t_T, mean, std, n_runs
+
+
+def threshold_counts(
+    frames_or_runs: Any,
+    d: float | None = None,
+    T: float | None = None,
+    r_th: Sequence[float] = (0.05, 0.2, 0.5),
+    displacement: str = "path",
+) -> ThresholdCounts:
+    """N_th(t; r_th) for each run and each threshold, and the ensemble statistics.
+
+    Runs are read one at a time. Times are matched across runs after rounding to
+    1 ns. ``t_T`` in the per-run table is over each run's own T; in the ensemble
+    table it is the mean over runs.
+    """
+    thresholds = [float(r) for r in (r_th if not np.isscalar(r_th) else [r_th])]  # type: ignore[union-attr]
+    _check_args(thresholds, displacement)
+    tables = []
+    for i, run in enumerate(_iter_runs(frames_or_runs, d, T)):
+        dd, TT = run.meta["d"], run.meta["T"]
+        df = _add_displacement(_load(run, with_velocity=False), displacement)
+        wide = df.group_by("t").agg(
+            [
+                (pl.col("dr") > r * dd).sum().cast(pl.Int64).alias(f"{j}")
+                for j, r in enumerate(thresholds)
+            ]
+        )
+        long = wide.unpivot(index="t", variable_name="j", value_name="N_th").with_columns(
+            pl.col("j").cast(pl.Int64).replace_strict(dict(enumerate(thresholds))).alias("r_th"),
+            pl.lit(_run_label(run, i)).alias("run"),
+            pl.lit(_maybe_float(run.meta.get("bond")), dtype=pl.Float64).alias("bond"),
+            pl.col("t").round(9),
+            (pl.col("t") / TT).alias("t_T"),
+        )
+        tables.append(long.select("run", "bond", "r_th", "t", "t_T", "N_th"))
+        del df, wide
+    if not tables:
+        raise ValueError("frames_or_runs: no run given")
+    per_run = pl.concat(tables).sort("run", "r_th", "t")
+    return ThresholdCounts(per_run=per_run, ensemble=ensemble_counts(per_run))
+
+
+def ensemble_counts(per_run: pl.DataFrame) -> pl.DataFrame:
+    """Mean and (sample, ddof = 1) standard deviation of N_th over runs at each (r_th, t)."""
+    return (
+        per_run.group_by("r_th", "t")
+        .agg(
+            pl.col("N_th").mean().alias("mean"),
+            pl.col("N_th").std().alias("std"),
+            pl.col("t_T").mean().alias("t_T"),
+            pl.len().alias("n_runs"),
+        )
+        .sort("r_th", "t")
+        .select("r_th", "t", "t_T", "mean", "std", "n_runs")
+    )
+
+
+def metrics_table(
+    runs: Iterable[Any],
+    r_th: float = 0.2,
+    band: float = 0.10,
+    z: Sequence[int] = DEFAULT_Z,
+    displacement: str = "path",
+    onset_count: int = 20,
+    g: float = G,
+) -> pl.DataFrame:
+    """One row per run (see :meth:`FailureMetrics.as_row`), runs analysed one at a time."""
+    rows = [
+        failure(
+            run,
+            r_th=r_th,
+            band=band,
+            z=z,
+            displacement=displacement,
+            onset_count=onset_count,
+            g=g,
+        ).as_row()
+        for run in runs
+    ]
+    if not rows:
+        raise ValueError("runs: no run given")
+    return pl.DataFrame(rows, infer_schema_length=None)
+
+
+def propagation(
+    frames: Any,
+    metrics: FailureMetrics,
+    d: float | None = None,
+    T: float | None = None,
+) -> pl.DataFrame:
+    """Centre of mass of the grains that passed the threshold in [tm, t], for t from tm to t90.
+
+    A grain's passing time is the first recorded frame at which its ``dr`` exceeds
+    ``r_th d``. The centre of mass at t uses the grains' positions at t. Returns
+    columns ``k`` (frames after tm), t, t_rel_T = (t - tm)/T, n (grains in the set),
+    X_g, Y_g, dX_g = X_g - X_g(tm) (m), dX_g_d (= dX_g/d), and ``z`` (the
+    percentage when t is a named t_z, else null). The reference X_g(tm) is at the
+    first frame >= tm where the set is not empty. Empty if tm or t90 is missing.
+    """
+    schema = {
+        "k": pl.Int64,
+        "t": pl.Float64,
+        "t_rel_T": pl.Float64,
+        "n": pl.Int64,
+        "X_g": pl.Float64,
+        "Y_g": pl.Float64,
+        "dX_g": pl.Float64,
+        "dX_g_d": pl.Float64,
+        "z": pl.Int64,
+    }
+    tm = metrics.tm
+    t_end = (
+        metrics.t90
+        if metrics.t90 is not None
+        else max((v for v in metrics.tz.values() if v is not None), default=None)
+    )
+    if tm is None or t_end is None:
+        return pl.DataFrame(schema=schema)
+    run = as_run(frames, d if d is not None else metrics.d, T if T is not None else metrics.T)
+    window = (
+        _load(run, with_velocity=False)
+        .lazy()
+        .filter((pl.col("t") >= tm) & (pl.col("t") <= t_end))
+        .join(metrics.passing.lazy(), on="id", how="inner")
+        .filter((pl.col("t_pass") >= tm) & (pl.col("t_pass") <= pl.col("t")))
+        .group_by("t")
+        .agg(
+            pl.len().cast(pl.Int64).alias("n"),
+            pl.col("x").mean().alias("X_g"),
+            pl.col("y").mean().alias("Y_g"),
+        )
+        .collect()
+    )
+    recorded = metrics.counts.filter((pl.col("t") >= tm) & (pl.col("t") <= t_end)).select("t")
+    named = {t: z for z, t in metrics.tz.items() if t is not None}
+    out = (
+        recorded.join(window, on="t", how="left")
+        .sort("t")
+        .with_columns(
+            pl.int_range(pl.len(), dtype=pl.Int64).alias("k"),
+            ((pl.col("t") - tm) / metrics.T).alias("t_rel_T"),
+            pl.col("n").fill_null(0),
+        )
+    )
+    ref = out.filter(pl.col("n") > 0)["X_g"]
+    x_ref = ref[0] if ref.len() > 0 else None
+    out = out.with_columns(
+        (pl.col("X_g") - x_ref).alias("dX_g")
+        if x_ref is not None
+        else pl.lit(None, pl.Float64).alias("dX_g"),
+        pl.col("t").replace_strict(named, default=None, return_dtype=pl.Int64).alias("z"),
+    ).with_columns((pl.col("dX_g") / metrics.d).alias("dX_g_d"))
+    return out.select(list(schema)).cast(schema)  # type: ignore[arg-type]
+
+
+def propagation_ensemble(tables: Sequence[pl.DataFrame]) -> pl.DataFrame:
+    """Average :func:`propagation` tables over runs, frame by frame after tm.
+
+    Columns: k, t_rel_T (mean), dX_g_d mean and std (sample), n_runs.
+    """
+    frames = [tab.select("k", "t_rel_T", "dX_g_d") for tab in tables if tab.height > 0]
+    if not frames:
+        return pl.DataFrame(
+            schema={
+                "k": pl.Int64,
+                "t_rel_T": pl.Float64,
+                "dX_g_d_mean": pl.Float64,
+                "dX_g_d_std": pl.Float64,
+                "n_runs": pl.Int64,
+            }
+        )
+    return (
+        pl.concat(frames)
+        .drop_nulls("dX_g_d")
+        .group_by("k")
+        .agg(
+            pl.col("t_rel_T").mean(),
+            pl.col("dX_g_d").mean().alias("dX_g_d_mean"),
+            pl.col("dX_g_d").std().alias("dX_g_d_std"),
+            pl.len().cast(pl.Int64).alias("n_runs"),
+        )
+        .sort("k")
+    )
+
+
+def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
+    """Per Bond number: instants over T, durations, alpha and fit error, with counts.
+
+    Means and (sample) standard deviations skip missing values; ``n_runs`` counts
+    the runs and ``n_missing`` the runs with at least one missing value.
+    """
+    need = ["bond", "t0_T", "tm_T", "t80_T", "alpha_deg", "slope_stderr_pct", "missing"]
+    absent = [c for c in need if c not in table.columns]
+    if absent:
+        raise ValueError(f"metrics_table: missing columns {absent}")
+    df = table.with_columns(
+        (pl.col("t80_T") - pl.col("tm_T")).alias("dur_m80_T"),
+        (pl.col("t80_T") - pl.col("t0_T")).alias("dur_080_T"),
+    )
+    stats = []
+    for col in ("t0_T", "tm_T", "t80_T", "dur_m80_T", "dur_080_T", "alpha_deg"):
+        stats += [pl.col(col).mean().alias(f"{col}_mean"), pl.col(col).std().alias(f"{col}_std")]
+    return (
+        df.group_by("bond")
+        .agg(
+            *stats,
+            pl.col("slope_stderr_pct").mean().alias("stderr_pct_mean"),
+            pl.len().cast(pl.Int64).alias("n_runs"),
+            (pl.col("missing").fill_null("") != "").sum().cast(pl.Int64).alias("n_missing"),
+        )
+        .sort("bond")
+    )
+
+
+# ---------------------------------------------------------------------------
+# CLI: granstep analyze RUN_DIR... --r-th 0.2 --out metrics.parquet
+# ---------------------------------------------------------------------------
+
+
+def write_parquet_atomic(table: pl.DataFrame, out: str | os.PathLike[str]) -> Path:
+    """Write ``table`` to ``out`` via a temporary file in the same directory and os.replace."""
+    target = Path(out)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    try:
+        table.write_parquet(tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def add_analyze_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``analyze`` on an argparse subparsers object (handler in ``func``)."""
+    parser = subparsers.add_parser("analyze", help="failure metrics of run directories")
+    _configure_parser(parser)
+    parser.set_defaults(func=_analyze_handler)
+    return parser
+
+
+def _configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--r-th", type=float, default=0.2, help="threshold in units of d")
+    parser.add_argument("--band", type=float, default=0.10, help="relative band width")
+    parser.add_argument("--displacement", choices=DISPLACEMENTS, default="path")
+    parser.add_argument("--onset-count", type=int, default=20)
+    parser.add_argument("--out", default="metrics.parquet", help="output parquet file")
+
+
+def _analyze_handler(args: argparse.Namespace) -> int:
+    runs = (_open_any(p) for p in args.run_dirs)
+    table = metrics_table(
+        runs,
+        r_th=args.r_th,
+        band=args.band,
+        displacement=args.displacement,
+        onset_count=args.onset_count,
+    )
+    out = write_parquet_atomic(table, args.out)
+    n_missing = int((table["missing"] != "").sum())
+    print(f"analysed {table.height} run(s), {n_missing} with missing values -> {out}")
+    return 0
+
+
+def analyze_main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``granstep analyze``; returns the exit code."""
+    parser = argparse.ArgumentParser(prog="granstep analyze", description=__doc__.splitlines()[0])
+    _configure_parser(parser)
+    return _analyze_handler(parser.parse_args(argv))

@@ -1,0 +1,380 @@
+"""The Mohr-Coulomb wedge model of a cohesive step failure (SPEC.md section 4).
+
+A corner of the step of mass M slides on a plane at angle alpha, resisted by an
+internal friction ``mu`` and a macroscopic cohesion ``tau_c`` along the plane.
+With ``tau_c / (rho g) = pi d B / (4 n)`` the failure condition is a quadratic in
+``X = tan(alpha)``::
+
+    0 = c X^2 - X + c + mu,      c = pi d B / (2 n H) = pi B / (2 n H_over_d)
+
+Every function is vectorised with numpy broadcasting. Heights are given as
+``H_over_d`` (the step height in grain diameters, dimensionless); angles are in
+degrees; ``n`` is the number of grain diameters over which one contact's
+adhesion acts (1 to 10).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "ConstantFrictionFit",
+    "NFit",
+    "WeakeningFrictionFit",
+    "cohesion_parameter",
+    "critical_bond",
+    "failure_angle",
+    "failure_angle_small_bond",
+    "fit_constant_friction",
+    "fit_n_constant_friction",
+    "fit_weakening_friction",
+    "friction_angle_at_yield",
+    "friction_from_angle",
+    "yield_height",
+]
+
+
+def _positive(name: str, value: ArrayLike) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if np.any(~(arr > 0)):
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return arr
+
+
+def _non_negative(name: str, value: ArrayLike) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if np.any(arr < 0):
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return arr
+
+
+def cohesion_parameter(bond: ArrayLike, n: ArrayLike, H_over_d: ArrayLike) -> FloatArray:
+    """``c = pi d B / (2 n H) = pi B / (2 n H_over_d)`` (dimensionless)."""
+    b = _non_negative("bond", bond)
+    nn = _positive("n", n)
+    h = _positive("H_over_d", H_over_d)
+    return np.pi * b / (2.0 * nn * h)
+
+
+def critical_bond(mu: ArrayLike, n: ArrayLike, H_over_d: ArrayLike) -> FloatArray:
+    """Bond number above which no constant friction fits: ``B_c = n H (sqrt(mu^2+1) - mu)/(pi d)``.
+
+    It is where the discriminant ``1 - 4 c (c + mu)`` of the quadratic vanishes.
+    """
+    m = np.asarray(mu, dtype=float)
+    nn = _positive("n", n)
+    h = _positive("H_over_d", H_over_d)
+    return nn * h * (np.sqrt(m * m + 1.0) - m) / np.pi
+
+
+def _tan_alpha(c: FloatArray, mu: FloatArray) -> FloatArray:
+    """Finite root ``X = 2 (c + mu) / (1 + sqrt(1 - 4 c (c + mu)))``; NaN where disc < 0.
+
+    The form is the finite root ``(1 - sqrt(disc)) / (2 c)`` multiplied through
+    by its conjugate, so that ``c -> 0`` gives ``X = mu`` without 0/0.
+    """
+    disc = 1.0 - 4.0 * c * (c + mu)
+    root = 2.0 * (c + mu) / (1.0 + np.sqrt(np.maximum(disc, 0.0)))
+    return np.where(disc >= 0.0, root, np.nan)
+
+
+def failure_angle(bond: ArrayLike, mu: ArrayLike, n: ArrayLike, H_over_d: ArrayLike) -> FloatArray:
+    """Failure angle alpha (degrees) from the finite root of the wedge quadratic.
+
+    NaN where ``B > B_c`` (no real root). ``B = 0`` gives ``atan(mu)`` exactly.
+    ``mu`` may be an array (for instance one friction per Bond number).
+    """
+    c = cohesion_parameter(bond, n, H_over_d)
+    return np.degrees(np.arctan(_tan_alpha(c, np.asarray(mu, dtype=float))))
+
+
+def failure_angle_small_bond(
+    bond: ArrayLike, mu: ArrayLike, n: ArrayLike, H_over_d: ArrayLike
+) -> FloatArray:
+    """Small-B expansion of the failure angle, ``X ~ mu + (1 + mu^2) c``, in degrees."""
+    c = cohesion_parameter(bond, n, H_over_d)
+    m = np.asarray(mu, dtype=float)
+    return np.degrees(np.arctan(m + (1.0 + m * m) * c))
+
+
+def friction_from_angle(
+    alpha_deg: ArrayLike, bond: ArrayLike, n: ArrayLike, H_over_d: ArrayLike
+) -> FloatArray:
+    """Internal friction read from a measured angle: ``mu = tan(a) - c (1 + tan^2(a))``."""
+    x = np.tan(np.radians(np.asarray(alpha_deg, dtype=float)))
+    c = cohesion_parameter(bond, n, H_over_d)
+    return x - c * (1.0 + x * x)
+
+
+def friction_angle_at_yield(alpha_deg: ArrayLike) -> FloatArray:
+    """Friction angle phi (degrees) if failure happens at the yield height: ``2 (alpha - 45)``."""
+    return 2.0 * (np.asarray(alpha_deg, dtype=float) - 45.0)
+
+
+def yield_height(
+    tau_c_over_rho_g: ArrayLike, phi_deg: ArrayLike, alpha_deg: ArrayLike
+) -> FloatArray:
+    """Height (same length unit as ``tau_c/(rho g)``) at which a wedge at alpha yields.
+
+    ``H = (2 tau_c / (rho g)) cos(phi) / (cos(alpha) sin(alpha - phi))``; minimal
+    at ``alpha = 45 + phi/2`` degrees.
+    """
+    tau = np.asarray(tau_c_over_rho_g, dtype=float)
+    phi = np.radians(np.asarray(phi_deg, dtype=float))
+    alpha = np.radians(np.asarray(alpha_deg, dtype=float))
+    return 2.0 * tau * np.cos(phi) / (np.cos(alpha) * np.sin(alpha - phi))
+
+
+# ---------------------------------------------------------------------------
+# Fits
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ConstantFrictionFit:
+    """Internal friction from the cohesionless runs: ``mu = mean(tan(alpha_i))``."""
+
+    mu: float
+    mu_stderr: float  # standard error of the mean (NaN with one run)
+    n_runs: int
+    bonds_used: tuple[float, ...] = (0.0,)
+
+
+@dataclass(frozen=True)
+class NFit:
+    """Adhesion length n fitted with a constant friction mu (held fixed)."""
+
+    n: float
+    n_stderr: float
+    mu: float
+    model: str  # "full" or "small_bond"
+    bonds_used: tuple[float, ...]
+    bonds_excluded: dict[float, str] = field(default_factory=dict)
+    chi2_reduced: float = float("nan")
+
+
+@dataclass(frozen=True)
+class WeakeningFrictionFit:
+    """Full root fitted with ``mu = mu_0 - a B``: values and asymptotic standard errors."""
+
+    mu0: float
+    mu0_stderr: float
+    a: float
+    a_stderr: float
+    n: float
+    n_stderr: float
+    bonds_used: tuple[float, ...]
+    bonds_excluded: dict[float, str] = field(default_factory=dict)
+    chi2_reduced: float = float("nan")
+    n_fixed: bool = False
+
+
+def fit_constant_friction(alpha_deg: ArrayLike, bond: ArrayLike) -> ConstantFrictionFit:
+    """Friction from the cohesionless runs (``bond == 0``): mean of ``tan(alpha)``.
+
+    NaN angles (steps that did not fail) are skipped. Raises ValueError if no
+    B = 0 run has a finite angle.
+    """
+    a = np.asarray(alpha_deg, dtype=float).ravel()
+    b = np.asarray(bond, dtype=float).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"alpha_deg and bond must have the same length, got {a.size}, {b.size}")
+    sel = (b == 0) & np.isfinite(a)
+    if not np.any(sel):
+        raise ValueError("bond: no run with bond == 0 and a finite alpha to fit mu from")
+    mus = np.tan(np.radians(a[sel]))
+    k = mus.size
+    stderr = float(np.std(mus, ddof=1) / np.sqrt(k)) if k > 1 else float("nan")
+    return ConstantFrictionFit(mu=float(np.mean(mus)), mu_stderr=stderr, n_runs=int(k))
+
+
+def _alpha_model_extended(bond: FloatArray, mu: FloatArray, k: float) -> FloatArray:
+    """Full root with ``c = k B``, continued past B_c by the vertex ``X = 1/(2c)``.
+
+    Used inside the optimiser only, so that parameters wandering beyond B_c
+    give a finite (and penalised) residual instead of NaN.
+    """
+    c = k * bond
+    disc = 1.0 - 4.0 * c * (c + mu)
+    x = 2.0 * (c + mu) / (1.0 + np.sqrt(np.maximum(disc, 0.0)))
+    return np.degrees(np.arctan(x))
+
+
+def _prepare_points(
+    bond: ArrayLike, alpha_deg: ArrayLike, alpha_std: ArrayLike | None
+) -> tuple[FloatArray, FloatArray, FloatArray, dict[float, str]]:
+    b = np.asarray(bond, dtype=float).ravel()
+    a = np.asarray(alpha_deg, dtype=float).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"alpha_deg and bond must have the same length, got {a.size}, {b.size}")
+    s = np.ones_like(a) if alpha_std is None else np.asarray(alpha_std, dtype=float).ravel()
+    if s.shape != a.shape:
+        raise ValueError(f"alpha_std must have the length of alpha_deg, got {s.size}")
+    excluded: dict[float, str] = {}
+    ok = np.isfinite(a) & np.isfinite(b)
+    for bi in np.unique(b[~ok]):
+        excluded[float(bi)] = "alpha is NaN (no failure measured)"
+    s_ok = np.isfinite(s) & (s > 0)
+    if alpha_std is not None:
+        for bi in np.unique(b[ok & ~s_ok]):
+            excluded.setdefault(float(bi), "alpha_std is zero or NaN")
+        ok &= s_ok
+    return b[ok], a[ok], s[ok], excluded
+
+
+def _stderr_from_jac(jac: FloatArray, resid: FloatArray, absolute_sigma: bool) -> FloatArray:
+    """Asymptotic standard errors from the Jacobian, as curve_fit reports them."""
+    dof = max(resid.size - jac.shape[1], 1)
+    try:
+        cov = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return np.full(jac.shape[1], np.nan)
+    if not absolute_sigma:
+        cov = cov * float(resid @ resid) / dof
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def fit_weakening_friction(
+    bond: ArrayLike,
+    alpha_deg: ArrayLike,
+    alpha_std: ArrayLike | None = None,
+    H_over_d: float = 45.0,
+    n: float | None = None,
+    p0: tuple[float, float, float] | None = None,
+) -> WeakeningFrictionFit:
+    """Fit the full root with ``mu = mu_0 - a B`` to alpha(B) (degrees).
+
+    # Arguments
+    * ``bond``, ``alpha_deg``: one entry per run or per Bond number (e.g. ensemble means).
+    * ``alpha_std``: standard deviation of each alpha (degrees); if given the fit is
+      weighted by it and the errors are absolute (chi^2 not rescaled); otherwise
+      unweighted with errors scaled by the residual variance (curve_fit's default).
+    * ``H_over_d``: step height in grain diameters.
+    * ``n``: if given, held fixed and only ``mu_0, a`` are fitted.
+
+    # Returns
+    Values, asymptotic standard errors and the Bond numbers used. Points with NaN
+    alpha are excluded; so are points whose B exceeds the fitted B_c(mu(B)) (no
+    real root there), after which the fit is redone. Both are listed in
+    ``bonds_excluded`` with the reason.
+    """
+    b, a, s, excluded = _prepare_points(bond, alpha_deg, alpha_std)
+    n_free = n is None
+    n_par = 3 if n_free else 2
+    if b.size < n_par:
+        raise ValueError(f"bond: need at least {n_par} usable points, got {b.size}")
+    h = float(_positive("H_over_d", H_over_d))
+    if p0 is None:
+        mu_guess = float(np.tan(np.radians(np.mean(a[b == b.min()]))))
+        p0 = (mu_guess, 0.0, 5.0 if n is None else float(n))
+
+    def unpack(p: FloatArray) -> tuple[float, float, float]:
+        return (p[0], p[1], p[2]) if n_free else (p[0], p[1], float(n))  # type: ignore[arg-type]
+
+    def resid(p: FloatArray, bb: FloatArray, aa: FloatArray, ss: FloatArray) -> FloatArray:
+        mu0, slope, nn = unpack(p)
+        k = np.pi / (2.0 * nn * h)
+        return (_alpha_model_extended(bb, mu0 - slope * bb, k) - aa) / ss
+
+    lower = [-np.inf, -np.inf, 1e-3][:n_par]
+    upper = [np.inf, np.inf, 1e4][:n_par]
+    x0 = np.asarray(p0[:n_par], dtype=float)
+    keep = np.ones(b.size, dtype=bool)
+    for _ in range(b.size):
+        sol = least_squares(
+            resid, x0, args=(b[keep], a[keep], s[keep]), bounds=(lower, upper), method="trf"
+        )
+        mu0, slope, nn = unpack(sol.x)
+        bc = critical_bond(mu0 - slope * b, nn, h)
+        beyond = keep & (b > bc)
+        if not np.any(beyond):
+            break
+        for bi in np.unique(b[beyond]):
+            excluded[float(bi)] = f"B above the fitted B_c = {float(np.min(bc[b == bi])):.3g}"
+        keep &= ~beyond
+        x0 = sol.x
+        if keep.sum() < n_par:
+            raise ValueError("bond: too few points left below B_c to fit")
+    r = sol.fun
+    err = _stderr_from_jac(sol.jac, r, absolute_sigma=alpha_std is not None)
+    dof = max(r.size - n_par, 1)
+    mu0, slope, nn = unpack(sol.x)
+    return WeakeningFrictionFit(
+        mu0=float(mu0),
+        mu0_stderr=float(err[0]),
+        a=float(slope),
+        a_stderr=float(err[1]),
+        n=float(nn),
+        n_stderr=float(err[2]) if n_free else 0.0,
+        bonds_used=tuple(float(x) for x in np.unique(b[keep])),
+        bonds_excluded=excluded,
+        chi2_reduced=float(r @ r / dof),
+        n_fixed=not n_free,
+    )
+
+
+def fit_n_constant_friction(
+    bond: ArrayLike,
+    alpha_deg: ArrayLike,
+    mu: float,
+    alpha_std: ArrayLike | None = None,
+    H_over_d: float = 45.0,
+    model: str = "full",
+) -> NFit:
+    """Fit n at a constant friction ``mu`` (e.g. from :func:`fit_constant_friction`).
+
+    ``model`` is ``"full"`` (the finite root) or ``"small_bond"`` (the expansion).
+    Points with NaN alpha, and for the full root points above B_c(mu, n) at the
+    fitted n, are excluded and listed in ``bonds_excluded``.
+    """
+    if model not in ("full", "small_bond"):
+        raise ValueError(f"model must be 'full' or 'small_bond', got {model!r}")
+    b, a, s, excluded = _prepare_points(bond, alpha_deg, alpha_std)
+    if b.size < 1:
+        raise ValueError("bond: no usable points to fit n")
+    h = float(_positive("H_over_d", H_over_d))
+    m = float(mu)
+
+    def predict(nn: float, bb: FloatArray) -> FloatArray:
+        k = np.pi / (2.0 * nn * h)
+        if model == "full":
+            return _alpha_model_extended(bb, np.full_like(bb, m), k)
+        return np.degrees(np.arctan(m + (1.0 + m * m) * k * bb))
+
+    def resid(p: FloatArray, bb: FloatArray, aa: FloatArray, ss: FloatArray) -> FloatArray:
+        return (predict(float(p[0]), bb) - aa) / ss
+
+    keep = np.ones(b.size, dtype=bool)
+    x0 = np.array([5.0])
+    for _ in range(b.size):
+        sol = least_squares(resid, x0, args=(b[keep], a[keep], s[keep]), bounds=([1e-3], [1e4]))
+        nn = float(sol.x[0])
+        if model != "full":
+            break
+        bc = float(critical_bond(m, nn, h))
+        beyond = keep & (b > bc)
+        if not np.any(beyond):
+            break
+        for bi in np.unique(b[beyond]):
+            excluded[float(bi)] = f"B above the fitted B_c = {bc:.3g}"
+        keep &= ~beyond
+        x0 = sol.x
+        if not np.any(keep):
+            raise ValueError("bond: no point left below B_c to fit n")
+    r = sol.fun
+    err = _stderr_from_jac(sol.jac, r, absolute_sigma=alpha_std is not None)
+    return NFit(
+        n=nn,
+        n_stderr=float(err[0]),
+        mu=m,
+        model=model,
+        bonds_used=tuple(float(x) for x in np.unique(b[keep])),
+        bonds_excluded=excluded,
+        chi2_reduced=float(r @ r / max(r.size - 1, 1)),
+    )
