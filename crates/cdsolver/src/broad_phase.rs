@@ -1,0 +1,315 @@
+//! Broad phase: candidate pairs of disks that may come within the alert
+//! distance, kept as a Verlet list. Disks are enlarged by half the alert
+//! distance plus a margin; the pair list is rebuilt only when some disk has
+//! moved more than the margin since the last build, which keeps it a
+//! superset of the pairs within the alert distance (two disks that each
+//! moved less than the margin got at most twice the margin closer).
+//!
+//! Two pair finders sit behind the same interface: parry2d's BVH (a
+//! self-traversal of the bounding-volume test tree, as in Rapier's BVH
+//! broad phase) and a uniform cell grid, so that they can be measured
+//! against each other. The narrow phase keeps contacts in key order, so the
+//! results of a run do not depend on which finder is used or when it
+//! rebuilds.
+
+use parry2d_f64::bounding_volume::Aabb;
+use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy, BvhWorkspace};
+
+use crate::math::Point2;
+use crate::params::BroadPhaseKind;
+
+/// Candidate pairs `(i, j)` with `i < j`, stored row by row (CSR by `i`),
+/// each row sorted by `j`.
+#[derive(Default)]
+pub struct BroadPhase {
+    kind: BroadPhaseKind,
+    margin: f64,
+    reach: f64,
+    ref_x: Vec<f64>,
+    ref_y: Vec<f64>,
+    valid: bool,
+    offsets: Vec<u32>,
+    partners: Vec<u32>,
+    raw_pairs: Vec<(u32, u32)>,
+    aabbs: Vec<Aabb>,
+    workspace: BvhWorkspace,
+    grid: CellGrid,
+    /// Number of rebuilds since creation (diagnostics).
+    pub rebuilds: u64,
+}
+
+impl BroadPhase {
+    /// A broad phase of the given kind and Verlet margin (metres).
+    pub fn new(kind: BroadPhaseKind, margin: f64) -> Self {
+        BroadPhase {
+            kind,
+            margin,
+            ..Default::default()
+        }
+    }
+
+    /// Forces a rebuild at the next update (bodies added, teleported, ...).
+    pub fn invalidate(&mut self) {
+        self.valid = false;
+    }
+
+    /// Refreshes the candidate pairs for disks at `(x, y)` and an alert
+    /// distance `alert`. Returns true when the list was rebuilt.
+    pub fn update(
+        &mut self,
+        x: &[f64],
+        y: &[f64],
+        radius: &[f64],
+        fixed: &[bool],
+        alert: f64,
+    ) -> bool {
+        let n = x.len();
+        if self.valid
+            && self.ref_x.len() == n
+            && self.reach == alert
+            && !self.moved_beyond_margin(x, y, fixed)
+        {
+            return false;
+        }
+        self.rebuild(x, y, radius, fixed, alert);
+        true
+    }
+
+    fn moved_beyond_margin(&self, x: &[f64], y: &[f64], fixed: &[bool]) -> bool {
+        let m2 = self.margin * self.margin;
+        (0..x.len()).any(|i| {
+            let dx = x[i] - self.ref_x[i];
+            let dy = y[i] - self.ref_y[i];
+            !fixed[i] && dx * dx + dy * dy > m2
+        })
+    }
+
+    fn rebuild(&mut self, x: &[f64], y: &[f64], radius: &[f64], fixed: &[bool], alert: f64) {
+        let n = x.len();
+        self.reach = alert;
+        self.ref_x.clear();
+        self.ref_x.extend_from_slice(x);
+        self.ref_y.clear();
+        self.ref_y.extend_from_slice(y);
+        self.valid = true;
+        self.rebuilds += 1;
+        let grow = 0.5 * alert + self.margin;
+        self.raw_pairs.clear();
+        match self.kind {
+            BroadPhaseKind::Bvh => {
+                self.aabbs.clear();
+                self.aabbs.extend((0..n).map(|i| {
+                    let e = radius[i] + grow;
+                    Aabb::new(
+                        Point2::new(x[i] - e, y[i] - e),
+                        Point2::new(x[i] + e, y[i] + e),
+                    )
+                }));
+                let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &self.aabbs);
+                let pairs = &mut self.raw_pairs;
+                bvh.traverse_bvtt_single_tree::<false>(&mut self.workspace, &mut |a, b| {
+                    pairs.push((a.min(b), a.max(b)));
+                });
+            }
+            BroadPhaseKind::Grid => self
+                .grid
+                .find_pairs(x, y, radius, grow, &mut self.raw_pairs),
+        }
+        // Keep pairs whose enlarged disks (not just boxes) overlap, and never
+        // two fixed disks.
+        self.raw_pairs.retain(|&(a, b)| {
+            let (a, b) = (a as usize, b as usize);
+            if a == b || (fixed[a] && fixed[b]) {
+                return false;
+            }
+            let reach = radius[a] + radius[b] + 2.0 * grow;
+            let dx = x[a] - x[b];
+            let dy = y[a] - y[b];
+            dx * dx + dy * dy < reach * reach
+        });
+        self.build_rows(n);
+    }
+
+    fn build_rows(&mut self, n: usize) {
+        self.offsets.clear();
+        self.offsets.resize(n + 1, 0);
+        for &(a, _) in &self.raw_pairs {
+            self.offsets[a as usize + 1] += 1;
+        }
+        for i in 0..n {
+            self.offsets[i + 1] += self.offsets[i];
+        }
+        self.partners.clear();
+        self.partners.resize(self.raw_pairs.len(), 0);
+        let mut fill: Vec<u32> = self.offsets[..n].to_vec();
+        for &(a, b) in &self.raw_pairs {
+            let k = &mut fill[a as usize];
+            self.partners[*k as usize] = b;
+            *k += 1;
+        }
+        for i in 0..n {
+            let row = &mut self.partners[self.offsets[i] as usize..self.offsets[i + 1] as usize];
+            row.sort_unstable();
+        }
+        // A pair may be reported twice by a finder; rows are sorted, so drop repeats.
+        let mut write = 0usize;
+        let mut new_offsets = vec![0u32; n + 1];
+        for i in 0..n {
+            let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+            let mut last = u32::MAX;
+            for k in s..e {
+                let p = self.partners[k];
+                if p != last {
+                    self.partners[write] = p;
+                    write += 1;
+                    last = p;
+                }
+            }
+            new_offsets[i + 1] = write as u32;
+        }
+        self.partners.truncate(write);
+        self.offsets = new_offsets;
+    }
+
+    /// The candidate partners `j > i` of disk `i`, sorted.
+    #[inline]
+    pub fn partners(&self, i: usize) -> &[u32] {
+        &self.partners[self.offsets[i] as usize..self.offsets[i + 1] as usize]
+    }
+
+    /// Number of candidate pairs.
+    pub fn pair_count(&self) -> usize {
+        self.partners.len()
+    }
+
+    /// All candidate pairs, in (i, j) order.
+    pub fn pairs(&self) -> Vec<(u32, u32)> {
+        let n = self.offsets.len().saturating_sub(1);
+        (0..n)
+            .flat_map(|i| self.partners(i).iter().map(move |&j| (i as u32, j)))
+            .collect()
+    }
+}
+
+/// A uniform grid of square cells, each at least one enlarged diameter wide,
+/// so that overlapping disks are in the same or in neighbouring cells.
+#[derive(Default)]
+struct CellGrid {
+    cell_start: Vec<u32>,
+    cell_items: Vec<u32>,
+    cell_of: Vec<u32>,
+}
+
+impl CellGrid {
+    fn find_pairs(
+        &mut self,
+        x: &[f64],
+        y: &[f64],
+        radius: &[f64],
+        grow: f64,
+        out: &mut Vec<(u32, u32)>,
+    ) {
+        let n = x.len();
+        if n < 2 {
+            return;
+        }
+        let rmax = radius.iter().cloned().fold(0.0, f64::max) + grow;
+        let cell = 2.0 * rmax;
+        let (mut xmin, mut ymin, mut xmax, mut ymax) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for i in 0..n {
+            xmin = xmin.min(x[i]);
+            ymin = ymin.min(y[i]);
+            xmax = xmax.max(x[i]);
+            ymax = ymax.max(y[i]);
+        }
+        // Cap the grid size: a few stray disks far away must not allocate a huge grid.
+        let mut cell = cell;
+        let span = (xmax - xmin).max(ymax - ymin);
+        let max_cells_per_side = (4.0 * (n as f64).sqrt()).max(16.0);
+        if span / cell > max_cells_per_side {
+            cell = span / max_cells_per_side;
+        }
+        let nx = ((xmax - xmin) / cell).floor() as usize + 1;
+        let ny = ((ymax - ymin) / cell).floor() as usize + 1;
+        let ncell = nx * ny;
+        self.cell_of.clear();
+        self.cell_of.extend((0..n).map(|i| {
+            let cx = ((x[i] - xmin) / cell) as usize;
+            let cy = ((y[i] - ymin) / cell) as usize;
+            (cy.min(ny - 1) * nx + cx.min(nx - 1)) as u32
+        }));
+        self.cell_start.clear();
+        self.cell_start.resize(ncell + 1, 0);
+        for &c in &self.cell_of {
+            self.cell_start[c as usize + 1] += 1;
+        }
+        for c in 0..ncell {
+            self.cell_start[c + 1] += self.cell_start[c];
+        }
+        self.cell_items.clear();
+        self.cell_items.resize(n, 0);
+        let mut fill: Vec<u32> = self.cell_start[..ncell].to_vec();
+        for (i, &c) in self.cell_of.iter().enumerate() {
+            self.cell_items[fill[c as usize] as usize] = i as u32;
+            fill[c as usize] += 1;
+        }
+        // With a capped grid a disk may span several cells: search as many
+        // neighbouring cells as its reach needs.
+        let layers = ((2.0 * rmax) / cell).ceil().max(1.0) as isize;
+        for i in 0..n {
+            let c = self.cell_of[i] as usize;
+            let (cx, cy) = ((c % nx) as isize, (c / nx) as isize);
+            for dy in -layers..=layers {
+                let yy = cy + dy;
+                if yy < 0 || yy >= ny as isize {
+                    continue;
+                }
+                for dx in -layers..=layers {
+                    let xx = cx + dx;
+                    if xx < 0 || xx >= nx as isize {
+                        continue;
+                    }
+                    let cc = yy as usize * nx + xx as usize;
+                    for &j in &self.cell_items
+                        [self.cell_start[cc] as usize..self.cell_start[cc + 1] as usize]
+                    {
+                        let j = j as usize;
+                        if j <= i {
+                            continue;
+                        }
+                        let ei = radius[i] + grow;
+                        let ej = radius[j] + grow;
+                        if (x[i] - x[j]).abs() < ei + ej && (y[i] - y[j]).abs() < ei + ej {
+                            out.push((i as u32, j as u32));
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// All pairs `(i, j)`, `i < j`, not both fixed, whose gap is below `reach`:
+/// the O(n^2) reference the broad phase is tested against.
+pub fn brute_force_pairs(
+    x: &[f64],
+    y: &[f64],
+    radius: &[f64],
+    fixed: &[bool],
+    reach: f64,
+) -> Vec<(u32, u32)> {
+    let n = x.len();
+    let mut out = Vec::new();
+    for i in 0..n {
+        for j in i + 1..n {
+            if fixed[i] && fixed[j] {
+                continue;
+            }
+            let gap = (x[i] - x[j]).hypot(y[i] - y[j]) - radius[i] - radius[j];
+            if gap < reach {
+                out.push((i as u32, j as u32));
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,118 @@
+//! The kernel's error type. Every variant names the field (or the object)
+//! and the offending value, so that a user reading the message knows what
+//! to change; nothing in the kernel panics on bad input.
+
+use thiserror::Error;
+
+/// Errors raised by the contact-dynamics kernel.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CdError {
+    /// A parameter is outside its domain.
+    #[error("invalid value for `{field}`: {value} ({expected})")]
+    InvalidParameter {
+        field: String,
+        value: String,
+        expected: String,
+    },
+    /// A body index does not exist.
+    #[error("no disk with index {index} (the scene has {count} disks)")]
+    NoSuchBody { index: usize, count: usize },
+    /// A wall index does not exist or was removed.
+    #[error("no active wall with index {index} (the scene has {count} walls)")]
+    NoSuchWall { index: usize, count: usize },
+    /// Two disks overlap beyond tolerance in a configuration given by the user.
+    #[error(
+        "disks {i} and {j} overlap by {overlap:.3e} m, more than the tolerance {tolerance:.3e} m \
+         (field `max_initial_overlap`)"
+    )]
+    InitialOverlap {
+        i: usize,
+        j: usize,
+        overlap: f64,
+        tolerance: f64,
+    },
+    /// A disk overlaps a wall beyond tolerance in a configuration given by the user.
+    #[error(
+        "disk {i} penetrates wall {wall} by {overlap:.3e} m, more than the tolerance {tolerance:.3e} m \
+         (field `max_initial_overlap`)"
+    )]
+    InitialWallOverlap {
+        i: usize,
+        wall: usize,
+        overlap: f64,
+        tolerance: f64,
+    },
+    /// The state became non-finite during a step (a diverging solve).
+    #[error("non-finite state at step {step}: {what} of disk {index} is {value}")]
+    NonFinite {
+        step: u64,
+        what: &'static str,
+        index: usize,
+        value: f64,
+    },
+    /// A checkpoint could not be read or written.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint { path: String, reason: String },
+    /// A configuration could not be parsed.
+    #[error("config: {0}")]
+    Config(String),
+    /// An I/O error, with the path it concerns.
+    #[error("{path}: {reason}")]
+    Io { path: String, reason: String },
+    /// A scenario did not reach its goal (a deposit that never came to rest).
+    #[error("{0}")]
+    Scenario(String),
+}
+
+impl CdError {
+    /// Shorthand for [`CdError::InvalidParameter`].
+    pub fn invalid(
+        field: impl Into<String>,
+        value: impl ToString,
+        expected: impl Into<String>,
+    ) -> Self {
+        CdError::InvalidParameter {
+            field: field.into(),
+            value: value.to_string(),
+            expected: expected.into(),
+        }
+    }
+
+    /// An I/O error on `path`.
+    pub fn io(path: &std::path::Path, err: impl std::fmt::Display) -> Self {
+        CdError::Io {
+            path: path.display().to_string(),
+            reason: err.to_string(),
+        }
+    }
+}
+
+/// The kernel's result type.
+pub type Result<T, E = CdError> = std::result::Result<T, E>;
+
+/// Checks that `value` is finite, naming `field` otherwise.
+pub(crate) fn finite(field: &str, value: f64) -> Result<f64> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(CdError::invalid(field, value, "a finite number"))
+    }
+}
+
+/// Checks that `value` is finite and strictly positive.
+pub(crate) fn positive(field: &str, value: f64) -> Result<f64> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(CdError::invalid(field, value, "a finite number > 0"))
+    }
+}
+
+/// Checks that `value` is finite and non-negative.
+pub(crate) fn non_negative(field: &str, value: f64) -> Result<f64> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(value)
+    } else {
+        Err(CdError::invalid(field, value, "a finite number >= 0"))
+    }
+}

@@ -1,0 +1,613 @@
+//! The world: bodies, walls, contacts and parameters, and the time step that
+//! reads like the algorithm of SPEC.md section 2.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+use crate::bodies::BodySet;
+use crate::broad_phase::BroadPhase;
+use crate::contacts::{split_key, ContactSet};
+use crate::error::{finite, non_negative, CdError, Result};
+use crate::integrator::{self, StepScratch};
+use crate::laws;
+use crate::narrow_phase;
+use crate::nlgs::{Nlgs, SolveSettings, SolverContact};
+use crate::params::{CohesionModel, Parameters};
+use crate::walls::WallSet;
+
+/// What one step did: the per-step record of a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepReport {
+    /// Index of the step (1 for the first step of the world).
+    pub step: u64,
+    /// Time at the end of the step, in seconds.
+    pub time: f64,
+    /// Contacts within the alert distance.
+    pub contacts: usize,
+    /// NLGS sweeps.
+    pub iterations: u32,
+    /// Final quadratic-mean residual of the convergence test.
+    pub residual: f64,
+    /// Whether the NLGS met its tolerance before the iteration cap.
+    pub converged: bool,
+    /// Largest overlap at the end of the step, in metres.
+    pub max_overlap: f64,
+    /// Largest overlap over the mean diameter.
+    pub max_overlap_d: f64,
+    /// Kinetic energy at the end of the step, in joules per metre of depth.
+    pub kinetic_energy: f64,
+    /// Cohesive contacts in this step.
+    pub cohesive: usize,
+    /// Bonds broken in this step.
+    pub bonds_broken: usize,
+    /// Wall time of detection (prediction, broad and narrow phase, set-up), in seconds.
+    pub detect_seconds: f64,
+    /// Wall time of the NLGS, in seconds.
+    pub solve_seconds: f64,
+}
+
+/// The exact, serialisable state of a world: what a checkpoint holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorldState {
+    pub params: Parameters,
+    pub bodies: BodySet,
+    pub walls: WallSet,
+    /// Last step's contacts: the warm-start store and the bond memory.
+    pub contacts: ContactSet,
+    /// Simulated time, in seconds.
+    pub time: f64,
+    /// Steps done.
+    pub step_index: u64,
+    /// The kernel's random stream (random sweep order).
+    pub rng: Pcg64,
+    /// An irreversible run has switched cohesion on: no new bond may form.
+    pub bonds_frozen: bool,
+}
+
+/// A contact as reported to users: mean forces over the last step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactForce {
+    pub i: usize,
+    /// The other disk, or the wall index when `wall`.
+    pub j: usize,
+    pub wall: bool,
+    /// Mean normal force R_n / h, in N (positive: compression).
+    pub normal_force: f64,
+    /// Mean tangential force R_t / h, in N.
+    pub tangent_force: f64,
+    /// Predicted gap of the last step, in metres.
+    pub gap: f64,
+    pub nx: f64,
+    pub ny: f64,
+    pub bonded: bool,
+}
+
+/// A 2D world of rigid disks and walls in contact dynamics.
+pub struct World {
+    state: WorldState,
+    broad: BroadPhase,
+    scratch: StepScratch,
+    next: ContactSet,
+    cohesive: Vec<bool>,
+    nlgs: Nlgs,
+    validated: bool,
+    mean_diameter: f64,
+}
+
+impl World {
+    /// An empty world with these parameters.
+    pub fn new(params: Parameters) -> Result<Self> {
+        params.validate()?;
+        let rng = Pcg64::seed_from_u64(params.seed);
+        Ok(Self::from_state(WorldState {
+            params,
+            bodies: BodySet::default(),
+            walls: WallSet::default(),
+            contacts: ContactSet::default(),
+            time: 0.0,
+            step_index: 0,
+            rng,
+            bonds_frozen: false,
+        }))
+    }
+
+    /// A world continuing exactly from `state`.
+    pub fn from_state(state: WorldState) -> Self {
+        let broad = BroadPhase::new(state.params.broad_phase, state.params.verlet_margin);
+        let mean_diameter = state.bodies.mean_diameter();
+        World {
+            state,
+            broad,
+            scratch: StepScratch::default(),
+            next: ContactSet::default(),
+            cohesive: Vec::new(),
+            nlgs: Nlgs::default(),
+            validated: true,
+            mean_diameter,
+        }
+    }
+
+    /// The exact state (for checkpoints).
+    pub fn state(&self) -> &WorldState {
+        &self.state
+    }
+
+    /// Parameters of the run.
+    pub fn params(&self) -> &Parameters {
+        &self.state.params
+    }
+
+    /// Replaces the parameters (validated; the broad phase is rebuilt).
+    pub fn set_params(&mut self, params: Parameters) -> Result<()> {
+        params.validate()?;
+        self.broad = BroadPhase::new(params.broad_phase, params.verlet_margin);
+        self.state.params = params;
+        Ok(())
+    }
+
+    /// Sets the Bond number B for the next steps.
+    pub fn set_bond_number(&mut self, bond: f64) -> Result<()> {
+        non_negative("bond_number", bond)?;
+        self.state.params.bond_number = bond;
+        Ok(())
+    }
+
+    /// The disks.
+    pub fn bodies(&self) -> &BodySet {
+        &self.state.bodies
+    }
+
+    /// The walls.
+    pub fn walls(&self) -> &WallSet {
+        &self.state.walls
+    }
+
+    /// Last step's contacts.
+    pub fn contacts(&self) -> &ContactSet {
+        &self.state.contacts
+    }
+
+    /// Simulated time, in seconds.
+    pub fn time(&self) -> f64 {
+        self.state.time
+    }
+
+    /// Resets the clock (a collapse starts at t = 0 from a deposit).
+    pub fn set_time(&mut self, time: f64) -> Result<()> {
+        self.state.time = finite("time", time)?;
+        Ok(())
+    }
+
+    /// Steps done since the world was created.
+    pub fn step_index(&self) -> u64 {
+        self.state.step_index
+    }
+
+    /// Mean diameter of the moving disks, in metres.
+    pub fn mean_diameter(&self) -> f64 {
+        self.mean_diameter
+    }
+
+    /// Adds a disk of the parameters' density at rest; returns its index.
+    pub fn add_disk(&mut self, x: f64, y: f64, radius: f64, fixed: bool) -> Result<usize> {
+        let density = self.state.params.density;
+        let i = self.state.bodies.add_disk(x, y, radius, density, fixed)?;
+        self.structure_changed();
+        Ok(i)
+    }
+
+    /// Adds a half-plane wall (a point and the normal into the allowed side).
+    pub fn add_wall(&mut self, point: [f64; 2], normal: [f64; 2]) -> Result<usize> {
+        let w = self.state.walls.add(point, normal)?;
+        self.validated = false;
+        Ok(w)
+    }
+
+    /// Removes a wall; its contacts vanish at the next step.
+    pub fn remove_wall(&mut self, index: usize) -> Result<()> {
+        self.state.walls.remove(index)
+    }
+
+    /// Sets the velocity of a disk.
+    pub fn set_velocity(&mut self, index: usize, vx: f64, vy: f64, omega: f64) -> Result<()> {
+        self.state.bodies.set_velocity(index, vx, vy, omega)
+    }
+
+    /// Moves a disk (a user edit: overlaps are checked again at the next step).
+    pub fn set_position(&mut self, index: usize, x: f64, y: f64) -> Result<()> {
+        self.state.bodies.check_index(index)?;
+        self.state.bodies.x[index] = finite("x", x)?;
+        self.state.bodies.y[index] = finite("y", y)?;
+        self.structure_changed();
+        Ok(())
+    }
+
+    /// Keeps only the disks for which `keep` is true (e.g. to trim a deposit);
+    /// the warm-start store is dropped.
+    pub fn retain_disks(&mut self, keep: &[bool]) -> Result<()> {
+        if keep.len() != self.state.bodies.len() {
+            return Err(CdError::invalid(
+                "keep",
+                keep.len(),
+                format!("one flag per disk ({})", self.state.bodies.len()),
+            ));
+        }
+        let order: Vec<usize> = (0..keep.len()).filter(|&i| keep[i]).collect();
+        self.state.bodies.permute(&order);
+        self.state.contacts.clear();
+        self.structure_changed();
+        Ok(())
+    }
+
+    fn structure_changed(&mut self) {
+        self.validated = false;
+        self.broad.invalidate();
+        self.mean_diameter = self.state.bodies.mean_diameter();
+    }
+
+    /// Reorders the disks by `order` (new disk k is old disk `order[k]`),
+    /// remapping the contact store so the run continues unchanged.
+    pub fn renumber(&mut self, order: &[usize]) -> Result<()> {
+        let n = self.state.bodies.len();
+        let mut inverse = vec![usize::MAX; n];
+        if order.len() != n {
+            return Err(CdError::invalid(
+                "order",
+                order.len(),
+                format!("a permutation of {n} disks"),
+            ));
+        }
+        for (k, &o) in order.iter().enumerate() {
+            if o >= n || inverse[o] != usize::MAX {
+                return Err(CdError::invalid(
+                    "order",
+                    o,
+                    format!("a permutation of {n} disks"),
+                ));
+            }
+            inverse[o] = k;
+        }
+        self.state.bodies.permute(order);
+        let old = std::mem::take(&mut self.state.contacts);
+        let mut rows: Vec<(u64, usize)> = (0..old.len())
+            .map(|a| {
+                let (i, j, wall) = split_key(old.key[a]);
+                let ni = inverse[i as usize] as u32;
+                let key = if wall {
+                    crate::contacts::wall_key(ni, j)
+                } else {
+                    let nj = inverse[j as usize] as u32;
+                    crate::contacts::disk_key(ni.min(nj), ni.max(nj))
+                };
+                (key, a)
+            })
+            .collect();
+        rows.sort_unstable();
+        let mut new = ContactSet::default();
+        for (key, a) in rows {
+            let (i, _, wall) = split_key(old.key[a]);
+            // The normal points from j to i: flip it when the pair's order flipped.
+            let flip = !wall && (split_key(key).0 != inverse[i as usize] as u32);
+            let s = if flip { -1.0 } else { 1.0 };
+            new.push(key, s * old.nx[a], s * old.ny[a], old.gap[a]);
+            let b = new.len() - 1;
+            // Seen from the other body both n and t flip, so R_n and R_t keep their values.
+            new.normal_impulse[b] = old.normal_impulse[a];
+            new.tangent_impulse[b] = old.tangent_impulse[a];
+            new.cohesion_threshold[b] = old.cohesion_threshold[a];
+            new.bonded[b] = old.bonded[a];
+        }
+        self.state.contacts = new;
+        self.broad.invalidate();
+        Ok(())
+    }
+
+    /// Advances the world by one time step.
+    pub fn step(&mut self) -> Result<StepReport> {
+        self.state.params.validate()?;
+        if !self.validated {
+            self.check_configuration()?;
+        }
+        let start = Instant::now();
+        integrator::predict(&self.state.bodies, &self.state.params, &mut self.scratch);
+        self.detect_contacts();
+        self.prepare_solver();
+        let solve_start = Instant::now();
+        let stats = self.solve();
+        let solve_seconds = solve_start.elapsed().as_secs_f64();
+        let (cohesive, broken) = self.store_impulses_and_bonds();
+        integrator::finish(&mut self.state.bodies, &self.state.params, &self.scratch);
+        self.state.time += self.state.params.dt;
+        self.state.step_index += 1;
+        if self.state.params.cohesion == CohesionModel::Irreversible
+            && self.state.params.bond_number > 0.0
+        {
+            self.state.bonds_frozen = true;
+        }
+        self.check_finite()?;
+        let max_overlap = self.max_overlap();
+        let total = start.elapsed().as_secs_f64();
+        Ok(StepReport {
+            step: self.state.step_index,
+            time: self.state.time,
+            contacts: self.state.contacts.len(),
+            iterations: stats.iterations,
+            residual: stats.residual,
+            converged: stats.converged,
+            max_overlap,
+            max_overlap_d: if self.mean_diameter > 0.0 {
+                max_overlap / self.mean_diameter
+            } else {
+                0.0
+            },
+            kinetic_energy: self.state.bodies.kinetic_energy(),
+            cohesive,
+            bonds_broken: broken,
+            detect_seconds: total - solve_seconds,
+            solve_seconds,
+        })
+    }
+
+    /// Stage 1: candidate pairs on q_p (broad phase), then the contacts
+    /// within the alert distance (narrow phase), inheriting last step's
+    /// impulses and bonds.
+    fn detect_contacts(&mut self) {
+        let p = &self.state.params;
+        let b = &self.state.bodies;
+        let s = &self.scratch;
+        self.broad
+            .update(&s.pred_x, &s.pred_y, &b.radius, &b.fixed, p.alert_distance);
+        narrow_phase::detect(
+            &s.pred_x,
+            &s.pred_y,
+            &b.radius,
+            &b.fixed,
+            &self.broad,
+            &self.state.walls,
+            p.alert_distance,
+            &mut self.next,
+        );
+        self.next.inherit(&self.state.contacts, p.warm_start);
+        std::mem::swap(&mut self.next, &mut self.state.contacts);
+    }
+
+    /// Stage 2: the solver rows in sweep order: Delassus blocks, cohesion
+    /// thresholds, velocity shifts, warm-start impulses.
+    fn prepare_solver(&mut self) {
+        let p = &self.state.params;
+        let b = &self.state.bodies;
+        let c = &mut self.state.contacts;
+        let n_bodies = b.len() as u32;
+        let h = p.dt;
+        let g = p.gravity_norm();
+        let may_form = !self.state.bonds_frozen;
+        self.nlgs
+            .make_order(c.len(), p.sweep_order, &mut self.state.rng);
+        self.nlgs.rows.clear();
+        self.cohesive.clear();
+        self.cohesive.resize(c.len(), false);
+        for &a in &self.nlgs.order {
+            let a = a as usize;
+            let (i, j, wall) = split_key(c.key[a]);
+            let (bi, bj) = (
+                i as usize,
+                if wall { n_bodies as usize } else { j as usize },
+            );
+            let (imi, ri) = (b.inv_mass[bi], b.radius[bi]);
+            let (imj, rj, iij) = if wall {
+                (0.0, 0.0, 0.0)
+            } else {
+                (b.inv_mass[bj], b.radius[bj], b.inv_inertia[bj])
+            };
+            let ki = ri * b.inv_inertia[bi];
+            let kj = rj * iij;
+            let w_nn = imi + imj;
+            let w_tt = imi + imj + ri * ki + rj * kj;
+            let cohesive = laws::is_cohesive(
+                p.cohesion,
+                c.bonded[a],
+                c.gap[a],
+                p.keep_distance,
+                p.cohesion_range,
+                may_form,
+            );
+            self.cohesive[a] = cohesive;
+            let fc = if cohesive {
+                laws::cohesion_threshold(p.bond_number, imi, imj, g)
+            } else {
+                0.0
+            };
+            c.cohesion_threshold[a] = fc;
+            let (nx, ny) = (c.nx[a], c.ny[a]);
+            let vi = self.scratch.v_begin[bi];
+            let vj = if wall {
+                [0.0; 3]
+            } else {
+                self.scratch.v_begin[bj]
+            };
+            let approach = (vi[0] - vj[0]) * nx + (vi[1] - vj[1]) * ny;
+            let shift_n = laws::normal_velocity_shift(c.gap[a], approach, p.restitution, h);
+            let ch = h * fc;
+            let (rn, rt) = (c.normal_impulse[a], c.tangent_impulse[a]);
+            self.nlgs.rows.push(SolverContact {
+                bi: bi as u32,
+                bj: bj as u32,
+                nx,
+                ny,
+                ri,
+                rj,
+                imi,
+                imj,
+                ki,
+                kj,
+                w_nn,
+                w_tt,
+                inv_w_nn: if w_nn > 0.0 { 1.0 / w_nn } else { 0.0 },
+                inv_w_tt: if w_tt > 0.0 { 1.0 / w_tt } else { 0.0 },
+                shift_n,
+                cohesion_impulse: ch,
+                rn_shifted: (rn + ch).max(0.0),
+                rt,
+            });
+        }
+    }
+
+    /// Stage 3: warm start, then the NLGS loop.
+    fn solve(&mut self) -> crate::nlgs::SolveStats {
+        let p = &self.state.params;
+        let settings = SolveSettings {
+            friction: p.friction,
+            cone: p.cone,
+            tolerance: p.tolerance,
+            check_interval: p.check_interval,
+            max_iterations: p.max_iterations,
+            relaxation: p.relaxation,
+            order: p.sweep_order,
+        };
+        self.nlgs.apply_impulses(&mut self.scratch.vel);
+        self.nlgs.solve(&mut self.scratch.vel, &settings)
+    }
+
+    /// Stage 4: impulses back into the contact store, and the bond memory:
+    /// a cohesive pair left at the tensile limit (R~_n = 0) and opening
+    /// (u~_n > 0) breaks; any other cohesive pair is bonded.
+    fn store_impulses_and_bonds(&mut self) -> (usize, usize) {
+        let c = &mut self.state.contacts;
+        let (mut cohesive, mut broken) = (0usize, 0usize);
+        for (k, row) in self.nlgs.rows.iter().enumerate() {
+            let a = self.nlgs.order[k] as usize;
+            c.normal_impulse[a] = row.rn_shifted - row.cohesion_impulse;
+            c.tangent_impulse[a] = row.rt;
+            if self.cohesive[a] {
+                cohesive += 1;
+                let opening = self.nlgs.final_normal_velocity(&self.scratch.vel, k) > 0.0;
+                let breaks = row.rn_shifted <= 0.0 && opening;
+                if breaks && c.bonded[a] {
+                    broken += 1;
+                }
+                c.bonded[a] = !breaks;
+            } else {
+                c.bonded[a] = false;
+            }
+        }
+        (cohesive, broken)
+    }
+
+    fn check_finite(&self) -> Result<()> {
+        let b = &self.state.bodies;
+        let fields: [(&'static str, &Vec<f64>); 5] = [
+            ("x", &b.x),
+            ("y", &b.y),
+            ("vx", &b.vx),
+            ("vy", &b.vy),
+            ("omega", &b.omega),
+        ];
+        for (what, v) in fields {
+            if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+                return Err(CdError::NonFinite {
+                    step: self.state.step_index,
+                    what,
+                    index,
+                    value: v[index],
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Largest overlap among last step's contacts on the current configuration, in metres.
+    pub fn max_overlap(&self) -> f64 {
+        let b = &self.state.bodies;
+        let c = &self.state.contacts;
+        let mut worst: f64 = 0.0;
+        for a in 0..c.len() {
+            let (i, j, wall) = split_key(c.key[a]);
+            let (i, j) = (i as usize, j as usize);
+            let gap = if wall {
+                self.state.walls.walls[j].distance(b.x[i], b.y[i]) - b.radius[i]
+            } else {
+                (b.x[i] - b.x[j]).hypot(b.y[i] - b.y[j]) - b.radius[i] - b.radius[j]
+            };
+            worst = worst.max(-gap);
+        }
+        worst
+    }
+
+    /// Refuses a user-given configuration with overlaps beyond
+    /// `max_initial_overlap`, naming the first offending pair.
+    fn check_configuration(&mut self) -> Result<()> {
+        let p = &self.state.params;
+        let b = &self.state.bodies;
+        let tol = p.max_initial_overlap;
+        let mut probe = BroadPhase::new(crate::params::BroadPhaseKind::Grid, 0.0);
+        probe.update(&b.x, &b.y, &b.radius, &b.fixed, 0.0);
+        for i in 0..b.len() {
+            for &j in probe.partners(i) {
+                let j = j as usize;
+                let gap = (b.x[i] - b.x[j]).hypot(b.y[i] - b.y[j]) - b.radius[i] - b.radius[j];
+                if -gap > tol {
+                    return Err(CdError::InitialOverlap {
+                        i,
+                        j,
+                        overlap: -gap,
+                        tolerance: tol,
+                    });
+                }
+            }
+            if b.fixed[i] {
+                continue;
+            }
+            for (w, wall) in self.state.walls.walls.iter().enumerate() {
+                if !wall.active {
+                    continue;
+                }
+                let gap = wall.distance(b.x[i], b.y[i]) - b.radius[i];
+                if -gap > tol {
+                    return Err(CdError::InitialWallOverlap {
+                        i,
+                        wall: w,
+                        overlap: -gap,
+                        tolerance: tol,
+                    });
+                }
+            }
+        }
+        self.validated = true;
+        Ok(())
+    }
+
+    /// Last step's contacts with their mean forces.
+    pub fn contact_forces(&self) -> Vec<ContactForce> {
+        let c = &self.state.contacts;
+        let h = self.state.params.dt;
+        (0..c.len())
+            .map(|a| {
+                let (i, j, wall) = split_key(c.key[a]);
+                ContactForce {
+                    i: i as usize,
+                    j: j as usize,
+                    wall,
+                    normal_force: c.normal_impulse[a] / h,
+                    tangent_force: c.tangent_impulse[a] / h,
+                    gap: c.gap[a],
+                    nx: c.nx[a],
+                    ny: c.ny[a],
+                    bonded: c.bonded[a],
+                }
+            })
+            .collect()
+    }
+
+    /// Number of candidate pairs in the broad phase (diagnostics).
+    pub fn broad_phase_pairs(&self) -> usize {
+        self.broad.pair_count()
+    }
+
+    /// Broad-phase rebuilds so far in this session (diagnostics).
+    pub fn broad_phase_rebuilds(&self) -> u64 {
+        self.broad.rebuilds
+    }
+}
