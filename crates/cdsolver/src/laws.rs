@@ -34,9 +34,7 @@ pub fn is_cohesive(
     match model {
         CohesionModel::Bond => gap <= 0.0 || (bonded && gap <= keep_distance),
         CohesionModel::Range => gap <= cohesion_range,
-        CohesionModel::Irreversible => {
-            (bonded && gap <= keep_distance) || (may_form && gap <= keep_distance)
-        }
+        CohesionModel::Irreversible => (bonded || may_form) && gap <= keep_distance,
     }
 }
 

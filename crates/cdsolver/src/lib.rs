@@ -24,6 +24,7 @@ pub mod math;
 pub mod narrow_phase;
 pub mod nlgs;
 pub mod params;
+pub mod scenario;
 pub mod walls;
 pub mod world;
 

@@ -137,8 +137,8 @@ impl Nlgs {
         let mut iter = 0u32;
         while iter < s.max_iterations {
             iter += 1;
-            let backward = s.order == SweepOrder::ForwardBackward && iter % 2 == 0;
-            let check = iter % s.check_interval == 0 || iter == s.max_iterations;
+            let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
+            let check = iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
             if check {
                 let acc = sweep::<true>(&mut self.rows, vel, s, backward);
                 let n = self.rows.len() as f64;

@@ -39,7 +39,7 @@ impl WallSet {
         finite("normal[0]", normal[0])?;
         finite("normal[1]", normal[1])?;
         let len = normal[0].hypot(normal[1]);
-        if !(len > 1e-12) {
+        if len.is_nan() || len <= 1e-12 {
             return Err(CdError::invalid(
                 "normal",
                 format!("({}, {})", normal[0], normal[1]),

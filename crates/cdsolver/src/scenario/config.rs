@@ -1,0 +1,167 @@
+//! The step configuration: geometry, deposition, recording and the solver
+//! parameters, with the reference ("paper") values as defaults and a
+//! reduced ("demo") variant. Unknown keys are refused.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{positive, CdError, Result};
+use crate::params::Parameters;
+
+/// Everything that defines a step, its deposit and its recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StepConfig {
+    /// Number of moving grains. Paper: 5572.
+    pub grains: usize,
+    /// Smallest grain diameter, in metres. Paper: 0.004.
+    pub diameter_min: f64,
+    /// Largest grain diameter, in metres. Paper: 0.006.
+    pub diameter_max: f64,
+    /// Width R of the deposition box, in metres. Paper: 0.6 (120 d).
+    pub width: f64,
+    /// Length of the glued rough floor, in units of the width. Default 4.
+    pub floor_length: f64,
+    /// Spacing of the loose initial lattice, in units of `diameter_max`. Default 1.1.
+    pub initial_spacing: f64,
+    /// A deposit is at rest when the largest grain speed stays below
+    /// `rest_speed` sqrt(g d) over `rest_frames` frames. Default 1e-3.
+    pub rest_speed: f64,
+    /// Consecutive frames at rest that end a deposit. Default 10.
+    pub rest_frames: u32,
+    /// A deposit not at rest after this long (s) is an error. Default 20.
+    pub max_deposit_time: f64,
+    /// Steps between two recorded frames. Default 5 (1 ms at dt = 2e-4 s).
+    pub frame_interval: u32,
+    /// Renumber the grains in a spatial (cell) order after the deposit, so
+    /// that neighbours are neighbours in memory. Default true.
+    pub spatial_renumbering: bool,
+    /// Time stepping and contact laws.
+    pub solver: Parameters,
+}
+
+impl Default for StepConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl StepConfig {
+    /// The reference set-up of SPEC.md section 1.
+    pub fn paper() -> Self {
+        StepConfig {
+            grains: 5572,
+            diameter_min: 0.004,
+            diameter_max: 0.006,
+            width: 0.6,
+            floor_length: 4.0,
+            initial_spacing: 1.1,
+            rest_speed: 1e-3,
+            rest_frames: 10,
+            max_deposit_time: 20.0,
+            frame_interval: 5,
+            spatial_renumbering: true,
+            solver: Parameters::default(),
+        }
+    }
+
+    /// A reduced step (600 grains, 40 d wide, about 14 d high) that deposits
+    /// and collapses in seconds; same grains and laws as the paper.
+    pub fn demo() -> Self {
+        StepConfig {
+            grains: 600,
+            width: 0.2,
+            ..Self::paper()
+        }
+    }
+
+    /// Parses a TOML document (unknown keys and bad values are errors naming them).
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let cfg: StepConfig = toml::from_str(text).map_err(|e| CdError::Config(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses a JSON document (the Python layer's way in).
+    pub fn from_json(text: &str) -> Result<Self> {
+        let cfg: StepConfig =
+            serde_json::from_str(text).map_err(|e| CdError::Config(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The config as JSON (what run.json records).
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("a StepConfig always serialises")
+    }
+
+    /// Checks every field, naming the first one out of its domain.
+    pub fn validate(&self) -> Result<()> {
+        if self.grains == 0 {
+            return Err(CdError::invalid("grains", 0, "an integer >= 1"));
+        }
+        positive("diameter_min", self.diameter_min)?;
+        positive("diameter_max", self.diameter_max)?;
+        if self.diameter_min > self.diameter_max {
+            return Err(CdError::invalid(
+                "diameter_min",
+                self.diameter_min,
+                format!("at most diameter_max = {}", self.diameter_max),
+            ));
+        }
+        positive("width", self.width)?;
+        if self.width < 2.0 * self.initial_spacing * self.diameter_max {
+            return Err(CdError::invalid(
+                "width",
+                self.width,
+                format!(
+                    "at least two lattice cells ({} m)",
+                    2.0 * self.initial_spacing * self.diameter_max
+                ),
+            ));
+        }
+        if !(self.floor_length.is_finite() && self.floor_length >= 1.0) {
+            return Err(CdError::invalid(
+                "floor_length",
+                self.floor_length,
+                "a number >= 1 (in widths)",
+            ));
+        }
+        if !(self.initial_spacing.is_finite() && self.initial_spacing >= 1.0) {
+            return Err(CdError::invalid(
+                "initial_spacing",
+                self.initial_spacing,
+                "a number >= 1",
+            ));
+        }
+        positive("rest_speed", self.rest_speed)?;
+        if self.rest_frames == 0 {
+            return Err(CdError::invalid("rest_frames", 0, "an integer >= 1"));
+        }
+        positive("max_deposit_time", self.max_deposit_time)?;
+        if self.frame_interval == 0 {
+            return Err(CdError::invalid("frame_interval", 0, "an integer >= 1"));
+        }
+        self.solver.validate().map_err(|e| match e {
+            CdError::InvalidParameter {
+                field,
+                value,
+                expected,
+            } => CdError::InvalidParameter {
+                field: format!("solver.{field}"),
+                value,
+                expected,
+            },
+            other => other,
+        })
+    }
+
+    /// Mean grain diameter of the size distribution, in metres.
+    pub fn mean_diameter(&self) -> f64 {
+        0.5 * (self.diameter_min + self.diameter_max)
+    }
+
+    /// Time between two frames, in seconds.
+    pub fn frame_time(&self) -> f64 {
+        self.frame_interval as f64 * self.solver.dt
+    }
+}

@@ -1,0 +1,148 @@
+//! The broad phase against brute force on random packings of thousands of
+//! disks with several size ranges: the candidate list must contain every
+//! pair within the alert distance, and the contacts must not depend on the
+//! pair finder.
+
+use cdsolver::broad_phase::{brute_force_pairs, BroadPhase};
+use cdsolver::{BroadPhaseKind, Parameters, World};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+
+/// A random loose packing: disks dropped at random spots, rejecting overlaps.
+fn random_packing(
+    n: usize,
+    rmin: f64,
+    rmax: f64,
+    side: f64,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<bool>) {
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let (mut x, mut y, mut r): (Vec<f64>, Vec<f64>, Vec<f64>) =
+        (Vec::new(), Vec::new(), Vec::new());
+    let mut tries = 0;
+    while x.len() < n && tries < 200 * n {
+        tries += 1;
+        let ri = if rmax > rmin {
+            rng.random_range(rmin..rmax)
+        } else {
+            rmin
+        };
+        let (xi, yi) = (rng.random_range(0.0..side), rng.random_range(0.0..side));
+        if (0..x.len()).all(|k| (x[k] - xi).hypot(y[k] - yi) > r[k] + ri) {
+            x.push(xi);
+            y.push(yi);
+            r.push(ri);
+        }
+    }
+    let fixed = (0..x.len()).map(|k| k % 17 == 0).collect();
+    (x, y, r, fixed)
+}
+
+#[test]
+fn broad_phase_contains_every_pair_within_the_alert_distance() {
+    for (seed, (rmin, rmax)) in [(0.002, 0.003), (0.001, 0.006), (0.0025, 0.0025)]
+        .into_iter()
+        .enumerate()
+    {
+        let (x, y, r, fixed) = random_packing(2500, rmin, rmax, 0.35, seed as u64);
+        assert!(x.len() > 2000, "packing too sparse: {}", x.len());
+        let alert = 5e-4;
+        let truth = brute_force_pairs(&x, &y, &r, &fixed, alert);
+        for kind in [BroadPhaseKind::Bvh, BroadPhaseKind::Grid] {
+            let mut bp = BroadPhase::new(kind, 1e-3);
+            bp.update(&x, &y, &r, &fixed, alert);
+            let found = bp.pairs();
+            for p in &truth {
+                assert!(found.binary_search(p).is_ok(), "{kind:?} missed pair {p:?}");
+            }
+            // And nothing beyond the enlarged reach (alert + 2 margin).
+            let loose = brute_force_pairs(&x, &y, &r, &fixed, alert + 2.0 * 1e-3 + 1e-12);
+            for p in &found {
+                assert!(
+                    loose.binary_search(p).is_ok(),
+                    "{kind:?} reported far pair {p:?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn verlet_list_stays_valid_while_disks_move_less_than_the_margin() {
+    let (mut x, mut y, r, fixed) = random_packing(2000, 0.002, 0.003, 0.3, 7);
+    let alert = 2e-4;
+    let margin = 1e-3;
+    let mut bp = BroadPhase::new(BroadPhaseKind::Bvh, margin);
+    assert!(bp.update(&x, &y, &r, &fixed, alert));
+    let mut rng = Pcg64::seed_from_u64(3);
+    for i in 0..x.len() {
+        if !fixed[i] {
+            let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            let s: f64 = rng.random_range(0.0..0.99 * margin);
+            x[i] += s * a.cos();
+            y[i] += s * a.sin();
+        }
+    }
+    assert!(
+        !bp.update(&x, &y, &r, &fixed, alert),
+        "no rebuild below the margin"
+    );
+    let found = bp.pairs();
+    for p in brute_force_pairs(&x, &y, &r, &fixed, alert) {
+        assert!(found.binary_search(&p).is_ok(), "stale list missed {p:?}");
+    }
+    x[1] += 2.5 * margin;
+    assert!(
+        bp.update(&x, &y, &r, &fixed, alert),
+        "rebuild beyond the margin"
+    );
+}
+
+#[test]
+fn contacts_and_results_do_not_depend_on_the_pair_finder() {
+    let run = |kind: BroadPhaseKind| {
+        let p = Parameters {
+            broad_phase: kind,
+            ..Parameters::default()
+        };
+        let mut w = World::new(p).unwrap();
+        w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
+        w.add_wall([0.0, 0.0], [1.0, 0.0]).unwrap();
+        w.add_wall([0.1, 0.0], [-1.0, 0.0]).unwrap();
+        let mut rng = Pcg64::seed_from_u64(11);
+        for k in 0..300 {
+            let (row, col) = (k / 15, k % 15);
+            let r = rng.random_range(0.002..0.003);
+            w.add_disk(
+                0.0035 + col as f64 * 0.0066,
+                0.004 + row as f64 * 0.0066,
+                r,
+                false,
+            )
+            .unwrap();
+        }
+        for _ in 0..400 {
+            w.step().unwrap();
+        }
+        (
+            w.bodies().x.clone(),
+            w.bodies().y.clone(),
+            w.contacts().key.clone(),
+        )
+    };
+    let a = run(BroadPhaseKind::Bvh);
+    let b = run(BroadPhaseKind::Grid);
+    assert_eq!(a.2, b.2, "same contacts");
+    assert!(
+        a.0.iter()
+            .zip(&b.0)
+            .all(|(p, q)| p.to_bits() == q.to_bits()),
+        "same x, bit for bit"
+    );
+    assert!(
+        a.1.iter()
+            .zip(&b.1)
+            .all(|(p, q)| p.to_bits() == q.to_bits()),
+        "same y, bit for bit"
+    );
+}

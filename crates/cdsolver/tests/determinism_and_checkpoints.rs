@@ -1,0 +1,109 @@
+//! Determinism (same config and seed, same bits) and exact checkpoints
+//! (N steps straight equal k steps, save, load, N - k steps).
+
+use cdsolver::checkpoint::{self, Checkpoint};
+use cdsolver::scenario::{CollapseRun, DepositRun, StepConfig};
+use cdsolver::{CdError, SweepOrder, World};
+
+fn small_config() -> StepConfig {
+    StepConfig {
+        grains: 200,
+        width: 0.08,
+        ..StepConfig::paper()
+    }
+}
+
+fn fingerprint(w: &World) -> Vec<u64> {
+    let b = w.bodies();
+    let mut out: Vec<u64> = Vec::new();
+    for v in [&b.x, &b.y, &b.theta, &b.vx, &b.vy, &b.omega] {
+        out.extend(v.iter().map(|x| x.to_bits()));
+    }
+    out.extend(w.contacts().normal_impulse.iter().map(|x| x.to_bits()));
+    out
+}
+
+#[test]
+fn same_seed_gives_the_same_deposit_bit_for_bit() {
+    let cfg = small_config();
+    let run = |seed| {
+        let mut d = DepositRun::new(&cfg, seed).unwrap();
+        d.run(|_, _, _| Ok(())).unwrap();
+        (fingerprint(&d.world), d.info.height)
+    };
+    let (a, ha) = run(5);
+    let (b, hb) = run(5);
+    assert_eq!(a, b);
+    assert_eq!(ha.to_bits(), hb.to_bits());
+    let (c, _) = run(6);
+    assert_ne!(a, c, "another seed gives another deposit");
+}
+
+#[test]
+fn checkpoint_round_trip_continues_bit_for_bit() {
+    for order in [SweepOrder::Interleaved, SweepOrder::Random] {
+        let mut cfg = small_config();
+        cfg.solver.sweep_order = order;
+        let mut dep = DepositRun::new(&cfg, 2).unwrap();
+        for _ in 0..150 {
+            dep.step().unwrap();
+        }
+        // Cohesion on, so bonds and the warm-start store matter.
+        let world = dep.world;
+        let mut straight =
+            CollapseRun::new(world, cfg.clone(), dep.info.clone(), 20.0, 1.0).unwrap();
+        let dir =
+            std::env::temp_dir().join(format!("cdsolver-ckpt-{}-{order:?}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("checkpoint.bin");
+        for _ in 0..60 {
+            straight.step().unwrap();
+        }
+        checkpoint::save(
+            &path,
+            &Checkpoint {
+                world: straight.world.state().clone(),
+                scenario: "{}".into(),
+            },
+        )
+        .unwrap();
+        let loaded = checkpoint::load(&path).unwrap();
+        assert_eq!(&loaded.world, straight.world.state());
+        let mut resumed = World::from_state(loaded.world);
+        for _ in 0..60 {
+            straight.step().unwrap();
+            resumed.step().unwrap();
+        }
+        assert_eq!(
+            fingerprint(&straight.world),
+            fingerprint(&resumed),
+            "{order:?}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+#[test]
+fn truncated_or_corrupted_checkpoints_are_refused() {
+    let cfg = small_config();
+    let dep = DepositRun::new(&cfg, 1).unwrap();
+    let bytes = checkpoint::encode(&Checkpoint {
+        world: dep.world.state().clone(),
+        scenario: String::new(),
+    })
+    .unwrap();
+    let p = std::path::Path::new("ck.bin");
+    let e = checkpoint::decode(&bytes[..bytes.len() - 10], p).unwrap_err();
+    assert!(
+        matches!(e, CdError::Checkpoint { .. }) && e.to_string().contains("truncated"),
+        "{e}"
+    );
+    let mut bad = bytes.clone();
+    let k = bad.len() / 2;
+    bad[k] ^= 0xff;
+    let e = checkpoint::decode(&bad, p).unwrap_err();
+    assert!(e.to_string().contains("checksum"), "{e}");
+    let e = checkpoint::decode(b"hello world, not a checkpoint at all", p).unwrap_err();
+    assert!(e.to_string().contains("magic"), "{e}");
+    assert!(checkpoint::decode(&bytes, p).is_ok());
+}
