@@ -10,11 +10,12 @@ The kinematics (all lengths in metres, times in seconds):
 * the failure plane rises from the toe into the step at angle ``alpha``:
   signed distance ``s = (x - R) sin(alpha) + y cos(alpha)`` (> 0 in the wedge);
 * the wedge bulk (``s > w``, w half the strip width) moves down-slope, along
-  ``e = (cos(alpha), -sin(alpha))``, by ``D(t) phi((s_i + eps_i - sigma(t)) / ell)``:
-  ``phi`` a smoothstep from 0 below a *failure front* ``sigma(t)`` to 1 above it,
-  of half-width ``ell``; ``eps_i`` a per-grain roughness of the front (so that
-  lattice rows do not pass all at once); ``D(t) = d (amplitude_d + acceleration_d
-  k^2)`` with k the frames since onset (an accelerating slide);
+  ``e = (cos(alpha), -sin(alpha))``, by ``D(t)`` once a *failure front*
+  ``sigma(t)`` has passed it (``s_i + eps_i > sigma(t)``), else not at all:
+  ``eps_i`` a per-grain roughness of the front (so that lattice rows do not pass
+  all at once); ``D(t) = d (amplitude_d + acceleration_d k^2)`` with k the frames
+  since onset (an accelerating slide). A bulk grain thus jumps past every
+  threshold below ``amplitude_d`` in one frame and never sits in the band;
 * the front follows ``sigma(t) = sigma_end + (sigma_0 - sigma_end) (1 + u) e^-u``,
   ``u = (t - t_on)/tau``, from above the wedge corner (``s_max = H cos(alpha)``)
   down to just above the strip, so the rate of grains passing a threshold rises
@@ -62,12 +63,6 @@ class SyntheticRun:
         return iter((self.frames, self.meta, self.grains))
 
 
-def _smoothstep(u: np.ndarray) -> np.ndarray:
-    """0 for u <= -1, 1 for u >= 1, C1 cubic in between."""
-    v = np.clip((u + 1.0) / 2.0, 0.0, 1.0)
-    return v * v * (3.0 - 2.0 * v)
-
-
 def synthetic_step(
     n_x: int = 60,
     n_y: int = 22,
@@ -79,13 +74,12 @@ def synthetic_step(
     bond: float = 0,
     onset_frame: int = 10,
     spread_frames: float = 8.0,
-    band_width_d: float = 1.5,
-    strip_width_d: float = 1.5,
+    strip_width_d: float = 1.0,
     band_level_d: float = 0.21,
-    creep_factor: float = 0.5,
-    creep_lag: float = 2.0,
+    creep_factor: float = 0.3,
+    creep_lag: float = 1.5,
     front_roughness_d: float = 1.0,
-    amplitude_d: float = 0.5,
+    amplitude_d: float = 0.6,
     acceleration_d: float = 3e-4,
     jitter_d: float = 0.05,
     noise: float = 3e-5,
@@ -101,7 +95,6 @@ def synthetic_step(
     * ``frames``, ``dt_frame``: number of recorded frames and their interval (s).
     * ``onset_frame``: frame at which the front starts moving (t_on).
     * ``spread_frames``: time scale tau of the front, in frames.
-    * ``band_width_d``: full width of the shear profile across the front (in d).
     * ``strip_width_d``, ``band_level_d``, ``creep_factor``, ``creep_lag``: width
       of the creeping strip on the plane (in d), its final displacement (in d),
       its creep time and the spread of its start (both in units of tau).
@@ -137,10 +130,9 @@ def synthetic_step(
     radius = rng.uniform(0.4, 0.5, n_free) * d
 
     s = (x0 - R) * np.sin(alpha) + y0 * np.cos(alpha)
-    ell = 0.5 * band_width_d * d
     w = 0.5 * strip_width_d * d
-    sigma0 = H * np.cos(alpha) + ell
-    sigma_end = w + ell
+    sigma0 = H * np.cos(alpha) + d
+    sigma_end = w
     t = np.arange(frames) * dt_frame
     t_on = onset_frame * dt_frame
     tau = spread_frames * dt_frame
@@ -151,7 +143,7 @@ def synthetic_step(
     bulk = s > w
     disp = np.zeros((frames, n_free))
     s_front = s[bulk] + rng.uniform(-0.5, 0.5, int(bulk.sum())) * front_roughness_d * d
-    disp[:, bulk] = amp[:, None] * _smoothstep((s_front[None, :] - sigma[:, None]) / ell)
+    disp[:, bulk] = amp[:, None] * (s_front[None, :] > sigma[:, None])
     strip = np.abs(s) <= w
     level = band_level_d * d * (1.0 + rng.uniform(-0.02, 0.02, int(strip.sum())))
     lag = rng.uniform(0.0, creep_lag, int(strip.sum()))

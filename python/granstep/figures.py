@@ -1,0 +1,806 @@
+"""The 13 figures of the study (SPEC.md section 5), drawn with matplotlib (Agg).
+
+Each ``fig_*`` function takes runs, frames or analysis results and returns a
+:class:`matplotlib.figure.Figure` (built without pyplot, so no global state and
+no display needed); :func:`save_figure` writes it as PNG and PDF atomically;
+:func:`make_all_figures` draws every figure it has the data for.
+
+Grains are drawn as true-size disks (radii from the run's grains table, else
+d/2), lengths in units of d or as x/R, y/H, times as t/T.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import polars as pl  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.collections import EllipseCollection  # noqa: E402
+from matplotlib.colors import Normalize  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from granstep import analysis, model  # noqa: E402
+from granstep.analysis import FailureMetrics, RunData  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+INSTANT_STYLE = {
+    "t0": ("tab:blue", ":"),
+    "tm": ("tab:red", "-"),
+    "t50": ("tab:orange", "--"),
+    "t80": ("tab:green", "--"),
+    "t90": ("tab:purple", "--"),
+}
+INSTANT_LABEL = {
+    "t0": "$t_0$",
+    "tm": "$t_m$",
+    "t50": "$t_{50}$",
+    "t80": "$t_{80}$",
+    "t90": "$t_{90}$",
+}
+LABEL_T = "$t\\,/\\,T$"
+
+__all__ = [
+    "FIGURES",
+    "fig_alpha_vs_bond",
+    "fig_band",
+    "fig_band_centre",
+    "fig_band_snapshots",
+    "fig_bands_by_bond",
+    "fig_instants_vs_bond",
+    "fig_model",
+    "fig_propagation_by_bond",
+    "fig_rate",
+    "fig_rate_and_speed",
+    "fig_rate_by_bond",
+    "fig_snapshots",
+    "fig_threshold_counts",
+    "make_all_figures",
+    "save_figure",
+]
+
+
+# ---------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------
+
+
+def _figure(width: float, height: float) -> Figure:
+    return Figure(figsize=(width, height), layout="constrained")
+
+
+def _radii(run: RunData, ids: np.ndarray) -> np.ndarray:
+    """Grain radii (m) for ``ids``, from the grains table or d/2."""
+    d = float(run.meta["d"])
+    if run.grains is None or "radius" not in run.grains.columns:
+        return np.full(ids.size, 0.5 * d)
+    table = pl.DataFrame({"id": ids}).join(
+        run.grains.select(pl.col("id").cast(pl.Int64), "radius"), on="id", how="left"
+    )
+    return table["radius"].fill_null(0.5 * d).to_numpy()
+
+
+def _fixed_grains(run: RunData, t: float) -> pl.DataFrame | None:
+    """Positions of the fixed grains at time t (for drawing the rough floor)."""
+    if run.grains is None or "fixed" not in run.grains.columns:
+        return None
+    fixed = run.grains.filter(pl.col("fixed"))
+    if fixed.height == 0:
+        return None
+    return (
+        run.frames.lazy()
+        .filter(pl.col("t") == t)
+        .join(fixed.lazy().select(pl.col("id").cast(pl.Int64), "radius"), on="id", how="inner")
+        .select("x", "y", "radius")
+        .collect()
+    )
+
+
+def _disks(
+    ax: Axes,
+    x: np.ndarray,
+    y: np.ndarray,
+    r: np.ndarray,
+    **kwargs: Any,
+) -> EllipseCollection:
+    """True-size disks at (x, y) with radii r, all in data units."""
+    coll = EllipseCollection(
+        widths=2 * r,
+        heights=2 * r,
+        angles=np.zeros_like(r),
+        units="xy",
+        offsets=np.column_stack([x, y]),
+        offset_transform=ax.transData,
+        rasterized=True,  # thousands of disks: a bitmap inside the PDF, not thousands of paths
+        **kwargs,
+    )
+    ax.add_collection(coll, autolim=False)
+    return coll
+
+
+def _frame_axes(ax: Axes, x: np.ndarray, y: np.ndarray, pad: float = 1.0) -> None:
+    ax.set_xlim(float(np.min(x)) - pad, float(np.max(x)) + pad)
+    ax.set_ylim(min(float(np.min(y)) - pad, -pad), float(np.max(y)) + pad)
+    ax.set_aspect("equal")
+
+
+def _instants(metrics: FailureMetrics) -> dict[str, float | None]:
+    return {
+        "t0": metrics.t0_T,
+        "tm": metrics.tm_T,
+        "t50": metrics.t50_T,
+        "t80": metrics.t80_T,
+        "t90": metrics.t90_T,
+    }
+
+
+def _mark_instants(ax: Axes, metrics: FailureMetrics) -> None:
+    for name, t in _instants(metrics).items():
+        if t is None:
+            continue
+        color, style = INSTANT_STYLE[name]
+        ax.axvline(t, color=color, ls=style, lw=1.0, label=f"{INSTANT_LABEL[name]} = {t:.3f} T")
+
+
+def _bond_label(bond: Any) -> str:
+    return "B = ?" if bond is None else f"B = {float(bond):g}"
+
+
+def _time_window(metrics: FailureMetrics, margin: float = 0.5) -> tuple[float, float] | None:
+    """A t/T window around the failure, from t0 to past t90, or None."""
+    t0, t_end = metrics.t0_T, metrics.t90_T or metrics.t80_T
+    if t0 is None or t_end is None:
+        return None
+    span = max(t_end - t0, 1e-9)
+    return max(0.0, t0 - margin * span), t_end + margin * span
+
+
+def _plot_rate(ax: Axes, metrics: FailureMetrics, **kwargs: Any) -> None:
+    c = metrics.counts.drop_nulls("dN_th")
+    ax.step(c["t_T"].to_numpy(), c["dN_th"].to_numpy(), where="post", **kwargs)
+
+
+# ---------------------------------------------------------------------------
+# Single-run figures (1-7)
+# ---------------------------------------------------------------------------
+
+
+def fig_snapshots(
+    run: Any,
+    metrics: FailureMetrics | None = None,
+    times_T: Sequence[float] | None = None,
+    r_th: float = 0.2,
+    displacement: str = "path",
+) -> Figure:
+    """Figure 1: snapshots at several t/T, grains grey from r_th (white) to 1.4 r_th (black).
+
+    ``times_T`` defaults to (t_on, t_m, t_80, t_90) of ``metrics`` when known,
+    else to four times evenly spread over the recording.
+    """
+    run = analysis.as_run(run)
+    d, T = run.meta["d"], run.meta["T"]
+    if times_T is None:
+        wanted = []
+        if metrics is not None:
+            wanted = [t for t in (metrics.t_on_T, metrics.tm_T, metrics.t80_T, metrics.t90_T) if t]
+        if len(wanted) < 2:
+            t_all = run.frames.lazy().select(pl.col("t").unique()).collect()["t"]
+            wanted = list(np.linspace(float(t_all.min()), float(t_all.max()), 4) / T)
+        times_T = wanted
+    field = analysis.displacement_field(run, [t * T for t in times_T], displacement=displacement)
+    times = field["t"].unique().sort().to_list()
+    fig = _figure(7.0, 1.9 * len(times) + 0.6)
+    axes = fig.subplots(len(times), 1, sharex=True, squeeze=False)[:, 0]
+    norm = Normalize(vmin=r_th, vmax=1.4 * r_th, clip=True)
+    coll = None
+    for ax, t in zip(axes, times, strict=True):
+        snap = field.filter(pl.col("t") == t)
+        ids = snap["id"].to_numpy()
+        x, y = snap["x"].to_numpy() / d, snap["y"].to_numpy() / d
+        coll = _disks(
+            ax,
+            x,
+            y,
+            _radii(run, ids) / d,
+            array=snap["dr_d"].to_numpy(),
+            cmap="Greys",
+            norm=norm,
+            edgecolors="0.6",
+            linewidths=0.2,
+        )
+        floor = _fixed_grains(run, t)
+        if floor is not None:
+            _disks(
+                ax,
+                floor["x"].to_numpy() / d,
+                floor["y"].to_numpy() / d,
+                floor["radius"].to_numpy() / d,
+                facecolors="0.45",
+                edgecolors="none",
+            )
+        _frame_axes(ax, x, y)
+        ax.set_ylabel("$y\\,/\\,d$")
+        ax.set_title(f"$t/T$ = {t / T:.3f}", fontsize=9, loc="left")
+    axes[-1].set_xlabel("$x\\,/\\,d$")
+    if coll is not None:
+        cb = fig.colorbar(coll, ax=list(axes), shrink=0.8, extend="both")
+        cb.set_label(f"$\\Delta r_i\\,/\\,d$ ({displacement})")
+    fig.suptitle(f"Cumulative displacement, $r_{{th}}$ = {r_th:g} d", fontsize=10)
+    return fig
+
+
+def fig_threshold_counts(
+    runs: Any,
+    r_th: Sequence[float] = (0.05, 0.2, 0.5),
+    counts: analysis.ThresholdCounts | None = None,
+) -> Figure:
+    """Figure 2: N_th(t) for several thresholds, ensemble mean with std bars."""
+    tc = counts if counts is not None else analysis.threshold_counts(runs, r_th=r_th)
+    ens = tc.ensemble
+    fig = _figure(6.0, 4.0)
+    ax = fig.subplots()
+    for r in ens["r_th"].unique().sort().to_list():
+        e = ens.filter(pl.col("r_th") == r)
+        n_runs = int(e["n_runs"].max())
+        std = e["std"].fill_null(0.0).fill_nan(0.0).to_numpy()
+        ax.errorbar(
+            e["t_T"].to_numpy(),
+            e["mean"].to_numpy(),
+            yerr=std,
+            errorevery=max(1, e.height // 40),
+            capsize=2,
+            lw=1.2,
+            label=f"$r_{{th}}$ = {r:g} d ({n_runs} runs)",
+        )
+    ax.set_xlabel(LABEL_T)
+    ax.set_ylabel("$N_{th}$ (grains)")
+    ax.set_title("Grains past the displacement threshold (mean $\\pm$ std)", fontsize=10)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def fig_rate(metrics: FailureMetrics) -> Figure:
+    """Figure 3: dN_th(t) with t0, tm, t50, t80, t90 marked."""
+    fig = _figure(6.0, 4.0)
+    ax = fig.subplots()
+    _plot_rate(ax, metrics, color="k", lw=1.0, label="$\\Delta N_{th}$")
+    _mark_instants(ax, metrics)
+    window = _time_window(metrics)
+    if window is not None:
+        ax.set_xlim(*window)
+    ax.set_xlabel(LABEL_T)
+    ax.set_ylabel("$\\Delta N_{th}$ (grains per frame)")
+    ax.set_title(
+        f"Rate of grains passing $r_{{th}}$ = {metrics.r_th:g} d, $N_m$ = {metrics.n_peak}",
+        fontsize=10,
+    )
+    ax.legend(fontsize=8)
+    return fig
+
+
+def fig_rate_and_speed(metrics: FailureMetrics) -> Figure:
+    """Figure 4: dN_th / N_m and V / sqrt(g d) on the same time axis."""
+    fig = _figure(6.0, 4.0)
+    ax = fig.subplots()
+    c = metrics.counts
+    if metrics.n_peak > 0:
+        rate = c.drop_nulls("dN_th")
+        ax.step(
+            rate["t_T"].to_numpy(),
+            rate["dN_th"].to_numpy() / metrics.n_peak,
+            where="post",
+            color="k",
+            lw=1.0,
+            label="$\\Delta N_{th} / N_m$",
+        )
+    ax.set_xlabel(LABEL_T)
+    ax.set_ylabel("$\\Delta N_{th}\\,/\\,N_m$")
+    ax2 = ax.twinx()
+    v = c.drop_nulls("V_over_sqrt_gd")
+    ax2.plot(
+        v["t_T"].to_numpy(),
+        v["V_over_sqrt_gd"].to_numpy(),
+        color="tab:red",
+        lw=1.2,
+        label="$V / \\sqrt{g d}$",
+    )
+    ax2.set_ylabel("$V\\,/\\,\\sqrt{g d}$ (mean grain speed)", color="tab:red")
+    ax2.tick_params(axis="y", colors="tab:red")
+    _mark_instants(ax, metrics)
+    window = _time_window(metrics)
+    if window is not None:
+        ax.set_xlim(*window)
+    lines = ax.get_legend_handles_labels()
+    lines2 = ax2.get_legend_handles_labels()
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper right")
+    ax.set_title("Passing rate and mean speed", fontsize=10)
+    return fig
+
+
+def _band_xy(metrics: FailureMetrics) -> tuple[np.ndarray, np.ndarray, float, float]:
+    R = float(metrics.meta.get("R") or 1.0)
+    H = float(metrics.meta.get("H") or 1.0)
+    return metrics.band["x"].to_numpy() / R, metrics.band["y"].to_numpy() / H, R, H
+
+
+def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str = "") -> None:
+    x, y, R, H = _band_xy(metrics)
+    ax.plot(x, y, "o", ms=3, color=color, alpha=0.7, mec="none")
+    if metrics.slope is not None and x.size:
+        xs = np.linspace(x.min(), x.max(), 2)
+        ys = (metrics.slope * xs * R + metrics.intercept) / H
+        err = metrics.slope_stderr_pct or 0.0
+        ax.plot(
+            xs,
+            ys,
+            "-",
+            color=color,
+            lw=1.5,
+            label=f"{label}$\\alpha$ = {metrics.alpha_deg:.1f}° (±{err:.1f} %)",
+        )
+
+
+def fig_band(metrics: FailureMetrics) -> Figure:
+    """Figure 5: the failure band at t80 in (x/R, y/H) with its fitted line and alpha."""
+    fig = _figure(6.0, 4.5)
+    ax = fig.subplots()
+    _draw_band(ax, metrics)
+    ax.set_xlabel("$x\\,/\\,R$")
+    ax.set_ylabel("$y\\,/\\,H$")
+    ax.set_xlim(0, 1.05)
+    ax.set_ylim(0, 1.05)
+    title = f"Failure band at $t_{{80}}$: {metrics.band.height} grains"
+    if metrics.t80_T is not None:
+        title += f", $t_{{80}}/T$ = {metrics.t80_T:.3f}"
+    ax.set_title(title, fontsize=10)
+    if metrics.slope is not None:
+        ax.legend(fontsize=9)
+    else:
+        ax.text(0.5, 0.5, metrics.missing.get("fit", "no fit"), ha="center", transform=ax.transAxes)
+    return fig
+
+
+def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
+    """Figure 6: snapshots at tm, t50, t80 with only the band's grains shaded.
+
+    At each time the band is the grains with dr in [r_th d, r_th d (1 + band)].
+    """
+    run = analysis.as_run(run)
+    d = run.meta["d"]
+    names = [n for n in ("tm", "t50", "t80") if getattr(metrics, n) is not None]
+    times = [getattr(metrics, n) for n in names]
+    if not times:
+        raise ValueError("metrics: tm, t50 and t80 are all missing, nothing to draw")
+    field = analysis.displacement_field(run, times, displacement=metrics.displacement)
+    lo, hi = metrics.r_th, metrics.r_th * (1 + metrics.band_width)
+    fig = _figure(7.0, 1.9 * len(times) + 0.4)
+    axes = fig.subplots(len(times), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, name, t in zip(axes, names, times, strict=True):
+        snap = field.filter(pl.col("t") == t)
+        ids = snap["id"].to_numpy()
+        x, y = snap["x"].to_numpy() / d, snap["y"].to_numpy() / d
+        dr = snap["dr_d"].to_numpy()
+        in_band = (dr >= lo) & (dr <= hi)
+        colors = np.where(in_band[:, None], [0.15, 0.15, 0.15, 1.0], [1.0, 1.0, 1.0, 1.0])
+        _disks(ax, x, y, _radii(run, ids) / d, facecolors=colors, edgecolors="0.6", linewidths=0.2)
+        _frame_axes(ax, x, y)
+        ax.set_ylabel("$y\\,/\\,d$")
+        ax.set_title(
+            f"{INSTANT_LABEL[name]}: $t/T$ = {t / metrics.T:.3f}, {int(in_band.sum())} band grains",
+            fontsize=9,
+            loc="left",
+        )
+    axes[-1].set_xlabel("$x\\,/\\,d$")
+    fig.suptitle(f"Band grains, $\\Delta r_i \\in$ [{lo:g}, {hi:.3g}] d", fontsize=10)
+    return fig
+
+
+def fig_band_centre(run: Any, metrics: FailureMetrics, prop: pl.DataFrame | None = None) -> Figure:
+    """Figure 7: centre of mass of the grains passed in [tm, t], from tm to t90."""
+    table = prop if prop is not None else analysis.propagation(run, metrics)
+    d = metrics.d
+    fig = _figure(9.0, 3.8)
+    ax1, ax2 = fig.subplots(1, 2)
+    tr = table.drop_nulls("X_g")
+    x, y = tr["X_g"].to_numpy() / d, tr["Y_g"].to_numpy() / d
+    t_rel = tr["t_rel_T"].to_numpy()
+    sc = ax1.scatter(x, y, c=t_rel, cmap="viridis", s=14)
+    ax1.plot(x, y, "-", color="0.6", lw=0.8, zorder=0)
+    fig.colorbar(sc, ax=ax1, label="$(t - t_m)\\,/\\,T$")
+    ax1.set_xlabel("$X_g\\,/\\,d$")
+    ax1.set_ylabel("$Y_g\\,/\\,d$")
+    ax1.set_aspect("equal", adjustable="datalim")
+    ax1.set_title("Centre of mass of the grains passed since $t_m$", fontsize=9)
+    ax2.plot(t_rel, tr["dX_g_d"].to_numpy(), "o-", ms=3, label="$X_g - X_g(t_m)$")
+    ax2.plot(t_rel, y - y[0] if y.size else y, "s-", ms=3, label="$Y_g - Y_g(t_m)$")
+    for row in tr.drop_nulls("z").iter_rows(named=True):
+        ax2.axvline(row["t_rel_T"], color="0.7", ls="--", lw=0.8)
+        ax2.annotate(
+            f"$t_{{{row['z']}}}$",
+            (row["t_rel_T"], 0),
+            fontsize=8,
+            xytext=(2, 2),
+            textcoords="offset points",
+        )
+    ax2.set_xlabel("$(t - t_m)\\,/\\,T$")
+    ax2.set_ylabel("displacement of the centre / $d$")
+    ax2.legend(fontsize=8)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# Across Bond numbers (8-13)
+# ---------------------------------------------------------------------------
+
+
+def _by_bond(metrics_list: Sequence[FailureMetrics]) -> dict[float, FailureMetrics]:
+    """First run of each Bond number, sorted by B."""
+    out: dict[float, FailureMetrics] = {}
+    for m in metrics_list:
+        b = m.meta.get("bond")
+        if b is not None and float(b) not in out:
+            out[float(b)] = m
+    return dict(sorted(out.items()))
+
+
+def _bond_colors(bonds: Sequence[float]) -> list[Any]:
+    cmap = matplotlib.colormaps["viridis"]
+    n = max(len(bonds) - 1, 1)
+    return [cmap(0.9 * i / n) for i in range(len(bonds))]
+
+
+def fig_rate_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
+    """Figure 8: dN_th(t) for several Bond numbers, one run each."""
+    runs = _by_bond(metrics_list)
+    fig = _figure(6.5, 4.2)
+    ax = fig.subplots()
+    for (bond, m), color in zip(runs.items(), _bond_colors(list(runs)), strict=True):
+        _plot_rate(ax, m, color=color, lw=1.1, label=_bond_label(bond))
+    ax.set_xlabel(LABEL_T)
+    ax.set_ylabel("$\\Delta N_{th}$ (grains per frame)")
+    ax.set_title("Passing rate across Bond numbers (one run each)", fontsize=10)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def fig_instants_vs_bond(summary: pl.DataFrame) -> Figure:
+    """Figure 9: t0, tm, t80 against B; durations t80 - tm and t80 - t0 against B."""
+    fig = _figure(9.0, 3.8)
+    ax1, ax2 = fig.subplots(1, 2)
+    b = summary["bond"].to_numpy()
+    for col, label, mk in (
+        ("t0_T", "$t_0$", "o"),
+        ("tm_T", "$t_m$", "s"),
+        ("t80_T", "$t_{80}$", "^"),
+    ):
+        ax1.errorbar(
+            b,
+            _np(summary[f"{col}_mean"]),
+            yerr=_np(summary[f"{col}_std"], 0.0),
+            marker=mk,
+            capsize=3,
+            label=label,
+        )
+    ax1.set_xlabel("Bond number $B$")
+    ax1.set_ylabel(LABEL_T)
+    ax1.set_title("Instants", fontsize=10)
+    ax1.legend(fontsize=8)
+    for col, label, mk in (
+        ("dur_m80_T", "$t_{80} - t_m$", "o"),
+        ("dur_080_T", "$t_{80} - t_0$", "s"),
+    ):
+        ax2.errorbar(
+            b,
+            _np(summary[f"{col}_mean"]),
+            yerr=_np(summary[f"{col}_std"], 0.0),
+            marker=mk,
+            capsize=3,
+            label=label,
+        )
+    ax2.set_xlabel("Bond number $B$")
+    ax2.set_ylabel("duration / $T$")
+    ax2.set_title("Durations", fontsize=10)
+    ax2.legend(fontsize=8)
+    return fig
+
+
+def _np(series: pl.Series, fill: float = math.nan) -> np.ndarray:
+    return series.cast(pl.Float64).fill_null(fill).fill_nan(fill).to_numpy()
+
+
+def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
+    """Figure 10: X_g - X_g(tm) against (t - tm)/T for several Bond numbers.
+
+    ``prop_by_bond`` maps B to a :func:`analysis.propagation_ensemble` table (or a
+    single-run :func:`analysis.propagation` table).
+    """
+    fig = _figure(6.5, 4.2)
+    ax = fig.subplots()
+    bonds = sorted(prop_by_bond)
+    for bond, color in zip(bonds, _bond_colors(bonds), strict=True):
+        tab = prop_by_bond[bond]
+        if "dX_g_d_mean" in tab.columns:
+            ax.errorbar(
+                tab["t_rel_T"].to_numpy(),
+                tab["dX_g_d_mean"].to_numpy(),
+                yerr=_np(tab["dX_g_d_std"], 0.0),
+                color=color,
+                marker="o",
+                ms=3,
+                capsize=2,
+                label=f"{_bond_label(bond)} ({int(tab['n_runs'].max())} runs)",
+            )
+        else:
+            ax.plot(
+                tab["t_rel_T"].to_numpy(),
+                tab["dX_g_d"].to_numpy(),
+                "o-",
+                color=color,
+                ms=3,
+                label=_bond_label(bond),
+            )
+    ax.axhline(0.0, color="0.7", lw=0.8)
+    ax.set_xlabel("$(t - t_m)\\,/\\,T$")
+    ax.set_ylabel("$(X_g - X_g(t_m))\\,/\\,d$")
+    ax.set_title("Propagation of the failure", fontsize=10)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def fig_bands_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
+    """Figure 11: failure bands at t80 and fitted lines for several Bond numbers."""
+    runs = _by_bond(metrics_list)
+    fig = _figure(6.5, 5.0)
+    ax = fig.subplots()
+    for (bond, m), color in zip(runs.items(), _bond_colors(list(runs)), strict=True):
+        _draw_band(ax, m, color=color, label=f"{_bond_label(bond)}: ")
+    ax.set_xlabel("$x\\,/\\,R$")
+    ax.set_ylabel("$y\\,/\\,H$")
+    ax.set_xlim(0, 1.05)
+    ax.set_ylim(0, 1.05)
+    ax.set_title("Failure bands at $t_{80}$ across Bond numbers", fontsize=10)
+    ax.legend(fontsize=8, loc="lower left")
+    return fig
+
+
+def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
+    """Figure 12: alpha against B with standard-deviation bars."""
+    fig = _figure(6.0, 4.0)
+    ax = fig.subplots()
+    ax.errorbar(
+        summary["bond"].to_numpy(),
+        _np(summary["alpha_deg_mean"]),
+        yerr=_np(summary["alpha_deg_std"], 0.0),
+        marker="o",
+        color="k",
+        capsize=3,
+        label="measured (mean $\\pm$ std)",
+    )
+    ax.set_xlabel("Bond number $B$")
+    ax.set_ylabel("failure angle $\\alpha$ (°)")
+    ax.set_title("Failure angle across cohesion", fontsize=10)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
+    """Figure 13: measured alpha(B) beside the wedge model.
+
+    ``table`` is a metrics table (one row per run, columns bond, alpha_deg).
+    Drawn: the small-B expansion and the full root at constant mu (mu from the
+    B = 0 runs, n fitted to each), and the full root with mu = mu_0 - a B (mu_0,
+    a, n fitted); fitted values and standard errors in the legend.
+    """
+    runs = table.select("bond", "alpha_deg").drop_nulls()
+    summary = (
+        runs.group_by("bond")
+        .agg(pl.col("alpha_deg").mean().alias("mean"), pl.col("alpha_deg").std().alias("std"))
+        .sort("bond")
+    )
+    b = summary["bond"].to_numpy()
+    a_mean = summary["mean"].to_numpy()
+    a_std = _np(summary["std"])
+    weights = a_std if np.all(np.isfinite(a_std) & (a_std > 0)) else None
+    const = model.fit_constant_friction(runs["alpha_deg"].to_numpy(), runs["bond"].to_numpy())
+    n_full = model.fit_n_constant_friction(b, a_mean, const.mu, weights, H_over_d, model="full")
+    n_small = model.fit_n_constant_friction(
+        b, a_mean, const.mu, weights, H_over_d, model="small_bond"
+    )
+    weak = model.fit_weakening_friction(b, a_mean, weights, H_over_d=H_over_d)
+    fig = _figure(6.5, 4.6)
+    ax = fig.subplots()
+    ax.errorbar(
+        b, a_mean, yerr=np.nan_to_num(a_std), fmt="o", color="k", capsize=3, label="measured"
+    )
+    bb = np.linspace(0.0, float(b.max()) * 1.1, 200)
+    ax.plot(
+        bb,
+        model.failure_angle_small_bond(bb, const.mu, n_small.n, H_over_d),
+        "--",
+        color="tab:blue",
+        label=f"small-B, $\\mu$ = {const.mu:.3f}, n = {n_small.n:.2f} ± {n_small.n_stderr:.2f}",
+    )
+    ax.plot(
+        bb,
+        model.failure_angle(bb, const.mu, n_full.n, H_over_d),
+        "-",
+        color="tab:blue",
+        label=f"full root, $\\mu$ = {const.mu:.3f}, n = {n_full.n:.2f} ± {n_full.n_stderr:.2f}",
+    )
+    ax.plot(
+        bb,
+        model.failure_angle(bb, weak.mu0 - weak.a * bb, weak.n, H_over_d),
+        "-",
+        color="tab:red",
+        label=(
+            f"full root, $\\mu = \\mu_0 - a B$: $\\mu_0$ = {weak.mu0:.3f} ± {weak.mu0_stderr:.3f},\n"
+            f"a = {weak.a:.4f} ± {weak.a_stderr:.4f}, n = {weak.n:.2f} ± {weak.n_stderr:.2f}"
+        ),
+    )
+    ax.set_xlabel("Bond number $B$")
+    ax.set_ylabel("failure angle $\\alpha$ (°)")
+    ax.set_title(f"Mohr–Coulomb wedge model, $H$ = {H_over_d:.1f} d", fontsize=10)
+    ax.legend(fontsize=7.5, loc="upper left")
+    return fig
+
+
+FIGURES: dict[str, Callable[..., Figure]] = {
+    "fig01_snapshots": fig_snapshots,
+    "fig02_threshold_counts": fig_threshold_counts,
+    "fig03_rate": fig_rate,
+    "fig04_rate_and_speed": fig_rate_and_speed,
+    "fig05_band": fig_band,
+    "fig06_band_snapshots": fig_band_snapshots,
+    "fig07_band_centre": fig_band_centre,
+    "fig08_rate_by_bond": fig_rate_by_bond,
+    "fig09_instants_vs_bond": fig_instants_vs_bond,
+    "fig10_propagation_by_bond": fig_propagation_by_bond,
+    "fig11_bands_by_bond": fig_bands_by_bond,
+    "fig12_alpha_vs_bond": fig_alpha_vs_bond,
+    "fig13_model": fig_model,
+}
+
+
+# ---------------------------------------------------------------------------
+# Saving
+# ---------------------------------------------------------------------------
+
+
+def save_figure(
+    fig: Figure,
+    out_dir: str | os.PathLike[str],
+    name: str,
+    formats: Sequence[str] = ("png", "pdf"),
+    dpi: int = 150,
+) -> list[Path]:
+    """Write ``fig`` as ``out_dir/name.<fmt>`` for each format, each atomically
+    (temporary file in the same directory, then os.replace). Returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt in formats:
+        target = out / f"{name}.{fmt}"
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".{fmt}.tmp", dir=out)
+        os.close(fd)
+        try:
+            fig.savefig(tmp, format=fmt, dpi=dpi)
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        written.append(target)
+    return written
+
+
+def make_all_figures(
+    sweep_inputs: Sequence[Any],
+    out_dir: str | os.PathLike[str],
+    metrics: pl.DataFrame | None = None,
+    r_th: float = 0.2,
+    H_over_d: float | None = None,
+    formats: Sequence[str] = ("png", "pdf"),
+) -> list[Path]:
+    """Draw every figure the inputs allow; return the list of written files.
+
+    # Arguments
+    * ``sweep_inputs``: the runs, each a run object (``.frames`` LazyFrame or
+      DataFrame, ``.meta`` dict with d, T and preferably H, R, bond, seed, run;
+      optional ``.grains`` with id, radius, fixed) or a ``(meta, frames)`` pair
+      (then radii are taken as d/2 unless ``meta["grains"]`` holds the table).
+      Runs are analysed one at a time (:func:`analysis.failure`, then
+      :func:`analysis.propagation`); only the reduced results are kept.
+    * ``metrics``: the metrics table (:func:`analysis.metrics_table`) if already
+      computed; otherwise it is built from the runs. Figures 9, 12, 13 use it.
+    * ``r_th``: threshold (in d) for the single-run analysis.
+    * ``H_over_d``: step height in d for the model (figure 13); default: the
+      mean of ``meta["H"] / meta["d"]`` over the runs.
+
+    # What is drawn
+    Figures 1, 3-7 from the first run of the smallest Bond number; figure 2
+    from all runs at that Bond number; figures 8, 10, 11 when at least two Bond
+    numbers are present; 9 and 12 with any metrics; 13 when B = 0 runs and at
+    least three Bond numbers with a measured alpha exist. A figure whose data are
+    missing (e.g. no t80) is skipped, with the reason logged.
+    """
+    runs = [analysis.as_run(r) for r in sweep_inputs]
+    if not runs:
+        raise ValueError("sweep_inputs: no run given")
+    results: list[FailureMetrics] = []
+    props: dict[float, list[pl.DataFrame]] = {}
+    for run in runs:
+        m = analysis.failure(run, r_th=r_th)
+        results.append(m)
+        bond = m.meta.get("bond")
+        if bond is not None:
+            props.setdefault(float(bond), []).append(analysis.propagation(run, m))
+    table = (
+        metrics
+        if metrics is not None
+        else pl.DataFrame([m.as_row() for m in results], infer_schema_length=None)
+    )
+    summary = analysis.bond_summary(table) if "bond" in table.columns else None
+    bonds = (
+        sorted({float(b) for b in table["bond"].drop_nulls().to_list()})
+        if "bond" in table.columns
+        else []
+    )
+    if H_over_d is None:
+        ratios = [r.meta["H"] / r.meta["d"] for r in runs if r.meta.get("H")]
+        H_over_d = float(np.mean(ratios)) if ratios else 45.0
+    ref_bond = min(
+        (m.meta.get("bond") for m in results if m.meta.get("bond") is not None), default=None
+    )
+    ref_idx = next((i for i, m in enumerate(results) if m.meta.get("bond") == ref_bond), 0)
+    ref_run, ref = runs[ref_idx], results[ref_idx]
+    same_bond = [r for r, m in zip(runs, results, strict=True) if m.meta.get("bond") == ref_bond]
+
+    plans: list[tuple[str, Callable[[], Figure]]] = [
+        ("fig01_snapshots", lambda: fig_snapshots(ref_run, ref, r_th=r_th)),
+        ("fig02_threshold_counts", lambda: fig_threshold_counts(same_bond)),
+        ("fig03_rate", lambda: fig_rate(ref)),
+        ("fig04_rate_and_speed", lambda: fig_rate_and_speed(ref)),
+    ]
+    if ref.t80 is not None:
+        plans += [
+            ("fig05_band", lambda: fig_band(ref)),
+            ("fig06_band_snapshots", lambda: fig_band_snapshots(ref_run, ref)),
+        ]
+    if ref.tm is not None and ref.t90 is not None:
+        plans.append(("fig07_band_centre", lambda: fig_band_centre(ref_run, ref)))
+    if len(bonds) >= 2:
+        ens = {b: analysis.propagation_ensemble(p) for b, p in props.items()}
+        ens = {b: e for b, e in ens.items() if e.height > 0}
+        plans += [
+            ("fig08_rate_by_bond", lambda: fig_rate_by_bond(results)),
+            ("fig11_bands_by_bond", lambda: fig_bands_by_bond(results)),
+        ]
+        if ens:
+            plans.append(("fig10_propagation_by_bond", lambda: fig_propagation_by_bond(ens)))
+    if summary is not None:
+        plans += [
+            ("fig09_instants_vs_bond", lambda: fig_instants_vs_bond(summary)),
+            ("fig12_alpha_vs_bond", lambda: fig_alpha_vs_bond(summary)),
+        ]
+        measured = table.select("bond", "alpha_deg").drop_nulls()
+        if (measured["bond"] == 0).any() and measured["bond"].n_unique() >= 3:
+            plans.append(("fig13_model", lambda: fig_model(table, H_over_d)))
+    written: list[Path] = []
+    for name, draw in sorted(plans):
+        try:
+            fig = draw()
+        except ValueError as err:
+            log.warning("skipping %s: %s", name, err)
+            continue
+        written += save_figure(fig, out_dir, name, formats)
+    return written

@@ -1,0 +1,396 @@
+"""Tests of the displacement-threshold failure analysis (SPEC.md section 3)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from conftest import free_arrays
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from granstep import analysis
+from granstep.analysis import failure, fit_line
+from granstep.synthetic import synthetic_step
+
+D = 0.005
+T = 0.1
+
+
+def reference_analysis(run, r_th=0.2, band=0.10, displacement="path"):
+    """The analysis written out with numpy loops, independent of granstep.analysis."""
+    t, ids, X, Y = free_arrays(run)
+    d = run.meta["d"]
+    n_frames, n_grains = X.shape
+    dr = np.zeros_like(X)
+    for k in range(1, n_frames):
+        if displacement == "path":
+            dr[k] = dr[k - 1] + np.sqrt((X[k] - X[k - 1]) ** 2 + (Y[k] - Y[k - 1]) ** 2)
+        else:
+            dr[k] = np.sqrt((X[k] - X[0]) ** 2 + (Y[k] - Y[0]) ** 2)
+    n_th = np.array([np.sum(dr[k] > r_th * d) for k in range(n_frames)])
+    rate = [n_th[k + 1] - n_th[k] for k in range(n_frames - 1)]
+    out = {"t0": None, "tm": None, "t50": None, "t80": None, "t90": None}
+    for k, r in enumerate(rate):
+        if r > 0:
+            out["t0"] = t[k]
+            break
+    peak = max(rate)
+    km = rate.index(peak)
+    out["tm"] = t[km]
+    for z in (50, 80, 90):
+        for k in range(km + 1, len(rate)):
+            if rate[k] <= peak * (1 - z / 100):
+                out[f"t{z}"] = t[k]
+                break
+    k80 = int(np.flatnonzero(t == out["t80"])[0])
+    sel = (dr[k80] >= r_th * d) & (dr[k80] <= r_th * d * (1 + band))
+    slope, intercept = np.polyfit(X[k80, sel], Y[k80, sel], 1)
+    out.update(n_peak=peak, band_ids=set(ids[sel].tolist()), slope=slope, n_th=n_th, dr=dr, t=t)
+    out["intercept"] = intercept
+    return out
+
+
+# --- the synthetic failing step -------------------------------------------------------
+
+
+@pytest.mark.parametrize(("alpha", "seed"), [(55.0, 0), (45.0, 1), (62.0, 2), (50.5, 3)])
+def test_synthetic_step_fit_recovers_plane_angle_within_half_degree(alpha, seed):
+    m = failure(synthetic_step(alpha_deg=alpha, seed=seed))
+    assert m.missing == {}
+    assert m.alpha_deg == pytest.approx(alpha, abs=0.5)
+    assert m.band.height >= 10
+
+
+def test_band_at_t80_lies_on_the_failure_plane(step):
+    m = failure(step)
+    R, alpha = step.meta["R"], math.radians(step.meta["alpha_deg"])
+    # signed distance of each band grain to the plane through the toe (R, 0)
+    s = (m.band["x"].to_numpy() - R) * math.sin(alpha) + m.band["y"].to_numpy() * math.cos(alpha)
+    assert np.all(np.abs(s) < 1.0 * step.meta["d"])
+
+
+@pytest.mark.parametrize("displacement", ["path", "net"])
+def test_instants_equal_the_independent_numpy_reference(step, displacement):
+    ref = reference_analysis(step, displacement=displacement)
+    m = failure(step, displacement=displacement)
+    assert m.t0 == ref["t0"]
+    assert m.tm == ref["tm"]
+    assert (m.t50, m.t80, m.t90) == (ref["t50"], ref["t80"], ref["t90"])
+    assert m.n_peak == ref["n_peak"]
+    assert m.t0 < m.tm < m.t50 <= m.t80 <= m.t90
+    assert m.counts["N_th"].to_list() == ref["n_th"].tolist()
+    assert set(m.band["id"].to_list()) == ref["band_ids"]
+    assert m.slope == pytest.approx(ref["slope"], rel=1e-9)
+    assert m.intercept == pytest.approx(ref["intercept"], rel=1e-9)
+    assert m.t80_T == pytest.approx(m.t80 / step.meta["T"])
+
+
+def test_rate_is_attached_to_the_earlier_frame_on_a_hand_made_table():
+    # 8 grains jump by 1 d: 1 between frames 2-3, 4 between 3-4, 2 between 4-5, 1 between 5-6
+    jump_frame = [3, 4, 4, 4, 4, 5, 5, 6]
+    rows = []
+    for k in range(10):
+        for i, kj in enumerate(jump_frame):
+            rows.append({"t": k * 0.01, "id": i, "x": i * D + (D if k >= kj else 0.0), "y": 0.0})
+    m = failure(pl.DataFrame(rows), d=D, T=T, onset_count=5)
+    assert m.counts["dN_th"].to_list() == [0, 0, 1, 4, 2, 1, 0, 0, 0, None]
+    assert m.t0 == 0.02
+    assert m.tm == 0.03
+    assert m.n_peak == 4
+    assert m.t50 == 0.04  # first rate <= 4 * 0.5 after tm
+    assert m.t80 == 0.06  # first rate <= 0.8
+    assert m.t90 == 0.06
+    assert m.t_on == 0.04  # N_th = 1 + 4 = 5 at frame 4
+    # every grain jumped straight past the band: no band grain, no fit
+    assert m.alpha_deg is None and m.slope is None
+    assert "only 0 band grains" in m.missing["fit"]
+
+
+def test_mean_speed_uses_velocities_or_forward_differences(step):
+    d, T_ = step.meta["d"], step.meta["T"]
+    t, ids, X, Y = free_arrays(step)
+    free = step.frames.filter(pl.col("id").is_in(ids.tolist())).sort("frame", "id")
+    VX = free["vx"].to_numpy().reshape(X.shape)
+    VY = free["vy"].to_numpy().reshape(X.shape)
+    given = np.hypot(VX, VY).mean(axis=1) / math.sqrt(9.81 * d)
+    forward = np.hypot(np.diff(X, axis=0), np.diff(Y, axis=0)).mean(axis=1) / np.diff(t)
+    forward /= math.sqrt(9.81 * d)
+    with_v = failure(step).counts["V_over_sqrt_gd"].to_numpy()
+    no_v = analysis.RunData(step.frames.drop("vx", "vy"), step.meta, step.grains)
+    without_v = failure(no_v).counts["V_over_sqrt_gd"]
+    np.testing.assert_allclose(with_v, given, rtol=1e-12)
+    assert without_v[-1] is None  # no forward difference at the last frame
+    np.testing.assert_allclose(without_v.to_numpy()[:-1], forward, rtol=1e-9)
+
+
+# --- path and net ---------------------------------------------------------------------
+
+
+def test_out_and_back_grain_has_path_but_no_net_displacement():
+    # grain 0 goes 0.3 d out and comes back; grain 1 stays
+    xs = [0.0, 0.1, 0.2, 0.3, 0.2, 0.1, 0.0]
+    rows = [{"t": k * 1e-3, "id": 0, "x": x * D, "y": 0.0} for k, x in enumerate(xs)]
+    rows += [{"t": k * 1e-3, "id": 1, "x": 5 * D, "y": 0.0} for k in range(len(xs))]
+    frames = pl.DataFrame(rows)
+    path = analysis.displacement_field(frames, d=D, T=T, displacement="path")
+    net = analysis.displacement_field(frames, d=D, T=T, displacement="net")
+    last = path["t"].max()
+    p_end = path.filter((pl.col("t") == last) & (pl.col("id") == 0))["dr_d"].item()
+    n_end = net.filter((pl.col("t") == last) & (pl.col("id") == 0))["dr_d"].item()
+    assert p_end == pytest.approx(0.6)
+    assert n_end == pytest.approx(0.0, abs=1e-12)
+    assert p_end > n_end
+    m_path = failure(frames, d=D, T=T)
+    m_net = failure(frames, d=D, T=T, displacement="net")
+    assert m_path.counts["N_th"].to_list()[-1] == 1
+    assert m_net.counts["N_th"].to_list()[-1] == 0
+    assert m_net.counts["N_th"].max() == 1  # net passed 0.2 d while out
+
+
+# --- the line fit ---------------------------------------------------------------------
+
+finite = st.floats(min_value=-50, max_value=50, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    a=finite,
+    b=finite,
+    xs=st.lists(
+        st.floats(min_value=-10, max_value=10, allow_nan=False),
+        min_size=3,
+        max_size=40,
+        unique=True,
+    ),
+)
+def test_fit_recovers_an_exact_line_exactly(a, b, xs):
+    x = np.array(xs)
+    if np.ptp(x) < 1e-3:
+        return
+    fit = fit_line(x, a * x + b)
+    scale = 1.0 + abs(a) + abs(b)
+    assert fit.slope == pytest.approx(a, abs=1e-9 * scale)
+    assert fit.intercept == pytest.approx(b, abs=1e-8 * scale * (1 + np.max(np.abs(x))))
+    assert fit.slope_stderr == pytest.approx(0.0, abs=1e-8 * scale)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    a=st.floats(min_value=-5, max_value=5).filter(lambda v: abs(v) > 0.05),
+    b=finite,
+    n=st.integers(min_value=3, max_value=60),
+    noise=st.floats(min_value=1e-3, max_value=1.0),
+    seed=st.integers(min_value=0, max_value=2**31),
+)
+def test_fit_standard_error_is_the_textbook_one_on_noisy_data(a, b, n, noise, seed):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 10, n)
+    y = a * x + b + rng.normal(0, noise, n)
+    fit = fit_line(x, y)
+    # textbook: s^2 = SSR/(n-2), var(a) = s^2 / sum (x - xbar)^2
+    slope, intercept = np.polyfit(x, y, 1)
+    ssr = np.sum((y - (slope * x + intercept)) ** 2)
+    stderr = math.sqrt(ssr / (n - 2) / np.sum((x - x.mean()) ** 2))
+    assert fit.slope == pytest.approx(slope, rel=1e-8, abs=1e-10)
+    assert fit.slope_stderr == pytest.approx(stderr, rel=1e-6, abs=1e-12)
+    if n > 4:  # numpy's own covariance estimate, (n - 2) degrees of freedom
+        _, cov = np.polyfit(x, y, 1, cov=True)
+        assert fit.slope_stderr == pytest.approx(math.sqrt(cov[0, 0]), rel=1e-6, abs=1e-12)
+    assert fit.slope_stderr_pct == pytest.approx(100 * stderr / abs(slope), rel=1e-6)
+    assert fit.alpha_deg == pytest.approx(math.degrees(math.atan(abs(slope))))
+
+
+def test_fit_rejects_too_few_points_and_vertical_lines():
+    with pytest.raises(ValueError, match="at least 3"):
+        fit_line(np.array([0.0, 1.0]), np.array([0.0, 1.0]))
+    with pytest.raises(ValueError, match="same x"):
+        fit_line(np.array([1.0, 1.0, 1.0]), np.array([0.0, 1.0, 2.0]))
+
+
+# --- edge cases -----------------------------------------------------------------------
+
+
+def test_nothing_moves_gives_missing_instants_with_a_reason(step):
+    still = step.frames.with_columns(pl.col("x").first().over("id"), pl.col("y").first().over("id"))
+    m = failure(still, d=step.meta["d"], T=step.meta["T"])
+    for name in ("t0", "tm", "t50", "t80", "t90"):
+        assert getattr(m, name) is None
+        assert m.missing[name] == "no grain passed r_th = 0.2 d"
+    assert m.t0_T is None and m.t80_T is None
+    assert m.t_on is None and "onset_count = 20" in m.missing["t_on"]
+    assert m.alpha_deg is None and "fit" in m.missing
+    assert m.band.height == 0
+    assert m.n_peak == 0
+    row = m.as_row()
+    assert row["t0"] is None and "no grain passed" in row["missing"]
+
+
+def test_rate_that_never_falls_gives_missing_t90_with_a_reason():
+    full = failure(synthetic_step())
+    k_m = round(full.tm / 1e-3)
+    cut = failure(synthetic_step(frames=k_m + 3))
+    assert cut.tm is not None
+    assert cut.t90 is None
+    assert "t90" in cut.missing and "never fell" in cut.missing["t90"]
+    assert "within the recorded time" in cut.missing["t90"]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"r_th": -0.2}, "r_th"),
+        ({"r_th": 0.0}, "r_th"),
+        ({"r_th": float("nan")}, "r_th"),
+        ({"displacement": "euclid"}, "displacement"),
+        ({"band": -0.1}, "band"),
+        ({"z": (50, 180)}, "z"),
+        ({"onset_count": 0}, "onset_count"),
+    ],
+)
+def test_bad_arguments_raise_value_error_naming_them(step, kwargs, name):
+    with pytest.raises(ValueError, match=name) as err:
+        failure(step, **kwargs)
+    value = next(iter(kwargs.values()))
+    assert str(value)[:4] in str(err.value)
+
+
+def test_missing_columns_and_scales_raise_value_error(step):
+    with pytest.raises(ValueError, match=r"frames: missing columns \['y'\]"):
+        failure(step.frames.drop("y"), d=D, T=T)
+    with pytest.raises(ValueError, match="d: not given"):
+        failure(step.frames, T=T)
+    with pytest.raises(ValueError, match="T must be > 0"):
+        failure(step.frames, d=D, T=-1.0)
+
+
+def test_fixed_grains_are_excluded(step):
+    n_free = step.grains.filter(~pl.col("fixed")).height
+    assert failure(step).n_grains == n_free
+    tagged = step.frames.join(step.grains.select("id", "fixed"), on="id")
+    m = failure(tagged, d=step.meta["d"], T=step.meta["T"])
+    assert m.n_grains == n_free
+    with_floor = failure(step.frames, d=step.meta["d"], T=step.meta["T"])
+    assert with_floor.n_grains > n_free
+    # the glued grains never move: counting them lowers the mean speed
+    assert with_floor.counts["V_over_sqrt_gd"][50] < m.counts["V_over_sqrt_gd"][50]
+
+
+def test_lazy_and_eager_frames_give_the_same_metrics(step):
+    eager = failure(step)
+    lazy = failure(analysis.RunData(step.frames.lazy(), step.meta, step.grains))
+    assert eager.as_row() == lazy.as_row()
+
+
+# --- ensembles ------------------------------------------------------------------------
+
+
+def test_threshold_counts_ensemble_mean_and_std_match_numpy(ensemble):
+    runs = ensemble[:2]
+    tc = analysis.threshold_counts(runs, r_th=(0.05, 0.2))
+    per = []
+    for run in runs:
+        t, _, X, Y = free_arrays(run)
+        steps = np.sqrt(np.diff(X, axis=0) ** 2 + np.diff(Y, axis=0) ** 2)
+        dr = np.vstack([np.zeros(X.shape[1]), np.cumsum(steps, axis=0)])
+        per.append((dr > 0.2 * run.meta["d"]).sum(axis=1))
+    per = np.array(per)
+    e = tc.ensemble.filter(pl.col("r_th") == 0.2).sort("t")
+    np.testing.assert_allclose(e["mean"].to_numpy(), per.mean(axis=0))
+    np.testing.assert_allclose(e["std"].to_numpy(), per.std(axis=0, ddof=1))
+    assert set(tc.per_run["run"].unique().to_list()) == {r.meta["run"] for r in runs}
+    assert e["n_runs"].min() == 2
+
+
+def test_metrics_table_and_bond_summary(ensemble):
+    table = analysis.metrics_table(ensemble)
+    assert table.height == len(ensemble)
+    for col in ("run", "seed", "bond", "t0", "t0_T", "tm_T", "t80_T", "alpha_deg", "slope"):
+        assert col in table.columns
+    assert table["missing"].to_list() == [""] * len(ensemble)
+    summary = analysis.bond_summary(table)
+    assert summary["bond"].to_list() == [0.0, 10.0, 20.0, 30.0]
+    assert summary["n_runs"].to_list() == [2, 2, 2, 2]
+    b0 = table.filter(pl.col("bond") == 0)
+    assert summary["alpha_deg_mean"][0] == pytest.approx(b0["alpha_deg"].mean())
+    dur = (b0["t80_T"] - b0["tm_T"]).to_numpy()
+    assert summary["dur_m80_T_mean"][0] == pytest.approx(dur.mean())
+    assert summary["dur_m80_T_std"][0] == pytest.approx(dur.std(ddof=1))
+    # alpha follows the model angle the ensemble was built with
+    true = [r.meta["alpha_true_deg"] for r in ensemble]
+    np.testing.assert_allclose(table["alpha_deg"].to_numpy(), true, atol=2.0)
+
+
+def test_propagation_centre_of_mass_matches_numpy(step):
+    m = failure(step)
+    prop = analysis.propagation(step, m)
+    t, ids, X, Y = free_arrays(step)
+    dr = np.vstack(
+        [np.zeros(X.shape[1]), np.cumsum(np.hypot(np.diff(X, axis=0), np.diff(Y, axis=0)), axis=0)]
+    )
+    passed = dr > 0.2 * step.meta["d"]
+    first = np.where(passed.any(axis=0), np.argmax(passed, axis=0), -1)
+    km = int(np.flatnonzero(t == m.tm)[0])
+    k90 = int(np.flatnonzero(t == m.t90)[0])
+    assert prop["t"].to_list() == t[km : k90 + 1].tolist()
+    xg = []
+    for k in range(km, k90 + 1):
+        sel = (first >= km) & (first <= k)
+        xg.append(X[k, sel].mean() if sel.any() else np.nan)
+    np.testing.assert_allclose(prop["X_g"].to_numpy(), xg)
+    ref = next(v for v in xg if np.isfinite(v))
+    np.testing.assert_allclose(prop["dX_g_d"].to_numpy(), (np.array(xg) - ref) / step.meta["d"])
+    assert prop["t_rel_T"][0] == 0.0
+    assert set(prop.drop_nulls("z")["z"].to_list()) >= {50, 80, 90}
+    assert np.all(np.diff(prop["n"].to_numpy()) >= 0)
+
+
+def test_propagation_ensemble_averages_frame_by_frame(ensemble):
+    tabs = [analysis.propagation(r, failure(r)) for r in ensemble[:2]]
+    ens = analysis.propagation_ensemble(tabs)
+    k = 1
+    vals = [tab.filter(pl.col("k") == k)["dX_g_d"].item() for tab in tabs]
+    row = ens.filter(pl.col("k") == k)
+    assert row["dX_g_d_mean"].item() == pytest.approx(np.mean(vals))
+    assert row["n_runs"].item() == 2
+
+
+# --- run directories and the CLI ------------------------------------------------------
+
+
+def write_run_dir(run, root: Path) -> Path:
+    root.mkdir(parents=True)
+    meta = {k: v for k, v in run.meta.items() if isinstance(v, int | float | str | bool)}
+    (root / "run.json").write_text(json.dumps(meta))
+    run.grains.write_parquet(root / "grains.parquet")
+    (root / "frames").mkdir()
+    frames = run.frames.with_columns(theta=pl.lit(0.0), omega=pl.lit(0.0))
+    half = frames["frame"].max() // 2
+    frames.filter(pl.col("frame") <= half).write_parquet(root / "frames" / "part-000.parquet")
+    frames.filter(pl.col("frame") > half).write_parquet(root / "frames" / "part-001.parquet")
+    return root
+
+
+def test_open_run_dir_reads_the_run_format(step, tmp_path):
+    root = write_run_dir(step, tmp_path / "run0")
+    run = analysis.open_run_dir(root)
+    assert isinstance(run.frames, pl.LazyFrame)
+    assert run.meta["d"] == step.meta["d"] and run.meta["path"] == str(root)
+    assert failure(run).as_row()["alpha_deg"] == failure(step).alpha_deg
+    with pytest.raises(ValueError, match="run.json"):
+        analysis.open_run_dir(tmp_path)
+
+
+def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):
+    dirs = [str(write_run_dir(r, tmp_path / f"r{i}")) for i, r in enumerate(ensemble[:2])]
+    out = tmp_path / "out" / "metrics.parquet"
+    assert analysis.analyze_main([*dirs, "--r-th", "0.2", "--out", str(out)]) == 0
+    table = pl.read_parquet(out)
+    assert table.height == 2
+    assert table["path"].to_list() == dirs
+    assert table["alpha_deg"][0] == pytest.approx(failure(ensemble[0]).alpha_deg)
+    assert sorted(p.name for p in out.parent.iterdir()) == ["metrics.parquet"]
