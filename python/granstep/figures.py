@@ -457,7 +457,7 @@ def _by_bond(metrics_list: Sequence[FailureMetrics]) -> dict[float, FailureMetri
 def _bond_colors(bonds: Sequence[float]) -> list[Any]:
     cmap = matplotlib.colormaps["viridis"]
     n = max(len(bonds) - 1, 1)
-    return [cmap(0.9 * i / n) for i in range(len(bonds))]
+    return [cmap(0.85 * i / n) for i in range(len(bonds))]
 
 
 def fig_rate_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
@@ -638,15 +638,18 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
         color="tab:blue",
         label=f"full root, $\\mu$ = {const.mu:.3f}, n = {n_full.n:.2f} ± {n_full.n_stderr:.2f}",
     )
+    weak_label = (
+        f"full root, $\\mu = \\mu_0 - a B$: $\\mu_0$ = {weak.mu0:.3f} ± {weak.mu0_stderr:.3f},\n"
+        f"a = {weak.a:.4f} ± {weak.a_stderr:.4f}, n = {weak.n:.2f} ± {weak.n_stderr:.2f}"
+    )
+    if weak.bonds_excluded:
+        weak_label += "\n(excluded B: " + ", ".join(f"{k:g}" for k in weak.bonds_excluded) + ")"
     ax.plot(
         bb,
         model.failure_angle(bb, weak.mu0 - weak.a * bb, weak.n, H_over_d),
         "-",
         color="tab:red",
-        label=(
-            f"full root, $\\mu = \\mu_0 - a B$: $\\mu_0$ = {weak.mu0:.3f} ± {weak.mu0_stderr:.3f},\n"
-            f"a = {weak.a:.4f} ± {weak.a_stderr:.4f}, n = {weak.n:.2f} ± {weak.n_stderr:.2f}"
-        ),
+        label=weak_label,
     )
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
@@ -710,6 +713,7 @@ def make_all_figures(
     r_th: float = 0.2,
     H_over_d: float | None = None,
     formats: Sequence[str] = ("png", "pdf"),
+    dpi: int = 150,
 ) -> list[Path]:
     """Draw every figure the inputs allow; return the list of written files.
 
@@ -725,6 +729,7 @@ def make_all_figures(
     * ``r_th``: threshold (in d) for the single-run analysis.
     * ``H_over_d``: step height in d for the model (figure 13); default: the
       mean of ``meta["H"] / meta["d"]`` over the runs.
+    * ``formats``, ``dpi``: passed to :func:`save_figure`.
 
     # What is drawn
     Figures 1, 3-7 from the first run of the smallest Bond number; figure 2
@@ -802,5 +807,5 @@ def make_all_figures(
         except ValueError as err:
             log.warning("skipping %s: %s", name, err)
             continue
-        written += save_figure(fig, out_dir, name, formats)
+        written += save_figure(fig, out_dir, name, formats, dpi=dpi)
     return written

@@ -286,21 +286,21 @@ def fit_weakening_friction(
     upper = [np.inf, np.inf, 1e4][:n_par]
     x0 = np.asarray(p0[:n_par], dtype=float)
     keep = np.ones(b.size, dtype=bool)
-    for _ in range(b.size):
+    for _ in range(10):  # refit until the set of points below B_c is stable
+        if keep.sum() < n_par:
+            raise ValueError("bond: too few points left below B_c to fit")
         sol = least_squares(
             resid, x0, args=(b[keep], a[keep], s[keep]), bounds=(lower, upper), method="trf"
         )
         mu0, slope, nn = unpack(sol.x)
         bc = critical_bond(mu0 - slope * b, nn, h)
-        beyond = keep & (b > bc)
-        if not np.any(beyond):
-            break
-        for bi in np.unique(b[beyond]):
-            excluded[float(bi)] = f"B above the fitted B_c = {float(np.min(bc[b == bi])):.3g}"
-        keep &= ~beyond
+        new_keep = b <= bc
         x0 = sol.x
-        if keep.sum() < n_par:
-            raise ValueError("bond: too few points left below B_c to fit")
+        if np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    for bi in np.unique(b[~keep]):
+        excluded[float(bi)] = f"B above the fitted B_c = {float(np.min(bc[b == bi])):.3g}"
     r = sol.fun
     err = _stderr_from_jac(sol.jac, r, absolute_sigma=alpha_std is not None)
     dof = max(r.size - n_par, 1)
@@ -352,21 +352,22 @@ def fit_n_constant_friction(
 
     keep = np.ones(b.size, dtype=bool)
     x0 = np.array([5.0])
-    for _ in range(b.size):
+    for _ in range(10):  # refit until the set of points below B_c is stable
+        if not np.any(keep):
+            raise ValueError("bond: no point left below B_c to fit n")
         sol = least_squares(resid, x0, args=(b[keep], a[keep], s[keep]), bounds=([1e-3], [1e4]))
         nn = float(sol.x[0])
+        x0 = sol.x
         if model != "full":
             break
         bc = float(critical_bond(m, nn, h))
-        beyond = keep & (b > bc)
-        if not np.any(beyond):
+        new_keep = b <= bc
+        if np.array_equal(new_keep, keep):
             break
-        for bi in np.unique(b[beyond]):
+        keep = new_keep
+    if model == "full":
+        for bi in np.unique(b[~keep]):
             excluded[float(bi)] = f"B above the fitted B_c = {bc:.3g}"
-        keep &= ~beyond
-        x0 = sol.x
-        if not np.any(keep):
-            raise ValueError("bond: no point left below B_c to fit n")
     r = sol.fun
     err = _stderr_from_jac(sol.jac, r, absolute_sigma=alpha_std is not None)
     return NFit(

@@ -112,7 +112,7 @@ def test_rate_is_attached_to_the_earlier_frame_on_a_hand_made_table():
 
 
 def test_mean_speed_uses_velocities_or_forward_differences(step):
-    d, T_ = step.meta["d"], step.meta["T"]
+    d = step.meta["d"]
     t, ids, X, Y = free_arrays(step)
     free = step.frames.filter(pl.col("id").is_in(ids.tolist())).sort("frame", "id")
     VX = free["vx"].to_numpy().reshape(X.shape)

@@ -1,0 +1,96 @@
+"""Each figure runs on synthetic data and is written as a non-empty PNG and PDF."""
+
+from __future__ import annotations
+
+import pytest
+from matplotlib.figure import Figure
+
+from granstep import analysis, figures
+
+
+@pytest.fixture(scope="module")
+def results(ensemble):
+    metrics = [analysis.failure(r) for r in ensemble]
+    table = analysis.metrics_table(ensemble)
+    return metrics, table
+
+
+@pytest.fixture(scope="module")
+def written(ensemble, tmp_path_factory):
+    out = tmp_path_factory.mktemp("figures")
+    return out, figures.make_all_figures(ensemble, out, dpi=80)
+
+
+def test_make_all_figures_writes_every_figure_as_png_and_pdf(written):
+    out, paths = written
+    names = {p.stem for p in paths}
+    assert names == set(figures.FIGURES)
+    assert len(paths) == 2 * len(figures.FIGURES)
+    for p in paths:
+        assert p.parent == out and p.stat().st_size > 1000
+        head = p.read_bytes()[:8]
+        assert head.startswith(b"\x89PNG") if p.suffix == ".png" else head.startswith(b"%PDF")
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp file left
+
+
+def test_single_run_figure_functions_return_figures(ensemble, results):
+    metrics, _ = results
+    run, m = ensemble[0], metrics[0]
+    figs = [
+        figures.fig_snapshots(run, m),
+        figures.fig_snapshots(run, times_T=(0.0, 0.3)),
+        figures.fig_threshold_counts(ensemble[:2]),
+        figures.fig_rate(m),
+        figures.fig_rate_and_speed(m),
+        figures.fig_band(m),
+        figures.fig_band_snapshots(run, m),
+        figures.fig_band_centre(run, m),
+    ]
+    for fig in figs:
+        assert isinstance(fig, Figure) and fig.axes
+
+
+def test_cross_bond_figure_functions_return_figures(ensemble, results):
+    metrics, table = results
+    summary = analysis.bond_summary(table)
+    props = {
+        float(r.meta["bond"]): analysis.propagation(r, m)
+        for r, m in zip(ensemble, metrics, strict=True)
+    }
+    figs = [
+        figures.fig_rate_by_bond(metrics),
+        figures.fig_instants_vs_bond(summary),
+        figures.fig_propagation_by_bond(props),
+        figures.fig_bands_by_bond(metrics),
+        figures.fig_alpha_vs_bond(summary),
+        figures.fig_model(table, H_over_d=22.0),
+    ]
+    for fig in figs:
+        assert isinstance(fig, Figure) and fig.axes
+    # figure 13 shows the three model curves and the fitted values in the legend
+    labels = [t.get_text() for t in figs[-1].axes[0].get_legend().get_texts()]
+    assert any("small-B" in s for s in labels)
+    assert any("mu_0" in s and "n =" in s for s in labels)
+
+
+def test_save_figure_writes_atomically(tmp_path, results):
+    metrics, _ = results
+    paths = figures.save_figure(figures.fig_rate(metrics[0]), tmp_path / "sub", "rate")
+    assert [p.name for p in paths] == ["rate.png", "rate.pdf"]
+    assert all(p.stat().st_size > 0 for p in paths)
+    assert sorted(p.name for p in (tmp_path / "sub").iterdir()) == ["rate.pdf", "rate.png"]
+
+
+def test_figures_of_a_run_that_never_fails_are_skipped_not_faked(ensemble, tmp_path):
+    import polars as pl
+
+    run = ensemble[0]
+    still = analysis.RunData(
+        run.frames.with_columns(pl.col("x").first().over("id"), pl.col("y").first().over("id")),
+        run.meta,
+        run.grains,
+    )
+    paths = figures.make_all_figures([still], tmp_path, formats=("png",), dpi=30)
+    names = {p.stem for p in paths}
+    assert "fig05_band" not in names and "fig13_model" not in names
+    assert "fig03_rate" in names

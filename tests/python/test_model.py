@@ -1,0 +1,190 @@
+"""Tests of the Mohr-Coulomb wedge model (SPEC.md section 4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from granstep import model
+
+
+def test_critical_bond_spec_value():
+    # SPEC: mu = 1, n = 1, H = 45 d -> B_c = 45 (sqrt(2) - 1) / pi = 5.93
+    bc = model.critical_bond(1.0, 1, 45.0)
+    assert bc == pytest.approx(45 * (math.sqrt(2) - 1) / math.pi, rel=1e-14)
+    assert round(float(bc), 2) == 5.93
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    mu=st.floats(min_value=0.05, max_value=2.0),
+    n=st.floats(min_value=1.0, max_value=10.0),
+    h=st.floats(min_value=10.0, max_value=100.0),
+    frac=st.floats(min_value=0.0, max_value=0.999),
+)
+def test_finite_root_satisfies_the_quadratic(mu, n, h, frac):
+    bond = frac * float(model.critical_bond(mu, n, h))
+    c = math.pi * bond / (2 * n * h)
+    x = math.tan(math.radians(float(model.failure_angle(bond, mu, n, h))))
+    assert c * x * x - x + c + mu == pytest.approx(0.0, abs=1e-9 * (1 + x * x))
+    # and it is the root that stays finite as c -> 0: the smaller one
+    if c > 0:
+        other = (1 + math.sqrt(max(1 - 4 * c * (c + mu), 0.0))) / (2 * c)
+        assert x <= other + 1e-9
+
+
+def test_zero_bond_gives_atan_mu_exactly():
+    mu = np.array([0.0, 0.2, 0.5, 1.0, 1.7])
+    got = model.failure_angle(0.0, mu, 5.0, 45.0)
+    np.testing.assert_array_equal(got, np.degrees(np.arctan(mu)))
+    np.testing.assert_array_equal(model.failure_angle_small_bond(0.0, mu, 5.0, 45.0), got)
+
+
+def test_above_critical_bond_gives_nan_and_at_it_the_double_root():
+    mu, n, h = 0.8, 4.0, 45.0
+    bc = float(model.critical_bond(mu, n, h))
+    bonds = np.array([0.5 * bc, bc * (1 - 1e-12), bc * 1.001, 2 * bc])
+    alpha = model.failure_angle(bonds, mu, n, h)
+    assert np.isfinite(alpha[:2]).all() and np.isnan(alpha[2:]).all()
+    # the discriminant 1 - 4 c (c + mu) vanishes at B_c: double root X = 1 / (2 c)
+    c = math.pi * bc / (2 * n * h)
+    assert 1 - 4 * c * (c + mu) == pytest.approx(0.0, abs=1e-12)
+    assert math.tan(math.radians(alpha[1])) == pytest.approx(1 / (2 * c), rel=1e-5)
+
+
+def test_small_bond_expansion_error_shrinks_like_bond_squared():
+    mu, n, h = 0.7, 3.0, 45.0
+    bonds = np.array([0.4, 0.2, 0.1, 0.05, 0.025])
+    x_full = np.tan(np.radians(model.failure_angle(bonds, mu, n, h)))
+    x_small = np.tan(np.radians(model.failure_angle_small_bond(bonds, mu, n, h)))
+    err = np.abs(x_full - x_small) / x_full
+    ratios = err[:-1] / err[1:]  # halving B should divide the error by ~4
+    np.testing.assert_allclose(ratios, 4.0, rtol=0.05)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    mu=st.floats(min_value=0.1, max_value=1.5),
+    n=st.floats(min_value=1.0, max_value=10.0),
+    frac=st.floats(min_value=0.0, max_value=0.95),
+)
+def test_friction_from_angle_inverts_the_failure_angle(mu, n, frac):
+    h = 45.0
+    bond = frac * float(model.critical_bond(mu, n, h))
+    alpha = model.failure_angle(bond, mu, n, h)
+    assert float(model.friction_from_angle(alpha, bond, n, h)) == pytest.approx(mu, abs=1e-9)
+
+
+def test_mu_may_be_an_array_one_per_bond():
+    bonds = np.array([0.0, 5.0, 10.0])
+    mus = np.array([1.0, 0.9, 0.8])
+    got = model.failure_angle(bonds, mus, 10.0, 45.0)
+    each = [float(model.failure_angle(b, m, 10.0, 45.0)) for b, m in zip(bonds, mus, strict=True)]
+    np.testing.assert_allclose(got, each)
+
+
+@pytest.mark.parametrize("phi", [10.0, 25.0, 35.0, 42.0])
+def test_yield_height_is_minimal_at_45_plus_half_phi(phi):
+    alphas = np.linspace(phi + 0.5, 89.5, 20001)
+    heights = model.yield_height(0.01, phi, alphas)
+    best = alphas[np.argmin(heights)]
+    assert best == pytest.approx(45 + phi / 2, abs=0.01)
+    assert float(model.friction_angle_at_yield(best)) == pytest.approx(phi, abs=0.02)
+
+
+def test_friction_angle_at_yield():
+    assert float(model.friction_angle_at_yield(60.0)) == 30.0
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda: model.failure_angle(-1.0, 0.5, 1.0, 45.0), "bond"),
+        (lambda: model.failure_angle(1.0, 0.5, 0.0, 45.0), "n"),
+        (lambda: model.critical_bond(0.5, 1.0, -45.0), "H_over_d"),
+    ],
+)
+def test_bad_arguments_raise_value_error_naming_them(call, name):
+    with pytest.raises(ValueError, match=name):
+        call()
+
+
+# --- fits -------------------------------------------------------------------------------
+
+
+def test_constant_friction_from_the_cohesionless_runs():
+    rng = np.random.default_rng(3)
+    alpha = np.r_[45 + rng.normal(0, 0.5, 11), np.full(5, 50.0), [np.nan]]
+    bond = np.r_[np.zeros(11), np.full(5, 10.0), [0.0]]
+    fit = model.fit_constant_friction(alpha, bond)
+    mus = np.tan(np.radians(alpha[:11]))
+    assert fit.mu == pytest.approx(mus.mean())
+    assert fit.mu_stderr == pytest.approx(mus.std(ddof=1) / math.sqrt(11))
+    assert fit.n_runs == 11
+    with pytest.raises(ValueError, match="bond"):
+        model.fit_constant_friction([50.0], [10.0])
+
+
+def test_weakening_fit_recovers_exact_parameters():
+    mu0, a, n, h = 1.0, 0.01, 10.0, 22.0
+    bonds = np.array([0.0, 5, 10, 15, 20, 25, 30])
+    alpha = model.failure_angle(bonds, mu0 - a * bonds, n, h)
+    fit = model.fit_weakening_friction(bonds, alpha, H_over_d=h)
+    assert fit.mu0 == pytest.approx(mu0, rel=1e-6)
+    assert fit.a == pytest.approx(a, rel=1e-4)
+    assert fit.n == pytest.approx(n, rel=1e-4)
+    assert fit.bonds_used == tuple(float(b) for b in bonds)
+    assert fit.bonds_excluded == {}
+
+
+def test_weakening_fit_recovers_parameters_within_their_uncertainties():
+    mu0, a, n, h = 1.0, 0.01, 10.0, 22.0
+    bonds = np.repeat([0.0, 5, 10, 15, 20, 25, 30], 1)
+    sigma = 0.05
+    hits = {"mu0": 0, "a": 0, "n": 0}
+    trials = 30
+    for seed in range(trials):
+        rng = np.random.default_rng(seed)
+        alpha = model.failure_angle(bonds, mu0 - a * bonds, n, h) + rng.normal(0, sigma, bonds.size)
+        fit = model.fit_weakening_friction(bonds, alpha, np.full(bonds.size, sigma), H_over_d=h)
+        hits["mu0"] += abs(fit.mu0 - mu0) < 2 * fit.mu0_stderr
+        hits["a"] += abs(fit.a - a) < 2 * fit.a_stderr
+        hits["n"] += abs(fit.n - n) < 2 * fit.n_stderr
+    # 2-sigma intervals should cover the truth ~95 % of the time
+    for name, k in hits.items():
+        assert k >= 0.8 * trials, (name, k)
+
+
+def test_weakening_fit_excludes_nan_and_points_above_critical_bond():
+    mu0, a, n, h = 1.0, 0.01, 10.0, 22.0
+    bonds = np.array([0.0, 5, 10, 15, 20, 25, 30, 40, 50])
+    alpha = model.failure_angle(bonds, mu0 - a * bonds, n, h)
+    assert np.isnan(alpha[-2:]).all()  # above B_c: the model has no root
+    alpha_meas = alpha.copy()
+    alpha_meas[-2:] = [70.0, np.nan]  # a measured angle above B_c, and a step that stood
+    fit = model.fit_weakening_friction(bonds, alpha_meas, H_over_d=h)
+    assert 50.0 in fit.bonds_excluded and "NaN" in fit.bonds_excluded[50.0]
+    assert 40.0 in fit.bonds_excluded and "B_c" in fit.bonds_excluded[40.0]
+    assert 40.0 not in fit.bonds_used
+    assert fit.mu0 == pytest.approx(mu0, rel=1e-4)
+    assert fit.n == pytest.approx(n, rel=1e-3)
+
+
+@pytest.mark.parametrize("which", ["full", "small_bond"])
+def test_n_fit_at_constant_friction_recovers_n(which):
+    mu, n, h = 0.9, 6.0, 45.0
+    bonds = np.array([0.0, 2, 4, 6, 8, 10])
+    curve = model.failure_angle if which == "full" else model.failure_angle_small_bond
+    alpha = curve(bonds, mu, n, h)
+    fit = model.fit_n_constant_friction(bonds, alpha, mu, H_over_d=h, model=which)
+    assert fit.n == pytest.approx(n, rel=1e-6)
+    rng = np.random.default_rng(0)
+    noisy = alpha + rng.normal(0, 0.1, bonds.size)
+    fit = model.fit_n_constant_friction(bonds, noisy, mu, np.full(6, 0.1), h, model=which)
+    assert abs(fit.n - n) < 3 * fit.n_stderr
+    with pytest.raises(ValueError, match="model"):
+        model.fit_n_constant_friction(bonds, alpha, mu, model="quadratic")
