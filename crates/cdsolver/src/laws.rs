@@ -55,32 +55,50 @@ pub fn normal_velocity_shift(gap: f64, approach_velocity: f64, restitution: f64,
     }
 }
 
+/// The Coulomb bound on |R_t| for a shifted normal impulse R~_n:
+/// mu R~_n with the shifted cone, mu max(R~_n - h F_c, 0) = mu max(R_n, 0)
+/// with the unshifted one.
+#[inline(always)]
+pub fn friction_bound(
+    rn_shifted: f64,
+    cohesion_impulse: f64,
+    friction: f64,
+    cone: FrictionCone,
+) -> f64 {
+    match cone {
+        FrictionCone::Shifted => friction * rn_shifted,
+        FrictionCone::Unshifted => friction * (rn_shifted - cohesion_impulse).max(0.0),
+    }
+}
+
 /// The exact solution of one contact's 2x2 problem with a diagonal Delassus
-/// block: returns the shifted normal impulse R~_n = R_n + h F_c and the
-/// tangential impulse R_t.
+/// block, written with the current impulses so that no W is needed:
+/// the free local velocity is b~ = u~ - W R, so
+/// R~_n = max(0, -b~_n / W_nn) = max(0, R~_n - u~_n / W_nn) and
+/// R_t = clamp(-b_t / W_tt, -bound, bound) = clamp(R_t - u_t / W_tt, ...).
 ///
-/// * `b_n`: the shifted free local normal velocity (without this contact's
-///   own impulse, with the gap or restitution shift and the cohesion shift
-///   -W_nn h F_c);
-/// * `b_t`: the free local tangential velocity;
+/// * `rn_shifted`, `rt`: the contact's current R~_n = R_n + h F_c and R_t;
+/// * `un_shifted`: u~_n, the normal relative velocity with its gap or
+///   restitution shift; `ut`: the tangential relative velocity;
 /// * `cohesion_impulse`: h F_c, used by the unshifted cone.
+///
+/// Returns the new (R~_n, R_t).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn solve_local(
-    b_n: f64,
-    b_t: f64,
+    rn_shifted: f64,
+    rt: f64,
+    un_shifted: f64,
+    ut: f64,
     inv_w_nn: f64,
     inv_w_tt: f64,
     friction: f64,
     cohesion_impulse: f64,
     cone: FrictionCone,
 ) -> (f64, f64) {
-    let rn_shifted = (-b_n * inv_w_nn).max(0.0);
-    let bound = match cone {
-        FrictionCone::Shifted => friction * rn_shifted,
-        FrictionCone::Unshifted => friction * (rn_shifted - cohesion_impulse).max(0.0),
-    };
-    let rt = (-b_t * inv_w_tt).clamp(-bound, bound);
-    (rn_shifted, rt)
+    let rn = (rn_shifted - un_shifted * inv_w_nn).max(0.0);
+    let bound = friction_bound(rn, cohesion_impulse, friction, cone);
+    (rn, (rt - ut * inv_w_tt).clamp(-bound, bound))
 }
 
 #[cfg(test)]
@@ -100,26 +118,91 @@ mod tests {
 
     #[test]
     fn local_solve_sticks_inside_the_cone_and_slides_on_its_bound() {
-        // Approaching contact: normal impulse stops it, tangential inside the cone.
-        let (rn, rt) = solve_local(-1.0, -0.1, 1.0, 1.0 / 3.0, 0.5, 0.0, FrictionCone::Shifted);
+        // From zero impulses, the free velocities are the current ones.
+        let (rn, rt) = solve_local(
+            0.0,
+            0.0,
+            -1.0,
+            -0.1,
+            1.0,
+            1.0 / 3.0,
+            0.5,
+            0.0,
+            FrictionCone::Shifted,
+        );
         assert_eq!(rn, 1.0);
         assert!((rt - 0.1 / 3.0).abs() < 1e-15);
         // Large slip: the tangential impulse takes the bound mu R~_n against the slip.
-        let (rn, rt) = solve_local(-1.0, 6.0, 1.0, 1.0 / 3.0, 0.5, 0.0, FrictionCone::Shifted);
+        let (rn, rt) = solve_local(
+            0.0,
+            0.0,
+            -1.0,
+            6.0,
+            1.0,
+            1.0 / 3.0,
+            0.5,
+            0.0,
+            FrictionCone::Shifted,
+        );
         assert_eq!((rn, rt), (1.0, -0.5));
         // Separating contact: no impulse at all.
         assert_eq!(
-            solve_local(0.2, 1.0, 1.0, 1.0, 0.5, 0.0, FrictionCone::Shifted),
+            solve_local(
+                0.0,
+                0.0,
+                0.2,
+                1.0,
+                1.0,
+                1.0,
+                0.5,
+                0.0,
+                FrictionCone::Shifted
+            ),
             (0.0, 0.0)
+        );
+        // A solved contact is a fixed point: u~_n = 0 and u_t = 0 keep the impulses.
+        assert_eq!(
+            solve_local(
+                0.7,
+                0.1,
+                0.0,
+                0.0,
+                1.0,
+                1.0 / 3.0,
+                0.5,
+                0.0,
+                FrictionCone::Shifted
+            ),
+            (0.7, 0.1)
         );
     }
 
     #[test]
     fn unshifted_cone_gives_no_friction_in_tension() {
         // Cohesion impulse 1; shifted normal 0.5 means R_n = -0.5 (tension).
-        let (rn, rt) = solve_local(-0.5, 1.0, 1.0, 1.0, 0.5, 1.0, FrictionCone::Unshifted);
+        let (rn, rt) = solve_local(
+            0.0,
+            0.0,
+            -0.5,
+            1.0,
+            1.0,
+            1.0,
+            0.5,
+            1.0,
+            FrictionCone::Unshifted,
+        );
         assert_eq!((rn, rt), (0.5, 0.0));
-        let (_, rt) = solve_local(-0.5, 1.0, 1.0, 1.0, 0.5, 1.0, FrictionCone::Shifted);
+        let (_, rt) = solve_local(
+            0.0,
+            0.0,
+            -0.5,
+            1.0,
+            1.0,
+            1.0,
+            0.5,
+            1.0,
+            FrictionCone::Shifted,
+        );
         assert_eq!(rt, -0.25);
     }
 

@@ -16,29 +16,22 @@
 use rand::Rng;
 use rand_pcg::Pcg64;
 
+use crate::laws::{friction_bound, solve_local};
 use crate::params::{FrictionCone, SweepOrder};
 
-/// One contact as the solver sees it, in sweep order.
+/// One contact as the solver sees it, in sweep order: one cache line.
+///
+/// For disks the local Delassus block is diagonal with W_tt = 3 W_nn
+/// (I = m r^2 / 2 gives r^2 / I = 2 / m), so one inverse is stored.
 #[derive(Debug, Clone, Copy, Default)]
-#[repr(C)]
+#[repr(C, align(64))]
 pub struct SolverContact {
     pub bi: u32,
     pub bj: u32,
     pub nx: f64,
     pub ny: f64,
-    pub ri: f64,
-    pub rj: f64,
-    /// 1/m of each body (0 for fixed bodies and walls).
-    pub imi: f64,
-    pub imj: f64,
-    /// r/I of each body: the spin a unit tangential impulse gives.
-    pub ki: f64,
-    pub kj: f64,
-    /// Local Delassus block, diagonal: W_nn and W_tt, and their inverses.
-    pub w_nn: f64,
-    pub w_tt: f64,
+    /// 1 / W_nn, with W_nn = 1/m_i + 1/m_j.
     pub inv_w_nn: f64,
-    pub inv_w_tt: f64,
     /// u~_n = u_n + shift_n (gap correction or Newton restitution), m/s.
     pub shift_n: f64,
     /// h F_c, N s (0 when not cohesive).
@@ -47,6 +40,22 @@ pub struct SolverContact {
     pub rn_shifted: f64,
     /// Tangential impulse R_t, N s.
     pub rt: f64,
+}
+
+/// A body as the solver sees it: its velocity and what an impulse does to
+/// it, on one cache line. Walls are a sentinel body with zeros.
+#[derive(Debug, Clone, Copy, Default)]
+#[repr(C, align(64))]
+pub struct SolverBody {
+    pub vx: f64,
+    pub vy: f64,
+    pub omega: f64,
+    /// 1/m (0 for fixed bodies and walls).
+    pub inv_mass: f64,
+    /// Radius: the lever arm of a tangential impulse.
+    pub radius: f64,
+    /// r / I: the spin a unit tangential impulse gives.
+    pub spin_per_impulse: f64,
 }
 
 /// How a solve ended.
@@ -83,6 +92,8 @@ const INTERLEAVE_BLOCKS: usize = 16;
 pub struct Nlgs {
     /// Rows in sweep order.
     pub rows: Vec<SolverContact>,
+    /// Bodies, with the wall sentinel last.
+    pub bodies: Vec<SolverBody>,
     /// `order[k]` is the key-order index of row `k`.
     pub order: Vec<u32>,
 }
@@ -117,15 +128,20 @@ impl Nlgs {
 
     /// Applies the rows' current impulses to the velocities (the warm start):
     /// must be done before the first sweep, or the packing creeps.
-    pub fn apply_impulses(&self, vel: &mut [[f64; 3]]) {
+    pub fn apply_impulses(&mut self) {
         for c in &self.rows {
             let rn = c.rn_shifted - c.cohesion_impulse;
-            push_impulse(c, vel, rn, c.rt);
+            push_impulse(c, &mut self.bodies, rn, c.rt);
         }
     }
 
-    /// Runs the NLGS loop on `vel` (body velocities with the sentinel at the end).
-    pub fn solve(&mut self, vel: &mut [[f64; 3]], s: &SolveSettings) -> SolveStats {
+    /// Runs the NLGS loop on the solver bodies.
+    pub fn solve(&mut self, s: &SolveSettings) -> SolveStats {
+        assert!(self
+            .rows
+            .iter()
+            .all(|c| (c.bi.max(c.bj) as usize) < self.bodies.len()));
+        let vel = &mut self.bodies[..];
         let mut stats = SolveStats {
             converged: true,
             ..Default::default()
@@ -167,10 +183,10 @@ impl Nlgs {
         stats
     }
 
-    /// u~_n of each row from the final velocities (for the bond decision).
-    pub fn final_normal_velocity(&self, vel: &[[f64; 3]], k: usize) -> f64 {
+    /// u~_n of row `k` from the final velocities (for the bond decision).
+    pub fn final_normal_velocity(&self, k: usize) -> f64 {
         let c = &self.rows[k];
-        let (un, _) = local_velocity(c, vel);
+        let (un, _) = local_velocity(c, &self.bodies);
         un + c.shift_n
     }
 }
@@ -182,93 +198,141 @@ struct CheckAcc {
     sum_wr2: f64,
 }
 
+/// The two bodies of a row, without bounds checks.
+///
+/// SAFETY: `solve` asserts once that every row's indices are in bounds,
+/// and rows never name the same body twice (no self-contact).
 #[inline(always)]
-fn local_velocity(c: &SolverContact, vel: &[[f64; 3]]) -> (f64, f64) {
-    let vi = vel[c.bi as usize];
-    let vj = vel[c.bj as usize];
-    let dvx = vi[0] - vj[0];
-    let dvy = vi[1] - vj[1];
+fn pair(c: &SolverContact, b: &[SolverBody]) -> (SolverBody, SolverBody) {
+    debug_assert!((c.bi.max(c.bj) as usize) < b.len());
+    unsafe {
+        (
+            *b.get_unchecked(c.bi as usize),
+            *b.get_unchecked(c.bj as usize),
+        )
+    }
+}
+
+#[inline(always)]
+fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
+    let (bi, bj) = pair(c, b);
+    let dvx = bi.vx - bj.vx;
+    let dvy = bi.vy - bj.vy;
     // t = n turned by +90 degrees; a spin w at the contact point -r n moves it by -w r t.
     let un = dvx * c.nx + dvy * c.ny;
-    let ut = -dvx * c.ny + dvy * c.nx - vi[2] * c.ri - vj[2] * c.rj;
+    let ut = -dvx * c.ny + dvy * c.nx - bi.omega * bi.radius - bj.omega * bj.radius;
     (un, ut)
 }
 
 #[inline(always)]
-fn push_impulse(c: &SolverContact, vel: &mut [[f64; 3]], dn: f64, dt: f64) {
+fn push_impulse(c: &SolverContact, b: &mut [SolverBody], dn: f64, dt: f64) {
+    debug_assert!((c.bi.max(c.bj) as usize) < b.len() && c.bi != c.bj);
     // P = dn n + dt t on body i, -P on body j; both spin by -r dt / I.
     let px = dn * c.nx - dt * c.ny;
     let py = dn * c.ny + dt * c.nx;
-    let vi = &mut vel[c.bi as usize];
-    vi[0] += px * c.imi;
-    vi[1] += py * c.imi;
-    vi[2] -= dt * c.ki;
-    let vj = &mut vel[c.bj as usize];
-    vj[0] -= px * c.imj;
-    vj[1] -= py * c.imj;
-    vj[2] -= dt * c.kj;
+    // SAFETY: see `pair`.
+    let bi = unsafe { b.get_unchecked_mut(c.bi as usize) };
+    bi.vx += px * bi.inv_mass;
+    bi.vy += py * bi.inv_mass;
+    bi.omega -= dt * bi.spin_per_impulse;
+    let bj = unsafe { b.get_unchecked_mut(c.bj as usize) };
+    bj.vx -= px * bj.inv_mass;
+    bj.vy -= py * bj.inv_mass;
+    bj.omega -= dt * bj.spin_per_impulse;
+}
+
+/// Loop constants, hoisted out of the settings so the hot loop keeps them in registers.
+#[derive(Clone, Copy)]
+struct Hot {
+    friction: f64,
+    relaxation: f64,
 }
 
 #[inline(always)]
-fn update<const CHECK: bool>(
+fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     c: &mut SolverContact,
-    vel: &mut [[f64; 3]],
-    s: &SolveSettings,
+    b: &mut [SolverBody],
+    s: Hot,
     acc: &mut CheckAcc,
 ) {
-    let (un, ut) = local_velocity(c, vel);
-    // Free local velocities: without this contact's own impulse.
-    let bn = un + c.shift_n - c.w_nn * c.rn_shifted;
-    let bt = ut - c.w_tt * c.rt;
-    let (mut rn, mut rt) = crate::laws::solve_local(
-        bn,
-        bt,
-        c.inv_w_nn,
-        c.inv_w_tt,
+    // A compile-time cone, so the bound has no branch in the hot loop.
+    let cone = if SHIFTED {
+        FrictionCone::Shifted
+    } else {
+        FrictionCone::Unshifted
+    };
+    let (un, ut) = local_velocity(c, b);
+    let inv_nn = c.inv_w_nn;
+    let (mut rn, mut rt) = solve_local(
+        c.rn_shifted,
+        c.rt,
+        un + c.shift_n,
+        ut,
+        inv_nn,
+        inv_nn * (1.0 / 3.0),
         s.friction,
         c.cohesion_impulse,
-        s.cone,
+        cone,
     );
-    if s.relaxation != 1.0 {
+    if RELAX {
         let w = s.relaxation;
         rn = ((1.0 - w) * c.rn_shifted + w * rn).max(0.0);
-        let bound = match s.cone {
-            FrictionCone::Shifted => s.friction * rn,
-            FrictionCone::Unshifted => s.friction * (rn - c.cohesion_impulse).max(0.0),
-        };
+        let bound = friction_bound(rn, c.cohesion_impulse, s.friction, cone);
         rt = ((1.0 - w) * c.rt + w * rt).clamp(-bound, bound);
     }
     let dn = rn - c.rn_shifted;
     let dt = rt - c.rt;
     c.rn_shifted = rn;
     c.rt = rt;
-    push_impulse(c, vel, dn, dt);
+    push_impulse(c, b, dn, dt);
     if CHECK {
-        let dwn = c.w_nn * dn;
-        let dwt = c.w_tt * dt;
+        // Local velocities W dR and W R, with W_nn = 1 / inv_nn and W_tt = 3 W_nn.
+        let w_nn = 1.0 / inv_nn;
+        let dwn = w_nn * dn;
+        let dwt = 3.0 * w_nn * dt;
         let d2 = dwn * dwn + dwt * dwt;
         acc.sum_dw2 += d2;
         acc.max_dw2 = acc.max_dw2.max(d2);
-        let wrn = c.w_nn * (rn - c.cohesion_impulse);
-        let wrt = c.w_tt * rt;
+        let wrn = w_nn * (rn - c.cohesion_impulse);
+        let wrt = 3.0 * w_nn * rt;
         acc.sum_wr2 += wrn * wrn + wrt * wrt;
     }
 }
 
 fn sweep<const CHECK: bool>(
     rows: &mut [SolverContact],
-    vel: &mut [[f64; 3]],
+    vel: &mut [SolverBody],
     s: &SolveSettings,
+    backward: bool,
+) -> CheckAcc {
+    let hot = Hot {
+        friction: s.friction,
+        relaxation: s.relaxation,
+    };
+    let shifted = s.cone == FrictionCone::Shifted;
+    match (s.relaxation != 1.0, shifted) {
+        (false, true) => sweep_with::<CHECK, false, true>(rows, vel, hot, backward),
+        (false, false) => sweep_with::<CHECK, false, false>(rows, vel, hot, backward),
+        (true, true) => sweep_with::<CHECK, true, true>(rows, vel, hot, backward),
+        (true, false) => sweep_with::<CHECK, true, false>(rows, vel, hot, backward),
+    }
+}
+
+#[inline(always)]
+fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
+    rows: &mut [SolverContact],
+    vel: &mut [SolverBody],
+    s: Hot,
     backward: bool,
 ) -> CheckAcc {
     let mut acc = CheckAcc::default();
     if backward {
         for c in rows.iter_mut().rev() {
-            update::<CHECK>(c, vel, s, &mut acc);
+            update::<CHECK, RELAX, SHIFTED>(c, vel, s, &mut acc);
         }
     } else {
         for c in rows.iter_mut() {
-            update::<CHECK>(c, vel, s, &mut acc);
+            update::<CHECK, RELAX, SHIFTED>(c, vel, s, &mut acc);
         }
     }
     acc

@@ -14,7 +14,7 @@ use crate::error::{finite, non_negative, CdError, Result};
 use crate::integrator::{self, StepScratch};
 use crate::laws;
 use crate::narrow_phase;
-use crate::nlgs::{Nlgs, SolveSettings, SolverContact};
+use crate::nlgs::{Nlgs, SolveSettings, SolverBody, SolverContact};
 use crate::params::{CohesionModel, Parameters};
 use crate::walls::WallSet;
 
@@ -387,6 +387,19 @@ impl World {
         self.nlgs
             .make_order(c.len(), p.sweep_order, &mut self.state.rng);
         self.nlgs.rows.clear();
+        self.nlgs.bodies.clear();
+        self.nlgs.bodies.extend((0..b.len()).map(|i| {
+            let v = self.scratch.vel[i];
+            SolverBody {
+                vx: v[0],
+                vy: v[1],
+                omega: v[2],
+                inv_mass: b.inv_mass[i],
+                radius: b.radius[i],
+                spin_per_impulse: b.radius[i] * b.inv_inertia[i],
+            }
+        }));
+        self.nlgs.bodies.push(SolverBody::default()); // the wall sentinel
         self.cohesive.clear();
         self.cohesive.resize(c.len(), false);
         for &a in &self.nlgs.order {
@@ -396,16 +409,9 @@ impl World {
                 i as usize,
                 if wall { n_bodies as usize } else { j as usize },
             );
-            let (imi, ri) = (b.inv_mass[bi], b.radius[bi]);
-            let (imj, rj, iij) = if wall {
-                (0.0, 0.0, 0.0)
-            } else {
-                (b.inv_mass[bj], b.radius[bj], b.inv_inertia[bj])
-            };
-            let ki = ri * b.inv_inertia[bi];
-            let kj = rj * iij;
+            let imi = b.inv_mass[bi];
+            let imj = if wall { 0.0 } else { b.inv_mass[bj] };
             let w_nn = imi + imj;
-            let w_tt = imi + imj + ri * ki + rj * kj;
             let cohesive = laws::is_cohesive(
                 p.cohesion,
                 c.bonded[a],
@@ -437,16 +443,7 @@ impl World {
                 bj: bj as u32,
                 nx,
                 ny,
-                ri,
-                rj,
-                imi,
-                imj,
-                ki,
-                kj,
-                w_nn,
-                w_tt,
                 inv_w_nn: if w_nn > 0.0 { 1.0 / w_nn } else { 0.0 },
-                inv_w_tt: if w_tt > 0.0 { 1.0 / w_tt } else { 0.0 },
                 shift_n,
                 cohesion_impulse: ch,
                 rn_shifted: (rn + ch).max(0.0),
@@ -467,8 +464,12 @@ impl World {
             relaxation: p.relaxation,
             order: p.sweep_order,
         };
-        self.nlgs.apply_impulses(&mut self.scratch.vel);
-        self.nlgs.solve(&mut self.scratch.vel, &settings)
+        self.nlgs.apply_impulses();
+        let stats = self.nlgs.solve(&settings);
+        for (v, b) in self.scratch.vel.iter_mut().zip(&self.nlgs.bodies) {
+            *v = [b.vx, b.vy, b.omega];
+        }
+        stats
     }
 
     /// Stage 4: impulses back into the contact store, and the bond memory:
@@ -483,7 +484,7 @@ impl World {
             c.tangent_impulse[a] = row.rt;
             if self.cohesive[a] {
                 cohesive += 1;
-                let opening = self.nlgs.final_normal_velocity(&self.scratch.vel, k) > 0.0;
+                let opening = self.nlgs.final_normal_velocity(k) > 0.0;
                 let breaks = row.rn_shifted <= 0.0 && opening;
                 if breaks && c.bonded[a] {
                     broken += 1;

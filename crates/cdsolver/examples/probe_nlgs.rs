@@ -1,0 +1,68 @@
+use cdsolver::checkpoint::{self, Checkpoint};
+use cdsolver::scenario::{CollapseRun, DepositInfo, DepositRun, StepConfig};
+use cdsolver::World;
+use std::path::Path;
+use std::time::Instant;
+
+fn main() {
+    let path = Path::new("/tmp/paper_dep.bin");
+    let cfg = StepConfig::paper();
+    if !path.exists() {
+        let mut dep = DepositRun::new(&cfg, 1).unwrap();
+        dep.run(|_, _, _| Ok(())).unwrap();
+        let info = serde_json::to_string(&dep.info).unwrap();
+        checkpoint::save(
+            path,
+            &Checkpoint {
+                world: dep.world.state().clone(),
+                scenario: info,
+            },
+        )
+        .unwrap();
+    }
+    let ck = checkpoint::load(path).unwrap();
+    let info: DepositInfo = serde_json::from_str(&ck.scenario).unwrap();
+    // Quasi-static steps at the default tolerance.
+    let mut w = World::from_state(ck.world.clone());
+    let t0 = Instant::now();
+    let mut it = 0;
+    for _ in 0..20 {
+        it += w.step().unwrap().iterations;
+    }
+    println!(
+        "quasi-static: {:.2} ms/step, {:.1} it/step, {} contacts",
+        t0.elapsed().as_secs_f64() / 20.0 * 1e3,
+        it as f64 / 20.0,
+        w.contacts().len()
+    );
+    // Bare NLGS throughput: fixed sweep count.
+    let mut p = w.params().clone();
+    p.tolerance = 1e-30;
+    p.max_iterations = 300;
+    w.set_params(p).unwrap();
+    let r = w.step().unwrap();
+    println!(
+        "fixed 300 sweeps: solve {:.2} ms, detect {:.2} ms, {:.3e} contact updates/s",
+        r.solve_seconds * 1e3,
+        r.detect_seconds * 1e3,
+        (r.iterations as f64 * r.contacts as f64) / r.solve_seconds
+    );
+    // Collapse steps.
+    let mut c = CollapseRun::new(World::from_state(ck.world), cfg, info, 0.0, 1.0).unwrap();
+    let t0 = Instant::now();
+    let (mut it, mut det, mut sol) = (0u64, 0.0, 0.0);
+    let n = 100;
+    for _ in 0..n {
+        let (r, _) = c.step().unwrap();
+        it += r.iterations as u64;
+        det += r.detect_seconds;
+        sol += r.solve_seconds;
+    }
+    println!(
+        "collapse B=0: {:.2} ms/step, {:.1} it/step, detect {:.3} ms, solve {:.2} ms",
+        t0.elapsed().as_secs_f64() / n as f64 * 1e3,
+        it as f64 / n as f64,
+        det / n as f64 * 1e3,
+        sol / n as f64 * 1e3
+    );
+}
