@@ -98,12 +98,13 @@ def as_run(obj: Any, d: float | None = None, T: float | None = None) -> RunData:
         g = grains[0] if grains else meta.get("grains")
         run = RunData(frames=frames, meta=meta, grains=_eager(g) if g is not None else None)
     elif hasattr(obj, "frames") and hasattr(obj, "meta"):
-        grains = getattr(obj, "grains", None)
-        meta = dict(obj.meta)
+        frames = _attr(obj, "frames")
+        grains = _attr(obj, "grains")
+        meta = dict(_attr(obj, "meta"))
         if "path" not in meta and getattr(obj, "path", None) is not None:
             meta["path"] = str(obj.path)
         run = RunData(
-            frames=obj.frames, meta=meta, grains=_eager(grains) if grains is not None else None
+            frames=frames, meta=meta, grains=_eager(grains) if grains is not None else None
         )
     else:
         raise ValueError(
@@ -113,6 +114,8 @@ def as_run(obj: Any, d: float | None = None, T: float | None = None) -> RunData:
         run.meta["d"] = d
     if T is not None:
         run.meta["T"] = T
+    if run.meta.get("T") is None and run.meta.get("H"):
+        run.meta["T"] = math.sqrt(float(run.meta["H"]) / G)  # SPEC: T = sqrt(H / g)
     for key in ("d", "T"):
         if key not in run.meta or run.meta[key] is None:
             raise ValueError(f"{key}: not given and not in the run's meta")
@@ -121,6 +124,14 @@ def as_run(obj: Any, d: float | None = None, T: float | None = None) -> RunData:
             raise ValueError(f"{key} must be > 0, got {value!r}")
         run.meta[key] = value
     return run
+
+
+def _attr(obj: Any, name: str) -> Any:
+    """``obj.name``, called if it is a method (e.g. ``run.frames()``)."""
+    value = getattr(obj, name, None)
+    if callable(value) and not _is_frames(value):
+        value = value()
+    return value
 
 
 def _eager(table: pl.DataFrame | pl.LazyFrame) -> pl.DataFrame:
@@ -415,7 +426,10 @@ class FailureMetrics:
 
 
 def _maybe_int(v: Any) -> int | None:
-    return None if v is None else int(v)
+    try:
+        return None if v is None else int(v)
+    except (TypeError, ValueError):
+        return None
 
 
 def _maybe_float(v: Any) -> float | None:

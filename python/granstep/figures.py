@@ -1,9 +1,10 @@
 """The 13 figures of the study (SPEC.md section 5), drawn with matplotlib (Agg).
 
 Each ``fig_*`` function takes runs, frames or analysis results and returns a
-:class:`matplotlib.figure.Figure` (built without pyplot, so no global state and
-no display needed); :func:`save_figure` writes it as PNG and PDF atomically;
-:func:`make_all_figures` draws every figure it has the data for.
+:class:`matplotlib.figure.Figure` on an Agg canvas (built without pyplot, so no
+global state, no backend switch and no display needed); :func:`save_figure`
+writes it as PNG and PDF atomically; :func:`make_all_figures` draws every figure
+it has the data for.
 
 Grains are drawn as true-size disks (radii from the run's grains table, else
 d/2), lengths in units of d or as x/R, y/H, times as t/T.
@@ -20,18 +21,16 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import numpy as np
+import polars as pl
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import EllipseCollection
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import numpy as np  # noqa: E402
-import polars as pl  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.collections import EllipseCollection  # noqa: E402
-from matplotlib.colors import Normalize  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from granstep import analysis, model  # noqa: E402
-from granstep.analysis import FailureMetrics, RunData  # noqa: E402
+from granstep import analysis, model
+from granstep.analysis import FailureMetrics, RunData
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +76,10 @@ __all__ = [
 
 
 def _figure(width: float, height: float) -> Figure:
-    return Figure(figsize=(width, height), layout="constrained")
+    """A Figure on its own Agg canvas: no pyplot, no global backend, no display needed."""
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _radii(run: RunData, ids: np.ndarray) -> np.ndarray:
@@ -193,7 +195,8 @@ def fig_snapshots(
     if times_T is None:
         wanted = []
         if metrics is not None:
-            wanted = [t for t in (metrics.t_on_T, metrics.tm_T, metrics.t80_T, metrics.t90_T) if t]
+            candidates = (metrics.t_on_T, metrics.tm_T, metrics.t80_T, metrics.t90_T)
+            wanted = [t for t in candidates if t is not None]
         if len(wanted) < 2:
             t_all = run.frames.lazy().select(pl.col("t").unique()).collect()["t"]
             wanted = list(np.linspace(float(t_all.min()), float(t_all.max()), 4) / T)

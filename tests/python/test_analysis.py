@@ -394,3 +394,28 @@ def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):
     assert table["path"].to_list() == dirs
     assert table["alpha_deg"][0] == pytest.approx(failure(ensemble[0]).alpha_deg)
     assert sorted(p.name for p in out.parent.iterdir()) == ["metrics.parquet"]
+
+
+class MethodRun:
+    """A run object whose frames and grains are methods, and whose meta has H but no T."""
+
+    def __init__(self, run):
+        self._run = run
+        self.meta = {k: v for k, v in run.meta.items() if k != "T"}
+        self.path = "/runs/x"
+
+    def frames(self):
+        return self._run.frames.lazy()
+
+    def grains(self):
+        return self._run.grains
+
+
+def test_run_objects_tuples_and_derived_time_scale(step):
+    ref = failure(step)
+    m = failure(MethodRun(step))
+    assert m.T == pytest.approx(math.sqrt(step.meta["H"] / 9.81))
+    assert m.tm == ref.tm and m.alpha_deg == ref.alpha_deg
+    assert m.meta["path"] == "/runs/x"
+    pair = failure((step.meta, step.frames))  # no grains: the floor counts as free
+    assert pair.n_grains == step.frames["id"].n_unique()
