@@ -62,6 +62,12 @@ pub enum CdError {
     /// A scenario did not reach its goal (a deposit that never came to rest).
     #[error("{0}")]
     Scenario(String),
+    /// A run file could not be written or read (the message names the file).
+    #[error("{0}")]
+    Record(String),
+    /// The run was interrupted (Ctrl-C); its checkpoint was written.
+    #[error("interrupted at t = {time} s; resume with the checkpoint in {dir}")]
+    Interrupted { time: f64, dir: String },
 }
 
 impl CdError {

@@ -24,6 +24,8 @@ pub mod math;
 pub mod narrow_phase;
 pub mod nlgs;
 pub mod params;
+pub mod recording;
+pub mod runs;
 pub mod scenario;
 pub mod walls;
 pub mod world;

@@ -32,9 +32,6 @@ pub struct StepConfig {
     pub max_deposit_time: f64,
     /// Steps between two recorded frames. Default 5 (1 ms at dt = 2e-4 s).
     pub frame_interval: u32,
-    /// Renumber the grains in a spatial (cell) order after the deposit, so
-    /// that neighbours are neighbours in memory. Default true.
-    pub spatial_renumbering: bool,
     /// Time stepping and contact laws.
     pub solver: Parameters,
 }
@@ -59,7 +56,6 @@ impl StepConfig {
             rest_frames: 10,
             max_deposit_time: 20.0,
             frame_interval: 5,
-            spatial_renumbering: true,
             solver: Parameters::default(),
         }
     }

@@ -8,7 +8,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
 use super::config::StepConfig;
-use super::measure::{measure_height, spatial_order};
+use super::measure::measure_height;
 use crate::error::{CdError, Result};
 use crate::world::{StepReport, World};
 
@@ -80,7 +80,10 @@ impl DepositRun {
         let diameters: Vec<f64> = (0..config.grains).map(|_| draw(&mut rng)).collect();
 
         // The loose lattice: cells of side s, rows bottom-up, each grain
-        // jittered inside its cell so that no two grains overlap.
+        // jittered inside its cell so that no two grains overlap. Grains
+        // are numbered row by row, a spatial order that deposition keeps
+        // (grains fall nearly vertically), so neighbours stay neighbours in
+        // memory and grain ids never change during a run.
         let s = config.initial_spacing * dmax;
         let columns = ((config.width / s).floor() as usize).max(1);
         let slack = config.width - columns as f64 * s;
@@ -210,10 +213,6 @@ impl DepositRun {
     }
 
     fn finish(&mut self) -> Result<()> {
-        if self.config.spatial_renumbering {
-            let order = spatial_order(self.world.bodies(), 2.0 * self.info.mean_diameter);
-            self.world.renumber(&order)?;
-        }
         self.info.height = measure_height(
             self.world.bodies(),
             self.info.width,

@@ -1,0 +1,546 @@
+//! Runs you can keep: a deposit or a collapse written as a run directory
+//! (docs/run-format.md), with frames recorded as the run goes, checkpoints
+//! every few seconds of wall time, and exact resumption. The binary and the
+//! Python bridge both call these functions, so both write the same files.
+//!
+//! Resumption protocol: at each checkpoint, (1) buffered frames are written
+//! as the next part, (2) steps.parquet is rewritten, (3) checkpoint.bin is
+//! written with the number of parts and steps on disk, (4) run.json is
+//! updated. Every write is atomic. On resume, parts beyond the checkpoint's
+//! count and step rows beyond its step are dropped, so a run killed at any
+//! instant continues without gaps or duplicate frames.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use crate::checkpoint::{self, Checkpoint};
+use crate::error::{CdError, Result};
+use crate::recording::{self, FrameWriter, RecordError, StepLog, StepRow};
+use crate::scenario::{
+    CollapseProgress, CollapseRun, DepositInfo, DepositProgress, DepositRun, StepConfig,
+};
+use crate::world::{StepReport, World};
+
+/// Name of the checkpoint file in a run directory.
+pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
+
+impl From<RecordError> for CdError {
+    fn from(e: RecordError) -> Self {
+        CdError::Record(e.to_string())
+    }
+}
+
+/// What a progress callback sees, after every step.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress<'a> {
+    pub kind: &'a str,
+    /// Simulated time, in seconds.
+    pub time: f64,
+    /// End time, if known (collapses), in seconds.
+    pub until: Option<f64>,
+    /// Steps done in this run.
+    pub steps: u64,
+    /// The last step's report.
+    pub report: &'a StepReport,
+    /// Largest grain speed at the last frame (deposits), in m/s.
+    pub max_speed: f64,
+    /// Wall time since this session of the run started.
+    pub elapsed: Duration,
+}
+
+/// How a run is driven.
+pub struct RunOptions<'a> {
+    /// Wall time between two checkpoints. Default 10 s.
+    pub checkpoint_interval: Duration,
+    /// Frames per Parquet part. Default 50.
+    pub frames_per_part: usize,
+    /// Set to true (e.g. by a Ctrl-C handler) to stop at the next step
+    /// with a checkpoint written and the run marked "interrupted".
+    pub interrupt: Option<Arc<AtomicBool>>,
+    /// Called after every step; an error stops the run as an interruption
+    /// (the Python bridge uses it to notice Ctrl-C).
+    pub progress: Option<&'a mut dyn FnMut(&Progress) -> Result<()>>,
+    /// Test hook: stop (as if killed) after this many steps, without a final checkpoint.
+    pub stop_after_steps: Option<u64>,
+}
+
+impl Default for RunOptions<'_> {
+    fn default() -> Self {
+        RunOptions {
+            checkpoint_interval: Duration::from_secs(10),
+            frames_per_part: 50,
+            interrupt: None,
+            progress: None,
+            stop_after_steps: None,
+        }
+    }
+}
+
+/// What a finished (or stopped) run reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub dir: PathBuf,
+    pub kind: String,
+    pub status: String,
+    pub steps: u64,
+    pub frames: u64,
+    pub time: f64,
+    pub wall_time_s: f64,
+}
+
+/// The scenario state stored beside the world in a run's checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunCheckpoint {
+    kind: String,
+    config: StepConfig,
+    info: DepositInfo,
+    deposit: Option<DepositProgress>,
+    collapse: Option<CollapseProgress>,
+    /// Frames parts and frames on disk at this checkpoint.
+    parts: u32,
+    frames: u64,
+    /// Steps on disk at this checkpoint (rows of steps.parquet).
+    steps: u64,
+    /// Wall time spent before this session, in seconds.
+    wall_time_s: f64,
+}
+
+/// Either scenario, driven by the same loop.
+enum Scenario {
+    Deposit(DepositRun),
+    Collapse(CollapseRun),
+}
+
+impl Scenario {
+    fn world(&self) -> &World {
+        match self {
+            Scenario::Deposit(d) => &d.world,
+            Scenario::Collapse(c) => &c.world,
+        }
+    }
+    fn step(&mut self) -> Result<(StepReport, bool)> {
+        match self {
+            Scenario::Deposit(d) => d.step(),
+            Scenario::Collapse(c) => c.step(),
+        }
+    }
+    fn is_done(&self) -> bool {
+        match self {
+            Scenario::Deposit(d) => d.is_done(),
+            Scenario::Collapse(c) => c.is_done(),
+        }
+    }
+    fn steps(&self) -> u64 {
+        match self {
+            Scenario::Deposit(d) => d.progress.steps,
+            Scenario::Collapse(c) => c.progress.steps,
+        }
+    }
+    fn config(&self) -> &StepConfig {
+        match self {
+            Scenario::Deposit(d) => &d.config,
+            Scenario::Collapse(c) => &c.config,
+        }
+    }
+    fn info(&self) -> &DepositInfo {
+        match self {
+            Scenario::Deposit(d) => &d.info,
+            Scenario::Collapse(c) => &c.info,
+        }
+    }
+    fn kind(&self) -> &'static str {
+        match self {
+            Scenario::Deposit(_) => "deposit",
+            Scenario::Collapse(_) => "collapse",
+        }
+    }
+}
+
+/// The software version and commit recorded in run.json.
+pub fn software() -> (String, String) {
+    (
+        env!("CARGO_PKG_VERSION").to_string(),
+        env!("GRANSTEP_GIT_COMMIT").to_string(),
+    )
+}
+
+fn prepare_dir(out: &Path) -> Result<()> {
+    if out.join("run.json").exists() {
+        return Err(CdError::invalid(
+            "out",
+            out.display(),
+            "a directory without a run (this one has run.json: resume it, or choose another)",
+        ));
+    }
+    std::fs::create_dir_all(out).map_err(|e| CdError::io(out, e))
+}
+
+/// Deposits the step of `config` for `seed` into the run directory `out`.
+pub fn deposit(
+    config: &StepConfig,
+    seed: u64,
+    out: &Path,
+    opts: &mut RunOptions,
+) -> Result<RunSummary> {
+    config.validate()?;
+    prepare_dir(out)?;
+    let run = DepositRun::new(config, seed)?;
+    let mut meta = base_meta("deposit", config, &run.info);
+    meta["seed"] = json!(seed);
+    start_run(out, Scenario::Deposit(run), meta, opts)
+}
+
+/// Reads the deposit of a run directory: its final world and description.
+pub fn load_deposit(deposit_dir: &Path) -> Result<(World, StepConfig, DepositInfo)> {
+    let meta = recording::read_meta(deposit_dir)?;
+    if meta["kind"] != "deposit" {
+        return Err(CdError::invalid(
+            "deposit",
+            deposit_dir.display(),
+            "a deposit run directory (run.json kind \"deposit\")",
+        ));
+    }
+    if meta["status"] != "complete" {
+        return Err(CdError::invalid(
+            "deposit",
+            deposit_dir.display(),
+            format!("a complete deposit (its status is {})", meta["status"]),
+        ));
+    }
+    let ckpt = checkpoint::load(&deposit_dir.join(CHECKPOINT_FILE))?;
+    let rc: RunCheckpoint =
+        serde_json::from_str(&ckpt.scenario).map_err(|e| CdError::Checkpoint {
+            path: deposit_dir.join(CHECKPOINT_FILE).display().to_string(),
+            reason: e.to_string(),
+        })?;
+    Ok((World::from_state(ckpt.world), rc.config, rc.info))
+}
+
+/// Collapses the deposit in `deposit_dir` at Bond number `bond` until `until` seconds, into `out`.
+pub fn collapse(
+    deposit_dir: &Path,
+    bond: f64,
+    until: f64,
+    out: &Path,
+    opts: &mut RunOptions,
+) -> Result<RunSummary> {
+    let (world, config, info) = load_deposit(deposit_dir)?;
+    let run = CollapseRun::new(world, config.clone(), info.clone(), bond, until)?;
+    prepare_dir(out)?;
+    let mut meta = base_meta("collapse", &config, &info);
+    meta["seed"] = json!(info.seed);
+    meta["bond"] = json!(bond);
+    meta["until"] = json!(until);
+    meta["deposit"] = json!(std::fs::canonicalize(deposit_dir)
+        .unwrap_or(deposit_dir.to_path_buf())
+        .display()
+        .to_string());
+    start_run(out, Scenario::Collapse(run), meta, opts)
+}
+
+fn base_meta(kind: &str, config: &StepConfig, info: &DepositInfo) -> Value {
+    let (version, commit) = software();
+    let g = config.solver.gravity_norm();
+    json!({
+        "format_version": recording::FORMAT_VERSION,
+        "kind": kind,
+        "status": "running",
+        "error": null,
+        "config": config.to_json(),
+        "seed": info.seed,
+        "bond": 0.0,
+        "until": null,
+        "deposit": null,
+        "H": info.height,
+        "R": info.width,
+        "d": info.mean_diameter,
+        "T": if info.height > 0.0 { json!(info.time_scale(g)) } else { Value::Null },
+        "g": g,
+        "dt": config.solver.dt,
+        "frame_interval": config.frame_interval,
+        "frame_dt": config.frame_time(),
+        "grains": info.grains,
+        "glued": info.glued,
+        "software_version": version,
+        "git_commit": commit,
+        "wall_time_s": 0.0,
+        "frames_written": 0,
+        "steps_written": 0,
+    })
+}
+
+fn start_run(
+    out: &Path,
+    scenario: Scenario,
+    meta: Value,
+    opts: &mut RunOptions,
+) -> Result<RunSummary> {
+    recording::write_meta(out, &meta)?;
+    let b = scenario.world().bodies();
+    let ids: Vec<i32> = (0..b.len() as i32).collect();
+    recording::write_grains(out, &ids, &b.radius, &b.mass, &b.fixed)?;
+    let mut frames = FrameWriter::create(out, opts.frames_per_part)?;
+    push_frame(&mut frames, &scenario, 0)?;
+    drive(out, scenario, meta, frames, StepLog::new(), 0.0, opts)
+}
+
+/// Continues an interrupted or killed run from its checkpoint.
+pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
+    let meta = recording::read_meta(out)?;
+    if meta["status"] == "complete" {
+        return Err(CdError::invalid(
+            "run",
+            out.display(),
+            "an unfinished run (this one is complete)",
+        ));
+    }
+    let path = out.join(CHECKPOINT_FILE);
+    if !path.exists() {
+        // Killed before its first checkpoint: nothing to keep, start again.
+        return restart(out, &meta, opts);
+    }
+    let ckpt = checkpoint::load(&path)?;
+    let rc: RunCheckpoint =
+        serde_json::from_str(&ckpt.scenario).map_err(|e| CdError::Checkpoint {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+    let world = World::from_state(ckpt.world);
+    let scenario = match (rc.kind.as_str(), rc.deposit, rc.collapse) {
+        ("deposit", Some(p), _) => {
+            Scenario::Deposit(DepositRun::resume(world, rc.config, rc.info, p))
+        }
+        ("collapse", _, Some(p)) => {
+            Scenario::Collapse(CollapseRun::resume(world, rc.config, rc.info, p))
+        }
+        _ => {
+            return Err(CdError::Checkpoint {
+                path: path.display().to_string(),
+                reason: "no scenario state".into(),
+            })
+        }
+    };
+    let frames = FrameWriter::resume(out, opts.frames_per_part, rc.parts)?;
+    let steps = if rc.steps > 0 {
+        StepLog::read(out, rc.steps as i64)?
+    } else {
+        StepLog::new()
+    };
+    let mut meta = meta;
+    meta["status"] = json!("running");
+    meta["error"] = Value::Null;
+    recording::write_meta(out, &meta)?;
+    drive(out, scenario, meta, frames, steps, rc.wall_time_s, opts)
+}
+
+fn restart(out: &Path, meta: &Value, opts: &mut RunOptions) -> Result<RunSummary> {
+    let config: StepConfig = serde_json::from_value(meta["config"].clone())
+        .map_err(|e| CdError::Config(e.to_string()))?;
+    // Clear what the killed session wrote, then start it again.
+    for f in ["run.json", "grains.parquet", "steps.parquet"] {
+        let _ = std::fs::remove_file(out.join(f));
+    }
+    let _ = std::fs::remove_dir_all(out.join("frames"));
+    let seed = meta["seed"].as_u64().unwrap_or(0);
+    match meta["kind"].as_str() {
+        Some("deposit") => deposit(&config, seed, out, opts),
+        Some("collapse") => {
+            let dep = PathBuf::from(meta["deposit"].as_str().unwrap_or_default());
+            let bond = meta["bond"].as_f64().unwrap_or(0.0);
+            let until = meta["until"].as_f64().unwrap_or(0.0);
+            collapse(&dep, bond, until, out, opts)
+        }
+        other => Err(CdError::invalid(
+            "kind",
+            format!("{other:?}"),
+            "\"deposit\" or \"collapse\"",
+        )),
+    }
+}
+
+fn push_frame(frames: &mut FrameWriter, s: &Scenario, index: i64) -> Result<()> {
+    let w = s.world();
+    let b = w.bodies();
+    let n = s.info().grains;
+    let ids: Vec<i32> = (0..n as i32).collect();
+    frames.push_frame(
+        index,
+        w.time(),
+        &ids,
+        &b.x[..n],
+        &b.y[..n],
+        &b.theta[..n],
+        &b.vx[..n],
+        &b.vy[..n],
+        &b.omega[..n],
+    )?;
+    Ok(())
+}
+
+fn save_checkpoint(
+    out: &Path,
+    s: &Scenario,
+    frames: &mut FrameWriter,
+    steps: &StepLog,
+    wall: f64,
+) -> Result<()> {
+    frames.flush()?;
+    steps.write(out)?;
+    let rc = RunCheckpoint {
+        kind: s.kind().to_string(),
+        config: s.config().clone(),
+        info: s.info().clone(),
+        deposit: if let Scenario::Deposit(d) = s {
+            Some(d.progress.clone())
+        } else {
+            None
+        },
+        collapse: if let Scenario::Collapse(c) = s {
+            Some(c.progress.clone())
+        } else {
+            None
+        },
+        parts: frames.parts_written(),
+        frames: frames.frames_written(),
+        steps: steps.len() as u64,
+        wall_time_s: wall,
+    };
+    let scenario = serde_json::to_string(&rc).map_err(|e| CdError::Config(e.to_string()))?;
+    checkpoint::save(
+        &out.join(CHECKPOINT_FILE),
+        &Checkpoint {
+            world: s.world().state().clone(),
+            scenario,
+        },
+    )
+}
+
+fn drive(
+    out: &Path,
+    mut s: Scenario,
+    mut meta: Value,
+    mut frames: FrameWriter,
+    mut steps: StepLog,
+    wall_before: f64,
+    opts: &mut RunOptions,
+) -> Result<RunSummary> {
+    let session = Instant::now();
+    let mut last_checkpoint = Instant::now();
+    let frame_interval = s.config().frame_interval as u64;
+    let until = if let Scenario::Collapse(c) = &s {
+        Some(c.progress.until)
+    } else {
+        None
+    };
+    let mut session_steps = 0u64;
+    let outcome: Result<()> = (|| {
+        while !s.is_done() {
+            let (report, frame) = s.step()?;
+            session_steps += 1;
+            steps.push(StepRow {
+                step: s.steps() as i64,
+                t: report.time,
+                contacts: report.contacts as i64,
+                iterations: report.iterations as i64,
+                residual: report.residual,
+                max_overlap_d: report.max_overlap_d,
+                kinetic_energy: report.kinetic_energy,
+                detect_s: report.detect_seconds,
+                solve_s: report.solve_seconds,
+            });
+            if frame {
+                push_frame(&mut frames, &s, (s.steps() / frame_interval) as i64)?;
+            }
+            if let Some(cb) = opts.progress.as_mut() {
+                let max_speed = if let Scenario::Deposit(d) = &s {
+                    d.progress.last_max_speed
+                } else {
+                    0.0
+                };
+                cb(&Progress {
+                    kind: s.kind(),
+                    time: report.time,
+                    until,
+                    steps: s.steps(),
+                    report: &report,
+                    max_speed,
+                    elapsed: session.elapsed(),
+                })?;
+            }
+            if opts.stop_after_steps.is_some_and(|n| session_steps >= n) {
+                return Err(CdError::Scenario(
+                    "stopped by the stop_after_steps test hook".into(),
+                ));
+            }
+            let interrupted = opts
+                .interrupt
+                .as_ref()
+                .is_some_and(|f| f.load(Ordering::SeqCst));
+            if interrupted {
+                return Err(CdError::Interrupted {
+                    time: s.world().time(),
+                    dir: out.display().to_string(),
+                });
+            }
+            if last_checkpoint.elapsed() >= opts.checkpoint_interval && !s.is_done() {
+                let wall = wall_before + session.elapsed().as_secs_f64();
+                save_checkpoint(out, &s, &mut frames, &steps, wall)?;
+                meta["wall_time_s"] = json!(wall);
+                meta["frames_written"] = json!(frames.frames_written());
+                meta["steps_written"] = json!(steps.len());
+                recording::write_meta(out, &meta)?;
+                last_checkpoint = Instant::now();
+            }
+        }
+        Ok(())
+    })();
+    let wall = wall_before + session.elapsed().as_secs_f64();
+    let status = match &outcome {
+        Ok(()) => "complete",
+        Err(CdError::Interrupted { .. }) => "interrupted",
+        Err(CdError::Scenario(m)) if m.contains("stop_after_steps") => {
+            // Behave like a kill: leave the files as they are.
+            return Err(outcome.unwrap_err());
+        }
+        Err(_) => "failed",
+    };
+    // A state that went non-finite is not worth a checkpoint; keep the last good one.
+    if !matches!(outcome, Err(CdError::NonFinite { .. })) {
+        save_checkpoint(out, &s, &mut frames, &steps, wall)?;
+    }
+    if let Scenario::Deposit(d) = &s {
+        let g = d.world.params().gravity_norm();
+        meta["H"] = json!(d.info.height);
+        meta["T"] = if d.info.height > 0.0 {
+            json!(d.info.time_scale(g))
+        } else {
+            Value::Null
+        };
+        meta["time_to_rest"] = json!(d.world.time());
+    }
+    meta["status"] = json!(status);
+    meta["error"] = match &outcome {
+        Ok(()) => Value::Null,
+        Err(e) => json!(e.to_string()),
+    };
+    meta["wall_time_s"] = json!(wall);
+    meta["frames_written"] = json!(frames.frames_written());
+    meta["steps_written"] = json!(steps.len());
+    meta["end_time"] = json!(s.world().time());
+    recording::write_meta(out, &meta)?;
+    outcome?;
+    Ok(RunSummary {
+        dir: out.to_path_buf(),
+        kind: s.kind().to_string(),
+        status: status.to_string(),
+        steps: s.steps(),
+        frames: frames.frames_written(),
+        time: s.world().time(),
+        wall_time_s: wall,
+    })
+}

@@ -1,0 +1,102 @@
+//! Runs on disk: a deposit and a collapse written as run directories, and a
+//! run stopped mid-way (as if killed) and resumed equals one that never stopped.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use cdsolver::recording::{read_frames, read_grains, read_meta, StepLog};
+use cdsolver::runs::{self, RunOptions};
+use cdsolver::scenario::StepConfig;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cdsolver-runs-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn config() -> StepConfig {
+    StepConfig {
+        grains: 150,
+        width: 0.06,
+        ..StepConfig::paper()
+    }
+}
+
+#[test]
+fn deposit_and_collapse_write_complete_run_directories() {
+    let dep = tmp("dep");
+    let s = runs::deposit(&config(), 3, &dep, &mut RunOptions::default()).unwrap();
+    assert_eq!(s.status, "complete");
+    let meta = read_meta(&dep).unwrap();
+    assert_eq!(meta["status"], "complete");
+    assert_eq!(meta["kind"], "deposit");
+    let h = meta["H"].as_f64().unwrap();
+    let t = meta["T"].as_f64().unwrap();
+    assert!((t - (h / 9.81).sqrt()).abs() < 1e-12);
+    let grains = read_grains(&dep).unwrap();
+    assert_eq!(grains.fixed.iter().filter(|f| !**f).count(), 150);
+
+    let run = tmp("col");
+    let s = runs::collapse(&dep, 10.0, 0.02, &run, &mut RunOptions::default()).unwrap();
+    assert_eq!(s.steps, 100);
+    let frames = read_frames(&run).unwrap();
+    // Frames 0..=20 (t = 0 to 20 ms), 150 grains each, in order.
+    assert_eq!(frames.len(), 21 * 150);
+    assert_eq!(*frames.frame.first().unwrap(), 0);
+    assert_eq!(*frames.frame.last().unwrap(), 20);
+    assert!((frames.t.last().unwrap() - 0.02).abs() < 1e-12);
+    let meta = read_meta(&run).unwrap();
+    assert_eq!(meta["bond"], 10.0);
+    assert_eq!(meta["H"].as_f64().unwrap(), h);
+    assert_eq!(StepLog::read(&run, i64::MAX).unwrap().len(), 100);
+    // A second run into the same directory is refused, naming it.
+    let e = runs::collapse(&dep, 10.0, 0.02, &run, &mut RunOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("out"), "{e}");
+    // A collapse from something that is not a complete deposit is refused.
+    assert!(runs::collapse(&run, 10.0, 0.02, &tmp("bad"), &mut RunOptions::default()).is_err());
+    std::fs::remove_dir_all(&dep).ok();
+    std::fs::remove_dir_all(&run).ok();
+}
+
+#[test]
+fn killed_and_resumed_run_equals_the_uninterrupted_one() {
+    let dep = tmp("dep2");
+    runs::deposit(&config(), 5, &dep, &mut RunOptions::default()).unwrap();
+    let straight = tmp("straight");
+    runs::collapse(&dep, 20.0, 0.03, &straight, &mut RunOptions::default()).unwrap();
+
+    let killed = tmp("killed");
+    // Checkpoint at every step, then "die" after 37 steps (mid-part, mid-frame).
+    let mut opts = RunOptions {
+        checkpoint_interval: Duration::ZERO,
+        frames_per_part: 4,
+        stop_after_steps: Some(37),
+        ..RunOptions::default()
+    };
+    assert!(runs::collapse(&dep, 20.0, 0.03, &killed, &mut opts).is_err());
+    assert_eq!(read_meta(&killed).unwrap()["status"], "running");
+    let mut opts = RunOptions {
+        frames_per_part: 4,
+        ..RunOptions::default()
+    };
+    let s = runs::resume(&killed, &mut opts).unwrap();
+    assert_eq!(s.status, "complete");
+    let a = read_frames(&straight).unwrap();
+    let b = read_frames(&killed).unwrap();
+    assert_eq!(a.frame, b.frame, "no gap, no duplicate frame");
+    for (u, v) in [
+        (&a.x, &b.x),
+        (&a.y, &b.y),
+        (&a.vx, &b.vx),
+        (&a.omega, &b.omega),
+    ] {
+        assert!(
+            u.iter().zip(v).all(|(p, q)| p.to_bits() == q.to_bits()),
+            "bit-identical frames"
+        );
+    }
+    assert_eq!(StepLog::read(&killed, i64::MAX).unwrap().len(), 150);
+    for d in [dep, straight, killed] {
+        std::fs::remove_dir_all(&d).ok();
+    }
+}
