@@ -3,6 +3,7 @@
 //! columns or an error naming the file and the column.
 
 use std::fs::File;
+use std::panic::{self, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -133,6 +134,10 @@ pub(crate) struct CheckedReader {
 impl CheckedReader {
     /// Opens `path` and checks its schema against `spec`.
     pub(crate) fn open(path: &Path, spec: &'static [ColumnSpec]) -> Result<Self, RecordError> {
+        guard_decoder(path, || Self::open_unguarded(path, spec))
+    }
+
+    fn open_unguarded(path: &Path, spec: &'static [ColumnSpec]) -> Result<Self, RecordError> {
         let file = File::open(path).map_err(|e| RecordError::io(path, e))?;
         let builder = ParquetRecordBatchReaderBuilder::try_new(file)
             .map_err(|e| corrupt(path, e.to_string()))?;
@@ -181,7 +186,8 @@ impl CheckedReader {
     /// The next batch, with every column of `spec` checked to be free of
     /// nulls, or `None` at the end of the file.
     pub(crate) fn next_batch(&mut self) -> Result<Option<Batch<'_>>, RecordError> {
-        let Some(batch) = self.reader.next() else {
+        let reader = &mut self.reader;
+        let Some(batch) = guard_decoder(&self.path, || Ok(reader.next()))? else {
             return Ok(None);
         };
         let batch = batch.map_err(|e| corrupt(&self.path, e.to_string()))?;
@@ -253,6 +259,35 @@ impl Batch<'_> {
     ) -> Result<(), RecordError> {
         out.extend(self.column::<BooleanArray>(name)?.values().iter());
         Ok(())
+    }
+}
+
+/// Runs `decode`, turning a panic of the Parquet decoder into
+/// [`RecordError::Corrupt`].
+///
+/// parquet 60 still panics on some damaged files (measured by flipping random
+/// bytes of a part: about 1 in 700 damaged files panics, in the footer's
+/// column offsets, the dictionary decoder and the byte-stream-split
+/// decoder), so the readers must not rely on its errors alone. This only
+/// works with `panic = "unwind"` (the default); the default panic hook still
+/// prints the decoder's message to stderr.
+fn guard_decoder<T>(
+    path: &Path,
+    decode: impl FnOnce() -> Result<T, RecordError>,
+) -> Result<T, RecordError> {
+    match panic::catch_unwind(AssertUnwindSafe(decode)) {
+        Ok(result) => result,
+        Err(payload) => {
+            let message = payload
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| payload.downcast_ref::<&str>().copied())
+                .unwrap_or("no message");
+            Err(corrupt(
+                path,
+                format!("the Parquet decoder panicked: {message}"),
+            ))
+        }
     }
 }
 

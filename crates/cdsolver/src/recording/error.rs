@@ -112,7 +112,7 @@ pub enum RecordError {
     NotAnObject {
         /// The metadata file.
         path: PathBuf,
-        /// The JSON kind found instead (`"array"`, `"string"`, ...).
+        /// The JSON kind found instead (`"an array"`, `"a string"`, ...).
         found: &'static str,
     },
 
