@@ -53,6 +53,9 @@ pub struct Progress<'a> {
     pub elapsed: Duration,
 }
 
+/// A progress callback: called after every step; an error stops the run.
+pub type ProgressFn<'a> = dyn FnMut(&Progress) -> Result<()> + 'a;
+
 /// How a run is driven.
 pub struct RunOptions<'a> {
     /// Wall time between two checkpoints. Default 10 s.
@@ -64,7 +67,7 @@ pub struct RunOptions<'a> {
     pub interrupt: Option<Arc<AtomicBool>>,
     /// Called after every step; an error stops the run as an interruption
     /// (the Python bridge uses it to notice Ctrl-C).
-    pub progress: Option<&'a mut dyn FnMut(&Progress) -> Result<()>>,
+    pub progress: Option<&'a mut ProgressFn<'a>>,
     /// Test hook: stop (as if killed) after this many steps, without a final checkpoint.
     pub stop_after_steps: Option<u64>,
 }

@@ -1,0 +1,243 @@
+//! `cdsolver`: the standalone binary for long runs (a cluster node, a batch
+//! job). Writes the same run directories as the Python API.
+//!
+//!     cdsolver deposit --config step.toml --seed 3 --out deposits/s3
+//!     cdsolver collapse deposits/s3 --bond 30 --until 0.3 --out runs/b30-s3
+//!     cdsolver resume runs/b30-s3
+//!
+//! Ctrl-C writes a checkpoint, marks the run "interrupted" and exits with
+//! status 130; `--resume` (or `resume`) continues it.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use cdsolver::runs::{self, Progress, RunOptions};
+use cdsolver::scenario::StepConfig;
+use cdsolver::CdError;
+
+#[derive(Parser)]
+#[command(
+    name = "cdsolver",
+    version,
+    about = "Contact dynamics of cohesive granular steps"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+    /// No progress bar (batch jobs); one line per finished run.
+    #[arg(long, global = true)]
+    quiet: bool,
+    /// Wall-time seconds between checkpoints.
+    #[arg(long, global = true, default_value_t = 10.0)]
+    checkpoint_every: f64,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Deposit a step under gravity until every grain is at rest.
+    Deposit {
+        /// Step config (TOML); the paper's values where a key is absent.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Use the reduced demo step instead of the paper's as defaults.
+        #[arg(long)]
+        demo: bool,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue an interrupted run in --out instead of starting one.
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Collapse a deposit: cohesion on at the Bond number, right wall removed.
+    Collapse {
+        /// The deposit's run directory.
+        deposit: PathBuf,
+        #[arg(long)]
+        bond: f64,
+        /// End time, in seconds.
+        #[arg(long)]
+        until: f64,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Continue an interrupted or killed run from its checkpoint.
+    Resume { run: PathBuf },
+    /// Print the paper's step config as TOML (a starting point for --config).
+    Config {
+        #[arg(long)]
+        demo: bool,
+    },
+}
+
+fn load_config(path: Option<&Path>, demo: bool) -> Result<StepConfig, CdError> {
+    let base = if demo {
+        StepConfig::demo()
+    } else {
+        StepConfig::paper()
+    };
+    let Some(path) = path else { return Ok(base) };
+    let text = std::fs::read_to_string(path).map_err(|e| CdError::io(path, e))?;
+    if demo {
+        // The demo values are the defaults under the file's keys.
+        let mut merged: toml::Table = toml::to_string(&base)
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_default();
+        let user: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| CdError::Config(format!("{}: {e}", path.display())))?;
+        merge(&mut merged, user);
+        return StepConfig::from_toml(&merged.to_string()).map_err(|e| in_file(path, e));
+    }
+    StepConfig::from_toml(&text).map_err(|e| in_file(path, e))
+}
+
+/// Names the config file in a parse error.
+fn in_file(path: &Path, e: CdError) -> CdError {
+    match e {
+        CdError::Config(m) => CdError::Config(format!("{}: {m}", path.display())),
+        other => other,
+    }
+}
+
+/// Overlays `user` on `base`, table by table.
+fn merge(base: &mut toml::Table, user: toml::Table) {
+    for (k, v) in user {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(u)) => merge(b, u),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let interrupt = Arc::new(AtomicBool::new(false));
+    {
+        let flag = interrupt.clone();
+        // A second Ctrl-C while the checkpoint is written is ignored: nothing may be damaged.
+        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
+    }
+    if !(cli.checkpoint_every.is_finite() && cli.checkpoint_every >= 0.0) {
+        eprintln!(
+            "error: invalid value for `--checkpoint-every`: {}",
+            cli.checkpoint_every
+        );
+        return ExitCode::from(2);
+    }
+    let bar = if cli.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(1000)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {msg} (ETA {eta})")
+            .unwrap()
+            .progress_chars("=> "),
+    );
+    let mut last_draw = std::time::Instant::now();
+    let mut on_progress = |p: &Progress| -> cdsolver::Result<()> {
+        if last_draw.elapsed() < Duration::from_millis(200) {
+            return Ok(());
+        }
+        last_draw = std::time::Instant::now();
+        let rate = p.steps as f64 / p.elapsed.as_secs_f64().max(1e-9);
+        if let Some(until) = p.until {
+            bar.set_position(((p.time / until).min(1.0) * 1000.0) as u64);
+        } else {
+            bar.tick();
+        }
+        bar.set_message(format!(
+            "{} t = {:.4} s  {:.0} steps/s  {} contacts  {} it{}",
+            p.kind,
+            p.time,
+            rate,
+            p.report.contacts,
+            p.report.iterations,
+            if p.kind == "deposit" {
+                format!("  vmax {:.2e} m/s", p.max_speed)
+            } else {
+                String::new()
+            }
+        ));
+        Ok(())
+    };
+    let mut opts = RunOptions {
+        checkpoint_interval: Duration::from_secs_f64(cli.checkpoint_every),
+        interrupt: Some(interrupt.clone()),
+        progress: Some(&mut on_progress),
+        ..RunOptions::default()
+    };
+    let result = match &cli.command {
+        Command::Deposit {
+            resume: true, out, ..
+        }
+        | Command::Collapse {
+            resume: true, out, ..
+        } => runs::resume(out, &mut opts),
+        Command::Resume { run } => runs::resume(run, &mut opts),
+        Command::Deposit {
+            config,
+            demo,
+            seed,
+            out,
+            ..
+        } => load_config(config.as_deref(), *demo)
+            .and_then(|cfg| runs::deposit(&cfg, *seed, out, &mut opts)),
+        Command::Collapse {
+            deposit,
+            bond,
+            until,
+            out,
+            ..
+        } => runs::collapse(deposit, *bond, *until, out, &mut opts),
+        Command::Config { demo } => {
+            let cfg = if *demo {
+                StepConfig::demo()
+            } else {
+                StepConfig::paper()
+            };
+            print!(
+                "{}",
+                toml::to_string(&cfg).expect("a config always serialises")
+            );
+            return ExitCode::SUCCESS;
+        }
+    };
+    bar.finish_and_clear();
+    match result {
+        Ok(s) => {
+            println!(
+                "{} {}: {} steps, {} frames, t = {:.4} s, {:.1} s wall -> {}",
+                s.kind,
+                s.status,
+                s.steps,
+                s.frames,
+                s.time,
+                s.wall_time_s,
+                s.dir.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e @ CdError::Interrupted { .. }) => {
+            eprintln!("{e}");
+            ExitCode::from(130)
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
