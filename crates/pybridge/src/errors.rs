@@ -66,7 +66,7 @@ pub fn os_error(path: &std::path::Path, e: &std::io::Error) -> PyErr {
                 .to_string();
             PyOSError::new_err((errno, reason, path))
         }
-        None => PyOSError::new_err(format!("{path}: {reason}")),
+        None => PyOSError::new_err(format!("{path}: {e}")),
     }
 }
 
