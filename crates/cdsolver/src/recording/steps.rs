@@ -30,7 +30,9 @@ const SPEC: &[ColumnSpec] = &[
 /// The diagnostics of one time step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepRow {
-    /// Step number, counted from 0 at the start of the run.
+    /// Step number: the number of steps done at the end of this step (the
+    /// run drivers number the first step 1), so that a checkpoint taken after
+    /// `n` steps keeps the rows `step <= n`.
     pub step: i64,
     /// Time at the end of the step, in seconds.
     pub t: f64,
