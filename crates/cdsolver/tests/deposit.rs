@@ -93,3 +93,11 @@ fn bad_step_configs_name_the_field() {
     assert!(e.to_string().contains("width"), "{e}");
     assert!(StepConfig::from_toml("grains = 100\n").is_ok());
 }
+
+#[test]
+fn json_config_type_errors_name_the_field() {
+    let e = StepConfig::from_json(r#"{"grains": -1}"#).unwrap_err();
+    assert!(e.to_string().contains("grains"), "{e}");
+    let e = StepConfig::from_json(r#"{"solver": {"dt": "x"}}"#).unwrap_err();
+    assert!(e.to_string().contains("solver.dt"), "{e}");
+}

@@ -5,9 +5,11 @@
 //! `register` function; this file only lists them.
 //!
 //! * [`scene`]: the low-level `Scene` API (build, step, read arrays, save, load).
+//! * [`runs`]: deposits, collapses and resumptions as run directories.
 //! * [`errors`]: kernel errors as Python exceptions, and the argument helpers.
 
 mod errors;
+mod runs;
 mod scene;
 
 use pyo3::prelude::*;
@@ -15,5 +17,6 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     scene::register(m)?;
+    runs::register(m)?;
     Ok(())
 }

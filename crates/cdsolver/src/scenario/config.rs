@@ -79,8 +79,17 @@ impl StepConfig {
 
     /// Parses a JSON document (the Python layer's way in).
     pub fn from_json(text: &str) -> Result<Self> {
-        let cfg: StepConfig =
-            serde_json::from_str(text).map_err(|e| CdError::Config(e.to_string()))?;
+        // serde_path_to_error names the field of a type error ("`grains`: invalid value ...").
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let cfg: StepConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            CdError::Config(if path == "." {
+                inner.to_string()
+            } else {
+                format!("`{path}`: {inner}")
+            })
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }

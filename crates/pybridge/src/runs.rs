@@ -1,0 +1,182 @@
+//! The run API's native half: deposits, collapses and resumptions written
+//! as run directories by the kernel's `runs` module (the same code as the
+//! `cdsolver` binary), without the GIL. Every ~0.2 s of wall time the run
+//! re-acquires the GIL to check for Ctrl-C and to call the progress
+//! callback; a KeyboardInterrupt checkpoints the run, marks it
+//! "interrupted" and is re-raised.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use cdsolver::runs::{self, Progress, RunOptions, RunSummary};
+use cdsolver::scenario::StepConfig;
+use cdsolver::CdError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::errors::{kernel_error, real, OrRaise};
+
+const CALLBACK_INTERVAL: Duration = Duration::from_millis(200);
+
+/// Runs `job` without the GIL, with signal checks and progress callbacks.
+fn drive(
+    py: Python<'_>,
+    progress: Option<Py<PyAny>>,
+    checkpoint_every: f64,
+    job: impl FnOnce(&mut RunOptions) -> cdsolver::Result<RunSummary> + Send,
+) -> PyResult<Py<PyDict>> {
+    if !(checkpoint_every.is_finite() && checkpoint_every >= 0.0) {
+        return Err(crate::errors::invalid(
+            "checkpoint_every",
+            checkpoint_every,
+            "a number of seconds >= 0",
+        ));
+    }
+    // The Python error that stopped the run, re-raised after the checkpoint.
+    let stopped_by: Mutex<Option<PyErr>> = Mutex::new(None);
+    let result = py.detach(|| {
+        let mut last = Instant::now();
+        let mut callback = |p: &Progress| -> cdsolver::Result<()> {
+            if last.elapsed() < CALLBACK_INTERVAL {
+                return Ok(());
+            }
+            last = Instant::now();
+            Python::attach(|py| -> PyResult<()> {
+                py.check_signals()?;
+                if let Some(cb) = &progress {
+                    let d = PyDict::new(py);
+                    d.set_item("kind", p.kind)?;
+                    d.set_item("time", p.time)?;
+                    d.set_item("until", p.until)?;
+                    d.set_item("steps", p.steps)?;
+                    d.set_item("contacts", p.report.contacts)?;
+                    d.set_item("iterations", p.report.iterations)?;
+                    d.set_item("max_speed", p.max_speed)?;
+                    d.set_item("elapsed", p.elapsed.as_secs_f64())?;
+                    cb.call1(py, (d,))?;
+                }
+                Ok(())
+            })
+            .map_err(|e| {
+                *stopped_by.lock().unwrap() = Some(e);
+                CdError::Interrupted {
+                    time: p.time,
+                    dir: String::new(),
+                }
+            })
+        };
+        let mut opts = RunOptions {
+            checkpoint_interval: Duration::from_secs_f64(checkpoint_every),
+            progress: Some(&mut callback),
+            ..RunOptions::default()
+        };
+        job(&mut opts)
+    });
+    if let Some(e) = stopped_by.lock().unwrap().take() {
+        return Err(e);
+    }
+    let s = result.or_raise()?;
+    let d = PyDict::new(py);
+    d.set_item("dir", s.dir.display().to_string())?;
+    d.set_item("kind", s.kind)?;
+    d.set_item("status", s.status)?;
+    d.set_item("steps", s.steps)?;
+    d.set_item("frames", s.frames)?;
+    d.set_item("time", s.time)?;
+    d.set_item("wall_time_s", s.wall_time_s)?;
+    Ok(d.unbind())
+}
+
+fn config_from_json(config_json: &str) -> PyResult<StepConfig> {
+    StepConfig::from_json(config_json).map_err(kernel_error)
+}
+
+/// Deposits the step of `config_json` for `seed` into `out`; returns a summary dict.
+#[pyfunction]
+#[pyo3(signature = (config_json, seed, out, checkpoint_every = 10.0, progress = None))]
+fn run_deposit(
+    py: Python<'_>,
+    config_json: &str,
+    seed: u64,
+    out: PathBuf,
+    checkpoint_every: f64,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Py<PyDict>> {
+    let cfg = config_from_json(config_json)?;
+    drive(py, progress, checkpoint_every, move |opts| {
+        runs::deposit(&cfg, seed, &out, opts)
+    })
+}
+
+/// Collapses the deposit in `deposit` at Bond number `bond` until `until` s, into `out`.
+#[pyfunction]
+#[pyo3(signature = (deposit, bond, until, out, checkpoint_every = 10.0, progress = None))]
+fn run_collapse(
+    py: Python<'_>,
+    deposit: PathBuf,
+    bond: &Bound<'_, PyAny>,
+    until: &Bound<'_, PyAny>,
+    out: PathBuf,
+    checkpoint_every: f64,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Py<PyDict>> {
+    let bond = real(bond, "bond")?;
+    let until = real(until, "until")?;
+    drive(py, progress, checkpoint_every, move |opts| {
+        runs::collapse(&deposit, bond, until, &out, opts)
+    })
+}
+
+/// Continues an interrupted or killed run in `out`.
+#[pyfunction]
+#[pyo3(signature = (out, checkpoint_every = 10.0, progress = None))]
+fn resume_run(
+    py: Python<'_>,
+    out: PathBuf,
+    checkpoint_every: f64,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Py<PyDict>> {
+    drive(py, progress, checkpoint_every, move |opts| {
+        runs::resume(&out, opts)
+    })
+}
+
+/// The config `"paper"` or `"demo"` as a JSON document.
+#[pyfunction]
+fn default_config(name: &str) -> PyResult<String> {
+    let cfg = match name {
+        "paper" => StepConfig::paper(),
+        "demo" => StepConfig::demo(),
+        other => {
+            return Err(crate::errors::invalid(
+                "name",
+                format!("{other:?}"),
+                "\"paper\" or \"demo\"",
+            ))
+        }
+    };
+    Ok(cfg.to_json().to_string())
+}
+
+/// Parses and validates a config; returns it complete (defaults filled in) as JSON.
+#[pyfunction]
+fn validate_config(config_json: &str) -> PyResult<String> {
+    Ok(config_from_json(config_json)?.to_json().to_string())
+}
+
+/// The software version and git commit of the kernel.
+#[pyfunction]
+fn software() -> (String, String) {
+    runs::software()
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(run_deposit, m)?)?;
+    m.add_function(wrap_pyfunction!(run_collapse, m)?)?;
+    m.add_function(wrap_pyfunction!(resume_run, m)?)?;
+    m.add_function(wrap_pyfunction!(default_config, m)?)?;
+    m.add_function(wrap_pyfunction!(validate_config, m)?)?;
+    m.add_function(wrap_pyfunction!(software, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,142 @@
+"""Step configurations: the paper's reference step, the reduced demo step,
+or one read from TOML. Validation is the kernel's (``cdsolver::StepConfig``),
+so the Python API and the ``cdsolver`` binary accept and refuse exactly the
+same configs, with errors naming the field and the value.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["StepConfig"]
+
+
+def _core() -> Any:
+    from granstep import _core
+
+    return _core
+
+
+def _merge(base: dict[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in changes.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+@dataclass(frozen=True)
+class StepConfig:
+    """A validated step configuration (geometry, deposition, recording, solver).
+
+    Fields mirror ``cdsolver::StepConfig`` (see ``cdsolver config`` for the
+    TOML form); ``solver`` holds the time stepping and contact-law parameters
+    (``dt``, ``theta``, ``gravity``, ``friction``, ``restitution``,
+    ``cohesion``, ``cone``, ``keep_distance``, ``tolerance``, ...).
+    """
+
+    grains: int
+    diameter_min: float
+    diameter_max: float
+    width: float
+    floor_length: float
+    initial_spacing: float
+    rest_speed: float
+    rest_frames: int
+    max_deposit_time: float
+    frame_interval: int
+    solver: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def paper(cls) -> StepConfig:
+        """The reference step of SPEC.md section 1 (5572 grains, 120 d wide)."""
+        return cls.from_dict(json.loads(_core().default_config("paper")))
+
+    @classmethod
+    def demo(cls) -> StepConfig:
+        """A reduced step (600 grains, 40 d wide) with the paper's grains and laws."""
+        return cls.from_dict(json.loads(_core().default_config("demo")))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base: str = "paper") -> StepConfig:
+        """A config from a (possibly partial) mapping over the ``base`` defaults.
+
+        Unknown keys and bad values raise ValueError naming them.
+        """
+        if not isinstance(data, Mapping):
+            raise TypeError(f"config must be a mapping, not {type(data).__name__}")
+        defaults = json.loads(_core().default_config(base))
+        merged = _merge(defaults, data)
+        checked = json.loads(_core().validate_config(json.dumps(merged)))
+        return cls(**checked)
+
+    @classmethod
+    def from_toml(cls, source: str | Path, base: str = "paper") -> StepConfig:
+        """A config from a TOML file path (or TOML text) over the ``base`` defaults."""
+        if isinstance(source, Path) or (isinstance(source, str) and Path(source).is_file()):
+            text = Path(source).read_text()
+        elif isinstance(source, str) and ("=" in source or source.strip().startswith("[")):
+            text = source
+        else:
+            raise FileNotFoundError(f"no config file {source}")
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"config: {source}: {e}") from None
+        return cls.from_dict(data, base=base)
+
+    def replace(self, **changes: Any) -> StepConfig:
+        """A copy with some fields changed (``solver={...}`` merges into the solver table)."""
+        return StepConfig.from_dict(_merge(self.to_dict(), changes))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as plain data (what run.json records)."""
+        return {
+            "grains": self.grains,
+            "diameter_min": self.diameter_min,
+            "diameter_max": self.diameter_max,
+            "width": self.width,
+            "floor_length": self.floor_length,
+            "initial_spacing": self.initial_spacing,
+            "rest_speed": self.rest_speed,
+            "rest_frames": self.rest_frames,
+            "max_deposit_time": self.max_deposit_time,
+            "frame_interval": self.frame_interval,
+            "solver": dict(self.solver),
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    def to_toml(self) -> str:
+        """The config as TOML (readable by ``cdsolver deposit --config``)."""
+        lines = []
+        for k, v in self.to_dict().items():
+            if k != "solver":
+                lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("\n[solver]")
+        for k, v in self.solver.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        return "\n".join(lines) + "\n"
+
+    @property
+    def mean_diameter(self) -> float:
+        """Mean grain diameter d of the size distribution, in metres."""
+        return 0.5 * (self.diameter_min + self.diameter_max)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)

@@ -1,0 +1,209 @@
+"""Runs you can keep: deposits and collapses as run directories.
+
+The simulation itself runs in the Rust kernel without the GIL
+(``cdsolver::runs``, the same code as the ``cdsolver`` binary), so a run
+written from Python and one written by the binary are the same files
+(docs/run-format.md). Ctrl-C checkpoints the run and marks it
+"interrupted"; :func:`resume` continues it exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from granstep.config import StepConfig
+
+__all__ = ["Run", "deposit", "collapse", "resume", "open_run"]
+
+PathLike = str | os.PathLike[str]
+
+
+class Run:
+    """A run directory: ``run.json``, ``grains.parquet``, ``frames/``, ``steps.parquet``.
+
+    ``frames`` is a polars LazyFrame (one row per grain per frame), so that a
+    long run is scanned, not loaded; ``grains`` and ``steps`` are DataFrames;
+    ``meta`` is run.json as a dict.
+    """
+
+    def __init__(self, path: PathLike) -> None:
+        self.path = Path(path)
+        meta_path = self.path / "run.json"
+        if not meta_path.is_file():
+            raise FileNotFoundError(f"{self.path} is not a run directory (no run.json)")
+        try:
+            self.meta: dict[str, Any] = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
+        if not isinstance(self.meta, dict) or "kind" not in self.meta:
+            raise ValueError(f"{meta_path}: not a granstep run description (no 'kind')")
+
+    def __repr__(self) -> str:
+        m = self.meta
+        return (
+            f"Run({str(self.path)!r}, kind={m.get('kind')!r}, status={m.get('status')!r}, "
+            f"seed={m.get('seed')}, bond={m.get('bond')})"
+        )
+
+    @property
+    def frames(self) -> pl.LazyFrame:
+        """One row per grain per frame: frame, t, id, x, y, theta, vx, vy, omega."""
+        parts = sorted((self.path / "frames").glob("part-*.parquet"))
+        if not parts:
+            raise FileNotFoundError(f"{self.path}: no frames recorded")
+        return pl.scan_parquet(parts)
+
+    @property
+    def grains(self) -> pl.DataFrame:
+        """One row per grain: id, radius, mass, fixed."""
+        return pl.read_parquet(self.path / "grains.parquet")
+
+    @property
+    def steps(self) -> pl.DataFrame:
+        """One row per time step: step, t, contacts, iterations, residual, max_overlap_d, ..."""
+        return pl.read_parquet(self.path / "steps.parquet")
+
+    @property
+    def status(self) -> str:
+        return str(self.meta.get("status"))
+
+    @property
+    def kind(self) -> str:
+        return str(self.meta.get("kind"))
+
+    @property
+    def config(self) -> StepConfig:
+        return StepConfig(**self.meta["config"])
+
+    def frame(self, index: int) -> pl.DataFrame:
+        """The grains of one frame (index -1: the last)."""
+        frames = self.frames
+        if index < 0:
+            last = frames.select(pl.col("frame").max()).collect().item()
+            index = last + 1 + index
+        return frames.filter(pl.col("frame") == index).collect()
+
+
+def open_run(path: PathLike) -> Run:
+    """Opens a run directory written by Python or by the ``cdsolver`` binary."""
+    return Run(path)
+
+
+def _progress_bar(desc: str, until: float | None) -> Callable[[dict[str, Any]], None] | None:
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        return None
+    bar = tqdm(total=until, desc=desc, unit="s", unit_scale=False, leave=False, dynamic_ncols=True)
+    state = {"t": 0.0}
+
+    def update(p: dict[str, Any]) -> None:
+        t = float(p["time"])
+        if until is not None:
+            bar.update(max(0.0, min(t, until) - state["t"]))
+        state["t"] = t
+        bar.set_postfix(t=f"{t:.4f}", contacts=p["contacts"], it=p["iterations"], refresh=False)
+
+    update.close = bar.close  # type: ignore[attr-defined]
+    return update
+
+
+def _call(
+    fn: Callable[..., dict[str, Any]],
+    progress: Any,
+    desc: str,
+    until: float | None,
+    *args: Any,
+    **kw: Any,
+) -> Run:
+    cb = _progress_bar(desc, until) if progress is True else (progress or None)
+    try:
+        summary = fn(*args, progress=cb, **kw)
+    finally:
+        if progress is True and cb is not None:
+            cb.close()  # type: ignore[attr-defined]
+    return Run(summary["dir"])
+
+
+def deposit(
+    cfg: StepConfig,
+    seed: int = 0,
+    out: PathLike = "deposit",
+    *,
+    progress: bool | Callable[[dict[str, Any]], None] = False,
+    checkpoint_every: float = 10.0,
+) -> Run:
+    """Deposits the step of ``cfg`` for ``seed`` into the run directory ``out``.
+
+    ``progress=True`` shows a progress bar; a callable receives a dict
+    (kind, time, steps, contacts, iterations, max_speed, elapsed) every ~0.2 s.
+    """
+    from granstep import _core
+
+    if not isinstance(cfg, StepConfig):
+        raise TypeError(f"cfg must be a StepConfig, not {type(cfg).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"invalid value for `seed`: {seed!r} (an integer >= 0)")
+    return _call(
+        _core.run_deposit,
+        progress,
+        f"deposit s{seed}",
+        None,
+        cfg.to_json(),
+        seed,
+        os.fspath(out),
+        checkpoint_every=checkpoint_every,
+    )
+
+
+def collapse(
+    dep: Run | PathLike,
+    bond: float,
+    until: float = 0.3,
+    out: PathLike = "collapse",
+    *,
+    progress: bool | Callable[[dict[str, Any]], None] = False,
+    checkpoint_every: float = 10.0,
+) -> Run:
+    """Collapses a deposit at Bond number ``bond`` from t = 0 to ``until`` seconds."""
+    from granstep import _core
+
+    dep_path = dep.path if isinstance(dep, Run) else Path(dep)
+    return _call(
+        _core.run_collapse,
+        progress,
+        f"collapse B={bond}",
+        float(until),
+        os.fspath(dep_path),
+        bond,
+        until,
+        os.fspath(out),
+        checkpoint_every=checkpoint_every,
+    )
+
+
+def resume(
+    out: Run | PathLike,
+    *,
+    progress: bool | Callable[[dict[str, Any]], None] = False,
+    checkpoint_every: float = 10.0,
+) -> Run:
+    """Continues an interrupted or killed run from its checkpoint."""
+    from granstep import _core
+
+    path = out.path if isinstance(out, Run) else Path(out)
+    meta = Run(path).meta
+    return _call(
+        _core.resume_run,
+        progress,
+        "resume",
+        meta.get("until"),
+        os.fspath(path),
+        checkpoint_every=checkpoint_every,
+    )
