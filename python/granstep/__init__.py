@@ -17,6 +17,7 @@ _LAZY = {
     "deposit": ("granstep.runs", "deposit"),
     "collapse": ("granstep.runs", "collapse"),
     "open_run": ("granstep.runs", "open_run"),
+    "resume": ("granstep.runs", "resume"),
     "Run": ("granstep.runs", "Run"),
 }
 

@@ -1,9 +1,10 @@
 """Type stubs for the native module ``granstep._core`` (crates/pybridge).
 
-Exports: ``Scene`` (crates/pybridge/src/scene.rs). The run API adds its own
-names here when it lands.
+Exports: ``Scene`` (crates/pybridge/src/scene.rs) and the run functions
+(crates/pybridge/src/runs.rs), wrapped by ``granstep.runs``.
 """
 
+from collections.abc import Callable
 from os import PathLike
 from typing import Any, Literal, Self, SupportsFloat, SupportsIndex, TypedDict
 
@@ -133,3 +134,30 @@ class Scene:
     @property
     def last_step(self) -> _StepReport | None: ...
     def __len__(self) -> int: ...
+
+# The run API's native half (crates/pybridge/src/runs.rs); use granstep.runs.
+_Progress = Callable[[dict[str, Any]], object]
+
+def run_deposit(
+    config_json: str,
+    seed: int,
+    out: _Path,
+    checkpoint_every: float = 10.0,
+    progress: _Progress | None = None,
+) -> dict[str, Any]: ...
+def run_collapse(
+    deposit: _Path,
+    bond: _Real,
+    until: _Real,
+    out: _Path,
+    checkpoint_every: float = 10.0,
+    progress: _Progress | None = None,
+) -> dict[str, Any]: ...
+def resume_run(
+    out: _Path,
+    checkpoint_every: float = 10.0,
+    progress: _Progress | None = None,
+) -> dict[str, Any]: ...
+def default_config(name: str) -> str: ...
+def validate_config(config_json: str) -> str: ...
+def software() -> tuple[str, str]: ...

@@ -1,0 +1,197 @@
+"""The run API end to end: the binary and Python write identical runs; a run
+killed with SIGKILL and resumed equals one that never stopped; run files
+round-trip through polars, pyarrow and pandas; damaged files are refused."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow.parquet as pq
+import pytest
+
+import granstep
+from granstep import StepConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+BINARY = ROOT / "target" / "release" / "cdsolver"
+
+
+def tiny() -> StepConfig:
+    return StepConfig.demo().replace(grains=120, width=0.05)
+
+
+@pytest.fixture(scope="module")
+def deposit_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "dep"
+    granstep.deposit(tiny(), seed=4, out=out)
+    return out
+
+
+def frames_of(path: Path) -> pl.DataFrame:
+    return granstep.open_run(path).frames.collect().sort("frame", "id")
+
+
+def test_deposit_run_directory_is_complete(deposit_dir: Path) -> None:
+    run = granstep.open_run(deposit_dir)
+    assert run.status == "complete" and run.kind == "deposit"
+    meta = run.meta
+    assert meta["T"] == pytest.approx(np.sqrt(meta["H"] / 9.81), rel=1e-12)
+    assert meta["d"] == pytest.approx(0.005, rel=0.05)
+    assert meta["dt"] == 2e-4 and meta["frame_interval"] == 5
+    assert meta["git_commit"] and meta["software_version"] == granstep.__version__
+    g = run.grains
+    assert g.columns == ["id", "radius", "mass", "fixed"]
+    assert (~g["fixed"]).sum() == 120
+    np.testing.assert_allclose(g["mass"], 0.1 * np.pi * g["radius"] ** 2, rtol=1e-12)
+    steps = run.steps
+    assert steps["max_overlap_d"].max() < 0.01
+    assert steps.height == meta["steps_written"]
+
+
+def test_binary_and_python_give_identical_runs(deposit_dir: Path, tmp_path: Path) -> None:
+    if not BINARY.exists():
+        pytest.skip("build the binary first: cargo build --release -p cdsolver")
+    py_run = granstep.collapse(deposit_dir, bond=5.0, until=0.03, out=tmp_path / "py")
+    subprocess.run(
+        [
+            BINARY,
+            "collapse",
+            deposit_dir,
+            "--bond",
+            "5",
+            "--until",
+            "0.03",
+            "--out",
+            tmp_path / "bin",
+            "--quiet",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    a, b = frames_of(py_run.path), frames_of(tmp_path / "bin")
+    assert a.equals(b), "the binary and Python must write the same frames, bit for bit"
+    # And a deposit through the binary equals one through Python.
+    toml = tmp_path / "tiny.toml"
+    toml.write_text(tiny().to_toml())
+    subprocess.run(
+        [
+            BINARY,
+            "deposit",
+            "--config",
+            toml,
+            "--seed",
+            "4",
+            "--out",
+            tmp_path / "dep_bin",
+            "--quiet",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    assert frames_of(deposit_dir).equals(frames_of(tmp_path / "dep_bin"))
+
+
+def test_killed_run_resumes_to_the_uninterrupted_result(deposit_dir: Path, tmp_path: Path) -> None:
+    straight = granstep.collapse(deposit_dir, bond=0.0, until=0.25, out=tmp_path / "straight")
+    target = tmp_path / "killed"
+    code = (
+        "import granstep, sys;"
+        f"granstep.collapse({str(deposit_dir)!r}, bond=0.0, until=0.25, out={str(target)!r},"
+        " checkpoint_every=0.05)"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    # Kill it once a checkpoint exists and some frames were written.
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        meta_path = target / "run.json"
+        if (target / "checkpoint.bin").exists() and meta_path.exists():
+            if json.loads(meta_path.read_text()).get("frames_written", 0) > 30:
+                break
+        if proc.poll() is not None:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    meta = json.loads((target / "run.json").read_text())
+    if meta["status"] == "complete":
+        pytest.skip("the run finished before it could be killed (machine too fast)")
+    resumed = granstep.resume(target)
+    assert resumed.status == "complete"
+    a, b = frames_of(straight.path), frames_of(target)
+    assert b["frame"].unique().len() == b["frame"].max() + 1, "no gap"
+    assert a.equals(b), "resumed run equals the uninterrupted one, bit for bit"
+    assert resumed.steps.height == straight.steps.height
+
+
+def test_run_files_are_readable_by_the_usual_tools(deposit_dir: Path) -> None:
+    run = granstep.open_run(deposit_dir)
+    parts = sorted((deposit_dir / "frames").glob("part-*.parquet"))
+    table = pq.read_table(parts[0])
+    assert table.schema.field("x").type == "double"
+    pdf = pq.read_table(deposit_dir / "grains.parquet").to_pandas()
+    assert len(pdf) == run.grains.height
+    lazy = run.frames.filter(pl.col("frame") == 0).collect()
+    assert lazy.height == 120
+    import duckdb
+
+    n = duckdb.sql(
+        f"select count(*) from '{deposit_dir}/frames/*.parquet' where frame = 0"
+    ).fetchall()
+    assert n == [(120,)]
+
+
+def test_damaged_run_files_are_refused(deposit_dir: Path, tmp_path: Path) -> None:
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(deposit_dir, broken)
+    ck = broken / "checkpoint.bin"
+    data = bytearray(ck.read_bytes())
+    ck.write_bytes(bytes(data[: len(data) // 2]))
+    with pytest.raises(ValueError, match="truncated"):
+        granstep.collapse(broken, bond=1.0, until=0.01, out=tmp_path / "c")
+    (broken / "run.json").write_text("{not json")
+    with pytest.raises(ValueError, match="run.json"):
+        granstep.open_run(broken)
+    with pytest.raises(FileNotFoundError):
+        granstep.open_run(tmp_path / "nowhere")
+
+
+def test_bad_run_arguments_name_the_field(deposit_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="bond"):
+        granstep.collapse(deposit_dir, bond=-1.0, until=0.1, out=tmp_path / "a")
+    with pytest.raises(ValueError, match="until"):
+        granstep.collapse(deposit_dir, bond=1.0, until=float("nan"), out=tmp_path / "b")
+    with pytest.raises(ValueError, match="seed"):
+        granstep.deposit(tiny(), seed=-3, out=tmp_path / "c")
+    with pytest.raises(ValueError, match="solver.tolerance"):
+        tiny().replace(solver={"tolerance": 0.0})
+    with pytest.raises(ValueError, match="out"):
+        granstep.deposit(tiny(), seed=4, out=deposit_dir)
+
+
+def test_interrupt_from_a_progress_callback_checkpoints_the_run(
+    deposit_dir: Path, tmp_path: Path
+) -> None:
+    calls = []
+
+    def stop(p: dict) -> None:
+        calls.append(p)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        granstep.collapse(deposit_dir, bond=0.0, until=2.0, out=tmp_path / "x", progress=stop)
+    meta = json.loads((tmp_path / "x" / "run.json").read_text())
+    assert meta["status"] == "interrupted"
+    assert calls and calls[0]["kind"] == "collapse"
+    resumed = granstep.resume(tmp_path / "x")
+    assert resumed.status == "complete"
+    assert os.path.exists(tmp_path / "x" / "checkpoint.bin")
