@@ -1,0 +1,934 @@
+"""Sweeps: many deposits, each collapsed at several Bond numbers, run in parallel.
+
+A sweep is a :class:`Sweep` (or a TOML file, see docs/sweeps.md): a step
+configuration, a list of seeds, a list of Bond numbers, how long each collapse
+runs, and the analysis thresholds. :func:`run_sweep` lays it down in one
+directory::
+
+    DIR/sweep.toml              the resolved sweep (written once; a different sweep is refused)
+    DIR/deposits/s{seed}/       one deposit per seed, shared by all its Bond numbers
+    DIR/runs/b{bond}-s{seed}/   one collapse per (seed, bond)
+    DIR/catalog.parquet         one row per run: status, wall time, H, T, failure metrics
+    DIR/metrics.parquet         the full metrics table of the complete collapses
+
+Every run directory is owned by one task and follows the kernel's atomic
+protocol (docs/run-format.md); only a run whose run.json says "complete" counts.
+Running the same command again resumes an interrupted sweep: complete runs are
+skipped, unfinished ones resumed exactly from their checkpoint
+(:func:`granstep.runs.resume`, which restarts a run killed before its first
+checkpoint), and a directory without run.json (killed while being created) is
+started afresh.
+
+Tasks are plain module-level functions (:func:`deposit_task`,
+:func:`collapse_task`) so that the local process pool and a dask.distributed
+cluster run the very same code.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import json
+import math
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import tempfile
+import time
+import tomllib
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from granstep.config import StepConfig
+
+__all__ = [
+    "CATALOG_SCHEMA",
+    "Sweep",
+    "SweepMismatchError",
+    "collapse_task",
+    "deposit_task",
+    "load_catalog",
+    "run_name",
+    "run_sweep",
+]
+
+PathLike = str | os.PathLike[str]
+
+SWEEP_FILE = "sweep.toml"
+CATALOG_FILE = "catalog.parquet"
+METRICS_FILE = "metrics.parquet"
+LOCK_FILE = ".sweep.lock"
+BASES = ("paper", "demo")
+SWEEP_KEYS = ("name", "seeds", "bonds", "until", "until_T", "r_th", "band", "jobs", "step")
+MAX_POOL_RESTARTS = 3
+
+# Failure metrics copied from analysis.FailureMetrics.as_row into the catalog.
+METRIC_COLUMNS: dict[str, Any] = {
+    "t0_T": pl.Float64,
+    "t_on_T": pl.Float64,
+    "tm_T": pl.Float64,
+    "t50_T": pl.Float64,
+    "t80_T": pl.Float64,
+    "t90_T": pl.Float64,
+    "alpha_deg": pl.Float64,
+    "slope_stderr_pct": pl.Float64,
+    "n_peak": pl.Int64,
+    "missing": pl.String,
+}
+CATALOG_SCHEMA: dict[str, Any] = {
+    "kind": pl.String,
+    "name": pl.String,
+    "seed": pl.Int64,
+    "bond": pl.Float64,
+    "status": pl.String,
+    "path": pl.String,
+    "wall_time_s": pl.Float64,
+    "analysis_s": pl.Float64,
+    "H": pl.Float64,
+    "T": pl.Float64,
+    "until": pl.Float64,
+    **METRIC_COLUMNS,
+    "error": pl.String,
+}
+
+
+class SweepMismatchError(ValueError):
+    """The output directory already holds a different sweep."""
+
+
+# ---------------------------------------------------------------------------
+# The sweep description
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A set of deposits (one per seed) each collapsed at every Bond number.
+
+    # Fields
+    * ``step``: the step configuration (validated by the kernel).
+    * ``seeds``: deposit seeds (distinct integers >= 0).
+    * ``bonds``: granular Bond numbers B (distinct, finite, >= 0).
+    * ``until``: collapse duration in seconds, or ``until_T``: in units of the
+      deposit's T = sqrt(H/g) (exactly one of the two).
+    * ``r_th``: displacement threshold in units of d (default 0.2).
+    * ``band``: relative width of the failure band (default 0.1).
+    * ``jobs``: parallel runs (default: one per core); not part of the sweep's
+      identity, so a sweep may be resumed with another number of jobs.
+    * ``base``: the defaults the step was written over (``"paper"`` or ``"demo"``).
+    * ``name``: a label for logs and the report.
+    """
+
+    step: StepConfig
+    seeds: tuple[int, ...]
+    bonds: tuple[float, ...]
+    until: float | None = None
+    until_T: float | None = None
+    r_th: float = 0.2
+    band: float = 0.1
+    jobs: int | None = None
+    base: str = "paper"
+    name: str = "sweep"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.step, StepConfig):
+            raise ValueError(f"step: expected a StepConfig, got {type(self.step).__name__}")
+        object.__setattr__(self, "seeds", _seeds(self.seeds))
+        object.__setattr__(self, "bonds", _bonds(self.bonds))
+        if (self.until is None) == (self.until_T is None):
+            raise ValueError("until: give exactly one of `until` (s) and `until_T` (units of T)")
+        for key in ("until", "until_T", "r_th", "band"):
+            value = getattr(self, key)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"invalid value for `{key}`: {value!r} (a number > 0)")
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"invalid value for `{key}`: {value!r} (a number > 0)")
+            object.__setattr__(self, key, float(value))
+        if self.jobs is not None and (
+            isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1
+        ):
+            raise ValueError(f"invalid value for `jobs`: {self.jobs!r} (an integer >= 1)")
+        if self.base not in BASES:
+            raise ValueError(f"invalid value for `step.base`: {self.base!r} (one of {BASES})")
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"invalid value for `name`: {self.name!r} (a non-empty string)")
+
+    # -- construction -------------------------------------------------------
+
+    @classmethod
+    def reference(cls) -> Sweep:
+        """The reference study: the paper step, 11 seeds, B = 0..50, collapses of 0.3 s."""
+        return cls(
+            step=StepConfig.paper(),
+            seeds=tuple(range(11)),
+            bonds=(0.0, 5.0, 10.0, 20.0, 30.0, 40.0, 50.0),
+            until=0.3,
+            base="paper",
+            name="reference",
+        )
+
+    @classmethod
+    def quick(cls) -> Sweep:
+        """The reduced study of ``granstep reproduce --quick`` (demo step, see docs/sweeps.md)."""
+        return cls(
+            step=StepConfig.demo(),
+            seeds=(0, 1, 2),
+            bonds=(0.0, 5.0, 10.0, 20.0),
+            until=0.25,
+            base="demo",
+            name="quick",
+        )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Sweep:
+        """A sweep from plain data (the TOML layout of docs/sweeps.md).
+
+        Unknown keys and bad values raise ValueError naming them.
+        """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"sweep: expected a table, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(SWEEP_KEYS))
+        if unknown:
+            raise ValueError(f"sweep: unknown key(s) {unknown} (known: {list(SWEEP_KEYS)})")
+        for key in ("seeds", "bonds"):
+            if key not in data:
+                raise ValueError(f"sweep: missing key `{key}`")
+        step_table = data.get("step", {})
+        if not isinstance(step_table, Mapping):
+            raise ValueError("invalid value for `step`: expected a table")
+        step_data = dict(step_table)
+        base = step_data.pop("base", "paper")
+        if base not in BASES:
+            raise ValueError(f"invalid value for `step.base`: {base!r} (one of {BASES})")
+        step = StepConfig.from_dict(step_data, base=base)
+        return cls(
+            step=step,
+            seeds=data["seeds"],
+            bonds=data["bonds"],
+            until=data.get("until"),
+            until_T=data.get("until_T"),
+            r_th=data.get("r_th", 0.2),
+            band=data.get("band", 0.1),
+            jobs=data.get("jobs"),
+            base=base,
+            name=data.get("name", "sweep"),
+        )
+
+    @classmethod
+    def from_toml(cls, source: PathLike) -> Sweep:
+        """A sweep from a TOML file."""
+        path = Path(source)
+        if not path.is_file():
+            raise FileNotFoundError(f"no sweep file {path}")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"sweep: {path}: {e}") from None
+        return cls.from_dict(data)
+
+    def replace(self, **changes: Any) -> Sweep:
+        """A copy with some fields changed."""
+        fields = {
+            k: getattr(self, k)
+            for k in ("step", "seeds", "bonds", "until", "until_T", "r_th", "band", "jobs")
+        }
+        fields.update(base=self.base, name=self.name)
+        if "until" in changes and "until_T" not in changes:
+            fields["until_T"] = None
+        if "until_T" in changes and "until" not in changes:
+            fields["until"] = None
+        fields.update(changes)
+        return Sweep(**fields)
+
+    # -- plain data -----------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved sweep as plain data (the full step config, not only overrides)."""
+        out: dict[str, Any] = {"name": self.name, "seeds": list(self.seeds)}
+        out["bonds"] = list(self.bonds)
+        if self.until is not None:
+            out["until"] = self.until
+        else:
+            out["until_T"] = self.until_T
+        out.update(r_th=self.r_th, band=self.band)
+        if self.jobs is not None:
+            out["jobs"] = self.jobs
+        out["step"] = {"base": self.base, **self.step.to_dict()}
+        return out
+
+    def identity(self) -> dict[str, Any]:
+        """What makes two sweeps the same: everything but ``jobs`` and ``name``."""
+        d = self.to_dict()
+        d.pop("jobs", None)
+        d.pop("name", None)
+        return d
+
+    def to_toml(self) -> str:
+        """The resolved sweep as TOML (readable by :meth:`from_toml`)."""
+        header = "# granstep sweep (resolved: the full step config)\n"
+        return header + toml_dumps(self.to_dict())
+
+    # -- the plan -------------------------------------------------------------
+
+    def until_for(self, T: float) -> float:
+        """Collapse duration in seconds for a deposit of time scale ``T`` (s)."""
+        return self.until if self.until is not None else float(self.until_T) * T  # type: ignore[arg-type]
+
+    @property
+    def n_runs(self) -> int:
+        """Deposits plus collapses."""
+        return len(self.seeds) * (1 + len(self.bonds))
+
+
+def _seeds(values: Any) -> tuple[int, ...]:
+    if isinstance(values, str | bytes) or not isinstance(values, Sequence) or not values:
+        raise ValueError(f"invalid value for `seeds`: {values!r} (a non-empty list of integers)")
+    out = []
+    for s in values:
+        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+            raise ValueError(f"invalid value in `seeds`: {s!r} (an integer >= 0)")
+        out.append(int(s))
+    if len(set(out)) != len(out):
+        raise ValueError(f"invalid value for `seeds`: {list(values)!r} (seeds repeat)")
+    return tuple(out)
+
+
+def _bonds(values: Any) -> tuple[float, ...]:
+    if isinstance(values, str | bytes) or not isinstance(values, Sequence) or not values:
+        raise ValueError(f"invalid value for `bonds`: {values!r} (a non-empty list of numbers)")
+    out = []
+    for b in values:
+        if isinstance(b, bool) or not isinstance(b, int | float) or not math.isfinite(b) or b < 0:
+            raise ValueError(f"invalid value in `bonds`: {b!r} (a finite number >= 0)")
+        out.append(float(b))
+    if len(set(out)) != len(out):
+        raise ValueError(f"invalid value for `bonds`: {list(values)!r} (Bond numbers repeat)")
+    return tuple(out)
+
+
+def toml_dumps(data: Mapping[str, Any], prefix: str = "") -> str:
+    """A small TOML writer for nested tables of numbers, strings, booleans and lists."""
+    scalars = [(k, v) for k, v in data.items() if not isinstance(v, Mapping)]
+    tables = [(k, v) for k, v in data.items() if isinstance(v, Mapping)]
+    lines = [f"{k} = {_toml_value(v)}" for k, v in scalars]
+    text = "\n".join(lines) + ("\n" if lines else "")
+    for k, v in tables:
+        name = f"{prefix}{k}"
+        text += f"\n[{name}]\n" + toml_dumps(v, prefix=f"{name}.")
+    return text
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, int | float):
+        return repr(v)
+    raise ValueError(f"cannot write {v!r} ({type(v).__name__}) as TOML")
+
+
+# ---------------------------------------------------------------------------
+# Layout
+# ---------------------------------------------------------------------------
+
+
+def _bond_text(bond: float) -> str:
+    return f"{bond:g}"
+
+
+def run_name(bond: float | None, seed: int) -> str:
+    """``s{seed}`` for a deposit (bond None), ``b{bond}-s{seed}`` for a collapse."""
+    return f"s{seed}" if bond is None else f"b{_bond_text(bond)}-s{seed}"
+
+
+def deposit_dir(out: PathLike, seed: int) -> Path:
+    return Path(out) / "deposits" / run_name(None, seed)
+
+
+def run_dir(out: PathLike, bond: float, seed: int) -> Path:
+    return Path(out) / "runs" / run_name(bond, seed)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def claim_dir(sweep: Sweep, out: PathLike) -> Path:
+    """Write ``out/sweep.toml`` (atomically), or check that it holds the same sweep.
+
+    Raises SweepMismatchError if ``out`` holds a different sweep.
+    """
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    target = root / SWEEP_FILE
+    if target.is_file():
+        try:
+            existing = Sweep.from_toml(target)
+        except ValueError as e:
+            raise SweepMismatchError(
+                f"out: {root} holds an unreadable {SWEEP_FILE} ({e})"
+            ) from None
+        if existing.identity() != sweep.identity():
+            diff = _differences(existing.identity(), sweep.identity())
+            raise SweepMismatchError(
+                f"out: {root} already holds a different sweep (differs in {', '.join(diff)}); "
+                f"rerun the same sweep to resume it, or choose another --out"
+            )
+        return target
+    _write_text_atomic(target, sweep.to_toml())
+    return target
+
+
+def _differences(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, Mapping) and isinstance(vb, Mapping):
+            out += _differences(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}")
+    return out
+
+
+@contextlib.contextmanager
+def _exclusive(root: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``root`` (one sweep driver per directory)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(root / LOCK_FILE, "w") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepMismatchError(
+                f"out: another granstep sweep is running in {root} (lock {LOCK_FILE})"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+# ---------------------------------------------------------------------------
+# Tasks (run in worker processes, locally or on a dask cluster)
+# ---------------------------------------------------------------------------
+
+
+def _read_status(path: Path) -> str | None:
+    """The run.json status of ``path`` (None without a readable run.json)."""
+    try:
+        meta = json.loads((path / "run.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return str(meta.get("status")) if isinstance(meta, dict) else None
+
+
+def _ensure_run(path: Path, start: Callable[[], Any]) -> tuple[Any, str]:
+    """Bring the run directory ``path`` to completion; returns (Run, action).
+
+    Complete: left alone ("skipped"). With run.json but unfinished (running,
+    interrupted, failed): resumed exactly from its checkpoint, or restarted by
+    the kernel if it has none ("resumed"). A directory without run.json was
+    killed while being created: removed and started again ("started").
+    """
+    from granstep import runs
+
+    status = _read_status(path)
+    if status == "complete":
+        return runs.open_run(path), "skipped"
+    if status is not None:
+        return runs.resume(path), "resumed"
+    if path.exists():
+        shutil.rmtree(path)
+    return start(), "started"
+
+
+def _result(kind: str, seed: int, bond: float | None, path: Path) -> dict[str, Any]:
+    return {
+        "kind": kind,
+        "name": run_name(bond, seed),
+        "seed": seed,
+        "bond": bond,
+        "path": str(path),
+        "status": "failed",
+        "action": None,
+        "wall_time_s": None,
+        "analysis_s": None,
+        "H": None,
+        "T": None,
+        "until": None,
+        "metrics": None,
+        "error": None,
+    }
+
+
+def _fill_from_meta(res: dict[str, Any], meta: Mapping[str, Any]) -> None:
+    res["status"] = str(meta.get("status"))
+    res["wall_time_s"] = meta.get("wall_time_s")
+    res["H"] = meta.get("H")
+    res["T"] = meta.get("T")
+    res["until"] = meta.get("until")
+    if meta.get("error"):
+        res["error"] = str(meta["error"])
+
+
+def deposit_task(cfg_json: str, seed: int, out: str) -> dict[str, Any]:
+    """Make (or finish, or reuse) the deposit of ``seed`` in ``out``; returns its record."""
+    from granstep import runs
+
+    path = Path(out)
+    res = _result("deposit", seed, None, path)
+    cfg = StepConfig(**json.loads(cfg_json))
+    try:
+        run, res["action"] = _ensure_run(path, lambda: runs.deposit(cfg, seed=seed, out=path))
+        _fill_from_meta(res, run.meta)
+    except Exception as e:  # the run's own failure: recorded, the sweep goes on
+        res["error"] = f"{type(e).__name__}: {e}"
+        res["status"] = _read_status(path) or "failed"
+    return res
+
+
+def collapse_task(
+    dep: str, bond: float, until: float, out: str, r_th: float, band: float
+) -> dict[str, Any]:
+    """Make (or finish, or reuse) the collapse of deposit ``dep`` at Bond number
+    ``bond`` until ``until`` s in ``out``, then analyse it (threshold ``r_th`` in d,
+    relative band width ``band``); returns its record with the metrics row."""
+    from granstep import analysis, runs
+
+    path = Path(out)
+    seed = int(json.loads((Path(dep) / "run.json").read_text())["seed"])
+    res = _result("collapse", seed, bond, path)
+    try:
+        run, res["action"] = _ensure_run(
+            path, lambda: runs.collapse(dep, bond=bond, until=until, out=path)
+        )
+        _fill_from_meta(res, run.meta)
+    except Exception as e:
+        res["error"] = f"{type(e).__name__}: {e}"
+        res["status"] = _read_status(path) or "failed"
+        return res
+    if res["status"] != "complete":
+        return res
+    t = time.perf_counter()
+    try:
+        res["metrics"] = analysis.failure(run, r_th=r_th, band=band).as_row()
+    except Exception as e:  # a run the analysis cannot read is reported, not fatal
+        res["error"] = f"analysis: {type(e).__name__}: {e}"
+    res["analysis_s"] = time.perf_counter() - t
+    return res
+
+
+# ---------------------------------------------------------------------------
+# Executors
+# ---------------------------------------------------------------------------
+
+
+def _die_with_parent() -> None:
+    """Worker initializer: on Linux, be killed when the parent process dies, so that a
+    SIGKILLed sweep leaves no orphan still writing into a run directory."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+        except OSError:  # pragma: no cover - best effort
+            pass
+
+
+class LocalExecutor:
+    """One process per run, ``jobs`` at a time ("forkserver" where available, else "spawn")."""
+
+    def __init__(self, jobs: int) -> None:
+        self.jobs = jobs
+        methods = mp.get_all_start_methods()
+        self._ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+        self._pool = self._new_pool()
+        self.restarts = 0
+
+    def _new_pool(self) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(
+            max_workers=self.jobs, mp_context=self._ctx, initializer=_die_with_parent
+        )
+
+    def submit(self, key: str, fn: Callable[..., Any], *args: Any) -> Any:
+        return self._pool.submit(fn, *args)
+
+    def wait(self, futures: Sequence[Any]) -> set[Any]:
+        done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
+        return set(done)
+
+    def is_lost_worker(self, err: BaseException) -> bool:
+        return isinstance(err, cf.process.BrokenProcessPool)
+
+    def restart(self) -> bool:
+        """Replace a broken pool (a worker was killed); False once restarts run out."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self.restarts += 1
+        if self.restarts > MAX_POOL_RESTARTS:
+            return False
+        self._pool = self._new_pool()
+        return True
+
+    def close(self, cancel: bool = False) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=cancel)
+
+    def describe(self) -> str:
+        return f"local processes ({self.jobs}, {self._ctx.get_start_method()})"
+
+
+class DaskExecutor:
+    """The same tasks on a dask.distributed cluster: an existing scheduler
+    (``tcp://HOST:PORT``) or a LocalCluster (``"local"``: processes, one thread each)."""
+
+    def __init__(self, scheduler: str, jobs: int) -> None:
+        try:
+            import distributed
+        except ImportError:
+            raise ValueError(
+                "scheduler: dask.distributed is not installed (pip install 'granstep[cluster]')"
+            ) from None
+        self._distributed = distributed
+        self._cluster = None
+        if scheduler == "local":
+            self._cluster = distributed.LocalCluster(
+                n_workers=jobs,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+            )
+            self.client = distributed.Client(self._cluster)
+        else:
+            self.client = distributed.Client(scheduler)
+        self.scheduler = scheduler
+
+    def submit(self, key: str, fn: Callable[..., Any], *args: Any) -> Any:
+        return self.client.submit(fn, *args, pure=False, key=f"{key}-{os.urandom(4).hex()}")
+
+    def wait(self, futures: Sequence[Any]) -> set[Any]:
+        done, _ = self._distributed.wait(list(futures), return_when="FIRST_COMPLETED")
+        return set(done)
+
+    def is_lost_worker(self, err: BaseException) -> bool:
+        return False  # dask reschedules tasks of lost workers itself
+
+    def restart(self) -> bool:
+        return False
+
+    def close(self, cancel: bool = False) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+    def describe(self) -> str:
+        return f"dask ({self.scheduler}, {self.client.scheduler.address})"
+
+
+def make_executor(jobs: int, scheduler: str | None) -> LocalExecutor | DaskExecutor:
+    """The local process pool (``scheduler`` None) or a dask client."""
+    if scheduler is None:
+        return LocalExecutor(jobs)
+    if scheduler != "local" and not scheduler.startswith(("tcp://", "tls://", "inproc://")):
+        raise ValueError(
+            f"invalid value for `--scheduler`: {scheduler!r} (tcp://HOST:PORT or 'local')"
+        )
+    return DaskExecutor(scheduler, jobs)
+
+
+# ---------------------------------------------------------------------------
+# The driver
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class _Task:
+    kind: str
+    seed: int
+    bond: float | None
+    path: Path
+    result: dict[str, Any] | None = None
+
+    @property
+    def name(self) -> str:
+        return run_name(self.bond, self.seed)
+
+
+@dataclass
+class SweepState:
+    """Every run of a sweep and what is known of it (the catalog's source)."""
+
+    sweep: Sweep
+    root: Path
+    deposits: dict[int, _Task]
+    collapses: dict[tuple[int, float], _Task]
+
+    @classmethod
+    def plan(cls, sweep: Sweep, root: Path) -> SweepState:
+        deps = {s: _Task("deposit", s, None, deposit_dir(root, s)) for s in sweep.seeds}
+        cols = {
+            (s, b): _Task("collapse", s, b, run_dir(root, b, s))
+            for s in sweep.seeds
+            for b in sweep.bonds
+        }
+        return cls(sweep, root, deps, cols)
+
+    def tasks(self) -> list[_Task]:
+        return list(self.deposits.values()) + [
+            self.collapses[(s, b)] for s in self.sweep.seeds for b in self.sweep.bonds
+        ]
+
+    def catalog(self) -> pl.DataFrame:
+        """One row per planned run; status "pending" for runs not yet started."""
+        rows = [self._row(t) for t in self.tasks()]
+        return pl.DataFrame(rows, schema=CATALOG_SCHEMA, orient="row")
+
+    def _row(self, task: _Task) -> dict[str, Any]:
+        res = task.result
+        row: dict[str, Any] = dict.fromkeys(CATALOG_SCHEMA)
+        row.update(
+            kind=task.kind,
+            name=task.name,
+            seed=task.seed,
+            bond=task.bond,
+            path=str(task.path.relative_to(self.root)),
+        )
+        if res is None:
+            row["status"] = _read_status(task.path) or "pending"
+            return row
+        for key in ("status", "wall_time_s", "analysis_s", "H", "T", "until", "error"):
+            row[key] = res.get(key)
+        metrics = res.get("metrics") or {}
+        for key in METRIC_COLUMNS:
+            row[key] = metrics.get(key)
+        for key in ("wall_time_s", "analysis_s", "H", "T", "until"):
+            row[key] = None if row[key] is None else float(row[key])
+        return row
+
+    def metrics(self) -> pl.DataFrame | None:
+        """The full metrics rows of the analysed collapses (paths relative to the sweep)."""
+        rows = []
+        for t in self.tasks():
+            m = (t.result or {}).get("metrics")
+            if m:
+                rel = str(t.path.relative_to(self.root))
+                rows.append({**m, "run": t.name, "path": rel})
+        return pl.DataFrame(rows, infer_schema_length=None) if rows else None
+
+    def write(self) -> None:
+        """Rewrite catalog.parquet (and metrics.parquet) atomically."""
+        from granstep.analysis import write_parquet_atomic
+
+        write_parquet_atomic(self.catalog(), self.root / CATALOG_FILE)
+        m = self.metrics()
+        if m is not None:
+            write_parquet_atomic(m, self.root / METRICS_FILE)
+
+
+def _finished_line(res: dict[str, Any]) -> str:
+    wall = res.get("wall_time_s")
+    wall_s = "-" if wall is None else f"{wall:.1f} s"
+    head = f"{res['kind']:<8} seed {res['seed']:>3}"
+    bond = "" if res["bond"] is None else f"B = {res['bond']:g}"
+    text = f"{head}  {bond:<9} {res['status']:<11} {wall_s:>9}"
+    if res.get("action") == "skipped":
+        text += " (already complete)"
+    m = res.get("metrics")
+    if m is not None:
+        a = m.get("alpha_deg")
+        text += "  alpha = " + ("-" if a is None else f"{a:.1f} deg")
+    elif res["kind"] == "deposit" and res.get("H") and res["status"] == "complete":
+        text += f"  T = {res['T']:.4f} s"
+    if res.get("error"):
+        text += f"  [{res['error']}]"
+    return text
+
+
+class _Progress:
+    """The overall progress bar (tqdm, ETA) and one line per finished run."""
+
+    def __init__(self, total: int, enabled: bool, log: Callable[[str], None] | None) -> None:
+        self._bar = None
+        self._log = log
+        if enabled:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc="sweep", unit="run", dynamic_ncols=True)
+
+    def line(self, text: str) -> None:
+        if self._log is not None:
+            self._log(text)
+        elif self._bar is not None:
+            self._bar.write(text)
+
+    def advance(self) -> None:
+        if self._bar is not None:
+            self._bar.update(1)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def run_sweep(
+    sweep: Sweep,
+    out: PathLike,
+    *,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> pl.DataFrame:
+    """Run (or resume) ``sweep`` into ``out``; returns the catalog.
+
+    # Arguments
+    * ``jobs``: parallel runs (default: ``sweep.jobs``, else ``os.cpu_count()``).
+    * ``scheduler``: None for the local process pool, ``"tcp://HOST:PORT"`` for an
+      existing dask.distributed scheduler, ``"local"`` for a dask LocalCluster.
+    * ``progress``: show the overall progress bar; ``log``: called with one line
+      per finished run (default: printed under the bar, or nothing without it).
+
+    Each seed's deposit is made once; its collapses are submitted as soon as it
+    completes. The catalog is rewritten atomically after every finished run.
+    Raises SweepMismatchError if ``out`` holds another sweep.
+    """
+    root = Path(out).resolve()
+    claim_dir(sweep, root)
+    n_jobs = jobs or sweep.jobs or os.cpu_count() or 1
+    state = SweepState.plan(sweep, root)
+    with _exclusive(root):
+        state.write()
+        bar = _Progress(sweep.n_runs, progress, log)
+        executor = make_executor(n_jobs, scheduler)
+        interrupted = False
+        try:
+            _drive(state, executor, bar)
+        except BaseException:
+            interrupted = True
+            raise
+        finally:
+            executor.close(cancel=interrupted)
+            bar.close()
+            state.write()
+    return state.catalog()
+
+
+def _drive(state: SweepState, executor: Any, bar: _Progress) -> None:
+    """Submit deposits, then each seed's collapses when its deposit completes."""
+    sweep = state.sweep
+    inflight: dict[Any, _Task] = {}
+    cfg_json = sweep.step.to_json()
+
+    def submit(task: _Task) -> None:
+        if task.kind == "deposit":
+            fut = executor.submit(task.name, deposit_task, cfg_json, task.seed, str(task.path))
+        else:
+            dep = state.deposits[task.seed].result or {}
+            until = sweep.until_for(float(dep.get("T") or 0.0))
+            fut = executor.submit(
+                task.name,
+                collapse_task,
+                dep["path"],
+                task.bond,
+                until,
+                str(task.path),
+                sweep.r_th,
+                sweep.band,
+            )
+        inflight[fut] = task
+
+    for task in state.deposits.values():
+        submit(task)
+    while inflight:
+        for fut in executor.wait(list(inflight)):
+            task = inflight.pop(fut)
+            try:
+                res = fut.result()
+            except Exception as err:
+                if executor.is_lost_worker(err):
+                    _recover(executor, inflight, submit, task, bar)
+                    break
+                res = _result(task.kind, task.seed, task.bond, task.path)
+                res["error"] = f"{type(err).__name__}: {err}"
+                res["status"] = _read_status(task.path) or "failed"
+            task.result = res
+            state.write()
+            bar.line(_finished_line(res))
+            bar.advance()
+            if task.kind == "deposit":
+                for b in sweep.bonds:
+                    col = state.collapses[(task.seed, b)]
+                    if res["status"] == "complete":
+                        submit(col)
+                    else:
+                        col.result = {
+                            **_result("collapse", task.seed, b, col.path),
+                            "status": _read_status(col.path) or "pending",
+                            "error": f"deposit {task.name} is {res['status']}",
+                        }
+                        bar.advance()
+                state.write()
+
+
+def _recover(
+    executor: Any,
+    inflight: dict[Any, _Task],
+    submit: Callable[[_Task], None],
+    lost: _Task,
+    bar: _Progress,
+) -> None:
+    """A worker died: start a new pool and resubmit every unfinished task (their run
+    directories are resumed from their checkpoints)."""
+    tasks = [lost, *inflight.values()]
+    inflight.clear()
+    if not executor.restart():
+        raise RuntimeError("workers keep dying; rerun the same command to resume the sweep")
+    bar.line(f"a worker was lost; resubmitting {len(tasks)} run(s)")
+    for t in tasks:
+        submit(t)
+
+
+def load_catalog(out: PathLike) -> pl.DataFrame:
+    """Read ``out/catalog.parquet``."""
+    path = Path(out) / CATALOG_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{out} is not a sweep directory (no {CATALOG_FILE})")
+    return pl.read_parquet(path)
+
+
+def complete_collapses(out: PathLike) -> list[Any]:
+    """The complete collapse runs of a sweep directory, as :class:`granstep.runs.Run`,
+    in catalog order (or sorted by directory name without a catalog)."""
+    from granstep import runs
+
+    root = Path(out)
+    if (root / CATALOG_FILE).is_file():
+        cat = load_catalog(root).filter(pl.col("kind") == "collapse")
+        paths = [root / p for p in cat["path"].to_list()]
+    else:
+        paths = sorted(p for p in (root / "runs").glob("*") if p.is_dir())
+    return [runs.open_run(p) for p in paths if _read_status(p) == "complete"]
