@@ -89,6 +89,7 @@ CATALOG_SCHEMA: dict[str, Any] = {
     "path": pl.String,
     "wall_time_s": pl.Float64,
     "analysis_s": pl.Float64,
+    "d": pl.Float64,
     "H": pl.Float64,
     "T": pl.Float64,
     "until": pl.Float64,
@@ -359,7 +360,7 @@ def run_dir(out: PathLike, bond: float, seed: int) -> Path:
     return Path(out) / "runs" / run_name(bond, seed)
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -395,7 +396,7 @@ def claim_dir(sweep: Sweep, out: PathLike) -> Path:
                 f"rerun the same sweep to resume it, or choose another --out"
             )
         return target
-    _write_text_atomic(target, sweep.to_toml())
+    write_text_atomic(target, sweep.to_toml())
     return target
 
 
@@ -476,6 +477,7 @@ def _result(kind: str, seed: int, bond: float | None, path: Path) -> dict[str, A
         "action": None,
         "wall_time_s": None,
         "analysis_s": None,
+        "d": None,
         "H": None,
         "T": None,
         "until": None,
@@ -487,6 +489,7 @@ def _result(kind: str, seed: int, bond: float | None, path: Path) -> dict[str, A
 def _fill_from_meta(res: dict[str, Any], meta: Mapping[str, Any]) -> None:
     res["status"] = str(meta.get("status"))
     res["wall_time_s"] = meta.get("wall_time_s")
+    res["d"] = meta.get("d")
     res["H"] = meta.get("H")
     res["T"] = meta.get("T")
     res["until"] = meta.get("until")
@@ -720,12 +723,12 @@ class SweepState:
         if res is None:
             row["status"] = _read_status(task.path) or "pending"
             return row
-        for key in ("status", "wall_time_s", "analysis_s", "H", "T", "until", "error"):
+        for key in ("status", "wall_time_s", "analysis_s", "d", "H", "T", "until", "error"):
             row[key] = res.get(key)
         metrics = res.get("metrics") or {}
         for key in METRIC_COLUMNS:
             row[key] = metrics.get(key)
-        for key in ("wall_time_s", "analysis_s", "H", "T", "until"):
+        for key in ("wall_time_s", "analysis_s", "d", "H", "T", "until"):
             row[key] = None if row[key] is None else float(row[key])
         return row
 

@@ -1,0 +1,629 @@
+"""The one-command reproduction: sweep, analysis, model fits, figures, report.
+
+:func:`reproduce` runs a :class:`granstep.sweep.Sweep` (the reference study
+``Sweep.reference()`` or the reduced ``Sweep.quick()``) with
+:func:`granstep.sweep.run_sweep`, then, on the complete collapses:
+
+1. the failure analysis (per run :func:`granstep.analysis.failure`, done by the
+   sweep's workers and gathered in ``metrics.parquet``) and the per-Bond summary
+   (:func:`granstep.analysis.bond_summary`);
+2. the wedge-model fits (:mod:`granstep.model`): mu from the B = 0 runs, n at
+   that constant mu (full root and small-B expansion), mu_0, a and n with
+   mu = mu_0 - a B, and B_c;
+3. every figure :func:`granstep.figures.make_all_figures` can draw, into
+   ``DIR/figures/`` (PNG and PDF);
+4. ``DIR/report.md`` and a self-contained ``DIR/report.html`` (figures inline).
+
+The quick and the full study share this code path; only the sweep differs.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import logging
+import math
+import os
+import platform
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from granstep import analysis, model
+from granstep.sweep import (
+    METRICS_FILE,
+    SWEEP_FILE,
+    Sweep,
+    complete_collapses,
+    run_sweep,
+    write_text_atomic,
+)
+
+__all__ = ["CAPTIONS", "Fits", "reproduce", "fit_models", "write_report"]
+
+PathLike = str | os.PathLike[str]
+FIGURE_DIR = "figures"
+
+CAPTIONS: dict[str, str] = {
+    "fig01_snapshots": "Snapshots of the step at several t/T, grains shaded by their "
+    "cumulative displacement between r_th (white) and 1.4 r_th (black).",
+    "fig02_threshold_counts": "Threshold count N_th(t) for r_th = 0.05, 0.20, 0.50 d: "
+    "ensemble mean with standard-deviation bars.",
+    "fig03_rate": "Rate ΔN_th(t) with the instants t_0, t_m, t_50, t_80, t_90 marked.",
+    "fig04_rate_and_speed": "ΔN_th / N_m beside the mean grain speed V / sqrt(g d).",
+    "fig05_band": "The failure band at t_80 in (x/R, y/H), its fitted line and angle alpha.",
+    "fig06_band_snapshots": "Snapshots at t_m, t_50 and t_80 with only the band's grains shaded.",
+    "fig07_band_centre": "Centre of mass of the grains passing the threshold, from t_m to t_90.",
+    "fig08_rate_by_bond": "ΔN_th(t) for several Bond numbers, one run each.",
+    "fig09_instants_vs_bond": "t_0, t_m, t_80 against B, and the durations t_80 − t_m, "
+    "t_80 − t_0 (ensemble mean ± std).",
+    "fig10_propagation_by_bond": "X_g − X_g(t_m) against (t − t_m)/T for several Bond numbers.",
+    "fig11_bands_by_bond": "Failure bands and fitted lines for several Bond numbers.",
+    "fig12_alpha_vs_bond": "Failure angle alpha against B (mean ± std over runs).",
+    "fig13_model": "The wedge model beside the measured alpha(B): small-B expansion and full "
+    "root at constant mu, and full root with mu = mu_0 − a B.",
+}
+
+
+# ---------------------------------------------------------------------------
+# Model fits
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class Fits:
+    """The wedge-model fits of a metrics table; a fit that could not be made is None
+    with its reason in ``errors``."""
+
+    H_over_d: float
+    constant: model.ConstantFrictionFit | None = None
+    n_full: model.NFit | None = None
+    n_small: model.NFit | None = None
+    weakening: model.WeakeningFrictionFit | None = None
+    critical_bond: float | None = None
+    critical_bond_stderr: float | None = None
+    errors: dict[str, str] = field(default_factory=dict)
+
+
+def _per_bond_alpha(table: pl.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Bond numbers, mean alpha and its std (None unless every std is finite and > 0)."""
+    summary = (
+        table.select("bond", "alpha_deg")
+        .drop_nulls()
+        .group_by("bond")
+        .agg(pl.col("alpha_deg").mean().alias("mean"), pl.col("alpha_deg").std().alias("std"))
+        .sort("bond")
+    )
+    b = summary["bond"].to_numpy()
+    a = summary["mean"].to_numpy()
+    s = summary["std"].fill_null(math.nan).to_numpy()
+    return b, a, (s if np.all(np.isfinite(s) & (s > 0)) else None)
+
+
+def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
+    """The fits of figure 13 on a metrics table (one row per run; bond, alpha_deg).
+
+    mu from the B = 0 runs (:func:`model.fit_constant_friction`); n at that mu,
+    full root and small-B expansion, on the per-Bond means weighted by their std
+    (:func:`model.fit_n_constant_friction`); mu_0, a, n (:func:`model.fit_weakening_friction`);
+    B_c = :func:`model.critical_bond` (mu, n of the full root), its error propagated
+    from those of mu and n (taken independent).
+    """
+    fits = Fits(H_over_d=H_over_d)
+    runs = table.select("bond", "alpha_deg").drop_nulls()
+    b, a, s = _per_bond_alpha(table)
+    try:
+        fits.constant = model.fit_constant_friction(
+            runs["alpha_deg"].to_numpy(), runs["bond"].to_numpy()
+        )
+    except ValueError as e:
+        fits.errors["mu"] = str(e)
+    if fits.constant is not None:
+        mu = fits.constant.mu
+        for key, kind in (("n_full", "full"), ("n_small", "small_bond")):
+            try:
+                setattr(fits, key, model.fit_n_constant_friction(b, a, mu, s, H_over_d, model=kind))
+            except ValueError as e:
+                fits.errors[key] = str(e)
+    try:
+        fits.weakening = model.fit_weakening_friction(b, a, s, H_over_d=H_over_d)
+    except ValueError as e:
+        fits.errors["weakening"] = str(e)
+    if fits.constant is not None and fits.n_full is not None:
+        fits.critical_bond, fits.critical_bond_stderr = _critical_bond_with_error(
+            fits.constant.mu, fits.constant.mu_stderr, fits.n_full.n, fits.n_full.n_stderr, H_over_d
+        )
+    return fits
+
+
+def _critical_bond_with_error(
+    mu: float, mu_err: float, n: float, n_err: float, H_over_d: float
+) -> tuple[float, float]:
+    bc = float(model.critical_bond(mu, n, H_over_d))
+    dmu = 1e-6 * max(abs(mu), 1.0)
+    d_mu = (
+        float(model.critical_bond(mu + dmu, n, H_over_d))
+        - float(model.critical_bond(mu - dmu, n, H_over_d))
+    ) / (2 * dmu)
+    d_n = bc / n  # B_c is proportional to n
+    var = (d_mu * mu_err) ** 2 + (d_n * n_err) ** 2
+    return bc, float(math.sqrt(var)) if math.isfinite(var) else math.nan
+
+
+# ---------------------------------------------------------------------------
+# The pipeline
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class Reproduction:
+    """What :func:`reproduce` made: paths, tables, fits and stage times (s)."""
+
+    out: Path
+    sweep: Sweep
+    catalog: pl.DataFrame
+    metrics: pl.DataFrame | None
+    summary: pl.DataFrame | None
+    fits: Fits | None
+    figures: list[Path]
+    skipped_figures: dict[str, str]
+    stages: dict[str, float]
+    report_md: Path
+    report_html: Path
+
+
+class _Collect(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def _draw_figures(
+    runs: Sequence[Any], out: Path, metrics: pl.DataFrame, r_th: float, H_over_d: float
+) -> tuple[list[Path], dict[str, str]]:
+    """All figures the runs allow into ``out`` (stale ``fig*`` files removed first)."""
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("fig*.*"):
+        if old.suffix in (".png", ".pdf"):
+            old.unlink()
+    from granstep import figures
+
+    handler = _Collect()
+    logger = logging.getLogger("granstep.figures")
+    logger.addHandler(handler)
+    try:
+        written = figures.make_all_figures(runs, out, metrics=metrics, r_th=r_th, H_over_d=H_over_d)
+    finally:
+        logger.removeHandler(handler)
+    drawn = {p.stem for p in written}
+    skipped: dict[str, str] = {}
+    for msg in handler.messages:
+        m = re.match(r"skipping (fig\w+): (.*)", msg)
+        if m:
+            skipped[m.group(1)] = m.group(2)
+    for name in figures.FIGURES:
+        if name not in drawn:
+            skipped.setdefault(name, "not enough data in this sweep (see docs/analysis.md)")
+    return written, skipped
+
+
+def reproduce(
+    sweep: Sweep,
+    out: PathLike,
+    *,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> Reproduction:
+    """Run ``sweep`` into ``out`` (resuming it if interrupted), analyse it, fit the
+    model, draw every figure and write ``report.md`` and ``report.html``."""
+    say = log or print
+    root = Path(out).resolve()
+    stages: dict[str, float] = {}
+    t_all = time.perf_counter()
+
+    t = time.perf_counter()
+    catalog = run_sweep(sweep, root, jobs=jobs, scheduler=scheduler, progress=progress, log=log)
+    stages["sweep (wall)"] = time.perf_counter() - t
+    deps = catalog.filter(pl.col("kind") == "deposit")
+    cols = catalog.filter(pl.col("kind") == "collapse")
+    stages["deposits (sum of run wall times)"] = float(deps["wall_time_s"].fill_null(0).sum())
+    stages["collapses (sum of run wall times)"] = float(cols["wall_time_s"].fill_null(0).sum())
+
+    t = time.perf_counter()
+    metrics_path = root / METRICS_FILE
+    metrics = pl.read_parquet(metrics_path) if metrics_path.is_file() else None
+    summary = analysis.bond_summary(metrics) if metrics is not None else None
+    H_over_d = _height_in_d(deps)
+    fits = fit_models(metrics, H_over_d) if metrics is not None else None
+    stages["analysis: per run, in the workers (sum)"] = float(cols["analysis_s"].fill_null(0).sum())
+    stages["analysis: summary and fits"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    figs: list[Path] = []
+    skipped: dict[str, str] = {}
+    if metrics is not None:
+        say("drawing figures ...")
+        runs = complete_collapses(root)
+        figs, skipped = _draw_figures(runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d)
+    stages["figures"] = time.perf_counter() - t
+    stages["total (wall)"] = time.perf_counter() - t_all
+
+    rep = Reproduction(
+        out=root,
+        sweep=sweep,
+        catalog=catalog,
+        metrics=metrics,
+        summary=summary,
+        fits=fits,
+        figures=figs,
+        skipped_figures=skipped,
+        stages=stages,
+        report_md=root / "report.md",
+        report_html=root / "report.html",
+    )
+    write_report(rep)
+    say(f"report: {rep.report_md} and {rep.report_html}")
+    return rep
+
+
+def _heights_in_d(deposits: pl.DataFrame) -> pl.Series:
+    """H/d of each complete deposit (d: the deposit's measured mean diameter)."""
+    done = deposits.filter(pl.col("status") == "complete")
+    return (done["H"] / done["d"]).drop_nulls()
+
+
+def _height_in_d(deposits: pl.DataFrame) -> float:
+    """Mean H/d over the complete deposits (45, the paper's, without any)."""
+    h = _heights_in_d(deposits)
+    return float(h.mean()) if h.len() else 45.0  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------
+# The report: a list of blocks rendered as Markdown and as HTML
+# ---------------------------------------------------------------------------
+
+Block = tuple[Any, ...]
+
+
+def _num(v: Any, fmt: str = ".3f") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    return format(v, fmt)
+
+
+def _pm(mean: Any, std: Any, fmt: str = ".3f") -> str:
+    if mean is None or (isinstance(mean, float) and not math.isfinite(mean)):
+        return "–"
+    if std is None or (isinstance(std, float) and not math.isfinite(std)):
+        return _num(mean, fmt)
+    return f"{format(mean, fmt)} ± {format(std, fmt)}"
+
+
+def _bonds_text(bonds: Sequence[float]) -> str:
+    return ", ".join(f"{b:g}" for b in bonds) if bonds else "none"
+
+
+def _software() -> tuple[str, str]:
+    from granstep import _core
+
+    version, commit = _core.software()
+    return str(version), str(commit)
+
+
+def _config_blocks(rep: Reproduction) -> list[Block]:
+    sw = rep.sweep
+    cfg = sw.step
+    s = cfg.solver
+    d = cfg.mean_diameter
+    deps = rep.catalog.filter((pl.col("kind") == "deposit") & (pl.col("status") == "complete"))
+    h = _heights_in_d(deps)
+    T = deps["T"].drop_nulls()
+    rows = [
+        ["grains", f"{cfg.grains}"],
+        ["diameters", f"uniform in [{cfg.diameter_min:g}, {cfg.diameter_max:g}] m, d = {d:g} m"],
+        ["box width R", f"{cfg.width:g} m = {cfg.width / d:.1f} d"],
+        ["rough floor length", f"{cfg.floor_length:g} m"],
+        ["time step h", f"{s.get('dt')} s; frame every {cfg.frame_interval} steps"],
+        ["micro friction mu", f"{s.get('friction')}"],
+        ["restitution e_n", f"{s.get('restitution')}"],
+        ["cohesion / cone", f"{s.get('cohesion')} / {s.get('cone')}"],
+        ["keep distance", f"{s.get('keep_distance')} m"],
+        ["NLGS tolerance", f"{s.get('tolerance')} (cap {s.get('max_iterations')} iterations)"],
+        [
+            "measured H",
+            f"{_pm(h.mean(), h.std(), '.2f')} d over {h.len()} deposits" if h.len() else "–",
+        ],
+        [
+            "T = sqrt(H/g)",
+            _pm(T.mean() if T.len() else None, T.std() if T.len() > 1 else None, ".4f") + " s",
+        ],
+    ]
+    until = f"{sw.until:g} s" if sw.until is not None else f"{sw.until_T:g} T"
+    version, commit = _software()
+    toml = (rep.out / SWEEP_FILE).read_text()
+    return [
+        ("h", 2, "Study"),
+        (
+            "list",
+            [
+                f"sweep `{sw.name}` on the `{sw.base}` step defaults",
+                f"seeds ({len(sw.seeds)}): {', '.join(str(x) for x in sw.seeds)}",
+                f"Bond numbers ({len(sw.bonds)}): {_bonds_text(sw.bonds)}",
+                f"collapses until {until}; threshold r_th = {sw.r_th:g} d, band {sw.band:g}",
+                f"granstep {version}, commit `{commit}`; Python {platform.python_version()}",
+            ],
+        ),
+        ("h", 3, "Configuration"),
+        ("table", ["field", "value"], rows),
+        ("details", f"the resolved sweep ({SWEEP_FILE})", toml),
+    ]
+
+
+def _run_blocks(rep: Reproduction) -> list[Block]:
+    cat = rep.catalog
+    counts = cat.group_by("kind", "status").len().sort("kind", "status")
+    text = ", ".join(f"{r['kind']} {r['status']}: {r['len']}" for r in counts.iter_rows(named=True))
+    blocks: list[Block] = [("h", 2, "Runs"), ("p", f"{cat.height} runs: {text}.")]
+    bad = cat.filter(pl.col("status") != "complete")
+    if bad.height:
+        blocks.append(
+            (
+                "table",
+                ["run", "status", "error"],
+                [[r["path"], r["status"], r["error"] or ""] for r in bad.iter_rows(named=True)],
+            )
+        )
+    return blocks
+
+
+def _summary_blocks(rep: Reproduction) -> list[Block]:
+    if rep.summary is None or rep.metrics is None:
+        return [("h", 2, "Failure across cohesion"), ("p", "No complete collapse to analyse.")]
+    alpha_n = (
+        rep.metrics.group_by("bond")
+        .agg(pl.col("alpha_deg").is_not_null().sum().alias("n_alpha"))
+        .sort("bond")
+    )
+    n_alpha = dict(zip(alpha_n["bond"].to_list(), alpha_n["n_alpha"].to_list(), strict=True))
+    headers = [
+        "B",
+        "runs (alpha measured)",
+        "with missing",
+        "t0/T",
+        "tm/T",
+        "t80/T",
+        "(t80−tm)/T",
+        "(t80−t0)/T",
+        "alpha (°)",
+        "fit error (%)",
+    ]
+    rows = []
+    for r in rep.summary.iter_rows(named=True):
+        rows.append(
+            [
+                f"{r['bond']:g}",
+                f"{r['n_runs']} ({n_alpha.get(r['bond'], 0)})",
+                f"{r['n_missing']}",
+                _pm(r["t0_T_mean"], r["t0_T_std"]),
+                _pm(r["tm_T_mean"], r["tm_T_std"]),
+                _pm(r["t80_T_mean"], r["t80_T_std"]),
+                _pm(r["dur_m80_T_mean"], r["dur_m80_T_std"]),
+                _pm(r["dur_080_T_mean"], r["dur_080_T_std"]),
+                _pm(r["alpha_deg_mean"], r["alpha_deg_std"], ".1f"),
+                _num(r["stderr_pct_mean"], ".1f"),
+            ]
+        )
+    missing = rep.metrics.filter(pl.col("missing").fill_null("") != "").sort("bond", "seed")
+    blocks: list[Block] = [
+        ("h", 2, "Failure across cohesion"),
+        (
+            "p",
+            f"Per Bond number, mean ± sample std over the runs (r_th = {rep.sweep.r_th:g} d); "
+            "means skip missing values; fit error is the mean slope standard error of the "
+            "band's line fit.",
+        ),
+        ("table", headers, rows),
+    ]
+    if missing.height:
+        lines = "\n".join(f"{r['run']}: {r['missing']}" for r in missing.iter_rows(named=True))
+        blocks.append(("details", f"missing values ({missing.height} runs)", lines))
+    return blocks
+
+
+def _fit_blocks(fits: Fits | None) -> list[Block]:
+    blocks: list[Block] = [("h", 2, "Wedge model")]
+    if fits is None:
+        return blocks + [("p", "No measured failure angle to fit.")]
+    rows: list[list[str]] = []
+    c = fits.constant
+    if c is not None:
+        rows.append(
+            ["mu (constant, from B = 0)", _pm(c.mu, c.mu_stderr, ".4f"), f"0 ({c.n_runs} runs)"]
+        )
+    for label, f in (("n (full root, constant mu)", fits.n_full), ("n (small-B)", fits.n_small)):
+        if f is not None:
+            rows.append([label, _pm(f.n, f.n_stderr), _used(f.bonds_used, f.bonds_excluded)])
+    w = fits.weakening
+    if w is not None:
+        used = _used(w.bonds_used, w.bonds_excluded)
+        rows += [
+            ["mu_0 (mu = mu_0 − a B)", _pm(w.mu0, w.mu0_stderr, ".4f"), used],
+            ["a", _pm(w.a, w.a_stderr, ".5f"), used],
+            ["n (with mu = mu_0 − a B)", _pm(w.n, w.n_stderr), used],
+        ]
+    if fits.critical_bond is not None:
+        rows.append(
+            [
+                "B_c (mu, n of the full root)",
+                _pm(fits.critical_bond, fits.critical_bond_stderr, ".2f"),
+                "from mu and n above",
+            ]
+        )
+    blocks.append(
+        (
+            "p",
+            f"H = {fits.H_over_d:.2f} d (mean over the deposits). n is fitted to the per-Bond "
+            "mean alpha, weighted by its std when every Bond number has one; errors are "
+            "asymptotic standard errors.",
+        )
+    )
+    if rows:
+        blocks.append(("table", ["quantity", "value ± stderr", "Bond numbers used"], rows))
+    for key, why in fits.errors.items():
+        blocks.append(("p", f"Not fitted ({key}): {why}"))
+    return blocks
+
+
+def _used(used: Sequence[float], excluded: dict[float, str]) -> str:
+    text = _bonds_text(used)
+    if excluded:
+        text += "; excluded " + "; ".join(f"{b:g} ({why})" for b, why in excluded.items())
+    return text
+
+
+def _stage_blocks(rep: Reproduction) -> list[Block]:
+    rows = [[name, f"{sec:.1f}"] for name, sec in rep.stages.items()]
+    return [
+        ("h", 2, "Time taken"),
+        (
+            "p",
+            "Run wall times are those recorded in run.json (cumulative over resumes, and "
+            "from the session that made them if a run was reused).",
+        ),
+        ("table", ["stage", "seconds"], rows),
+    ]
+
+
+def _figure_blocks(rep: Reproduction) -> list[Block]:
+    blocks: list[Block] = [("h", 2, "Figures")]
+    pngs = sorted(p for p in rep.figures if p.suffix == ".png")
+    for p in pngs:
+        rel = p.relative_to(rep.out).as_posix()
+        blocks.append(("figure", p.stem, rel, CAPTIONS.get(p.stem, p.stem)))
+    if rep.skipped_figures:
+        blocks.append(
+            (
+                "list",
+                [f"{name} not drawn: {why}" for name, why in sorted(rep.skipped_figures.items())],
+            )
+        )
+    return blocks
+
+
+def report_blocks(rep: Reproduction) -> list[Block]:
+    """The report's content, in order."""
+    return [
+        ("h", 1, f"granstep reproduction: {rep.sweep.name}"),
+        (
+            "p",
+            "The gravity-driven failure of cohesive granular steps (SPEC.md): deposits, "
+            "collapses at several Bond numbers, the displacement-threshold analysis and the "
+            "Mohr–Coulomb wedge model. The same command gives the same numbers.",
+        ),
+        *_config_blocks(rep),
+        *_run_blocks(rep),
+        *_summary_blocks(rep),
+        *_fit_blocks(rep.fits),
+        *_stage_blocks(rep),
+        *_figure_blocks(rep),
+    ]
+
+
+def render_markdown(blocks: Sequence[Block]) -> str:
+    """The blocks as GitHub-flavoured Markdown (figures as relative image links)."""
+    out: list[str] = []
+    for b in blocks:
+        kind = b[0]
+        if kind == "h":
+            out.append("#" * b[1] + " " + b[2])
+        elif kind == "p":
+            out.append(b[1])
+        elif kind == "list":
+            out.append("\n".join(f"- {item}" for item in b[1]))
+        elif kind == "table":
+            head, rows = b[1], b[2]
+            lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            lines += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
+            out.append("\n".join(lines))
+        elif kind == "details":
+            out.append(
+                f"<details><summary>{html.escape(b[1])}</summary>\n\n```\n{b[2].rstrip()}\n```\n\n"
+                "</details>"
+            )
+        elif kind == "figure":
+            name, rel, caption = b[1], b[2], b[3]
+            pdf = rel[: -len(".png")] + ".pdf"
+            out.append(f"![{name}]({rel})\n\n**{name}.** {caption} ([PDF]({pdf}))")
+    return "\n\n".join(out) + "\n"
+
+
+def _inline(text: str) -> str:
+    """Escape for HTML, with `code` spans."""
+    return re.sub(r"`([^`]+)`", r"<code>\1</code>", html.escape(text))
+
+
+_CSS = (
+    "body{font-family:system-ui,sans-serif;max-width:60rem;margin:2rem auto;padding:0 1rem;"
+    "line-height:1.45}table{border-collapse:collapse;margin:1rem 0;font-size:.9rem}"
+    "td,th{border:1px solid #ccc;padding:.25rem .5rem;text-align:left}"
+    "figure{margin:1.5rem 0}img{max-width:100%}pre{background:#f6f6f6;padding:.75rem;"
+    "overflow:auto;font-size:.8rem}figcaption{font-size:.9rem}"
+)
+
+
+def render_html(blocks: Sequence[Block], root: Path) -> str:
+    """The blocks as one self-contained HTML page (figures inline as base64 PNG)."""
+    title = next((b[2] for b in blocks if b[0] == "h"), "granstep report")
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
+    ]
+    for b in blocks:
+        kind = b[0]
+        if kind == "h":
+            out.append(f"<h{b[1]}>{_inline(b[2])}</h{b[1]}>")
+        elif kind == "p":
+            out.append(f"<p>{_inline(b[1])}</p>")
+        elif kind == "list":
+            out.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in b[1]) + "</ul>")
+        elif kind == "table":
+            head = "".join(f"<th>{_inline(h)}</th>" for h in b[1])
+            body = "".join(
+                "<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in b[2]
+            )
+            out.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        elif kind == "details":
+            out.append(
+                f"<details><summary>{html.escape(b[1])}</summary>"
+                f"<pre>{html.escape(b[2])}</pre></details>"
+            )
+        elif kind == "figure":
+            name, rel, caption = b[1], b[2], b[3]
+            data = base64.b64encode((root / rel).read_bytes()).decode("ascii")
+            out.append(
+                f'<figure id="{html.escape(name)}"><img alt="{html.escape(name)}" '
+                f'src="data:image/png;base64,{data}"><figcaption><b>{html.escape(name)}.</b> '
+                f"{_inline(caption)}</figcaption></figure>"
+            )
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"
+
+
+def write_report(rep: Reproduction) -> tuple[Path, Path]:
+    """Write ``report.md`` and ``report.html`` atomically."""
+    blocks = report_blocks(rep)
+    write_text_atomic(rep.report_md, render_markdown(blocks))
+    write_text_atomic(rep.report_html, render_html(blocks, rep.out))
+    return rep.report_md, rep.report_html
