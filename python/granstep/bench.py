@@ -1,0 +1,801 @@
+"""``granstep bench``: granstep against pymunk, Siconos and itself, in one session.
+
+Everything is measured in one process session on one machine and reported as
+ratios, because the machines granstep runs on are shared and noisy: absolute
+times from different runs are not comparable, ratios within a run mostly are.
+
+* **pymunk** (Chipmunk2D): the disks of a granstep deposit (sizes, masses
+  0.1 pi r^2, friction 0.2, gravity, dt = 2e-4 s; walls as static segments,
+  glued floor disks as static circles), settled in both engines, then the same
+  number of steps in each: time per step at equal iteration counts, and each
+  engine at its default (granstep converged to its tolerance, pymunk at 10
+  iterations) with the largest overlap each leaves, in units of d.
+* **Siconos** (``fc2d_nsgs``, Debian's ``python3-siconos``, run by the
+  system ``python3`` in a subprocess): the frictional contact problem
+  (W, q, mu) of one granstep step, rebuilt from the step's contacts, solved by
+  Siconos' 2D NSGS and by granstep's NLGS at the same tolerance.
+* **granstep itself**: a reduced deposit, a collapse of it to 2T; with
+  ``--full`` the reference deposit and its collapse to 2T; ``granstep
+  reproduce --quick`` when that command exists.
+* **sweep orders and relaxation**: mean NLGS iterations per collapse step.
+
+Results go to ``<out>/bench.json``; a table of ratios is printed.
+
+Usage: ``granstep bench [--quick] [--full] [--out bench-output]`` or
+``python -m granstep.bench``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["main", "run_benchmarks"]
+
+#: The keys of bench.json (checked by the tests).
+SECTIONS = ("meta", "setup", "pymunk", "siconos", "self", "sweep_orders")
+
+SWEEP_ORDERS = ("natural", "interleaved", "random", "forward_backward")
+RELAXATIONS = (0.9, 1.0, 1.2, 1.4)
+
+
+# --------------------------------------------------------------------------- machine
+
+
+def _machine() -> dict[str, Any]:
+    model = platform.processor() or "unknown"
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name:"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"nproc": os.cpu_count(), "cpu_model": model, "platform": platform.platform()}
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            cwd=Path(__file__).resolve().parent,
+        )
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+# --------------------------------------------------------------------------- set-up
+
+
+def _configs(quick: bool) -> Any:
+    from granstep import StepConfig
+
+    if quick:
+        # About 120 grains, 12 d wide: deposits in a second or two.
+        return StepConfig.demo().replace(grains=120, width=0.06)
+    return StepConfig.demo()
+
+
+def _scene_params(scene: Any) -> dict[str, Any]:
+    params = dict(scene.params)
+    return params
+
+
+def _single_thread(scene: Any) -> None:
+    """Pins the kernel to one thread when it has a ``threads`` parameter."""
+    if "threads" in scene.params:
+        scene.set_params(threads=1)
+
+
+def _deposit(cfg: Any, out: Path, seed: int = 1) -> tuple[Any, float]:
+    import granstep
+
+    if out.exists():
+        shutil.rmtree(out)
+    t = time.perf_counter()
+    run = granstep.deposit(cfg, seed=seed, out=out)
+    return run, time.perf_counter() - t
+
+
+def _load_scene(run: Any) -> Any:
+    from granstep import Scene
+
+    scene = Scene.load(run.path / "checkpoint.bin")
+    _single_thread(scene)
+    return scene
+
+
+def _right_wall(run: Any) -> int:
+    """Index of the temporary right wall (the deposit adds floor, left, right)."""
+    return 2
+
+
+def _overlap_d(pos: np.ndarray, radius: np.ndarray, width: float | None, d: float) -> float:
+    """Largest overlap, over d, of disks with each other and with the walls."""
+    from scipy.spatial import cKDTree
+
+    worst = 0.0
+    pairs = cKDTree(pos).query_pairs(r=2.0 * float(radius.max()), output_type="ndarray")
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        dist = np.hypot(*(pos[i] - pos[j]).T)
+        worst = max(worst, float(np.max(radius[i] + radius[j] - dist)))
+    worst = max(worst, float(np.max(radius - pos[:, 1])))  # floor y = 0
+    worst = max(worst, float(np.max(radius - pos[:, 0])))  # left wall x = 0
+    if width is not None:
+        worst = max(worst, float(np.max(pos[:, 0] + radius - width)))
+    return max(worst, 0.0) / d
+
+
+# --------------------------------------------------------------------------- pymunk
+
+
+def _pymunk_space(scene: Any, width: float, floor_end: float, height: float) -> Any:
+    import pymunk
+
+    space = pymunk.Space()
+    space.gravity = tuple(scene.params["gravity"])
+    # Chipmunk's defaults are in pixels: a slop of 0.1 would be 20 grain
+    # diameters here. Allow 1e-3 d of resting overlap instead.
+    space.collision_slop = 1e-3 * scene.mean_diameter
+    # Chipmunk multiplies the two shapes' friction: sqrt(0.2) each gives mu = 0.2.
+    mu = math.sqrt(scene.params["friction"])
+    pos, radius, mass, fixed = scene.positions, scene.radii, scene.masses, scene.fixed
+    static = space.static_body
+    shapes = []
+    top = 10.0 * height
+    for a, b in (((-width, 0.0), (floor_end, 0.0)), ((0.0, 0.0), (0.0, top))):
+        shapes.append(pymunk.Segment(static, a, b, 0.0))
+    shapes.append(pymunk.Segment(static, (width, 0.0), (width, top), 0.0))
+    bodies = []
+    for k in range(len(radius)):
+        r = float(radius[k])
+        if fixed[k]:
+            shapes.append(pymunk.Circle(static, r, offset=(float(pos[k, 0]), float(pos[k, 1]))))
+            continue
+        m = float(mass[k])
+        body = pymunk.Body(m, pymunk.moment_for_circle(m, 0.0, r))
+        body.position = (float(pos[k, 0]), float(pos[k, 1]))
+        shape = pymunk.Circle(body, r)
+        bodies.append(body)
+        shapes.append(shape)
+        space.add(body)
+    for s in shapes:
+        s.friction = mu
+        s.elasticity = 0.0
+    space.add(*shapes)
+    space._granstep_bodies = bodies  # type: ignore[attr-defined]
+    space._granstep_radii = np.array([float(radius[k]) for k in range(len(radius)) if not fixed[k]])  # type: ignore[attr-defined]
+    return space
+
+
+def _pymunk_positions(space: Any) -> np.ndarray:
+    return np.array([tuple(b.position) for b in space._granstep_bodies])
+
+
+def _time_granstep(scene: Any, steps: int) -> tuple[float, float, float]:
+    """Seconds per step, mean iterations, largest kernel overlap (d) over `steps` steps."""
+    its = 0
+    worst = 0.0
+    t = time.perf_counter()
+    for _ in range(steps):
+        scene.step()
+        last = scene.last_step
+        its += last["iterations"]
+        worst = max(worst, last["max_overlap_d"])
+    return (time.perf_counter() - t) / steps, its / steps, worst
+
+
+def _time_pymunk(space: Any, steps: int, dt: float) -> float:
+    t = time.perf_counter()
+    for _ in range(steps):
+        space.step(dt)
+    return (time.perf_counter() - t) / steps
+
+
+def bench_pymunk(dep: Any, quick: bool) -> dict[str, Any]:
+    try:
+        import pymunk
+    except ImportError:
+        return {"available": False, "note": "pymunk is not installed (pip install pymunk)"}
+    base = _load_scene(dep)
+    cfg = dep.config
+    d = base.mean_diameter
+    dt = base.dt
+    width = float(dep.meta["R"])
+    height = float(dep.meta["H"])
+    floor_end = float(cfg.floor_length) * width
+    settle, steps, rounds = (100, 10, 1) if quick else (1000, 50, 3)
+    moving = ~base.fixed
+
+    space = _pymunk_space(base, width, floor_end, height)
+    space.iterations = 10
+    _time_pymunk(space, settle, dt)  # pymunk finds its own equilibrium
+    gs = base.copy()
+    _single_thread(gs)
+    gs.step(settle)
+
+    fixed_rows = []
+    for k in (10, 50, 100):
+        gs_k = gs.copy()
+        _single_thread(gs_k)
+        gs_k.set_params(tolerance=1e-30, max_iterations=k)
+        space.iterations = k
+        g_times, p_times = [], []
+        for _ in range(rounds):
+            g_times.append(_time_granstep(gs_k, steps)[0])
+            p_times.append(_time_pymunk(space, steps, dt))
+        g, p = statistics.median(g_times), statistics.median(p_times)
+        fixed_rows.append(
+            {
+                "iterations": k,
+                "granstep_ms": 1e3 * g,
+                "pymunk_ms": 1e3 * p,
+                "pymunk_over_granstep": p / g,
+            }
+        )
+
+    # Each engine at its default: granstep converged, pymunk at 10 iterations.
+    space.iterations = 10
+    g_times, p_times, g_its, g_over = [], [], [], 0.0
+    for _ in range(rounds):
+        t, it, ov = _time_granstep(gs, steps)
+        g_times.append(t)
+        g_its.append(it)
+        g_over = max(g_over, ov)
+        p_times.append(_time_pymunk(space, steps, dt))
+    g, p = statistics.median(g_times), statistics.median(p_times)
+    gs_pos = gs.positions[moving]
+    default = {
+        "granstep_ms": 1e3 * g,
+        "granstep_mean_iterations": statistics.fmean(g_its),
+        "granstep_tolerance": gs.params["tolerance"],
+        "pymunk_ms": 1e3 * p,
+        "pymunk_iterations": 10,
+        "pymunk_over_granstep": p / g,
+        "granstep_max_overlap_d": _overlap_d(gs_pos, gs.radii[moving], width, d),
+        "granstep_kernel_max_overlap_d": g_over,
+        "pymunk_max_overlap_d": _overlap_d(
+            _pymunk_positions(space), space._granstep_radii, width, d
+        ),
+    }
+    return {
+        "available": True,
+        "version": pymunk.version,
+        "chipmunk_version": pymunk.chipmunk_version,
+        "grains": int(moving.sum()),
+        "settle_steps": settle,
+        "timed_steps": steps,
+        "rounds": rounds,
+        "collision_slop_d": 1e-3,
+        "fixed_iterations": fixed_rows,
+        "default": default,
+        "note": "time per step, median over rounds of alternating blocks; "
+        "granstep with tolerance = 1e-30 and max_iterations = k for the fixed rows",
+    }
+
+
+# --------------------------------------------------------------------------- Siconos
+
+_SICONOS_PROBE = "import siconos, siconos.numerics, scipy.sparse; print(siconos.__version__)"
+
+_SICONOS_SOLVE = r"""
+import json, sys, time, warnings
+import numpy as np, scipy.sparse as sp
+import siconos.numerics as sn
+warnings.simplefilter("ignore")
+data = np.load(sys.argv[1])
+m = 2 * len(data["mu"])
+W = sp.coo_matrix((data["vals"], (data["rows"], data["cols"])), shape=(m, m)).tocsc()
+W.indices = W.indices.astype(np.int64)
+W.indptr = W.indptr.astype(np.int64)
+rc, sbm = sn.SBM_from_csparse(2, sn.NM_csc(sn.NumericsMatrix(W)))
+M = sn.NM_new_SBM(m, m, sbm)
+q, mu = np.ascontiguousarray(data["q"]), np.ascontiguousarray(data["mu"])
+problem = sn.FrictionContactProblem(2, M, q, mu)
+out = {}
+# "from_granstep" starts from granstep's impulses: a cross-check of the rebuilt
+# problem (it should stop at once if granstep's solution is one in Siconos' measure).
+starts = (("cold", np.zeros(m)), ("warm", data["r_warm"]), ("from_granstep", data["r_granstep"]))
+for name, r0 in starts:
+    opts = sn.SolverOptions(sn.SICONOS_FRICTION_2D_NSGS)
+    opts.dparam[sn.SICONOS_DPARAM_TOL] = float(data["tol"])
+    opts.iparam[sn.SICONOS_IPARAM_MAX_ITER] = int(data["max_iter"])
+    r = np.array(r0, dtype=float)
+    v = np.zeros(m)
+    t = time.perf_counter()
+    info = sn.fc2d_driver(problem, r, v, opts)
+    seconds = time.perf_counter() - t
+    out[name] = {
+        "info": int(info),
+        "seconds": seconds,
+        "iterations": int(opts.iparam[sn.SICONOS_IPARAM_ITER_DONE]),
+        "error": float(opts.dparam[sn.SICONOS_DPARAM_RESIDU]),
+    }
+print(json.dumps(out))
+"""
+
+
+def _siconos_python() -> tuple[str | None, str]:
+    """The interpreter that has Siconos (the venv's or the system's), and a note."""
+    for exe in (sys.executable, "/usr/bin/python3", shutil.which("python3") or ""):
+        if not exe or not Path(exe).exists():
+            continue
+        try:
+            p = subprocess.run(
+                [exe, "-c", _SICONOS_PROBE], capture_output=True, text=True, timeout=60
+            )
+        except (OSError, subprocess.SubprocessError):
+            continue
+        if p.returncode == 0:
+            return exe, p.stdout.strip()
+    return None, "Siconos is not importable (apt-get install python3-siconos python3-scipy)"
+
+
+def _contact_problem(scene: Any, before: Any) -> dict[str, np.ndarray]:
+    """The fc2d problem (W, q, mu) granstep solved in its last step.
+
+    ``before`` is a copy of the scene taken before that step (velocities at
+    the beginning of the step, last step's impulses for the warm start).
+    Local velocities: u = W r + q with W = H M^-1 H^T and
+    q = H V_free + (max(0, g_p) / h, 0) per contact (SPEC.md section 2).
+    """
+    c = scene.contacts()
+    h = scene.dt
+    n = len(scene)
+    g = np.asarray(scene.params["gravity"])
+    fixed = before.fixed
+    inv_m = np.where(fixed, 0.0, 1.0 / before.masses)
+    r = before.radii
+    inv_i = np.where(fixed, 0.0, 2.0 / (before.masses * r * r))
+    v = np.zeros((n, 3))
+    v[:, :2] = before.velocities
+    v[:, 2] = before.angular_velocities
+    v[~fixed, :2] += h * g
+    i = c["i"].to_numpy()
+    j = c["j"].to_numpy()
+    wall = c["wall"].to_numpy()
+    nx, ny = c["nx"].to_numpy(), c["ny"].to_numpy()
+    gap = c["gap"].to_numpy()
+    k = len(i)
+    # H as triplets: rows 2a (normal), 2a+1 (tangent); columns 3 body + (x, y, spin).
+    rows, cols, vals = [], [], []
+
+    def put(row: np.ndarray, body: np.ndarray, comp: int, val: np.ndarray) -> None:
+        rows.append(row)
+        cols.append(3 * body + comp)
+        vals.append(val)
+
+    a = np.arange(k)
+    put(2 * a, i, 0, nx)
+    put(2 * a, i, 1, ny)
+    put(2 * a + 1, i, 0, -ny)
+    put(2 * a + 1, i, 1, nx)
+    put(2 * a + 1, i, 2, -r[i])
+    d = ~wall
+    ad, jd = a[d], j[d]
+    put(2 * ad, jd, 0, -nx[d])
+    put(2 * ad, jd, 1, -ny[d])
+    put(2 * ad + 1, jd, 0, ny[d])
+    put(2 * ad + 1, jd, 1, -nx[d])
+    put(2 * ad + 1, jd, 2, -r[jd])
+    import scipy.sparse as sp
+
+    H = sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * k, 3 * n)
+    )
+    minv = np.repeat(inv_m, 3)
+    minv[2::3] = inv_i
+    W = (H @ sp.diags(minv) @ H.T).tocoo()
+    q = H @ v.reshape(-1)
+    q[0::2] += np.maximum(0.0, gap) / h
+    # Warm start: last step's impulses of the pairs that persist.
+    prev = before.contacts()
+    key = {
+        (int(a_), int(b_), bool(w_)): (fn, ft)
+        for a_, b_, w_, fn, ft in zip(
+            prev["i"].to_list(),
+            prev["j"].to_list(),
+            prev["wall"].to_list(),
+            prev["fn"].to_list(),
+            prev["ft"].to_list(),
+            strict=True,
+        )
+    }
+    r_warm = np.zeros(2 * k)
+    for a_, (ii, jj, ww) in enumerate(zip(i.tolist(), j.tolist(), wall.tolist(), strict=True)):
+        fn_ft = key.get((ii, jj, bool(ww)))
+        if fn_ft is not None:
+            r_warm[2 * a_] = max(0.0, fn_ft[0] * h)
+            r_warm[2 * a_ + 1] = fn_ft[1] * h
+    r_gs = np.empty(2 * k)
+    r_gs[0::2] = c["fn"].to_numpy() * h
+    r_gs[1::2] = c["ft"].to_numpy() * h
+    return {
+        "rows": W.row.astype(np.int64),
+        "cols": W.col.astype(np.int64),
+        "vals": W.data,
+        "q": q,
+        "mu": np.full(k, scene.params["friction"]),
+        "r_warm": r_warm,
+        "r_granstep": r_gs,
+    }
+
+
+def _granstep_solve(scene: Any, warm: bool) -> dict[str, Any]:
+    s = scene.copy()
+    _single_thread(s)
+    if not warm:
+        s.set_params(warm_start=False)
+    t = time.perf_counter()
+    s.step()
+    wall = time.perf_counter() - t
+    last = s.last_step
+    return {
+        "seconds": last["solve_seconds"],
+        "step_seconds": wall,
+        "iterations": last["iterations"],
+        "converged": last["converged"],
+        "residual": last["residual"],
+        "updates_per_s": last["iterations"] * last["contacts"] / max(last["solve_seconds"], 1e-12),
+    }
+
+
+def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
+    exe, note = _siconos_python()
+    if exe is None:
+        return {"available": False, "note": note}
+    base = _load_scene(dep)
+    tol = base.params["tolerance"]
+    states = [("settled", base.copy())]
+    flowing = base.copy()
+    _single_thread(flowing)
+    flowing.remove_wall(_right_wall(dep))
+    flowing.step(20 if quick else 150)
+    states.append(("collapse", flowing))
+    problems = []
+    for name, scene in states:
+        before = scene.copy()
+        _single_thread(before)
+        gs_warm = _granstep_solve(scene, warm=True)
+        gs_cold = _granstep_solve(scene, warm=False)
+        stepped = scene.copy()
+        _single_thread(stepped)
+        stepped.step()
+        prob = _contact_problem(stepped, before)
+        path = workdir / f"fc2d-{name}.npz"
+        np.savez(path, tol=tol, max_iter=100000, **prob)
+        try:
+            p = subprocess.run(
+                [exe, "-c", _SICONOS_SOLVE, str(path)],
+                capture_output=True,
+                text=True,
+                timeout=3600,
+            )
+        except subprocess.TimeoutExpired:
+            problems.append({"name": name, "error": "Siconos timed out (1 h)"})
+            continue
+        if p.returncode != 0:
+            problems.append({"name": name, "error": p.stderr.strip()[-2000:]})
+            continue
+        sic = json.loads(p.stdout.strip().splitlines()[-1])
+        contacts = len(prob["mu"])
+        for run in ("cold", "warm", "from_granstep"):
+            s = sic[run]
+            s["updates_per_s"] = s["iterations"] * contacts / max(s["seconds"], 1e-12)
+        problems.append(
+            {
+                "name": name,
+                "contacts": contacts,
+                "tolerance": tol,
+                "granstep_warm": gs_warm,
+                "granstep_cold": gs_cold,
+                "siconos": sic,
+                "time_ratio_cold": sic["cold"]["seconds"] / max(gs_cold["seconds"], 1e-12),
+                "time_ratio_warm": sic["warm"]["seconds"] / max(gs_warm["seconds"], 1e-12),
+            }
+        )
+    return {
+        "available": True,
+        "version": note,
+        "python": exe,
+        "solver": "fc2d_nsgs (SICONOS_FRICTION_2D_NSGS), sparse-block W",
+        "note": "Siconos' tolerance is on its own error measure (fc2d_compute_error), "
+        "granstep's on the QM/16 test: same number, different measures; "
+        "'from_granstep' is Siconos started from granstep's impulses",
+        "problems": problems,
+    }
+
+
+# --------------------------------------------------------------------------- granstep itself
+
+
+def _collapse(dep: Any, out: Path, bond: float = 0.0) -> dict[str, Any]:
+    import granstep
+
+    if out.exists():
+        shutil.rmtree(out)
+    until = 2.0 * float(dep.meta["T"])
+    t = time.perf_counter()
+    run = granstep.collapse(dep, bond=bond, until=until, out=out)
+    wall = time.perf_counter() - t
+    steps = run.steps
+    return {
+        "bond": bond,
+        "until_s": until,
+        "wall_s": wall,
+        "steps": steps.height,
+        "ms_per_step": 1e3 * wall / max(steps.height, 1),
+        "mean_iterations": float(steps["iterations"].mean()),
+        "max_iterations": int(steps["iterations"].max()),
+        "max_overlap_d": float(steps["max_overlap_d"].max()),
+    }
+
+
+def _deposit_summary(run: Any, wall: float) -> dict[str, Any]:
+    steps = run.steps
+    return {
+        "grains": int(run.meta["grains"]),
+        "wall_s": wall,
+        "steps": steps.height,
+        "ms_per_step": 1e3 * wall / max(steps.height, 1),
+        "time_to_rest_s": float(run.meta["time_to_rest"]),
+        "mean_iterations": float(steps["iterations"].mean()),
+    }
+
+
+def _reproduce_quick(workdir: Path) -> dict[str, Any]:
+    exe = shutil.which("granstep") or str(Path(sys.executable).with_name("granstep"))
+    try:
+        help_ = subprocess.run(
+            [exe, "reproduce", "--help"], capture_output=True, text=True, timeout=120
+        )
+    except (OSError, subprocess.SubprocessError):
+        help_ = None
+    if help_ is None or help_.returncode != 0:
+        return {"available": False, "note": "`granstep reproduce` does not exist yet: skipped"}
+    out = workdir / "reproduce-quick"
+    t = time.perf_counter()
+    p = subprocess.run(
+        [exe, "reproduce", "--quick", "--out", str(out)], capture_output=True, text=True
+    )
+    return {
+        "available": True,
+        "returncode": p.returncode,
+        "wall_s": time.perf_counter() - t,
+        "command": f"granstep reproduce --quick --out {out}",
+    }
+
+
+def bench_self(dep: Any, dep_wall: float, quick: bool, full: bool, work: Path) -> dict[str, Any]:
+    res: dict[str, Any] = {
+        "deposit_reduced": _deposit_summary(dep, dep_wall),
+        "collapse_reduced_2T": _collapse(dep, work / "collapse-reduced"),
+    }
+    if full:
+        from granstep import StepConfig
+
+        ref, wall = _deposit(StepConfig.paper(), work / "deposit-paper")
+        res["deposit_paper"] = _deposit_summary(ref, wall)
+        res["collapse_paper_2T"] = _collapse(ref, work / "collapse-paper")
+    if quick:
+        res["reproduce_quick"] = {"available": False, "note": "not run with --quick"}
+    else:
+        res["reproduce_quick"] = _reproduce_quick(work)
+    return res
+
+
+# --------------------------------------------------------------------------- sweep orders
+
+
+def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
+    """Mean iterations per collapse step, per sweep order and relaxation factor."""
+    base = _load_scene(dep)
+    base.remove_wall(_right_wall(dep))
+    lead, steps = (10, 10) if quick else (100, 50)
+    base.step(lead)  # into the flow: the first steps after the wall goes are quasi-static
+    rows = []
+    for order in SWEEP_ORDERS:
+        for w in RELAXATIONS:
+            s = base.copy()
+            _single_thread(s)
+            s.set_params(sweep_order=order, relaxation=w)
+            its, conv = [], 0
+            t = time.perf_counter()
+            for _ in range(steps):
+                s.step()
+                last = s.last_step
+                its.append(last["iterations"])
+                conv += bool(last["converged"])
+            wall = time.perf_counter() - t
+            rows.append(
+                {
+                    "sweep_order": order,
+                    "relaxation": w,
+                    "mean_iterations": statistics.fmean(its),
+                    "max_iterations": max(its),
+                    "converged_fraction": conv / steps,
+                    "ms_per_step": 1e3 * wall / steps,
+                }
+            )
+    return {
+        "steps": steps,
+        "lead_steps": lead,
+        "bond": 0.0,
+        "tolerance": base.params["tolerance"],
+        "rows": rows,
+    }
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def run_benchmarks(out: Path, quick: bool, full: bool = False) -> dict[str, Any]:
+    """Runs every benchmark in this process session and writes ``out/bench.json``.
+
+    ``quick``: tiny sizes (a 120-grain step), a few seconds in all, for tests.
+    ``full``: also the reference 5572-grain deposit and its collapse to 2T.
+    Returns the results (the contents of bench.json).
+    """
+    import granstep
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    work = out / "runs"
+    work.mkdir(exist_ok=True)
+    cfg = _configs(quick)
+    dep, dep_wall = _deposit(cfg, work / "deposit-reduced")
+    scene = _load_scene(dep)
+    results: dict[str, Any] = {
+        "meta": {
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "machine": _machine(),
+            "granstep_version": granstep.__version__,
+            "git_commit": _git_commit(),
+            "python": sys.version.split()[0],
+            "quick": quick,
+            "full": full,
+            "kernel_threads": scene.params.get("threads", "no threads parameter (serial NLGS)"),
+        },
+        "setup": {
+            "grains": int(dep.meta["grains"]),
+            "glued": int(dep.meta["glued"]),
+            "d": float(dep.meta["d"]),
+            "H": float(dep.meta["H"]),
+            "T": float(dep.meta["T"]),
+            "dt": float(dep.meta["dt"]),
+            "settled_contacts": int(scene.contacts().height),
+        },
+    }
+    results["pymunk"] = bench_pymunk(dep, quick)
+    with tempfile.TemporaryDirectory(prefix="granstep-bench-") as tmp:
+        results["siconos"] = bench_siconos(dep, quick, Path(tmp))
+    results["self"] = bench_self(dep, dep_wall, quick, full, work)
+    results["sweep_orders"] = bench_sweep_orders(dep, quick)
+    (out / "bench.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    return results
+
+
+def format_table(res: dict[str, Any]) -> str:
+    """The ratios of a bench.json, as plain-text tables."""
+    lines = []
+    m, s = res["meta"], res["setup"]
+    lines.append(
+        f"granstep bench — {m['date']} — {m['machine']['cpu_model']}, "
+        f"{m['machine']['nproc']} cores — {s['grains']} grains, "
+        f"{s['settled_contacts']} contacts settled"
+    )
+    pm = res["pymunk"]
+    lines.append("\npymunk (Chipmunk2D) vs granstep, ms per step, same disks")
+    if not pm["available"]:
+        lines.append(f"  skipped: {pm['note']}")
+    else:
+        lines.append(f"  {'iterations':>12} {'granstep':>10} {'pymunk':>10} {'pymunk/gs':>10}")
+        for r in pm["fixed_iterations"]:
+            lines.append(
+                f"  {r['iterations']:>12} {r['granstep_ms']:>10.3f} {r['pymunk_ms']:>10.3f} "
+                f"{r['pymunk_over_granstep']:>10.2f}"
+            )
+        dft = pm["default"]
+        lines.append(
+            f"  {'defaults':>12} {dft['granstep_ms']:>10.3f} {dft['pymunk_ms']:>10.3f} "
+            f"{dft['pymunk_over_granstep']:>10.2f}   (granstep converged, "
+            f"{dft['granstep_mean_iterations']:.1f} it/step; pymunk 10 it)"
+        )
+        lines.append(
+            f"  largest overlap / d: granstep {dft['granstep_max_overlap_d']:.2e}, "
+            f"pymunk {dft['pymunk_max_overlap_d']:.2e}"
+        )
+    sc = res["siconos"]
+    lines.append("\nSiconos fc2d_nsgs vs granstep NLGS, one step's contact problem")
+    if not sc["available"]:
+        lines.append(f"  skipped: {sc['note']}")
+    else:
+        for p in sc["problems"]:
+            if "error" in p:
+                lines.append(f"  {p['name']}: failed: {p['error'][:300]}")
+                continue
+            si, gw, gc = p["siconos"], p["granstep_warm"], p["granstep_cold"]
+            lines.append(
+                f"  {p['name']} ({p['contacts']} contacts, tol {p['tolerance']:.3g}):"
+                f"\n    cold: siconos {1e3 * si['cold']['seconds']:.2f} ms / "
+                f"{si['cold']['iterations']} it, granstep {1e3 * gc['seconds']:.2f} ms / "
+                f"{gc['iterations']} it, ratio {p['time_ratio_cold']:.1f}"
+                f"\n    warm: siconos {1e3 * si['warm']['seconds']:.2f} ms / "
+                f"{si['warm']['iterations']} it, granstep {1e3 * gw['seconds']:.2f} ms / "
+                f"{gw['iterations']} it, ratio {p['time_ratio_warm']:.1f}"
+                f"\n    updates/s: siconos {si['cold']['updates_per_s']:.3g}, "
+                f"granstep {gc['updates_per_s']:.3g}; Siconos from granstep's solution: "
+                f"{si['from_granstep']['iterations']} it, error {si['from_granstep']['error']:.2e}"
+            )
+    lines.append("\ngranstep itself")
+    for name, r in res["self"].items():
+        if "wall_s" in r and "grains" in r:
+            lines.append(
+                f"  {name}: {r['wall_s']:.2f} s, {r['steps']} steps, "
+                f"{r['ms_per_step']:.3f} ms/step, {r['mean_iterations']:.1f} it/step"
+            )
+        elif "wall_s" in r and "steps" in r:
+            lines.append(
+                f"  {name} (B = {r['bond']}): {r['wall_s']:.2f} s, {r['steps']} steps, "
+                f"{r['ms_per_step']:.3f} ms/step, {r['mean_iterations']:.1f} it/step "
+                f"(max {r['max_iterations']})"
+            )
+        elif r.get("available"):
+            lines.append(f"  {name}: {r['wall_s']:.2f} s (rc {r['returncode']})")
+        else:
+            lines.append(f"  {name}: {r.get('note')}")
+    so = res["sweep_orders"]
+    lines.append(
+        f"\nmean NLGS iterations per collapse step ({so['steps']} steps after "
+        f"{so['lead_steps']}, tolerance {so['tolerance']:.4g})"
+    )
+    lines.append(f"  {'order':>18} " + " ".join(f"{'w=' + str(w):>8}" for w in RELAXATIONS))
+    for order in SWEEP_ORDERS:
+        cells = []
+        for w in RELAXATIONS:
+            r = next(r for r in so["rows"] if r["sweep_order"] == order and r["relaxation"] == w)
+            flag = "" if r["converged_fraction"] == 1.0 else "*"
+            cells.append(f"{r['mean_iterations']:>7.1f}{flag or ' '}")
+        lines.append(f"  {order:>18} " + " ".join(cells))
+    lines.append("  (* some steps hit the iteration cap)")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``granstep bench``: runs the benchmarks, prints the ratios, writes bench.json."""
+    parser = argparse.ArgumentParser(prog="granstep bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench-output"))
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, a few seconds")
+    parser.add_argument(
+        "--full", action="store_true", help="also the 5572-grain deposit and collapse"
+    )
+    args = parser.parse_args(argv)
+    res = run_benchmarks(args.out, quick=args.quick, full=args.full)
+    print(format_table(res))
+    print(f"\nwrote {args.out / 'bench.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""``granstep bench --quick`` runs end to end and writes bench.json with every section.
+
+Speed is never asserted here (the machines are shared and noisy); only that
+each comparison ran, or says why it was skipped, and that the numbers are
+finite. The quick bench uses a 120-grain step: about 10 s on 2 busy cores.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("granstep._core")
+pytest.importorskip("scipy")
+
+from granstep import bench  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def quick_bench(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("bench")
+    assert bench.main(["--quick", "--out", str(out)]) == 0
+    return out, json.loads((out / "bench.json").read_text())
+
+
+def test_quick_bench_writes_every_section(quick_bench: tuple[Path, dict]) -> None:
+    _, res = quick_bench
+    assert set(bench.SECTIONS) <= set(res)
+    assert res["meta"]["quick"] is True
+    assert res["meta"]["machine"]["nproc"] >= 1
+    assert res["setup"]["grains"] > 0 and res["setup"]["settled_contacts"] > 0
+
+
+def test_quick_bench_pymunk_section(quick_bench: tuple[Path, dict]) -> None:
+    pm = quick_bench[1]["pymunk"]
+    if not pm["available"]:
+        assert "pymunk" in pm["note"]
+        return
+    assert [r["iterations"] for r in pm["fixed_iterations"]] == [10, 50, 100]
+    for r in pm["fixed_iterations"]:
+        assert r["granstep_ms"] > 0 and r["pymunk_ms"] > 0
+    d = pm["default"]
+    for key in ("granstep_max_overlap_d", "pymunk_max_overlap_d", "granstep_mean_iterations"):
+        assert math.isfinite(d[key])
+
+
+def test_quick_bench_siconos_section_ran_or_says_why(quick_bench: tuple[Path, dict]) -> None:
+    sc = quick_bench[1]["siconos"]
+    if not sc["available"]:
+        assert "Siconos" in sc["note"]
+        return
+    names = [p["name"] for p in sc["problems"]]
+    assert names == ["settled", "collapse"]
+    for p in sc["problems"]:
+        assert "error" not in p, p.get("error")
+        assert p["siconos"]["cold"]["iterations"] >= 1
+        assert p["granstep_cold"]["converged"]
+
+
+def test_quick_bench_self_and_sweep_orders(quick_bench: tuple[Path, dict]) -> None:
+    res = quick_bench[1]
+    assert res["self"]["collapse_reduced_2T"]["steps"] > 0
+    assert res["self"]["deposit_reduced"]["steps"] > 0
+    assert "note" in res["self"]["reproduce_quick"]
+    rows = res["sweep_orders"]["rows"]
+    assert {(r["sweep_order"], r["relaxation"]) for r in rows} == {
+        (o, w) for o in bench.SWEEP_ORDERS for w in bench.RELAXATIONS
+    }
+    assert all(r["mean_iterations"] >= 1 for r in rows)
+
+
+def test_quick_bench_prints_a_table(quick_bench: tuple[Path, dict]) -> None:
+    text = bench.format_table(quick_bench[1])
+    assert "pymunk" in text and "Siconos" in text and "sweep" not in text.split("\n")[0]
