@@ -1,0 +1,257 @@
+"""Sweeps: local and dask executors agree, a killed sweep resumes with every run
+exactly once, a different sweep is refused, and the report names its figures."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from granstep.config import StepConfig
+from granstep.sweep import Sweep, SweepMismatchError, load_catalog, run_sweep
+
+TIMING = ("wall_time_s", "analysis_s", "path")
+
+
+def tiny_step() -> StepConfig:
+    """120 grains in a 10 d box: a deposit in ~1 s, a 0.03 s collapse in ~0.1 s."""
+    return StepConfig.demo().replace(grains=120, width=0.05)
+
+
+def tiny_sweep(**changes: object) -> Sweep:
+    sw = Sweep(
+        step=tiny_step(), seeds=(0, 1), bonds=(0.0, 5.0), until=0.03, base="demo", name="tiny"
+    )
+    return sw.replace(**changes) if changes else sw
+
+
+def frames_of(run_dir: Path) -> list[int]:
+    parts = sorted((run_dir / "frames").glob("part-*.parquet"))
+    return (
+        pl.read_parquet(parts)
+        .select(pl.col("frame").unique(maintain_order=True))["frame"]
+        .to_list()
+    )
+
+
+def assert_every_run_once(out: Path, sweep: Sweep) -> None:
+    """Every run dir complete, frames 0..n-1 each once per grain, one catalog row per run."""
+    cat = load_catalog(out)
+    assert cat.height == sweep.n_runs
+    assert cat["name"].n_unique() == cat.height
+    assert (cat["status"] == "complete").all(), cat.select("name", "status", "error")
+    for rel in cat["path"]:
+        run = out / rel
+        meta = json.loads((run / "run.json").read_text())
+        assert meta["status"] == "complete"
+        parts = sorted((run / "frames").glob("part-*.parquet"))
+        assert [p.name for p in parts] == [f"part-{i:05d}.parquet" for i in range(len(parts))]
+        table = pl.read_parquet(parts)
+        counts = table.group_by("frame").len().sort("frame")
+        n_frames = meta["frames_written"]
+        assert counts["frame"].to_list() == list(range(n_frames))
+        assert counts["len"].n_unique() == 1  # every frame holds every grain once
+        assert table.select(pl.struct("frame", "id").is_duplicated().any()).item() is False
+        steps = pl.read_parquet(run / "steps.parquet")["step"].to_list()
+        assert steps == list(range(1, len(steps) + 1))
+    assert not list(out.rglob("*.tmp-*")), "a temporary file was left behind"
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("local")
+    run_sweep(tiny_sweep(), out, jobs=2, progress=False, log=lambda _: None)
+    return out
+
+
+def test_sweep_layout_and_catalog(local_sweep: Path) -> None:
+    sw = tiny_sweep()
+    assert Sweep.from_toml(local_sweep / "sweep.toml").identity() == sw.identity()
+    assert sorted(p.name for p in (local_sweep / "deposits").iterdir()) == ["s0", "s1"]
+    assert sorted(p.name for p in (local_sweep / "runs").iterdir()) == [
+        "b0-s0",
+        "b0-s1",
+        "b5-s0",
+        "b5-s1",
+    ]
+    assert_every_run_once(local_sweep, sw)
+    cat = load_catalog(local_sweep)
+    cols = cat.filter(pl.col("kind") == "collapse")
+    # every collapse started from its seed's deposit, which was made once
+    for rel in cols["path"]:
+        meta = json.loads((local_sweep / rel / "run.json").read_text())
+        assert Path(meta["deposit"]).name == f"s{meta['seed']}"
+        assert rel.endswith(f"-s{meta['seed']}")
+    assert cols["tm_T"].null_count() == 0 and (cols["tm_T"] > 0).all()
+    metrics = pl.read_parquet(local_sweep / "metrics.parquet")
+    assert metrics.height == 4
+    joined = metrics.join(cols, left_on="run", right_on="name")
+    assert (joined["alpha_deg"].fill_null(-1.0) == joined["alpha_deg_right"].fill_null(-1.0)).all()
+
+
+def test_dask_cluster_gives_the_same_catalog(local_sweep: Path, tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:
+        run_sweep(
+            tiny_sweep(),
+            tmp_path,
+            scheduler=cluster.scheduler_address,
+            progress=False,
+            log=lambda _: None,
+        )
+    a = load_catalog(local_sweep).drop(TIMING)
+    b = load_catalog(tmp_path).drop(TIMING)
+    assert a.equals(b, null_equal=True), (a, b)
+    assert (
+        pl.read_parquet(local_sweep / "metrics.parquet")
+        .drop("path")
+        .equals(pl.read_parquet(tmp_path / "metrics.parquet").drop("path"), null_equal=True)
+    )
+
+
+def test_rerun_skips_complete_runs(local_sweep: Path) -> None:
+    before = {p: p.stat().st_mtime_ns for p in (local_sweep / "runs").rglob("*") if p.is_file()}
+    lines: list[str] = []
+    run_sweep(tiny_sweep(jobs=1), local_sweep, progress=False, log=lines.append)
+    after = {p: p.stat().st_mtime_ns for p in (local_sweep / "runs").rglob("*") if p.is_file()}
+    assert before == after  # nothing rewritten
+    assert len(lines) == 6 and all("already complete" in x for x in lines)
+
+
+def test_a_different_sweep_is_refused(local_sweep: Path) -> None:
+    with pytest.raises(SweepMismatchError, match="different sweep.*bonds"):
+        run_sweep(tiny_sweep(bonds=(0.0, 10.0)), local_sweep, progress=False)
+    with pytest.raises(SweepMismatchError, match="step.grains"):
+        run_sweep(tiny_sweep(step=tiny_step().replace(grains=121)), local_sweep, progress=False)
+    assert Sweep.from_toml(local_sweep / "sweep.toml").bonds == (0.0, 5.0)
+
+
+def test_sweep_toml_round_trip_and_bad_input(tmp_path: Path) -> None:
+    text = """
+name = "t"
+seeds = [3, 1]
+bonds = [0, 2.5]
+until_T = 0.4
+[step]
+base = "demo"
+grains = 120
+width = 0.05
+[step.solver]
+friction = 0.3
+"""
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    sw = Sweep.from_toml(f)
+    assert sw.seeds == (3, 1) and sw.bonds == (0.0, 2.5) and sw.until_T == 0.4
+    assert sw.step.solver["friction"] == 0.3 and sw.step.grains == 120
+    assert sw.until_for(0.1) == pytest.approx(0.04)
+    g = tmp_path / "r.toml"
+    g.write_text(sw.to_toml())
+    assert Sweep.from_toml(g) == sw
+    for bad, field in (
+        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\nfoo = 1", "foo"),
+        ("seeds = [0, 0]\nbonds = [0]\nuntil = 0.1", "seeds"),
+        ("seeds = [0]\nbonds = [-1]\nuntil = 0.1", "bonds"),
+        ("seeds = [0]\nbonds = [0]", "until"),
+        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\n[step]\nwidth = -1.0", "width"),
+    ):
+        f.write_text(bad)
+        with pytest.raises(ValueError, match=field):
+            Sweep.from_toml(f)
+
+
+def _granstep(*args: str) -> list[str]:
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from granstep.cli import main; sys.exit(main())",
+        *args,
+    ]
+
+
+def test_killed_sweep_resumes_every_run_exactly_once(tmp_path: Path) -> None:
+    # Longer collapses so that the kill lands while runs are in flight.
+    sw = tiny_sweep(bonds=(0.0, 5.0, 10.0), until=0.12)
+    spec = tmp_path / "sweep.toml"
+    spec.write_text(sw.to_toml())
+    out = tmp_path / "out"
+    cmd = _granstep("sweep", str(spec), "--out", str(out), "--jobs", "2")
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: the kill takes the workers too
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            done = [
+                p
+                for p in out.glob("runs/*/run.json")
+                if json.loads(p.read_text()).get("status") == "complete"
+            ]
+            if done:
+                break
+            assert proc.poll() is None, "the sweep ended before it could be killed"
+            time.sleep(0.01)
+        else:
+            pytest.fail("no run completed within 60 s")
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    statuses = {
+        p.parent.name: json.loads(p.read_text())["status"] for p in out.glob("*/*/run.json")
+    }
+    assert "complete" in statuses.values()
+    assert len(statuses) < sw.n_runs or "running" in statuses.values(), statuses
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert_every_run_once(out, sw)
+    # the resumed sweep gives the numbers of an uninterrupted one
+    ref = tmp_path / "ref"
+    run_sweep(sw, ref, jobs=2, progress=False, log=lambda _: None)
+    a = load_catalog(out).drop(TIMING)
+    b = load_catalog(ref).drop(TIMING)
+    assert a.equals(b, null_equal=True)
+
+
+def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
+    from granstep.report import CAPTIONS, reproduce
+
+    sw = tiny_sweep(bonds=(0.0, 5.0, 10.0), until=0.05)
+    rep = reproduce(sw, tmp_path, jobs=2, progress=False, log=lambda _: None)
+    md = (tmp_path / "report.md").read_text()
+    html = (tmp_path / "report.html").read_text()
+    shown = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert shown, "the report shows no figure"
+    pngs = sorted(p.relative_to(tmp_path).as_posix() for p in (tmp_path / "figures").glob("*.png"))
+    assert sorted(shown) == pngs  # every image exists, every figure file is shown
+    for rel in shown:
+        name = Path(rel).stem
+        assert (tmp_path / "figures" / f"{name}.pdf").is_file()
+        assert f"**{name}.** {CAPTIONS[name]}" in md
+        assert f'<figure id="{name}"><img alt="{name}" src="data:image/png;base64,' in html
+    assert html.count("<img ") == len(shown)
+    assert 'src="figures/' not in html  # self-contained
+    for text in ("commit", "seeds (2): 0, 1", "Bond numbers (3): 0, 5, 10", "B_c", "mu (constant"):
+        assert text in md
+    assert "t0/T" in md and "(t80−tm)/T" in md and "alpha (°)" in md
+    assert set(rep.stages) >= {"sweep (wall)", "figures", "analysis: summary and fits"}
+    from granstep import _core
+
+    version, commit = _core.software()
+    assert version in md and commit in md
