@@ -96,6 +96,11 @@ pub struct Nlgs {
     pub bodies: Vec<SolverBody>,
     /// `order[k]` is the key-order index of row `k`.
     pub order: Vec<u32>,
+    /// With threads: rows `strip_ends[s-1]..strip_ends[s]` are strip `s`'s
+    /// interior; the rows after the last end are the seam.
+    pub strip_ends: Vec<usize>,
+    /// The thread pool of the parallel sweep (None: sequential).
+    pub pool: Option<rayon::ThreadPool>,
 }
 
 impl Nlgs {
@@ -156,7 +161,17 @@ impl Nlgs {
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
             let check = iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
             if check {
-                let acc = sweep::<true>(&mut self.rows, vel, s, backward);
+                let acc = match &self.pool {
+                    Some(pool) => sweep_parallel::<true>(
+                        &mut self.rows,
+                        vel,
+                        s,
+                        backward,
+                        &self.strip_ends,
+                        pool,
+                    ),
+                    None => sweep::<true>(&mut self.rows, vel, s, backward),
+                };
                 let n = self.rows.len() as f64;
                 let (qm, max) = if acc.sum_wr2 > 0.0 {
                     let mean_wr = (acc.sum_wr2 / n).sqrt();
@@ -176,7 +191,21 @@ impl Nlgs {
                     break;
                 }
             } else {
-                sweep::<false>(&mut self.rows, vel, s, backward);
+                match &self.pool {
+                    Some(pool) => {
+                        sweep_parallel::<false>(
+                            &mut self.rows,
+                            vel,
+                            s,
+                            backward,
+                            &self.strip_ends,
+                            pool,
+                        );
+                    }
+                    None => {
+                        sweep::<false>(&mut self.rows, vel, s, backward);
+                    }
+                }
             }
         }
         stats.iterations = iter;
@@ -198,24 +227,43 @@ struct CheckAcc {
     sum_wr2: f64,
 }
 
-/// The two bodies of a row, without bounds checks.
+/// Raw access to the solver bodies during a sweep.
 ///
-/// SAFETY: `solve` asserts once that every row's indices are in bounds,
-/// and rows never name the same body twice (no self-contact).
-#[inline(always)]
-fn pair(c: &SolverContact, b: &[SolverBody]) -> (SolverBody, SolverBody) {
-    debug_assert!((c.bi.max(c.bj) as usize) < b.len());
-    unsafe {
-        (
-            *b.get_unchecked(c.bi as usize),
-            *b.get_unchecked(c.bj as usize),
-        )
+/// SAFETY contract: `solve` checks once that every row's indices are in
+/// bounds; rows never name the same body twice. In the sequential sweep the
+/// view comes from an exclusive borrow. In the parallel sweep, threads only
+/// write the movable bodies of their own strip (writes to immovable bodies,
+/// shared by every strip, are skipped: `GUARD`), and read only those and
+/// immovable ones, so no two threads touch the same memory.
+#[derive(Clone, Copy)]
+struct BodyView {
+    ptr: *mut SolverBody,
+}
+
+unsafe impl Send for BodyView {}
+unsafe impl Sync for BodyView {}
+
+impl BodyView {
+    #[inline(always)]
+    fn get(self, i: u32) -> SolverBody {
+        unsafe { *self.ptr.add(i as usize) }
+    }
+
+    #[inline(always)]
+    fn push<const GUARD: bool>(self, i: u32, px: f64, py: f64, dt: f64) {
+        let b = unsafe { &mut *self.ptr.add(i as usize) };
+        if GUARD && b.inv_mass == 0.0 {
+            return;
+        }
+        b.vx += px * b.inv_mass;
+        b.vy += py * b.inv_mass;
+        b.omega -= dt * b.spin_per_impulse;
     }
 }
 
 #[inline(always)]
-fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
-    let (bi, bj) = pair(c, b);
+fn local_velocity_view(c: &SolverContact, b: BodyView) -> (f64, f64) {
+    let (bi, bj) = (b.get(c.bi), b.get(c.bj));
     let dvx = bi.vx - bj.vx;
     let dvy = bi.vy - bj.vy;
     // t = n turned by +90 degrees; a spin w at the contact point -r n moves it by -w r t.
@@ -225,20 +273,35 @@ fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
 }
 
 #[inline(always)]
-fn push_impulse(c: &SolverContact, b: &mut [SolverBody], dn: f64, dt: f64) {
-    debug_assert!((c.bi.max(c.bj) as usize) < b.len() && c.bi != c.bj);
+fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
+    assert!((c.bi.max(c.bj) as usize) < b.len());
+    local_velocity_view(
+        c,
+        BodyView {
+            ptr: b.as_ptr() as *mut SolverBody,
+        },
+    )
+}
+
+#[inline(always)]
+fn push_impulse_view<const GUARD: bool>(c: &SolverContact, b: BodyView, dn: f64, dt: f64) {
     // P = dn n + dt t on body i, -P on body j; both spin by -r dt / I.
     let px = dn * c.nx - dt * c.ny;
     let py = dn * c.ny + dt * c.nx;
-    // SAFETY: see `pair`.
-    let bi = unsafe { b.get_unchecked_mut(c.bi as usize) };
-    bi.vx += px * bi.inv_mass;
-    bi.vy += py * bi.inv_mass;
-    bi.omega -= dt * bi.spin_per_impulse;
-    let bj = unsafe { b.get_unchecked_mut(c.bj as usize) };
-    bj.vx -= px * bj.inv_mass;
-    bj.vy -= py * bj.inv_mass;
-    bj.omega -= dt * bj.spin_per_impulse;
+    b.push::<GUARD>(c.bi, px, py, dt);
+    b.push::<GUARD>(c.bj, -px, -py, dt);
+}
+
+fn push_impulse(c: &SolverContact, b: &mut [SolverBody], dn: f64, dt: f64) {
+    assert!((c.bi.max(c.bj) as usize) < b.len() && c.bi != c.bj);
+    push_impulse_view::<false>(
+        c,
+        BodyView {
+            ptr: b.as_mut_ptr(),
+        },
+        dn,
+        dt,
+    );
 }
 
 /// Loop constants, hoisted out of the settings so the hot loop keeps them in registers.
@@ -249,9 +312,9 @@ struct Hot {
 }
 
 #[inline(always)]
-fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
+fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
     c: &mut SolverContact,
-    b: &mut [SolverBody],
+    b: BodyView,
     s: Hot,
     acc: &mut CheckAcc,
 ) {
@@ -261,7 +324,7 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     } else {
         FrictionCone::Unshifted
     };
-    let (un, ut) = local_velocity(c, b);
+    let (un, ut) = local_velocity_view(c, b);
     let inv_nn = c.inv_w_nn;
     let (mut rn, mut rt) = solve_local(
         c.rn_shifted,
@@ -284,7 +347,7 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     let dt = rt - c.rt;
     c.rn_shifted = rn;
     c.rt = rt;
-    push_impulse(c, b, dn, dt);
+    push_impulse_view::<GUARD>(c, b, dn, dt);
     if CHECK {
         // Local velocities W dR and W R, with W_nn = 1 / inv_nn and W_tt = 3 W_nn.
         let w_nn = 1.0 / inv_nn;
@@ -305,35 +368,95 @@ fn sweep<const CHECK: bool>(
     s: &SolveSettings,
     backward: bool,
 ) -> CheckAcc {
+    let view = BodyView {
+        ptr: vel.as_mut_ptr(),
+    };
+    sweep_view::<CHECK, false>(rows, view, s, backward)
+}
+
+/// One sweep over `rows` through a body view (dispatch on the compile-time variants).
+fn sweep_view<const CHECK: bool, const GUARD: bool>(
+    rows: &mut [SolverContact],
+    view: BodyView,
+    s: &SolveSettings,
+    backward: bool,
+) -> CheckAcc {
     let hot = Hot {
         friction: s.friction,
         relaxation: s.relaxation,
     };
     let shifted = s.cone == FrictionCone::Shifted;
     match (s.relaxation != 1.0, shifted) {
-        (false, true) => sweep_with::<CHECK, false, true>(rows, vel, hot, backward),
-        (false, false) => sweep_with::<CHECK, false, false>(rows, vel, hot, backward),
-        (true, true) => sweep_with::<CHECK, true, true>(rows, vel, hot, backward),
-        (true, false) => sweep_with::<CHECK, true, false>(rows, vel, hot, backward),
+        (false, true) => sweep_with::<CHECK, false, true, GUARD>(rows, view, hot, backward),
+        (false, false) => sweep_with::<CHECK, false, false, GUARD>(rows, view, hot, backward),
+        (true, true) => sweep_with::<CHECK, true, true, GUARD>(rows, view, hot, backward),
+        (true, false) => sweep_with::<CHECK, true, false, GUARD>(rows, view, hot, backward),
     }
 }
 
 #[inline(always)]
-fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
+fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
     rows: &mut [SolverContact],
-    vel: &mut [SolverBody],
+    view: BodyView,
     s: Hot,
     backward: bool,
 ) -> CheckAcc {
     let mut acc = CheckAcc::default();
     if backward {
         for c in rows.iter_mut().rev() {
-            update::<CHECK, RELAX, SHIFTED>(c, vel, s, &mut acc);
+            update::<CHECK, RELAX, SHIFTED, GUARD>(c, view, s, &mut acc);
         }
     } else {
         for c in rows.iter_mut() {
-            update::<CHECK, RELAX, SHIFTED>(c, vel, s, &mut acc);
+            update::<CHECK, RELAX, SHIFTED, GUARD>(c, view, s, &mut acc);
         }
+    }
+    acc
+}
+
+/// The parallel sweep: the interior rows of each strip in parallel (each
+/// strip owns its movable bodies), then the seam rows sequentially. The
+/// partial sums are combined in strip order, so the result depends only on
+/// the partition (the thread count), never on the schedule.
+fn sweep_parallel<const CHECK: bool>(
+    rows: &mut [SolverContact],
+    vel: &mut [SolverBody],
+    s: &SolveSettings,
+    backward: bool,
+    strips: &[usize],
+    pool: &rayon::ThreadPool,
+) -> CheckAcc {
+    use rayon::prelude::*;
+    let view = BodyView {
+        ptr: vel.as_mut_ptr(),
+    };
+    // Split the rows into the strips' disjoint slices and the seam.
+    let mut slices: Vec<&mut [SolverContact]> = Vec::with_capacity(strips.len());
+    let mut rest = rows;
+    let mut start = 0;
+    for &end in strips {
+        let (head, tail) = rest.split_at_mut(end - start);
+        slices.push(head);
+        rest = tail;
+        start = end;
+    }
+    let seam = rest;
+    let parts: Vec<CheckAcc> = pool.install(|| {
+        slices
+            .par_iter_mut()
+            .map(|rows| sweep_view::<CHECK, true>(rows, view, s, backward))
+            .collect()
+    });
+    let mut acc = CheckAcc::default();
+    for p in parts
+        .into_iter()
+        .chain(std::iter::once(sweep_view::<CHECK, false>(
+            seam, view, s, backward,
+        )))
+    {
+        acc.sum_dw2 += p.sum_dw2;
+        acc.max_dw2 = acc.max_dw2.max(p.max_dw2);
+        acc.sum_wr2 += p.sum_wr2;
     }
     acc
 }

@@ -112,6 +112,11 @@ pub struct Parameters {
     pub seed: u64,
     /// Areal density of new disks, in kg/m^2: m = rho pi r^2. Default 0.1.
     pub density: f64,
+    /// Threads of the NLGS: 1 is the sequential sweep; k > 1 sweeps k
+    /// vertical strips of grains in parallel and their seam after, which
+    /// is deterministic for a given k. Default 1 (sweeps use one process
+    /// per core instead).
+    pub threads: u32,
 }
 
 impl Default for Parameters {
@@ -139,6 +144,7 @@ impl Default for Parameters {
             max_initial_overlap: 1e-6,
             seed: 0,
             density: 0.1,
+            threads: 1,
         }
     }
 }
@@ -181,6 +187,13 @@ impl Parameters {
         }
         non_negative("max_initial_overlap", self.max_initial_overlap)?;
         positive("density", self.density)?;
+        if self.threads == 0 || self.threads > 1024 {
+            return Err(CdError::invalid(
+                "threads",
+                self.threads,
+                "an integer in [1, 1024]",
+            ));
+        }
         if self.keep_distance >= self.alert_distance {
             return Err(CdError::invalid(
                 "keep_distance",

@@ -377,6 +377,16 @@ impl World {
     /// Stage 2: the solver rows in sweep order: Delassus blocks, cohesion
     /// thresholds, velocity shifts, warm-start impulses.
     fn prepare_solver(&mut self) {
+        let threads = self.state.params.threads as usize;
+        let order = self.state.params.sweep_order;
+        self.nlgs
+            .make_order(self.state.contacts.len(), order, &mut self.state.rng);
+        if threads > 1 {
+            self.partition_into_strips(threads);
+        } else {
+            self.nlgs.pool = None;
+            self.nlgs.strip_ends.clear();
+        }
         let p = &self.state.params;
         let b = &self.state.bodies;
         let c = &mut self.state.contacts;
@@ -384,8 +394,6 @@ impl World {
         let h = p.dt;
         let g = p.gravity_norm();
         let may_form = !self.state.bonds_frozen;
-        self.nlgs
-            .make_order(c.len(), p.sweep_order, &mut self.state.rng);
         self.nlgs.rows.clear();
         self.nlgs.bodies.clear();
         self.nlgs.bodies.extend((0..b.len()).map(|i| {
@@ -449,6 +457,56 @@ impl World {
                 rn_shifted: (rn + ch).max(0.0),
                 rt,
             });
+        }
+    }
+
+    /// For the parallel NLGS: splits the movable grains into `k` vertical
+    /// strips of equal counts (by x), and reorders the sweep so that each
+    /// strip's interior contacts come first, strip by strip, then the seam
+    /// (contacts between two strips). Immovable bodies and walls belong to
+    /// every strip: the parallel sweep never writes them.
+    fn partition_into_strips(&mut self, k: usize) {
+        let b = &self.state.bodies;
+        let c = &self.state.contacts;
+        let mut movable: Vec<(f64, usize)> = (0..b.len())
+            .filter(|&i| b.inv_mass[i] > 0.0)
+            .map(|i| (b.x[i], i))
+            .collect();
+        movable.sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+        const ANY: u32 = u32::MAX;
+        let mut strip = vec![ANY; b.len() + 1];
+        let per = movable.len().div_ceil(k).max(1);
+        for (rank, &(_, i)) in movable.iter().enumerate() {
+            strip[i] = (rank / per) as u32;
+        }
+        let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); k + 1];
+        for &a in &self.nlgs.order {
+            let (i, j, wall) = split_key(c.key[a as usize]);
+            let si = strip[i as usize];
+            let sj = if wall { ANY } else { strip[j as usize] };
+            let s = match (si, sj) {
+                (ANY, ANY) => 0,
+                (ANY, s) | (s, ANY) => s as usize,
+                (s, t) if s == t => s as usize,
+                _ => k,
+            };
+            buckets[s].push(a);
+        }
+        self.nlgs.order.clear();
+        self.nlgs.strip_ends.clear();
+        for (s, bucket) in buckets.iter().enumerate() {
+            self.nlgs.order.extend_from_slice(bucket);
+            if s < k {
+                self.nlgs.strip_ends.push(self.nlgs.order.len());
+            }
+        }
+        let rebuild = self
+            .nlgs
+            .pool
+            .as_ref()
+            .is_none_or(|p| p.current_num_threads() != k);
+        if rebuild {
+            self.nlgs.pool = rayon::ThreadPoolBuilder::new().num_threads(k).build().ok();
         }
     }
 

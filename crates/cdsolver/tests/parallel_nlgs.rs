@@ -1,0 +1,121 @@
+//! The parallel NLGS (strips swept in parallel, then their seam): the
+//! analytic cases hold with threads on, every step converges to the same
+//! tolerance as the sequential sweep, and results are bit-identical for a
+//! fixed thread count.
+
+use cdsolver::scenario::{CollapseRun, DepositRun, StepConfig};
+use cdsolver::{Parameters, World};
+
+const R: f64 = 0.0025;
+const G: f64 = 9.81;
+
+fn threaded(threads: u32) -> Parameters {
+    Parameters {
+        tolerance: 1e-10,
+        max_iterations: 2000,
+        threads,
+        ..Parameters::default()
+    }
+}
+
+#[test]
+fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_with_threads() {
+    let angle = (0.3f64).atan();
+    let p = Parameters {
+        gravity: [G * angle.sin(), -G * angle.cos()],
+        ..threaded(2)
+    };
+    let mut w = World::new(p).unwrap();
+    w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
+    for k in 0..40 {
+        w.add_disk(k as f64 * 3.0 * R, R - 1e-9, R, false).unwrap();
+    }
+    for _ in 0..200 {
+        w.step().unwrap();
+    }
+    let expected = 2.0 / 3.0 * G * angle.sin();
+    for &vx in &w.bodies().vx {
+        let acc = vx / w.time();
+        assert!(
+            (acc - expected).abs() < 0.01 * expected,
+            "a = {acc} vs {expected}"
+        );
+    }
+}
+
+#[test]
+fn side_by_side_hanging_chains_hold_or_break_at_one_bond_with_threads() {
+    for (bond, holds) in [(1.05, true), (0.95, false)] {
+        let p = Parameters {
+            bond_number: bond,
+            ..threaded(2)
+        };
+        let mut w = World::new(p).unwrap();
+        w.add_wall([0.0, 0.0], [0.0, -1.0]).unwrap();
+        let mut bottoms = Vec::new();
+        for c in 0..10 {
+            let x = c as f64 * 4.0 * R;
+            w.add_disk(x, -(R - 1e-9), R, false).unwrap();
+            bottoms.push(
+                w.add_disk(x, -(R - 1e-9) - (2.0 * R - 1e-9), R, false)
+                    .unwrap(),
+            );
+        }
+        let y0: Vec<f64> = bottoms.iter().map(|&i| w.bodies().y[i]).collect();
+        for _ in 0..500 {
+            w.step().unwrap();
+        }
+        for (k, &i) in bottoms.iter().enumerate() {
+            let drop = y0[k] - w.bodies().y[i];
+            assert_eq!(drop < 1e-8, holds, "B = {bond}: chain {k} dropped {drop}");
+        }
+    }
+}
+
+fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    let mut cfg = StepConfig {
+        grains: 400,
+        width: 0.12,
+        ..StepConfig::paper()
+    };
+    cfg.solver.threads = threads;
+    let mut dep = DepositRun::new(&cfg, 9).unwrap();
+    dep.run(|_, _, _| Ok(())).unwrap();
+    let mut c = CollapseRun::new(dep.world, cfg.clone(), dep.info.clone(), 5.0, 0.04).unwrap();
+    let mut reports = Vec::new();
+    c.run(|_, r, _| {
+        reports.push((r.converged, r.residual, r.iterations));
+        Ok(())
+    })
+    .unwrap();
+    let b = c.world.bodies();
+    let bits =
+        b.x.iter()
+            .chain(&b.y)
+            .chain(&b.vx)
+            .map(|v| v.to_bits())
+            .collect();
+    (bits, reports)
+}
+
+#[test]
+fn parallel_sweeps_converge_like_sequential_ones_and_are_deterministic() {
+    let tol = Parameters::default().tolerance;
+    let (seq, seq_reports) = collapse_with(1);
+    let (par, par_reports) = collapse_with(2);
+    for (converged, residual, _) in seq_reports.iter().chain(&par_reports) {
+        assert!(
+            *converged && *residual < tol,
+            "every step converges: residual {residual}"
+        );
+    }
+    let mean = |r: &[(bool, f64, u32)]| r.iter().map(|x| x.2 as f64).sum::<f64>() / r.len() as f64;
+    let (ms, mp) = (mean(&seq_reports), mean(&par_reports));
+    assert!(
+        mp < 2.0 * ms + 20.0,
+        "parallel iterations {mp} vs sequential {ms}"
+    );
+    assert_ne!(seq, par, "another sweep order: not the same bits");
+    let (again, _) = collapse_with(2);
+    assert_eq!(par, again, "bit-identical for a fixed thread count");
+}
