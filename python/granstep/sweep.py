@@ -180,7 +180,7 @@ class Sweep:
         """The reduced study of ``granstep reproduce --quick`` (demo step, see docs/sweeps.md)."""
         return cls(
             step=StepConfig.demo(),
-            seeds=(0, 1, 2),
+            seeds=(0, 1),
             bonds=(0.0, 5.0, 10.0, 20.0),
             until=0.25,
             base="demo",
