@@ -38,6 +38,7 @@ class _Params(TypedDict):
     broad_phase: Literal["bvh", "grid"]
     max_initial_overlap: float
     seed: int
+    threads: int
 
 class _StepReport(TypedDict):
     step: int
@@ -84,6 +85,7 @@ class Scene:
         broad_phase: Literal["bvh", "grid"] = "bvh",
         max_initial_overlap: _Real = 1e-6,
         seed: SupportsIndex = 0,
+        threads: SupportsIndex = 1,
     ) -> Self: ...
     def set_params(self, **kwargs: Any) -> None: ...
     def add_disk(self, x: _Real, y: _Real, radius: _Real, fixed: bool = False) -> int: ...

@@ -49,7 +49,7 @@ const POSITIONAL: [&str; 9] = [
 ];
 
 /// Keyword-only constructor arguments.
-const KEYWORD_ONLY: [&str; 13] = [
+const KEYWORD_ONLY: [&str; 14] = [
     "cohesion",
     "cone",
     "keep_distance",
@@ -63,6 +63,7 @@ const KEYWORD_ONLY: [&str; 13] = [
     "broad_phase",
     "max_initial_overlap",
     "seed",
+    "threads",
 ];
 
 const COHESION: [&str; 3] = ["bond", "range", "irreversible"];
@@ -124,6 +125,7 @@ fn set_parameter(p: &mut Parameters, name: &str, value: &Bound<'_, PyAny>) -> Py
         }
         "max_initial_overlap" => p.max_initial_overlap = real(value, name)?,
         "seed" => p.seed = integer(value, name, 0, u64::MAX as i128)? as u64,
+        "threads" => p.threads = integer(value, name, 1, 1024)? as u32,
         _ => {
             return Err(PyTypeError::new_err(format!(
                 "Scene() got an unexpected keyword argument '{name}'"
@@ -231,6 +233,7 @@ fn parameters_dict<'py>(py: Python<'py>, p: &Parameters) -> PyResult<Bound<'py, 
     )?;
     d.set_item("max_initial_overlap", p.max_initial_overlap)?;
     d.set_item("seed", p.seed)?;
+    d.set_item("threads", p.threads)?;
     Ok(d)
 }
 
