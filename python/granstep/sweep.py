@@ -360,18 +360,38 @@ def run_dir(out: PathLike, bond: float, seed: int) -> Path:
     return Path(out) / "runs" / run_name(bond, seed)
 
 
-def write_text_atomic(path: Path, text: str) -> None:
+def _umask_mode() -> int:
+    """The mode a plain ``open()`` would give a new file (mkstemp's is 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _write_atomic(path: Path, fill: Callable[[str], None]) -> Path:
+    """Fill a temporary file beside ``path``, fsync it and rename it over ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
+        fill(tmp)
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return path
+
+
+def write_text_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (readable as a plain file would be)."""
+    return _write_atomic(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def write_parquet_atomic(table: pl.DataFrame, path: Path) -> Path:
+    """Write ``table`` to ``path`` atomically (readable as a plain file would be)."""
+    return _write_atomic(path, lambda tmp: table.write_parquet(tmp))
 
 
 def claim_dir(sweep: Sweep, out: PathLike) -> Path:
@@ -589,8 +609,11 @@ class LocalExecutor:
         return isinstance(err, cf.process.BrokenProcessPool)
 
     def restart(self) -> bool:
-        """Replace a broken pool (a worker was killed); False once restarts run out."""
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        """Replace a broken pool (a worker was killed); False once restarts run out.
+
+        Waits for the old pool's workers to be gone (the broken pool terminates
+        them), so that no run directory ever has two writers."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
         self.restarts += 1
         if self.restarts > MAX_POOL_RESTARTS:
             return False
@@ -627,7 +650,10 @@ class DaskExecutor:
             )
             self.client = distributed.Client(self._cluster)
         else:
-            self.client = distributed.Client(scheduler)
+            try:
+                self.client = distributed.Client(scheduler, timeout="30s")
+            except OSError as e:
+                raise ValueError(f"scheduler: cannot connect to {scheduler} ({e})") from None
         self.scheduler = scheduler
 
     def submit(self, key: str, fn: Callable[..., Any], *args: Any) -> Any:
@@ -744,8 +770,6 @@ class SweepState:
 
     def write(self) -> None:
         """Rewrite catalog.parquet (and metrics.parquet) atomically."""
-        from granstep.analysis import write_parquet_atomic
-
         write_parquet_atomic(self.catalog(), self.root / CATALOG_FILE)
         m = self.metrics()
         if m is not None:
@@ -820,13 +844,16 @@ def run_sweep(
     Raises SweepMismatchError if ``out`` holds another sweep.
     """
     root = Path(out).resolve()
-    claim_dir(sweep, root)
+    root.mkdir(parents=True, exist_ok=True)
     n_jobs = jobs or sweep.jobs or os.cpu_count() or 1
+    if n_jobs < 1:
+        raise ValueError(f"invalid value for `jobs`: {n_jobs} (an integer >= 1)")
     state = SweepState.plan(sweep, root)
     with _exclusive(root):
+        claim_dir(sweep, root)
         state.write()
-        bar = _Progress(sweep.n_runs, progress, log)
         executor = make_executor(n_jobs, scheduler)
+        bar = _Progress(sweep.n_runs, progress, log)
         interrupted = False
         try:
             _drive(state, executor, bar)

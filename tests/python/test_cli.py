@@ -93,3 +93,17 @@ def test_deposit_collapse_resume_analyze(
 
     m = pl.read_parquet(out)
     assert m.height == 1 and m["bond"][0] == 5.0
+
+
+def test_ctrl_c_exits_130_with_a_resume_note(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from granstep import runs
+
+    def interrupted(*args: object, **kw: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runs, "resume", interrupted)
+    assert main(["resume", str(tmp_path / "r")]) == 130
+    err = capsys.readouterr().err
+    assert "granstep resume" in err and str(tmp_path / "r") in err

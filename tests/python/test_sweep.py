@@ -230,28 +230,39 @@ def test_killed_sweep_resumes_every_run_exactly_once(tmp_path: Path) -> None:
 
 
 def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
-    from granstep.report import CAPTIONS, reproduce
+    from granstep.cli import main
+    from granstep.report import CAPTIONS
 
-    sw = tiny_sweep(bonds=(0.0, 5.0, 10.0), until=0.05)
-    rep = reproduce(sw, tmp_path, jobs=2, progress=False, log=lambda _: None)
-    md = (tmp_path / "report.md").read_text()
-    html = (tmp_path / "report.html").read_text()
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(tiny_sweep(bonds=(0.0, 5.0, 10.0), until=0.05).to_toml())
+    out = tmp_path / "out"
+    assert main(["reproduce", "--sweep", str(spec), "--out", str(out), "--jobs", "2"]) == 0
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
     shown = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert shown, "the report shows no figure"
-    pngs = sorted(p.relative_to(tmp_path).as_posix() for p in (tmp_path / "figures").glob("*.png"))
+    assert len(shown) >= 10, "the report shows too few figures"
+    pngs = sorted(p.relative_to(out).as_posix() for p in (out / "figures").glob("*.png"))
     assert sorted(shown) == pngs  # every image exists, every figure file is shown
     for rel in shown:
         name = Path(rel).stem
-        assert (tmp_path / "figures" / f"{name}.pdf").is_file()
+        assert (out / "figures" / f"{name}.pdf").is_file()
         assert f"**{name}.** {CAPTIONS[name]}" in md
         assert f'<figure id="{name}"><img alt="{name}" src="data:image/png;base64,' in html
     assert html.count("<img ") == len(shown)
     assert 'src="figures/' not in html  # self-contained
-    for text in ("commit", "seeds (2): 0, 1", "Bond numbers (3): 0, 5, 10", "B_c", "mu (constant"):
+    for text in ("seeds (2): 0, 1", "Bond numbers (3): 0, 5, 10", "B_c", "mu (constant"):
         assert text in md
-    assert "t0/T" in md and "(t80−tm)/T" in md and "alpha (°)" in md
-    assert set(rep.stages) >= {"sweep (wall)", "figures", "analysis: summary and fits"}
+    for text in (
+        "t0/T",
+        "(t80−tm)/T",
+        "(t80−t0)/T",
+        "alpha (°)",
+        "| sweep (wall) |",
+        "| figures |",
+    ):
+        assert text in md
     from granstep import _core
 
     version, commit = _core.software()
-    assert version in md and commit in md
+    assert f"granstep {version}, commit `{commit}`" in md
+    assert "[step.solver]" in md  # the full config
