@@ -47,22 +47,33 @@ fn main() {
         r.detect_seconds * 1e3,
         (r.iterations as f64 * r.contacts as f64) / r.solve_seconds
     );
-    // Collapse steps.
-    let mut c = CollapseRun::new(World::from_state(ck.world), cfg, info, 0.0, 1.0).unwrap();
-    let t0 = Instant::now();
-    let (mut it, mut det, mut sol) = (0u64, 0.0, 0.0);
-    let n = 100;
-    for _ in 0..n {
-        let (r, _) = c.step().unwrap();
-        it += r.iterations as u64;
-        det += r.detect_seconds;
-        sol += r.solve_seconds;
+    // Collapse steps, one and two threads.
+    for threads in [1u32, 2] {
+        let mut state = ck.world.clone();
+        state.params.threads = threads;
+        let mut c = CollapseRun::new(
+            World::from_state(state),
+            cfg.clone(),
+            info.clone(),
+            0.0,
+            1.0,
+        )
+        .unwrap();
+        let t0 = Instant::now();
+        let (mut it, mut det, mut sol) = (0u64, 0.0, 0.0);
+        let n = 100;
+        for _ in 0..n {
+            let (r, _) = c.step().unwrap();
+            it += r.iterations as u64;
+            det += r.detect_seconds;
+            sol += r.solve_seconds;
+        }
+        println!(
+            "collapse B=0: {:.2} ms/step, {:.1} it/step, detect {:.3} ms, solve {:.2} ms",
+            t0.elapsed().as_secs_f64() / n as f64 * 1e3,
+            it as f64 / n as f64,
+            det / n as f64 * 1e3,
+            sol / n as f64 * 1e3
+        );
     }
-    println!(
-        "collapse B=0: {:.2} ms/step, {:.1} it/step, detect {:.3} ms, solve {:.2} ms",
-        t0.elapsed().as_secs_f64() / n as f64 * 1e3,
-        it as f64 / n as f64,
-        det / n as f64 * 1e3,
-        sol / n as f64 * 1e3
-    );
 }

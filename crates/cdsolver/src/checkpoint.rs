@@ -19,7 +19,7 @@ use crate::world::WorldState;
 
 const MAGIC: &[u8; 8] = b"GSTPCKPT";
 /// Version of the checkpoint format; bumped on any change of [`WorldState`].
-pub const CHECKPOINT_VERSION: u32 = 1;
+pub const CHECKPOINT_VERSION: u32 = 2;
 const HEADER: usize = 8 + 4 + 8 + 4;
 
 /// What a checkpoint file holds.

@@ -4,7 +4,7 @@
 //! from the current body velocities, solves its 2x2 problem exactly (the
 //! local Delassus block of two disks is diagonal) and pushes the change of
 //! impulse to both bodies at once. Every `check_interval` sweeps, the sweep
-//! is a check pass measuring the convergence in the manner of LMGC90's
+//! (and after the first) is a check pass measuring the convergence in the manner of LMGC90's
 //! 'QM/16' test: the quadratic mean of the local-velocity changes W dR over
 //! the quadratic mean of the velocities W R the impulses produce must fall
 //! below the tolerance, and the largest single change below 16.666 times it.
@@ -159,7 +159,10 @@ impl Nlgs {
         while iter < s.max_iterations {
             iter += 1;
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
-            let check = iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
+            // A check after the first sweep lets a warm-started quasi-static
+            // step stop at once; then every `check_interval` sweeps.
+            let check =
+                iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
             if check {
                 let acc = match &self.pool {
                     Some(pool) => sweep_parallel::<true>(
