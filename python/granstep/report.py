@@ -521,6 +521,22 @@ def _figure_blocks(rep: Reproduction) -> list[Block]:
     return blocks
 
 
+def _reduced_note(rep: Reproduction) -> list[Block]:
+    """A warning for steps far smaller than the paper's (whose numbers are noisy)."""
+    cfg = rep.sweep.step
+    if cfg.grains >= 2000 and len(rep.sweep.seeds) >= 5:
+        return []
+    return [
+        (
+            "p",
+            f"Note: a reduced study ({cfg.grains} grains, {len(rep.sweep.seeds)} seeds). The "
+            "rate of a small step peaks at a few grains per frame and its failure band holds a "
+            "handful of grains, so the angles and the fits below are noisy: this checks the "
+            "pipeline, it does not measure the paper's numbers (`granstep reproduce` does).",
+        )
+    ]
+
+
 def report_blocks(rep: Reproduction) -> list[Block]:
     """The report's content, in order."""
     return [
@@ -532,6 +548,7 @@ def report_blocks(rep: Reproduction) -> list[Block]:
             "Mohr–Coulomb wedge model. The same command gives the same numbers.",
         ),
         *_config_blocks(rep),
+        *_reduced_note(rep),
         *_run_blocks(rep),
         *_summary_blocks(rep),
         *_fit_blocks(rep.fits),
