@@ -8,6 +8,7 @@
     granstep sweep SWEEP.toml --out DIR [--jobs N] [--scheduler tcp://HOST:PORT|local]
     granstep reproduce --out DIR [--quick]
     granstep demo --out DIR                  (= reproduce --quick)
+    granstep bench [--quick] [--full] [--out DIR]   (granstep.bench)
 
 Errors in the input (a bad config, a missing file, another sweep in the output
 directory) print ``error: <message>`` and exit with status 2; Ctrl-C exits
@@ -146,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     analysis.add_analyze_parser(sub)
 
+    # Listed for --help; its arguments go to granstep.bench.main untouched (see main).
+    sub.add_parser("bench", help="benchmarks: granstep against pymunk, Siconos and itself")
+
     p = sub.add_parser("figures", help="draw every figure of a sweep directory")
     p.add_argument("sweep_dir", metavar="SWEEP_DIR")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -176,8 +180,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``granstep`` console script; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    if argv[:1] == ["bench"]:
+        from granstep import bench
+
+        args = argparse.Namespace(command="bench", func=lambda _: bench.main(argv[1:]))
+    else:
+        args = parser.parse_args(argv)
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

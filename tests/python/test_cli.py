@@ -11,7 +11,17 @@ import pytest
 
 from granstep.cli import main
 
-SUBCOMMANDS = ("deposit", "collapse", "resume", "analyze", "figures", "sweep", "reproduce", "demo")
+SUBCOMMANDS = (
+    "deposit",
+    "collapse",
+    "resume",
+    "analyze",
+    "figures",
+    "sweep",
+    "reproduce",
+    "demo",
+    "bench",
+)
 
 
 def test_help_lists_the_subcommands(capsys: pytest.CaptureFixture[str]) -> None:
