@@ -1,0 +1,364 @@
+"""How much the failure metrics depend on the analysis' free choices.
+
+For every run: the threshold r_th (0.05 d to 0.5 d), the relative band width
+(5 % to 25 %) and the instant of characterisation t_z (z = 50 ... 90; the paper
+uses t_80). The instants come from :func:`granstep.analysis.failure` at each
+r_th (they do not depend on the band); the band at t_z is then selected with the
+same definition as ``analysis.failure`` uses at t_80 — grains with
+``r_th d <= dr <= r_th d (1 + band)`` at t_z, ``dr`` from
+:func:`analysis.displacement_field` — and fitted with :func:`analysis.fit_line`.
+At (r_th, band, z) = (r, 0.10, 80) the row reproduces ``analysis.failure`` exactly.
+
+The robustness criterion (docs/beyond.md): at a threshold r_th the *shape* of
+alpha(B) agrees with the reference r_th = 0.2 d (band 10 %, t_80) when
+(1) the least-squares slope d alpha / dB of the ensemble means has the same sign,
+and (2) the Spearman rank correlation of the ensemble means over the Bond
+numbers is at least 0.8. The robust range is the contiguous interval of tested
+thresholds around 0.2 d where both hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from granstep import analysis
+from granstep.analysis import write_parquet_atomic
+
+__all__ = [
+    "BANDS",
+    "R_TH",
+    "ZS",
+    "add_sensitivity_parser",
+    "fig_alpha_vs_threshold",
+    "fig_duration_vs_threshold",
+    "find_runs",
+    "robust_range",
+    "robustness",
+    "sensitivity_table",
+]
+
+#: Thresholds tested, in units of d.
+R_TH = (0.05, 0.075, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+#: Relative band widths tested.
+BANDS = (0.05, 0.10, 0.15, 0.20, 0.25)
+#: Instants of characterisation t_z tested.
+ZS = (50, 60, 70, 80, 90)
+REFERENCE = {"r_th": 0.2, "band": 0.10, "z": 80}
+SPEARMAN_MIN = 0.8
+
+PathLike = str | os.PathLike[str]
+
+
+def run_rows(
+    run: Any,
+    r_th: Sequence[float] = R_TH,
+    bands: Sequence[float] = BANDS,
+    zs: Sequence[int] = ZS,
+    displacement: str = "path",
+) -> list[dict[str, Any]]:
+    """The rows of :func:`sensitivity_table` for one run (one per r_th x band x z)."""
+    data = analysis.as_run(run)
+    field = analysis.displacement_field(data, displacement=displacement)
+    d = data.meta["d"]
+    rows = []
+    for r in r_th:
+        m = analysis.failure(data, r_th=r, band=0.10, z=zs, displacement=displacement)
+        thr = r * d
+        for z in zs:
+            t = m.t_z(z)
+            snap = field.filter(pl.col("t") == t) if t is not None else field.clear()
+            for b in bands:
+                row = _base_row(m, data.meta, r, b, z)
+                if t is None:
+                    row["missing"] = m.missing.get(f"t{z}", f"t{z} missing")
+                    rows.append(row)
+                    continue
+                sel = snap.filter((pl.col("dr") >= thr) & (pl.col("dr") <= thr * (1.0 + b)))
+                row["n_band"] = sel.height
+                try:
+                    fit = analysis.fit_line(sel["x"].to_numpy(), sel["y"].to_numpy())
+                except ValueError as err:
+                    row["missing"] = f"fit: {err}"
+                else:
+                    row.update(
+                        alpha_deg=fit.alpha_deg,
+                        slope=fit.slope,
+                        slope_stderr_pct=fit.slope_stderr_pct,
+                    )
+                rows.append(row)
+        del m
+    return rows
+
+
+def _base_row(
+    m: analysis.FailureMetrics, meta: dict[str, Any], r: float, b: float, z: int
+) -> dict[str, Any]:
+    tz = m.t_z(z)
+    return {
+        "run": str(meta.get("run", meta.get("path", ""))),
+        "seed": None if meta.get("seed") is None else int(meta["seed"]),
+        "bond": None if meta.get("bond") is None else float(meta["bond"]),
+        "H_over_d": float(meta["H"]) / m.d if meta.get("H") else None,
+        "r_th": float(r),
+        "band": float(b),
+        "z": int(z),
+        "t0_T": m.t0_T,
+        "tm_T": m.tm_T,
+        "t80_T": m.t80_T,
+        "tz_T": None if tz is None else tz / m.T,
+        "dur_m80_T": None if m.t80 is None or m.tm is None else (m.t80 - m.tm) / m.T,
+        "dur_mz_T": None if tz is None or m.tm is None else (tz - m.tm) / m.T,
+        "n_band": 0,
+        "alpha_deg": None,
+        "slope": None,
+        "slope_stderr_pct": None,
+        "missing": "",
+    }
+
+
+_SCHEMA = {
+    "run": pl.String,
+    "seed": pl.Int64,
+    "bond": pl.Float64,
+    "H_over_d": pl.Float64,
+    "r_th": pl.Float64,
+    "band": pl.Float64,
+    "z": pl.Int64,
+    "t0_T": pl.Float64,
+    "tm_T": pl.Float64,
+    "t80_T": pl.Float64,
+    "tz_T": pl.Float64,
+    "dur_m80_T": pl.Float64,
+    "dur_mz_T": pl.Float64,
+    "n_band": pl.Int64,
+    "alpha_deg": pl.Float64,
+    "slope": pl.Float64,
+    "slope_stderr_pct": pl.Float64,
+    "missing": pl.String,
+}
+
+
+def sensitivity_table(
+    runs: Iterable[Any],
+    r_th: Sequence[float] = R_TH,
+    bands: Sequence[float] = BANDS,
+    zs: Sequence[int] = ZS,
+    displacement: str = "path",
+) -> pl.DataFrame:
+    """One row per run x r_th x band x z: instants over T, durations, band size, alpha.
+
+    Columns: run, seed, bond, H_over_d, r_th (d), band, z, t0_T, tm_T, t80_T,
+    tz_T, dur_m80_T = (t80 - tm)/T, dur_mz_T = (tz - tm)/T, n_band, alpha_deg,
+    slope, slope_stderr_pct, missing (reason, empty when complete). Runs are
+    analysed one at a time.
+    """
+    rows: list[dict[str, Any]] = []
+    for run in runs:
+        rows += run_rows(run, r_th, bands, zs, displacement)
+    if not rows:
+        raise ValueError("runs: no run given")
+    return pl.DataFrame(rows, schema=_SCHEMA)
+
+
+def _ensemble(table: pl.DataFrame, value: str) -> pl.DataFrame:
+    return (
+        table.drop_nulls(value)
+        .group_by("bond", "r_th", "band", "z")
+        .agg(
+            pl.col(value).mean().alias("mean"),
+            pl.col(value).std().alias("std"),
+            pl.len().alias("n_runs"),
+        )
+        .sort("bond", "r_th", "band", "z")
+    )
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra = np.argsort(np.argsort(a)).astype(float)
+    rb = np.argsort(np.argsort(b)).astype(float)
+    if ra.std() == 0 or rb.std() == 0:
+        return math.nan
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def robustness(
+    table: pl.DataFrame, band: float = 0.10, z: int = 80, ref_r_th: float = 0.2
+) -> pl.DataFrame:
+    """Per r_th: slope d alpha/dB (deg per unit B) of the ensemble means, its sign
+    agreement with ``ref_r_th``, the Spearman rank correlation of alpha(B) with the
+    reference's, and ``robust`` (same sign and Spearman >= 0.8). Needs >= 2 Bond numbers
+    (>= 3 for a rank correlation; with 2, only the sign is compared)."""
+    ens = _ensemble(table.filter((pl.col("band") == band) & (pl.col("z") == z)), "alpha_deg")
+    ref = ens.filter(pl.col("r_th") == ref_r_th).select("bond", pl.col("mean").alias("ref"))
+    out = []
+    ref_slope = _slope(ref["bond"].to_numpy(), ref["ref"].to_numpy())
+    for r in sorted(ens["r_th"].unique().to_list()):
+        joined = ens.filter(pl.col("r_th") == r).join(ref, on="bond", how="inner").sort("bond")
+        b, a, ar = (joined[c].to_numpy() for c in ("bond", "mean", "ref"))
+        slope = _slope(b, a)
+        rho = _spearman(a, ar) if b.size >= 3 else math.nan
+        same = bool(np.sign(slope) == np.sign(ref_slope)) if math.isfinite(slope) else False
+        ok = same and (b.size < 3 or (math.isfinite(rho) and rho >= SPEARMAN_MIN))
+        out.append(
+            {
+                "r_th": r,
+                "n_bonds": int(b.size),
+                "slope_deg_per_B": slope,
+                "ref_slope_deg_per_B": ref_slope,
+                "same_sign": same,
+                "spearman": rho,
+                "robust": ok and b.size >= 2,
+            }
+        )
+    return pl.DataFrame(out)
+
+
+def _slope(b: np.ndarray, a: np.ndarray) -> float:
+    if b.size < 2 or np.ptp(b) == 0:
+        return math.nan
+    return float(np.polyfit(b, a, 1)[0])
+
+
+def robust_range(rob: pl.DataFrame, ref_r_th: float = 0.2) -> tuple[float, float] | None:
+    """The contiguous interval of tested r_th around ``ref_r_th`` where ``robust`` holds."""
+    r = rob.sort("r_th")
+    values, ok = r["r_th"].to_list(), r["robust"].to_list()
+    if ref_r_th not in values or not ok[values.index(ref_r_th)]:
+        return None
+    k = values.index(ref_r_th)
+    lo = hi = k
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    while hi < len(values) - 1 and ok[hi + 1]:
+        hi += 1
+    return values[lo], values[hi]
+
+
+# ---------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------
+
+
+def _vs_threshold(table: pl.DataFrame, value: str, ylabel: str, band: float, z: int) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    ens = _ensemble(table.filter((pl.col("band") == band) & (pl.col("z") == z)), value)
+    fig = Figure(figsize=(6.0, 4.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    bonds = sorted(ens["bond"].drop_nulls().unique().to_list())
+    colors = _colors(len(bonds))
+    for bond, color in zip(bonds, colors, strict=True):
+        e = ens.filter(pl.col("bond") == bond).sort("r_th")
+        ax.errorbar(
+            e["r_th"].to_numpy(),
+            e["mean"].to_numpy(),
+            yerr=e["std"].fill_null(0.0).to_numpy(),
+            marker="o",
+            ms=4,
+            capsize=3,
+            color=color,
+            label=f"B = {bond:g}",
+        )
+    ax.axvline(REFERENCE["r_th"], color="0.6", ls=":", lw=1)
+    ax.set_xlabel("$r_{th}\\,/\\,d$")
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"band {100 * band:g} %, at $t_{{{z}}}$; mean ± std over runs", fontsize=9)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _colors(n: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    return [cmap(v) for v in np.linspace(0.0, 0.9, max(n, 1))][:n]
+
+
+def fig_alpha_vs_threshold(table: pl.DataFrame, band: float = 0.10, z: int = 80) -> Any:
+    """alpha (degrees) against r_th, one curve per Bond number, ensemble error bars."""
+    return _vs_threshold(table, "alpha_deg", "$\\alpha$ (deg)", band, z)
+
+
+def fig_duration_vs_threshold(table: pl.DataFrame, band: float = 0.10, z: int = 80) -> Any:
+    """(t80 - tm)/T against r_th, one curve per Bond number, ensemble error bars."""
+    return _vs_threshold(table, "dur_m80_T", "$(t_{80} - t_m)\\,/\\,T$", band, z)
+
+
+# ---------------------------------------------------------------------------
+# Inputs and CLI: granstep sensitivity SWEEP_DIR|RUN_DIR... --out DIR
+# ---------------------------------------------------------------------------
+
+
+def find_runs(paths: Sequence[PathLike]) -> list[Path]:
+    """Complete collapse run dirs, from run dirs or sweep dirs (``runs/*/run.json``)."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        candidates = [p] if (p / "run.json").is_file() else sorted(p.glob("runs/*"))
+        for c in candidates:
+            meta_file = c / "run.json"
+            if not meta_file.is_file():
+                continue
+            meta = json.loads(meta_file.read_text())
+            if meta.get("status") == "complete" and meta.get("kind", "collapse") == "collapse":
+                found.append(c)
+    return found
+
+
+def statement(rob: pl.DataFrame, ref_r_th: float = 0.2) -> str:
+    """A one-paragraph statement of the threshold range over which alpha(B) keeps its shape."""
+    rng = robust_range(rob, ref_r_th)
+    n_bonds = int(rob["n_bonds"].max()) if rob.height else 0
+    if n_bonds < 2:
+        return "Fewer than two Bond numbers: the shape of alpha(B) cannot be assessed."
+    if rng is None:
+        return f"The reference r_th = {ref_r_th:g} d has no measurable alpha(B) shape."
+    return (
+        f"Over {n_bonds} Bond numbers, the shape of alpha(B) (sign of d alpha/dB and "
+        f"Spearman rank correlation >= {SPEARMAN_MIN:g} with r_th = {ref_r_th:g} d, "
+        f"band 10 %, at t_80) is robust for r_th from {rng[0]:g} d to {rng[1]:g} d."
+    )
+
+
+def add_sensitivity_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``sensitivity`` (handler in ``func``)."""
+    p = subparsers.add_parser(
+        "sensitivity", help="failure metrics against r_th, band width and t_z"
+    )
+    p.add_argument("paths", nargs="+", metavar="SWEEP_DIR|RUN_DIR")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--displacement", choices=analysis.DISPLACEMENTS, default="path")
+    p.set_defaults(func=_handler)
+    return p
+
+
+def _handler(args: argparse.Namespace) -> int:
+    from granstep.figures import save_figure
+    from granstep.runs import open_run
+    from granstep.sweep import write_text_atomic
+
+    dirs = find_runs(args.paths)
+    if not dirs:
+        print("no complete collapse run found")
+        return 1
+    out = Path(args.out)
+    table = sensitivity_table((open_run(p) for p in dirs), displacement=args.displacement)
+    write_parquet_atomic(table, out / "sensitivity.parquet")
+    rob = robustness(table)
+    write_parquet_atomic(rob, out / "robustness.parquet")
+    save_figure(fig_alpha_vs_threshold(table), out, "alpha_vs_r_th")
+    save_figure(fig_duration_vs_threshold(table), out, "duration_vs_r_th")
+    text = statement(rob)
+    write_text_atomic(out / "robustness.md", text + "\n\n" + str(rob) + "\n")
+    print(f"{table.height} rows from {len(dirs)} run(s) -> {out}\n{text}")
+    return 0
