@@ -1,0 +1,58 @@
+"""Yield height: the bisection on a synthetic stability function, the model reading,
+and one trimmed trial on a tiny deposit."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+import granstep
+from granstep import model
+from granstep import yield_height as yh
+
+
+@pytest.mark.parametrize("threshold", [0.0123, 0.05, 0.0999])
+def test_bisection_finds_the_threshold_of_a_stability_function(threshold: float) -> None:
+    calls: list[float] = []
+
+    def stands(h: float) -> bool:
+        calls.append(h)
+        return h < threshold
+
+    tol = 1e-5
+    h_y, (lo, hi) = yh.bisect_height(stands, 0.01, 0.1, tol)
+    assert lo <= threshold <= hi
+    assert hi - lo <= tol
+    assert abs(h_y - threshold) <= tol / 2
+    assert len(calls) == math.ceil(math.log2(0.09 / tol))
+
+
+def test_bisection_refuses_a_bad_bracket() -> None:
+    with pytest.raises(ValueError, match="hi > lo"):
+        yh.bisect_height(lambda h: True, 1.0, 1.0, 0.1)
+    with pytest.raises(ValueError, match="tol"):
+        yh.bisect_height(lambda h: True, 0.0, 1.0, 0.0)
+
+
+def test_model_reading_inverts_the_yield_height() -> None:
+    phi, tau, d, bond = 20.0, 0.01, 0.005, 30.0
+    alpha = 45.0 + phi / 2
+    h_y = float(model.yield_height(tau, phi, alpha))
+    out = yh.model_reading(h_y, alpha, bond, d)
+    assert out["phi_deg"] == pytest.approx(phi)
+    assert out["tau_c_over_rho_g"] == pytest.approx(tau)
+    assert out["n"] == pytest.approx(math.pi * d * bond / (4 * tau))
+    assert yh.model_reading(h_y, None, bond, d)["phi_deg"] is None
+
+
+def test_trimmed_cohesionless_step_fails_and_a_short_cohesive_one_stands(tmp_path: Path) -> None:
+    cfg = granstep.StepConfig.demo().replace(grains=120, width=0.05)
+    dep = granstep.deposit(cfg, seed=0, out=tmp_path / "dep")
+    d = dep.meta["d"]
+    tall, _ = yh.run_trial(dep, 10 * d, 0.0, by_T=0.6)
+    assert not tall.stands and tall.n_free < 120
+    short, run = yh.run_trial(dep, 8 * d, 40.0, by_T=0.6)
+    assert short.stands
+    assert run.frames["id"].n_unique() == short.n_free
