@@ -41,8 +41,8 @@ class Run:
             self.meta: dict[str, Any] = json.loads(meta_path.read_text())
         except json.JSONDecodeError as e:
             raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
-        if not isinstance(self.meta, dict) or "kind" not in self.meta:
-            raise ValueError(f"{meta_path}: not a granstep run description (no 'kind')")
+        if not isinstance(self.meta, dict):
+            raise ValueError(f"{meta_path}: not a granstep run description (not a JSON object)")
 
     def __repr__(self) -> str:
         m = self.meta
