@@ -146,6 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_resume)
 
     analysis.add_analyze_parser(sub)
+    # Beyond the paper (issue 7): threshold sensitivity, yield height, views.
+    from granstep import sensitivity, views, yield_height
+
+    sensitivity.add_sensitivity_parser(sub)
+    yield_height.add_yield_height_parser(sub)
+    views.add_vtk_parser(sub)
+    views.add_animate_parser(sub)
 
     # Listed for --help; its arguments go to granstep.bench.main untouched (see main).
     sub.add_parser("bench", help="benchmarks: granstep against pymunk, Siconos and itself")

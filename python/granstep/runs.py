@@ -81,6 +81,12 @@ class Run:
     def config(self) -> StepConfig:
         return StepConfig(**self.meta["config"])
 
+    def to_vtk(self, out_dir: PathLike, every: int = 1) -> Path:
+        """Writes a ``.vtp`` per frame and a ``.pvd`` series for ParaView; returns the ``.pvd``."""
+        from granstep import views
+
+        return views.to_vtk(self, out_dir, every=every)
+
     def frame(self, index: int) -> pl.DataFrame:
         """The grains of one frame (index -1: the last)."""
         frames = self.frames
