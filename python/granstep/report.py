@@ -333,7 +333,7 @@ def _config_blocks(rep: Reproduction) -> list[Block]:
         ["grains", f"{cfg.grains}"],
         ["diameters", f"uniform in [{cfg.diameter_min:g}, {cfg.diameter_max:g}] m, d = {d:g} m"],
         ["box width R", f"{cfg.width:g} m = {cfg.width / d:.1f} d"],
-        ["rough floor length", f"{cfg.floor_length:g} m"],
+        ["rough floor length", f"{cfg.floor_length:g} R = {cfg.floor_length * cfg.width:g} m"],
         ["time step h", f"{s.get('dt')} s; frame every {cfg.frame_interval} steps"],
         ["micro friction mu", f"{s.get('friction')}"],
         ["restitution e_n", f"{s.get('restitution')}"],
