@@ -98,7 +98,8 @@ pub fn solve_local(
 ) -> (f64, f64) {
     let rn = (rn_shifted - un_shifted * inv_w_nn).max(0.0);
     let bound = friction_bound(rn, cohesion_impulse, friction, cone);
-    (rn, (rt - ut * inv_w_tt).clamp(-bound, bound))
+    // max then min, not f64::clamp: no assertion in the hot loop, and no panic on a NaN bound.
+    (rn, (rt - ut * inv_w_tt).max(-bound).min(bound))
 }
 
 #[cfg(test)]

@@ -344,7 +344,7 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
         let w = s.relaxation;
         rn = ((1.0 - w) * c.rn_shifted + w * rn).max(0.0);
         let bound = friction_bound(rn, c.cohesion_impulse, s.friction, cone);
-        rt = ((1.0 - w) * c.rt + w * rt).clamp(-bound, bound);
+        rt = ((1.0 - w) * c.rt + w * rt).max(-bound).min(bound);
     }
     let dn = rn - c.rn_shifted;
     let dt = rt - c.rt;
