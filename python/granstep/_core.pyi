@@ -154,6 +154,7 @@ def run_collapse(
     out: _Path,
     checkpoint_every: float = 10.0,
     progress: _Progress | None = None,
+    auto_stop: bool = False,
 ) -> dict[str, Any]: ...
 def resume_run(
     out: _Path,

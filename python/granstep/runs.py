@@ -171,26 +171,38 @@ def deposit(
 def collapse(
     dep: Run | PathLike,
     bond: float,
-    until: float = 0.3,
+    until: float | str = 0.3,
     out: PathLike = "collapse",
     *,
+    max_time: float = 2.0,
     progress: bool | Callable[[dict[str, Any]], None] = False,
     checkpoint_every: float = 10.0,
 ) -> Run:
-    """Collapses a deposit at Bond number ``bond`` from t = 0 to ``until`` seconds."""
+    """Collapses a deposit at Bond number ``bond`` from t = 0 to ``until`` seconds.
+
+    ``until="auto"`` ends the run once the failure has been characterised
+    (the rate of grains passing 0.2 d has fallen to 10 % of its peak, t_90,
+    and 0.5 T more have passed) or the grains are back at rest, and at
+    ``max_time`` seconds at the latest; run.json then says why in ``stop_reason``.
+    """
     from granstep import _core
 
     dep_path = dep.path if isinstance(dep, Run) else Path(dep)
+    auto = isinstance(until, str)
+    if auto and until != "auto":
+        raise ValueError(f"invalid value for `until`: {until!r} (a time in seconds or 'auto')")
+    end = max_time if auto else until
     return _call(
         _core.run_collapse,
         progress,
         f"collapse B={bond}",
-        float(until),
+        float(end),
         os.fspath(dep_path),
         bond,
-        until,
+        end,
         os.fspath(out),
         checkpoint_every=checkpoint_every,
+        auto_stop=auto,
     )
 
 

@@ -22,7 +22,7 @@ use crate::checkpoint::{self, Checkpoint};
 use crate::error::{CdError, Result};
 use crate::recording::{self, FrameWriter, RecordError, StepLog, StepRow};
 use crate::scenario::{
-    CollapseProgress, CollapseRun, DepositInfo, DepositProgress, DepositRun, StepConfig,
+    AutoStop, CollapseProgress, CollapseRun, DepositInfo, DepositProgress, DepositRun, StepConfig,
 };
 use crate::world::{StepReport, World};
 
@@ -232,13 +232,31 @@ pub fn collapse(
     out: &Path,
     opts: &mut RunOptions,
 ) -> Result<RunSummary> {
+    collapse_with(deposit_dir, bond, until, None, out, opts)
+}
+
+/// [`collapse`], optionally ended automatically once the failure is
+/// characterised or the grains are at rest (`until` is then the latest end).
+pub fn collapse_with(
+    deposit_dir: &Path,
+    bond: f64,
+    until: f64,
+    auto_stop: Option<AutoStop>,
+    out: &Path,
+    opts: &mut RunOptions,
+) -> Result<RunSummary> {
     let (world, config, info) = load_deposit(deposit_dir)?;
-    let run = CollapseRun::new(world, config.clone(), info.clone(), bond, until)?;
+    let mut run = CollapseRun::new(world, config.clone(), info.clone(), bond, until)?;
+    let auto = auto_stop.is_some();
+    if let Some(a) = auto_stop {
+        run = run.with_auto_stop(a)?;
+    }
     prepare_dir(out)?;
     let mut meta = base_meta("collapse", &config, &info);
     meta["seed"] = json!(info.seed);
     meta["bond"] = json!(bond);
     meta["until"] = json!(until);
+    meta["auto_stop"] = json!(auto);
     meta["deposit"] = json!(std::fs::canonicalize(deposit_dir)
         .unwrap_or(deposit_dir.to_path_buf())
         .display()
@@ -356,7 +374,11 @@ fn restart(out: &Path, meta: &Value, opts: &mut RunOptions) -> Result<RunSummary
             let dep = PathBuf::from(meta["deposit"].as_str().unwrap_or_default());
             let bond = meta["bond"].as_f64().unwrap_or(0.0);
             let until = meta["until"].as_f64().unwrap_or(0.0);
-            collapse(&dep, bond, until, out, opts)
+            let auto = meta["auto_stop"]
+                .as_bool()
+                .unwrap_or(false)
+                .then(AutoStop::default);
+            collapse_with(&dep, bond, until, auto, out, opts)
         }
         other => Err(CdError::invalid(
             "kind",
@@ -535,6 +557,11 @@ fn drive(
     meta["frames_written"] = json!(frames.frames_written());
     meta["steps_written"] = json!(steps.len());
     meta["end_time"] = json!(s.world().time());
+    if let Scenario::Collapse(c) = &s {
+        if let Some(a) = &c.progress.auto_stop {
+            meta["stop_reason"] = json!(a.reason.clone().unwrap_or_else(|| "until reached".into()));
+        }
+    }
     recording::write_meta(out, &meta)?;
     outcome?;
     Ok(RunSummary {

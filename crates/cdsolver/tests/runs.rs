@@ -100,3 +100,48 @@ fn killed_and_resumed_run_equals_the_uninterrupted_one() {
         std::fs::remove_dir_all(&d).ok();
     }
 }
+
+#[test]
+fn auto_stop_ends_a_failing_collapse_after_t90_and_a_standing_one_at_rest() {
+    use cdsolver::recording::read_meta;
+    use cdsolver::scenario::AutoStop;
+    let cfg = StepConfig {
+        grains: 400,
+        width: 0.12,
+        ..StepConfig::paper()
+    };
+    let dep = tmp("dep-auto");
+    runs::deposit(&cfg, 1, &dep, &mut RunOptions::default()).unwrap();
+    let fail = tmp("auto-b0");
+    runs::collapse_with(
+        &dep,
+        0.0,
+        2.0,
+        Some(AutoStop::default()),
+        &fail,
+        &mut RunOptions::default(),
+    )
+    .unwrap();
+    let meta = read_meta(&fail).unwrap();
+    let reason = meta["stop_reason"].as_str().unwrap();
+    assert!(reason.starts_with("failure characterised"), "{reason}");
+    let end = meta["end_time"].as_f64().unwrap();
+    let t = meta["T"].as_f64().unwrap();
+    assert!(end < 2.0 && end > 0.5 * t, "stopped at {end} s (T = {t} s)");
+    let stand = tmp("auto-b200");
+    runs::collapse_with(
+        &dep,
+        200.0,
+        2.0,
+        Some(AutoStop::default()),
+        &stand,
+        &mut RunOptions::default(),
+    )
+    .unwrap();
+    let meta = read_meta(&stand).unwrap();
+    assert_eq!(meta["stop_reason"], "grains back at rest");
+    assert!(meta["end_time"].as_f64().unwrap() < 2.0);
+    for d in [dep, fail, stand] {
+        std::fs::remove_dir_all(&d).ok();
+    }
+}

@@ -111,7 +111,8 @@ fn run_deposit(
 
 /// Collapses the deposit in `deposit` at Bond number `bond` until `until` s, into `out`.
 #[pyfunction]
-#[pyo3(signature = (deposit, bond, until, out, checkpoint_every = 10.0, progress = None))]
+#[pyo3(signature = (deposit, bond, until, out, checkpoint_every = 10.0, progress = None, auto_stop = false))]
+#[allow(clippy::too_many_arguments)]
 fn run_collapse(
     py: Python<'_>,
     deposit: PathBuf,
@@ -120,11 +121,13 @@ fn run_collapse(
     out: PathBuf,
     checkpoint_every: f64,
     progress: Option<Py<PyAny>>,
+    auto_stop: bool,
 ) -> PyResult<Py<PyDict>> {
     let bond = real(bond, "bond")?;
     let until = real(until, "until")?;
+    let auto = auto_stop.then(cdsolver::scenario::AutoStop::default);
     drive(py, progress, checkpoint_every, move |opts| {
-        runs::collapse(&deposit, bond, until, &out, opts)
+        runs::collapse_with(&deposit, bond, until, auto, &out, opts)
     })
 }
 

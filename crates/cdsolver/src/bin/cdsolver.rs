@@ -18,7 +18,7 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use cdsolver::runs::{self, Progress, RunOptions};
-use cdsolver::scenario::StepConfig;
+use cdsolver::scenario::{AutoStop, StepConfig};
 use cdsolver::CdError;
 
 #[derive(Parser)]
@@ -62,9 +62,13 @@ enum Command {
         deposit: PathBuf,
         #[arg(long)]
         bond: f64,
-        /// End time, in seconds.
+        /// End time in seconds, or "auto": stop once the failure is
+        /// characterised (t90 passed by 0.5 T) or the grains are at rest.
         #[arg(long)]
-        until: f64,
+        until: String,
+        /// With --until auto: the latest end, in seconds.
+        #[arg(long, default_value_t = 2.0)]
+        max_time: f64,
         #[arg(long)]
         out: PathBuf,
         #[arg(long)]
@@ -200,9 +204,27 @@ fn main() -> ExitCode {
             deposit,
             bond,
             until,
+            max_time,
             out,
             ..
-        } => runs::collapse(deposit, *bond, *until, out, &mut opts),
+        } => match until.as_str() {
+            "auto" => runs::collapse_with(
+                deposit,
+                *bond,
+                *max_time,
+                Some(AutoStop::default()),
+                out,
+                &mut opts,
+            ),
+            t => match t.parse::<f64>() {
+                Ok(t) => runs::collapse(deposit, *bond, t, out, &mut opts),
+                Err(_) => Err(CdError::invalid(
+                    "until",
+                    format!("{t:?}"),
+                    "a time in seconds or \"auto\"",
+                )),
+            },
+        },
         Command::Config { demo } => {
             let cfg = if *demo {
                 StepConfig::demo()

@@ -9,7 +9,7 @@ mod config;
 mod deposit;
 mod measure;
 
-pub use collapse::{CollapseProgress, CollapseRun};
+pub use collapse::{AutoStop, CollapseProgress, CollapseRun};
 pub use config::StepConfig;
 pub use deposit::{DepositInfo, DepositProgress, DepositRun};
 pub use measure::{measure_height, spatial_order};
