@@ -188,6 +188,9 @@ impl World {
 
     /// Mean diameter of the moving disks, in metres.
     pub fn mean_diameter(&self) -> f64 {
+        if self.mean_diameter.is_nan() {
+            return self.state.bodies.mean_diameter();
+        }
         self.mean_diameter
     }
 
@@ -245,7 +248,8 @@ impl World {
     fn structure_changed(&mut self) {
         self.validated = false;
         self.broad.invalidate();
-        self.mean_diameter = self.state.bodies.mean_diameter();
+        // Recomputed lazily (at the next step), so adding N disks stays O(N).
+        self.mean_diameter = f64::NAN;
     }
 
     /// Reorders the disks by `order` (new disk k is old disk `order[k]`),
@@ -310,6 +314,9 @@ impl World {
         self.state.params.validate()?;
         if !self.validated {
             self.check_configuration()?;
+        }
+        if self.mean_diameter.is_nan() {
+            self.mean_diameter = self.state.bodies.mean_diameter();
         }
         let start = Instant::now();
         integrator::predict(&self.state.bodies, &self.state.params, &mut self.scratch);
