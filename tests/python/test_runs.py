@@ -195,3 +195,16 @@ def test_interrupt_from_a_progress_callback_checkpoints_the_run(
     resumed = granstep.resume(tmp_path / "x")
     assert resumed.status == "complete"
     assert os.path.exists(tmp_path / "x" / "checkpoint.bin")
+
+
+def test_until_auto_records_why_the_run_stopped(deposit_dir: Path, tmp_path: Path) -> None:
+    run = granstep.collapse(
+        deposit_dir, bond=0.0, until="auto", max_time=0.3, out=tmp_path / "auto"
+    )
+    assert run.status == "complete"
+    assert run.meta["auto_stop"] is True
+    reason = run.meta["stop_reason"]
+    assert reason.startswith(("failure characterised", "grains back at rest", "until reached"))
+    assert run.meta["end_time"] <= 0.3 + 1e-9
+    with pytest.raises(ValueError, match="until"):
+        granstep.collapse(deposit_dir, bond=0.0, until="soon", out=tmp_path / "bad")
