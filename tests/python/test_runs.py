@@ -208,3 +208,26 @@ def test_until_auto_records_why_the_run_stopped(deposit_dir: Path, tmp_path: Pat
     assert run.meta["end_time"] <= 0.3 + 1e-9
     with pytest.raises(ValueError, match="until"):
         granstep.collapse(deposit_dir, bond=0.0, until="soon", out=tmp_path / "bad")
+
+
+def test_binary_ctrl_c_checkpoints_marks_the_run_and_resume_completes(
+    deposit_dir: Path, tmp_path: Path
+) -> None:
+    if not BINARY.exists():
+        pytest.skip("build the binary first: cargo build --release -p cdsolver")
+    out = tmp_path / "sigint"
+    cmd = [BINARY, "collapse", deposit_dir, "--bond", "0", "--until", "1.0", "--out", out]
+    proc = subprocess.Popen([*cmd, "--quiet", "--checkpoint-every", "0.05"])
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "checkpoint.bin").exists():
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "interrupted" and "interrupted" in meta["error"]
+    done = subprocess.run([BINARY, "resume", out, "--quiet"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    run = granstep.open_run(out)
+    assert run.status == "complete"
+    f = run.frames.select("frame").unique().collect()
+    assert f.height == f["frame"].max() + 1 == 1001  # 1 s at one frame per ms, and frame 0
