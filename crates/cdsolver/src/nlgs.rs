@@ -13,6 +13,9 @@
 //! hot loop streams memory; body velocities are packed per body with a
 //! zero-velocity sentinel body for walls, so the loop has no branch.
 
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+
 use rand::Rng;
 use rand_pcg::Pcg64;
 
@@ -154,6 +157,11 @@ impl Nlgs {
         if self.rows.is_empty() {
             return stats;
         }
+        if let Some(pool) = &self.pool {
+            if self.strip_ends.len() > 1 {
+                return solve_parallel(&mut self.rows, vel, &self.strip_ends, s, pool);
+            }
+        }
         stats.converged = false;
         let mut iter = 0u32;
         while iter < s.max_iterations {
@@ -164,51 +172,12 @@ impl Nlgs {
             let check =
                 iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
             if check {
-                let acc = match &self.pool {
-                    Some(pool) => sweep_parallel::<true>(
-                        &mut self.rows,
-                        vel,
-                        s,
-                        backward,
-                        &self.strip_ends,
-                        pool,
-                    ),
-                    None => sweep::<true>(&mut self.rows, vel, s, backward),
-                };
-                let n = self.rows.len() as f64;
-                let (qm, max) = if acc.sum_wr2 > 0.0 {
-                    let mean_wr = (acc.sum_wr2 / n).sqrt();
-                    (
-                        (acc.sum_dw2 / acc.sum_wr2).sqrt(),
-                        acc.max_dw2.sqrt() / mean_wr,
-                    )
-                } else if acc.sum_dw2 == 0.0 {
-                    (0.0, 0.0)
-                } else {
-                    (f64::INFINITY, f64::INFINITY)
-                };
-                stats.residual = qm;
-                stats.max_change = max;
-                if qm < s.tolerance && max < 16.666 * s.tolerance {
-                    stats.converged = true;
+                let acc = sweep::<true>(&mut self.rows, vel, s, backward);
+                if decide(&acc, self.rows.len(), s, &mut stats) {
                     break;
                 }
             } else {
-                match &self.pool {
-                    Some(pool) => {
-                        sweep_parallel::<false>(
-                            &mut self.rows,
-                            vel,
-                            s,
-                            backward,
-                            &self.strip_ends,
-                            pool,
-                        );
-                    }
-                    None => {
-                        sweep::<false>(&mut self.rows, vel, s, backward);
-                    }
-                }
+                sweep::<false>(&mut self.rows, vel, s, backward);
             }
         }
         stats.iterations = iter;
@@ -223,7 +192,7 @@ impl Nlgs {
     }
 }
 
-#[derive(Default)]
+#[derive(Default, Clone, Copy)]
 struct CheckAcc {
     sum_dw2: f64,
     max_dw2: f64,
@@ -262,6 +231,26 @@ impl BodyView {
         b.vy += py * b.inv_mass;
         b.omega -= dt * b.spin_per_impulse;
     }
+}
+
+/// The QM/16 decision of a check pass: records the residuals in `stats`
+/// and returns true when the tolerance is met.
+fn decide(acc: &CheckAcc, n: usize, s: &SolveSettings, stats: &mut SolveStats) -> bool {
+    let (qm, max) = if acc.sum_wr2 > 0.0 {
+        let mean_wr = (acc.sum_wr2 / n as f64).sqrt();
+        (
+            (acc.sum_dw2 / acc.sum_wr2).sqrt(),
+            acc.max_dw2.sqrt() / mean_wr,
+        )
+    } else if acc.sum_dw2 == 0.0 {
+        (0.0, 0.0)
+    } else {
+        (f64::INFINITY, f64::INFINITY)
+    };
+    stats.residual = qm;
+    stats.max_change = max;
+    stats.converged = qm < s.tolerance && max < 16.666 * s.tolerance;
+    stats.converged
 }
 
 #[inline(always)]
@@ -417,49 +406,131 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const G
     acc
 }
 
-/// The parallel sweep: the interior rows of each strip in parallel (each
-/// strip owns its movable bodies), then the seam rows sequentially. The
-/// partial sums are combined in strip order, so the result depends only on
+/// A spinning barrier: sweeps last tens of microseconds, less than waking a
+/// sleeping thread costs, so the strip threads wait by spinning (yielding
+/// after a while, in case the machine is oversubscribed).
+struct SpinBarrier {
+    n: usize,
+    count: AtomicUsize,
+    generation: AtomicUsize,
+}
+
+impl SpinBarrier {
+    fn wait(&self) {
+        let g = self.generation.load(Ordering::Acquire);
+        if self.count.fetch_add(1, Ordering::AcqRel) + 1 == self.n {
+            self.count.store(0, Ordering::Relaxed);
+            self.generation.fetch_add(1, Ordering::AcqRel);
+        } else {
+            let mut spins = 0u32;
+            while self.generation.load(Ordering::Acquire) == g {
+                spins += 1;
+                if spins < 20_000 {
+                    std::hint::spin_loop();
+                } else {
+                    std::thread::yield_now();
+                }
+            }
+        }
+    }
+}
+
+/// Rows shared by the strip threads, each taking its own disjoint range.
+#[derive(Clone, Copy)]
+struct RowsPtr(*mut SolverContact);
+unsafe impl Send for RowsPtr {}
+unsafe impl Sync for RowsPtr {}
+
+/// The parallel NLGS: one thread per strip for the whole solve (rayon
+/// scope on the world's pool). Each sweep: every thread sweeps its strip's
+/// interior rows (they own the strip's movable bodies), a barrier, thread
+/// 0 sweeps the seam rows and, on check passes, combines the partial sums
+/// in strip order and decides; a barrier. The arithmetic depends only on
 /// the partition (the thread count), never on the schedule.
-fn sweep_parallel<const CHECK: bool>(
+fn solve_parallel(
     rows: &mut [SolverContact],
-    vel: &mut [SolverBody],
+    bodies: &mut [SolverBody],
+    strip_ends: &[usize],
     s: &SolveSettings,
-    backward: bool,
-    strips: &[usize],
     pool: &rayon::ThreadPool,
-) -> CheckAcc {
-    use rayon::prelude::*;
+) -> SolveStats {
+    let k = strip_ends.len();
+    let n_rows = rows.len();
+    let ranges: Vec<(usize, usize)> = (0..k)
+        .map(|t| (if t == 0 { 0 } else { strip_ends[t - 1] }, strip_ends[t]))
+        .collect();
+    let seam = (strip_ends[k - 1], n_rows);
+    let rows_ptr = RowsPtr(rows.as_mut_ptr());
     let view = BodyView {
-        ptr: vel.as_mut_ptr(),
+        ptr: bodies.as_mut_ptr(),
     };
-    // Split the rows into the strips' disjoint slices and the seam.
-    let mut slices: Vec<&mut [SolverContact]> = Vec::with_capacity(strips.len());
-    let mut rest = rows;
-    let mut start = 0;
-    for &end in strips {
-        let (head, tail) = rest.split_at_mut(end - start);
-        slices.push(head);
-        rest = tail;
-        start = end;
-    }
-    let seam = rest;
-    let parts: Vec<CheckAcc> = pool.install(|| {
-        slices
-            .par_iter_mut()
-            .map(|rows| sweep_view::<CHECK, true>(rows, view, s, backward))
-            .collect()
+    let barrier = SpinBarrier {
+        n: k,
+        count: AtomicUsize::new(0),
+        generation: AtomicUsize::new(0),
+    };
+    let stop = AtomicBool::new(false);
+    let partial: Vec<Mutex<CheckAcc>> = (0..k).map(|_| Mutex::new(CheckAcc::default())).collect();
+    let result = Mutex::new(SolveStats::default());
+    let worker = |t: usize| {
+        let rows_ptr = rows_ptr;
+        let (start, end) = ranges[t];
+        // SAFETY: the strips' row ranges are disjoint; the seam is swept by
+        // thread 0 only while the others wait at the barrier.
+        let mine = unsafe { std::slice::from_raw_parts_mut(rows_ptr.0.add(start), end - start) };
+        let mut stats = SolveStats::default();
+        let mut iter = 0u32;
+        while iter < s.max_iterations {
+            iter += 1;
+            let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
+            let check =
+                iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
+            let acc = if check {
+                sweep_view::<true, true>(mine, view, s, backward)
+            } else {
+                sweep_view::<false, true>(mine, view, s, backward)
+            };
+            *partial[t].lock().unwrap() = acc;
+            barrier.wait();
+            if t == 0 {
+                let seam_rows = unsafe {
+                    std::slice::from_raw_parts_mut(rows_ptr.0.add(seam.0), seam.1 - seam.0)
+                };
+                let seam_acc = if check {
+                    sweep_view::<true, false>(seam_rows, view, s, backward)
+                } else {
+                    sweep_view::<false, false>(seam_rows, view, s, backward)
+                };
+                if check {
+                    let mut total = CheckAcc::default();
+                    for p in partial
+                        .iter()
+                        .map(|m| *m.lock().unwrap())
+                        .chain(std::iter::once(seam_acc))
+                    {
+                        total.sum_dw2 += p.sum_dw2;
+                        total.max_dw2 = total.max_dw2.max(p.max_dw2);
+                        total.sum_wr2 += p.sum_wr2;
+                    }
+                    if decide(&total, n_rows, s, &mut stats) {
+                        stop.store(true, Ordering::Release);
+                    }
+                }
+                stats.iterations = iter;
+                *result.lock().unwrap() = stats;
+            }
+            barrier.wait();
+            if stop.load(Ordering::Acquire) {
+                break;
+            }
+        }
+    };
+    pool.scope(|scope| {
+        for t in 1..k {
+            let worker = &worker;
+            scope.spawn(move |_| worker(t));
+        }
+        worker(0);
     });
-    let mut acc = CheckAcc::default();
-    for p in parts
-        .into_iter()
-        .chain(std::iter::once(sweep_view::<CHECK, false>(
-            seam, view, s, backward,
-        )))
-    {
-        acc.sum_dw2 += p.sum_dw2;
-        acc.max_dw2 = acc.max_dw2.max(p.max_dw2);
-        acc.sum_wr2 += p.sum_wr2;
-    }
-    acc
+    result.into_inner().unwrap()
 }
