@@ -441,6 +441,14 @@ struct RowsPtr(*mut SolverContact);
 unsafe impl Send for RowsPtr {}
 unsafe impl Sync for RowsPtr {}
 
+impl RowsPtr {
+    /// SAFETY: the caller guarantees that no other thread uses these rows meanwhile.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn rows<'a>(self, start: usize, end: usize) -> &'a mut [SolverContact] {
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(start), end - start) }
+    }
+}
+
 /// The parallel NLGS: one thread per strip for the whole solve (rayon
 /// scope on the world's pool). Each sweep: every thread sweeps its strip's
 /// interior rows (they own the strip's movable bodies), a barrier, thread
@@ -473,11 +481,10 @@ fn solve_parallel(
     let partial: Vec<Mutex<CheckAcc>> = (0..k).map(|_| Mutex::new(CheckAcc::default())).collect();
     let result = Mutex::new(SolveStats::default());
     let worker = |t: usize| {
-        let rows_ptr = rows_ptr;
         let (start, end) = ranges[t];
         // SAFETY: the strips' row ranges are disjoint; the seam is swept by
         // thread 0 only while the others wait at the barrier.
-        let mine = unsafe { std::slice::from_raw_parts_mut(rows_ptr.0.add(start), end - start) };
+        let mine = unsafe { rows_ptr.rows(start, end) };
         let mut stats = SolveStats::default();
         let mut iter = 0u32;
         while iter < s.max_iterations {
