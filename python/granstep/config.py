@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["StepConfig"]
+__all__ = ["StepConfig", "toml_dumps"]
 
 
 def _core() -> Any:
@@ -80,10 +80,11 @@ class StepConfig:
     @classmethod
     def from_toml(cls, source: str | Path, base: str = "paper") -> StepConfig:
         """A config from a TOML file path (or TOML text) over the ``base`` defaults."""
-        if isinstance(source, Path) or (isinstance(source, str) and Path(source).is_file()):
+        looks_like_toml = isinstance(source, str) and ("\n" in source or "=" in source)
+        if looks_like_toml:
+            text = str(source)
+        elif Path(source).is_file():
             text = Path(source).read_text()
-        elif isinstance(source, str) and ("=" in source or source.strip().startswith("[")):
-            text = source
         else:
             raise FileNotFoundError(f"no config file {source}")
         try:
@@ -117,19 +118,24 @@ class StepConfig:
 
     def to_toml(self) -> str:
         """The config as TOML (readable by ``cdsolver deposit --config``)."""
-        lines = []
-        for k, v in self.to_dict().items():
-            if k != "solver":
-                lines.append(f"{k} = {_toml_value(v)}")
-        lines.append("\n[solver]")
-        for k, v in self.solver.items():
-            lines.append(f"{k} = {_toml_value(v)}")
-        return "\n".join(lines) + "\n"
+        return toml_dumps(self.to_dict())
 
     @property
     def mean_diameter(self) -> float:
         """Mean grain diameter d of the size distribution, in metres."""
         return 0.5 * (self.diameter_min + self.diameter_max)
+
+
+def toml_dumps(data: Mapping[str, Any], prefix: str = "") -> str:
+    """A small TOML writer for nested tables of numbers, strings, booleans and lists."""
+    scalars = [(k, v) for k, v in data.items() if not isinstance(v, Mapping)]
+    tables = [(k, v) for k, v in data.items() if isinstance(v, Mapping)]
+    lines = [f"{k} = {_toml_value(v)}" for k, v in scalars]
+    text = "\n".join(lines) + ("\n" if lines else "")
+    for k, v in tables:
+        name = f"{prefix}{k}"
+        text += f"\n[{name}]\n" + toml_dumps(v, prefix=f"{name}.")
+    return text
 
 
 def _toml_value(v: Any) -> str:
@@ -139,4 +145,6 @@ def _toml_value(v: Any) -> str:
         return json.dumps(v)
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)
+    if isinstance(v, int | float):
+        return repr(v)
+    raise ValueError(f"cannot write {v!r} ({type(v).__name__}) as TOML")

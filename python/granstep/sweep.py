@@ -44,7 +44,7 @@ from typing import Any
 
 import polars as pl
 
-from granstep.config import StepConfig
+from granstep.config import StepConfig, toml_dumps
 
 __all__ = [
     "CATALOG_SCHEMA",
@@ -312,30 +312,6 @@ def _bonds(values: Any) -> tuple[float, ...]:
     if len(set(out)) != len(out):
         raise ValueError(f"invalid value for `bonds`: {list(values)!r} (Bond numbers repeat)")
     return tuple(out)
-
-
-def toml_dumps(data: Mapping[str, Any], prefix: str = "") -> str:
-    """A small TOML writer for nested tables of numbers, strings, booleans and lists."""
-    scalars = [(k, v) for k, v in data.items() if not isinstance(v, Mapping)]
-    tables = [(k, v) for k, v in data.items() if isinstance(v, Mapping)]
-    lines = [f"{k} = {_toml_value(v)}" for k, v in scalars]
-    text = "\n".join(lines) + ("\n" if lines else "")
-    for k, v in tables:
-        name = f"{prefix}{k}"
-        text += f"\n[{name}]\n" + toml_dumps(v, prefix=f"{name}.")
-    return text
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, int | float):
-        return repr(v)
-    raise ValueError(f"cannot write {v!r} ({type(v).__name__}) as TOML")
 
 
 # ---------------------------------------------------------------------------

@@ -231,3 +231,17 @@ def test_binary_ctrl_c_checkpoints_marks_the_run_and_resume_completes(
     assert run.status == "complete"
     f = run.frames.select("frame").unique().collect()
     assert f.height == f["frame"].max() + 1 == 1001  # 1 s at one frame per ms, and frame 0
+
+
+def test_step_config_toml_round_trip_and_type_errors_name_the_field(tmp_path: Path) -> None:
+    cfg = tiny()
+    assert StepConfig.from_toml(cfg.to_toml()) == cfg
+    path = tmp_path / "step.toml"
+    path.write_text(cfg.to_toml())
+    assert StepConfig.from_toml(path) == cfg
+    with pytest.raises(ValueError, match="`grains`"):
+        StepConfig.from_toml("grains = -5\n")
+    with pytest.raises(ValueError, match="solver.dt"):
+        StepConfig.from_dict({"solver": {"dt": "fast"}})
+    with pytest.raises(FileNotFoundError):
+        StepConfig.from_toml(tmp_path / "missing.toml")
