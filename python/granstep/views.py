@@ -64,33 +64,6 @@ __all__ = [
 
 PathLike = str | os.PathLike[str]
 
-#: Scene keyword names; the config's ``bond_number`` is the Scene's ``bond``.
-_SCENE_KEYS = (
-    "dt",
-    "gravity",
-    "friction",
-    "restitution",
-    "bond",
-    "density",
-    "theta",
-    "tolerance",
-    "max_iterations",
-    "cohesion",
-    "cone",
-    "keep_distance",
-    "cohesion_range",
-    "alert_distance",
-    "verlet_margin",
-    "check_interval",
-    "sweep_order",
-    "relaxation",
-    "warm_start",
-    "broad_phase",
-    "max_initial_overlap",
-    "seed",
-    "threads",
-)
-
 
 # ---------------------------------------------------------------------------
 # Scenes from frames
@@ -102,7 +75,11 @@ def scene_kwargs(solver: Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
 
     ``bond_number`` becomes ``bond``; unknown keys are dropped; ``overrides`` win.
     """
-    kw = {k: solver[k] for k in _SCENE_KEYS if k in solver}
+    from granstep.scene import Scene
+
+    # The Scene's own keyword names (its params dict), so the list lives in one place.
+    keys = Scene().params
+    kw = {k: solver[k] for k in keys if k in solver}
     if "bond_number" in solver:
         kw["bond"] = solver["bond_number"]
     if "gravity" in kw:
