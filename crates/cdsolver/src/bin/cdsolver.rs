@@ -208,6 +208,11 @@ fn main() -> ExitCode {
             out,
             ..
         } => match until.as_str() {
+            "auto" if !(max_time.is_finite() && *max_time > 0.0) => Err(CdError::invalid(
+                "--max-time",
+                max_time,
+                "a number of seconds > 0",
+            )),
             "auto" => runs::collapse_with(
                 deposit,
                 *bond,
