@@ -90,13 +90,22 @@ pub struct SolveSettings {
 /// updates are a sixteenth of the contact list apart.
 const INTERLEAVE_BLOCKS: usize = 16;
 
+/// A slot of the solver bodies that holds no world body (a zero body that
+/// keeps two strips' bodies off each other's cache lines).
+pub const PADDING: u32 = u32::MAX;
+
 /// The solver's scratch: rows in sweep order and their key-order index.
 #[derive(Default)]
 pub struct Nlgs {
     /// Rows in sweep order.
     pub rows: Vec<SolverContact>,
-    /// Bodies, with the wall sentinel last.
+    /// Bodies in slot order, with the wall sentinel last.
     pub bodies: Vec<SolverBody>,
+    /// `body_of_slot[s]` is the world body in slot `s` ([`PADDING`] for a
+    /// padding slot); the rows name slots.
+    pub body_of_slot: Vec<u32>,
+    /// The slot of each world body.
+    pub slot_of_body: Vec<u32>,
     /// `order[k]` is the key-order index of row `k`.
     pub order: Vec<u32>,
     /// With threads: rows `strip_ends[s-1]..strip_ends[s]` are strip `s`'s

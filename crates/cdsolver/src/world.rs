@@ -14,7 +14,7 @@ use crate::error::{finite, non_negative, CdError, Result};
 use crate::integrator::{self, StepScratch};
 use crate::laws;
 use crate::narrow_phase;
-use crate::nlgs::{Nlgs, SolveSettings, SolverBody, SolverContact};
+use crate::nlgs::{Nlgs, SolveSettings, SolverBody, SolverContact, PADDING};
 use crate::params::{CohesionModel, Parameters};
 use crate::walls::WallSet;
 
@@ -393,39 +393,51 @@ impl World {
         } else {
             self.nlgs.pool = None;
             self.nlgs.strip_ends.clear();
+            self.nlgs.body_of_slot.clear();
+            self.nlgs
+                .body_of_slot
+                .extend(0..self.state.bodies.len() as u32);
         }
         let p = &self.state.params;
         let b = &self.state.bodies;
         let c = &mut self.state.contacts;
-        let n_bodies = b.len() as u32;
         let h = p.dt;
         let g = p.gravity_norm();
         let may_form = !self.state.bonds_frozen;
-        self.nlgs.rows.clear();
-        self.nlgs.bodies.clear();
-        self.nlgs.bodies.extend((0..b.len()).map(|i| {
+        // The solver bodies, in the slot order of the layout (padding slots
+        // and the wall sentinel are zero bodies), and the inverse map.
+        let nlgs = &mut self.nlgs;
+        nlgs.slot_of_body.clear();
+        nlgs.slot_of_body.resize(b.len(), u32::MAX);
+        nlgs.bodies.clear();
+        for (slot, &i) in nlgs.body_of_slot.iter().enumerate() {
+            if i == PADDING {
+                nlgs.bodies.push(SolverBody::default());
+                continue;
+            }
+            let i = i as usize;
+            nlgs.slot_of_body[i] = slot as u32;
             let v = self.scratch.vel[i];
-            SolverBody {
+            nlgs.bodies.push(SolverBody {
                 vx: v[0],
                 vy: v[1],
                 omega: v[2],
                 inv_mass: b.inv_mass[i],
                 radius: b.radius[i],
                 spin_per_impulse: b.radius[i] * b.inv_inertia[i],
-            }
-        }));
-        self.nlgs.bodies.push(SolverBody::default()); // the wall sentinel
+            });
+        }
+        let wall_slot = nlgs.bodies.len() as u32;
+        nlgs.bodies.push(SolverBody::default()); // the wall sentinel
         self.cohesive.clear();
         self.cohesive.resize(c.len(), false);
-        for &a in &self.nlgs.order {
+        nlgs.rows.clear();
+        for &a in &nlgs.order {
             let a = a as usize;
             let (i, j, wall) = split_key(c.key[a]);
-            let (bi, bj) = (
-                i as usize,
-                if wall { n_bodies as usize } else { j as usize },
-            );
-            let imi = b.inv_mass[bi];
-            let imj = if wall { 0.0 } else { b.inv_mass[bj] };
+            let (i, j) = (i as usize, j as usize);
+            let imi = b.inv_mass[i];
+            let imj = if wall { 0.0 } else { b.inv_mass[j] };
             let w_nn = imi + imj;
             let cohesive = laws::is_cohesive(
                 p.cohesion,
@@ -443,19 +455,23 @@ impl World {
             };
             c.cohesion_threshold[a] = fc;
             let (nx, ny) = (c.nx[a], c.ny[a]);
-            let vi = self.scratch.v_begin[bi];
+            let vi = self.scratch.v_begin[i];
             let vj = if wall {
                 [0.0; 3]
             } else {
-                self.scratch.v_begin[bj]
+                self.scratch.v_begin[j]
             };
             let approach = (vi[0] - vj[0]) * nx + (vi[1] - vj[1]) * ny;
             let shift_n = laws::normal_velocity_shift(c.gap[a], approach, p.restitution, h);
             let ch = h * fc;
             let (rn, rt) = (c.normal_impulse[a], c.tangent_impulse[a]);
-            self.nlgs.rows.push(SolverContact {
-                bi: bi as u32,
-                bj: bj as u32,
+            nlgs.rows.push(SolverContact {
+                bi: nlgs.slot_of_body[i],
+                bj: if wall {
+                    wall_slot
+                } else {
+                    nlgs.slot_of_body[j]
+                },
                 nx,
                 ny,
                 inv_w_nn: if w_nn > 0.0 { 1.0 / w_nn } else { 0.0 },
@@ -472,6 +488,12 @@ impl World {
     /// strip's interior contacts come first, strip by strip, then the seam
     /// (contacts between two strips). Immovable bodies and walls belong to
     /// every strip: the parallel sweep never writes them.
+    ///
+    /// The solver bodies are laid out strip by strip, a padding slot
+    /// between strips, immovable bodies last: with grains in their id
+    /// order the strips' bodies would alternate in memory (ids follow the
+    /// deposit's rows), and the cache lines and prefetches at every switch
+    /// are shared by two cores, which halved the speed of each thread.
     fn partition_into_strips(&mut self, k: usize) {
         let b = &self.state.bodies;
         let c = &self.state.contacts;
@@ -486,6 +508,13 @@ impl World {
         for (rank, &(_, i)) in movable.iter().enumerate() {
             strip[i] = (rank / per) as u32;
         }
+        let slots = &mut self.nlgs.body_of_slot;
+        slots.clear();
+        for chunk in movable.chunks(per) {
+            slots.extend(chunk.iter().map(|&(_, i)| i as u32));
+            slots.push(PADDING);
+        }
+        slots.extend((0..b.len() as u32).filter(|&i| strip[i as usize] == ANY));
         let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); k + 1];
         for &a in &self.nlgs.order {
             let (i, j, wall) = split_key(c.key[a as usize]);
@@ -531,7 +560,8 @@ impl World {
         };
         self.nlgs.apply_impulses();
         let stats = self.nlgs.solve(&settings);
-        for (v, b) in self.scratch.vel.iter_mut().zip(&self.nlgs.bodies) {
+        for (v, &slot) in self.scratch.vel.iter_mut().zip(&self.nlgs.slot_of_body) {
+            let b = &self.nlgs.bodies[slot as usize];
             *v = [b.vx, b.vy, b.omega];
         }
         stats
