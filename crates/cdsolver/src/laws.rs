@@ -67,7 +67,7 @@ pub fn friction_bound(
 ) -> f64 {
     match cone {
         FrictionCone::Shifted => friction * rn_shifted,
-        FrictionCone::Unshifted => friction * (rn_shifted - cohesion_impulse).max(0.0),
+        FrictionCone::Unshifted => friction * max(rn_shifted - cohesion_impulse, 0.0),
     }
 }
 
@@ -83,6 +83,28 @@ pub fn friction_bound(
 /// * `cohesion_impulse`: h F_c, used by the unshifted cone.
 ///
 /// Returns the new (R~_n, R_t).
+/// The larger of `a` and `b` as one `maxsd`: `f64::max` also orders NaNs,
+/// which costs four more instructions per call in the hot loop (a NaN is
+/// caught after the step by the finiteness check anyway).
+#[inline(always)]
+pub fn max(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The smaller of `a` and `b` as one `minsd` (see [`max`]).
+#[inline(always)]
+pub fn min(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn solve_local(
@@ -96,10 +118,9 @@ pub fn solve_local(
     cohesion_impulse: f64,
     cone: FrictionCone,
 ) -> (f64, f64) {
-    let rn = (rn_shifted - un_shifted * inv_w_nn).max(0.0);
+    let rn = max(rn_shifted - un_shifted * inv_w_nn, 0.0);
     let bound = friction_bound(rn, cohesion_impulse, friction, cone);
-    // max then min, not f64::clamp: no assertion in the hot loop, and no panic on a NaN bound.
-    (rn, (rt - ut * inv_w_tt).max(-bound).min(bound))
+    (rn, min(max(rt - ut * inv_w_tt, -bound), bound))
 }
 
 #[cfg(test)]

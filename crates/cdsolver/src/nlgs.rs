@@ -19,7 +19,7 @@ use std::sync::Mutex;
 use rand::Rng;
 use rand_pcg::Pcg64;
 
-use crate::laws::{friction_bound, solve_local};
+use crate::laws::{friction_bound, max, min, solve_local};
 use crate::params::{FrictionCone, SweepOrder};
 
 /// One contact as the solver sees it, in sweep order: one cache line.
@@ -45,20 +45,21 @@ pub struct SolverContact {
     pub rt: f64,
 }
 
-/// A body as the solver sees it: its velocity and what an impulse does to
-/// it, on one cache line. Walls are a sentinel body with zeros.
+/// A body as the solver sees it, on half a cache line: its velocity and
+/// its inverse mass. Walls are a sentinel body with zeros.
+///
+/// The spin is kept as the rim velocity w = omega r: for a disk
+/// (I = m r^2 / 2) a tangential impulse P changes it by -2 P / m, so the
+/// loop needs neither the radius nor the inertia.
 #[derive(Debug, Clone, Copy, Default)]
-#[repr(C, align(64))]
+#[repr(C, align(32))]
 pub struct SolverBody {
     pub vx: f64,
     pub vy: f64,
-    pub omega: f64,
+    /// omega r, m/s.
+    pub rim: f64,
     /// 1/m (0 for fixed bodies and walls).
     pub inv_mass: f64,
-    /// Radius: the lever arm of a tangential impulse.
-    pub radius: f64,
-    /// r / I: the spin a unit tangential impulse gives.
-    pub spin_per_impulse: f64,
 }
 
 /// How a solve ended.
@@ -238,7 +239,7 @@ impl BodyView {
         }
         b.vx += px * b.inv_mass;
         b.vy += py * b.inv_mass;
-        b.omega -= dt * b.spin_per_impulse;
+        b.rim -= 2.0 * dt * b.inv_mass;
     }
 }
 
@@ -269,7 +270,7 @@ fn local_velocity_view(c: &SolverContact, b: BodyView) -> (f64, f64) {
     let dvy = bi.vy - bj.vy;
     // t = n turned by +90 degrees; a spin w at the contact point -r n moves it by -w r t.
     let un = dvx * c.nx + dvy * c.ny;
-    let ut = -dvx * c.ny + dvy * c.nx - bi.omega * bi.radius - bj.omega * bj.radius;
+    let ut = -dvx * c.ny + dvy * c.nx - bi.rim - bj.rim;
     (un, ut)
 }
 
@@ -286,7 +287,7 @@ fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
 
 #[inline(always)]
 fn push_impulse_view<const GUARD: bool>(c: &SolverContact, b: BodyView, dn: f64, dt: f64) {
-    // P = dn n + dt t on body i, -P on body j; both spin by -r dt / I.
+    // P = dn n + dt t on body i, -P on body j; both rims by -r^2 dt / I = -2 dt / m.
     let px = dn * c.nx - dt * c.ny;
     let py = dn * c.ny + dt * c.nx;
     b.push::<GUARD>(c.bi, px, py, dt);
@@ -340,9 +341,9 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
     );
     if RELAX {
         let w = s.relaxation;
-        rn = ((1.0 - w) * c.rn_shifted + w * rn).max(0.0);
+        rn = max((1.0 - w) * c.rn_shifted + w * rn, 0.0);
         let bound = friction_bound(rn, c.cohesion_impulse, s.friction, cone);
-        rt = ((1.0 - w) * c.rt + w * rt).max(-bound).min(bound);
+        rt = min(max((1.0 - w) * c.rt + w * rt, -bound), bound);
     }
     let dn = rn - c.rn_shifted;
     let dt = rt - c.rt;
@@ -356,7 +357,7 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
         let dwt = 3.0 * w_nn * dt;
         let d2 = dwn * dwn + dwt * dwt;
         acc.sum_dw2 += d2;
-        acc.max_dw2 = acc.max_dw2.max(d2);
+        acc.max_dw2 = max(acc.max_dw2, d2);
         let wrn = w_nn * (rn - c.cohesion_impulse);
         let wrt = 3.0 * w_nn * rt;
         acc.sum_wr2 += wrn * wrn + wrt * wrt;

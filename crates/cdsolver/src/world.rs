@@ -421,10 +421,8 @@ impl World {
             nlgs.bodies.push(SolverBody {
                 vx: v[0],
                 vy: v[1],
-                omega: v[2],
+                rim: v[2] * b.radius[i],
                 inv_mass: b.inv_mass[i],
-                radius: b.radius[i],
-                spin_per_impulse: b.radius[i] * b.inv_inertia[i],
             });
         }
         let wall_slot = nlgs.bodies.len() as u32;
@@ -512,7 +510,8 @@ impl World {
         slots.clear();
         for chunk in movable.chunks(per) {
             slots.extend(chunk.iter().map(|&(_, i)| i as u32));
-            slots.push(PADDING);
+            // Four 32-byte slots: a whole pair of cache lines, which is what adjacent-line prefetch shares.
+            slots.extend([PADDING; 4]);
         }
         slots.extend((0..b.len() as u32).filter(|&i| strip[i as usize] == ANY));
         let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); k + 1];
@@ -560,9 +559,18 @@ impl World {
         };
         self.nlgs.apply_impulses();
         let stats = self.nlgs.solve(&settings);
-        for (v, &slot) in self.scratch.vel.iter_mut().zip(&self.nlgs.slot_of_body) {
+        let radius = &self.state.bodies.radius;
+        for ((v, &slot), &r) in self
+            .scratch
+            .vel
+            .iter_mut()
+            .zip(&self.nlgs.slot_of_body)
+            .zip(radius)
+        {
             let b = &self.nlgs.bodies[slot as usize];
-            *v = [b.vx, b.vy, b.omega];
+            // The change of rim velocity, so a grain without contacts keeps its spin exactly.
+            let omega = v[2] + (b.rim - v[2] * r) / r;
+            *v = [b.vx, b.vy, omega];
         }
         stats
     }

@@ -314,3 +314,33 @@ fn bad_input_is_refused_with_the_field_named() {
         Err(CdError::InitialOverlap { i: 0, j: 1, .. })
     ));
 }
+
+#[test]
+fn spinning_disk_without_contacts_keeps_its_spin_exactly() {
+    // The solver carries spins as rim velocities omega r; a grain no
+    // contact touches must come back with its omega bit for bit, not
+    // omega r / r, while a grain in contact beside it takes its impulses.
+    let mut w = World::new(params()).unwrap();
+    w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
+    let free = w.add_disk(0.5, 0.5, 0.0023, false).unwrap();
+    let resting = w.add_disk(0.0, R - 1e-9, R, false).unwrap();
+    let omega = 7.123_456_789_012_3;
+    w.set_velocity(free, 0.0, 0.0, omega).unwrap();
+    w.set_velocity(resting, 0.0, 0.0, omega).unwrap();
+    // Friction (mu g h = 4e-4 m/s per step) ends the slip in about 15 steps.
+    for _ in 0..60 {
+        w.step().unwrap();
+    }
+    assert_eq!(w.bodies().omega[free], omega);
+    // The resting disk ends rolling without slip, v + omega r = 0, and the angular
+    // momentum about the contact point, I omega - m r v, is kept: v = -omega_0 r / 3.
+    let b = w.bodies();
+    let slip = b.vx[resting] + b.omega[resting] * R;
+    assert!(slip.abs() < 1e-9, "slip {slip}");
+    let v_expected = -omega * R / 3.0;
+    assert!(
+        (b.vx[resting] - v_expected).abs() < 1e-6 * v_expected.abs(),
+        "vx {} expected {v_expected}",
+        b.vx[resting]
+    );
+}
