@@ -155,6 +155,8 @@ def run_collapse(
     checkpoint_every: float = 10.0,
     progress: _Progress | None = None,
     auto_stop: bool = False,
+    stop_r_th: _Real | None = None,
+    stop_margin_t: _Real | None = None,
 ) -> dict[str, Any]: ...
 def resume_run(
     out: _Path,

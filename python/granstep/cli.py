@@ -50,7 +50,14 @@ def _cmd_deposit(args: argparse.Namespace) -> int:
 def _cmd_collapse(args: argparse.Namespace) -> int:
     from granstep import runs
 
-    run = runs.collapse(args.deposit, bond=args.bond, until=args.until, out=args.out, progress=True)
+    run = runs.collapse(
+        args.deposit,
+        bond=args.bond,
+        until=args.until,
+        max_time=args.max_time,
+        out=args.out,
+        progress=True,
+    )
     print(f"collapse {run.path}: {run.status}, wall time {run.meta.get('wall_time_s', 0):.1f} s")
     return 0 if run.status == "complete" else 1
 
@@ -92,6 +99,18 @@ def _sweep_exit(catalog: object) -> int:
     return 0 if bad.height == 0 else 1
 
 
+def _until(text: str) -> float | str:
+    """``--until``: seconds, or "auto"."""
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"invalid --until {text!r} (a time in seconds or 'auto')"
+        ) from None
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from granstep.report import reproduce
     from granstep.sweep import Sweep
@@ -100,6 +119,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         sw = Sweep.from_toml(args.sweep)
     else:
         sw = Sweep.quick() if args.quick else Sweep.reference()
+    if getattr(args, "until", None) is not None:
+        sw = sw.replace(until=args.until)
     rep = reproduce(sw, args.out, jobs=args.jobs, scheduler=args.scheduler)
     return _sweep_exit(rep.catalog)
 
@@ -137,7 +158,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("collapse", help="collapse a deposit at a Bond number")
     p.add_argument("deposit", metavar="DEPOSIT_DIR")
     p.add_argument("--bond", type=float, required=True, help="granular Bond number B")
-    p.add_argument("--until", type=float, default=0.3, help="end time in s (default 0.3)")
+    p.add_argument(
+        "--until",
+        type=_until,
+        default=0.3,
+        help="end time in s (default 0.3), or 'auto': once the failure is characterised",
+    )
+    p.add_argument(
+        "--max-time", type=float, default=2.0, help="with --until auto: the latest end, in s"
+    )
     p.add_argument("--out", required=True, metavar="DIR")
     p.set_defaults(func=_cmd_collapse)
 
@@ -177,6 +206,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", required=True, metavar="DIR")
         if name == "reproduce":
             p.add_argument("--quick", action="store_true", help="the reduced step and grid")
+            p.add_argument(
+                "--until",
+                type=_until,
+                default=None,
+                help="collapse end in s, or 'auto' (the reference study's default)",
+            )
         p.add_argument("--sweep", default=None, help=argparse.SUPPRESS)
         _add_executor_options(p)
         p.set_defaults(func=_cmd_reproduce)

@@ -256,6 +256,9 @@ def fig_threshold_counts(
     for r in ens["r_th"].unique().sort().to_list():
         e = ens.filter(pl.col("r_th") == r)
         n_runs = int(e["n_runs"].max())
+        # Runs that end by themselves (until = "auto") differ in length: draw
+        # the mean only where every run is still recorded.
+        e = e.filter(pl.col("n_runs") == n_runs)
         std = e["std"].fill_null(0.0).fill_nan(0.0).to_numpy()
         ax.errorbar(
             e["t_T"].to_numpy(),

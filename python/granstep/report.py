@@ -349,7 +349,12 @@ def _config_blocks(rep: Reproduction) -> list[Block]:
             _pm(T.mean() if T.len() else None, T.std() if T.len() > 1 else None, ".4f") + " s",
         ],
     ]
-    until = f"{sw.until:g} s" if sw.until is not None else f"{sw.until_T:g} T"
+    if sw.auto:
+        until = f"the failure is characterised (auto; {sw.max_until_T:g} T at most)"
+    elif sw.until is not None:
+        until = f"{sw.until:g} s"
+    else:
+        until = f"{sw.until_T:g} T"
     version, commit = _software()
     toml = (rep.out / SWEEP_FILE).read_text()
     return [

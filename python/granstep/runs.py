@@ -175,15 +175,18 @@ def collapse(
     out: PathLike = "collapse",
     *,
     max_time: float = 2.0,
+    stop_r_th: float = 0.2,
+    stop_margin_T: float = 0.5,
     progress: bool | Callable[[dict[str, Any]], None] = False,
     checkpoint_every: float = 10.0,
 ) -> Run:
     """Collapses a deposit at Bond number ``bond`` from t = 0 to ``until`` seconds.
 
     ``until="auto"`` ends the run once the failure has been characterised
-    (the rate of grains passing 0.2 d has fallen to 10 % of its peak, t_90,
-    and 0.5 T more have passed) or the grains are back at rest, and at
-    ``max_time`` seconds at the latest; run.json then says why in ``stop_reason``.
+    (the rate of grains passing ``stop_r_th`` d has fallen to 10 % of its
+    peak, t_90, and ``stop_margin_T`` T more have passed) or the grains are
+    back at rest, and at ``max_time`` seconds at the latest; run.json then
+    says why in ``stop_reason``.
     """
     from granstep import _core
 
@@ -203,6 +206,8 @@ def collapse(
         os.fspath(out),
         checkpoint_every=checkpoint_every,
         auto_stop=auto,
+        stop_r_th=stop_r_th,
+        stop_margin_t=stop_margin_T,
     )
 
 

@@ -64,7 +64,19 @@ CATALOG_FILE = "catalog.parquet"
 METRICS_FILE = "metrics.parquet"
 LOCK_FILE = ".sweep.lock"
 BASES = ("paper", "demo")
-SWEEP_KEYS = ("name", "seeds", "bonds", "until", "until_T", "r_th", "band", "jobs", "step")
+SWEEP_KEYS = (
+    "name",
+    "seeds",
+    "bonds",
+    "until",
+    "until_T",
+    "max_until_T",
+    "r_th",
+    "band",
+    "jobs",
+    "step",
+)
+AUTO = "auto"
 MAX_POOL_RESTARTS = 3
 
 # Failure metrics copied from analysis.FailureMetrics.as_row into the catalog.
@@ -93,6 +105,8 @@ CATALOG_SCHEMA: dict[str, Any] = {
     "H": pl.Float64,
     "T": pl.Float64,
     "until": pl.Float64,
+    "end_time": pl.Float64,
+    "stop_reason": pl.String,
     **METRIC_COLUMNS,
     "error": pl.String,
 }
@@ -115,8 +129,11 @@ class Sweep:
     * ``step``: the step configuration (validated by the kernel).
     * ``seeds``: deposit seeds (distinct integers >= 0).
     * ``bonds``: granular Bond numbers B (distinct, finite, >= 0).
-    * ``until``: collapse duration in seconds, or ``until_T``: in units of the
-      deposit's T = sqrt(H/g) (exactly one of the two).
+    * ``until``: collapse duration in seconds, or ``"auto"``, or ``until_T``:
+      in units of the deposit's T = sqrt(H/g) (exactly one of the two).
+      ``"auto"`` ends each collapse once its failure is characterised (t_90 at
+      the sweep's ``r_th`` passed by 0.5 T) or its grains are back at rest,
+      and at ``max_until_T`` T at the latest (default 2).
     * ``r_th``: displacement threshold in units of d (default 0.2).
     * ``band``: relative width of the failure band (default 0.1).
     * ``jobs``: parallel runs (default: one per core); not part of the sweep's
@@ -128,8 +145,9 @@ class Sweep:
     step: StepConfig
     seeds: tuple[int, ...]
     bonds: tuple[float, ...]
-    until: float | None = None
+    until: float | str | None = None
     until_T: float | None = None
+    max_until_T: float = 2.0
     r_th: float = 0.2
     band: float = 0.1
     jobs: int | None = None
@@ -143,9 +161,13 @@ class Sweep:
         object.__setattr__(self, "bonds", _bonds(self.bonds))
         if (self.until is None) == (self.until_T is None):
             raise ValueError("until: give exactly one of `until` (s) and `until_T` (units of T)")
-        for key in ("until", "until_T", "r_th", "band"):
+        if isinstance(self.until, str) and self.until != AUTO:
+            raise ValueError(
+                f"invalid value for `until`: {self.until!r} (a number of seconds > 0 or 'auto')"
+            )
+        for key in ("until", "until_T", "max_until_T", "r_th", "band"):
             value = getattr(self, key)
-            if value is None:
+            if value is None or value == AUTO:
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"invalid value for `{key}`: {value!r} (a number > 0)")
@@ -165,12 +187,14 @@ class Sweep:
 
     @classmethod
     def reference(cls) -> Sweep:
-        """The reference study: the paper step, 11 seeds, B = 0..50, collapses of 0.3 s."""
+        """The reference study: the paper step, 11 seeds, B = 0..50; each collapse
+        ends once its failure is characterised, at 2 T at the latest."""
         return cls(
             step=StepConfig.paper(),
             seeds=tuple(range(11)),
             bonds=(0.0, 5.0, 10.0, 20.0, 30.0, 40.0, 50.0),
-            until=0.3,
+            until=AUTO,
+            max_until_T=2.0,
             base="paper",
             name="reference",
         )
@@ -215,6 +239,7 @@ class Sweep:
             bonds=data["bonds"],
             until=data.get("until"),
             until_T=data.get("until_T"),
+            max_until_T=data.get("max_until_T", 2.0),
             r_th=data.get("r_th", 0.2),
             band=data.get("band", 0.1),
             jobs=data.get("jobs"),
@@ -238,7 +263,17 @@ class Sweep:
         """A copy with some fields changed."""
         fields = {
             k: getattr(self, k)
-            for k in ("step", "seeds", "bonds", "until", "until_T", "r_th", "band", "jobs")
+            for k in (
+                "step",
+                "seeds",
+                "bonds",
+                "until",
+                "until_T",
+                "max_until_T",
+                "r_th",
+                "band",
+                "jobs",
+            )
         }
         fields.update(base=self.base, name=self.name)
         if "until" in changes and "until_T" not in changes:
@@ -258,6 +293,8 @@ class Sweep:
             out["until"] = self.until
         else:
             out["until_T"] = self.until_T
+        if self.until == AUTO:
+            out["max_until_T"] = self.max_until_T
         out.update(r_th=self.r_th, band=self.band)
         if self.jobs is not None:
             out["jobs"] = self.jobs
@@ -278,9 +315,17 @@ class Sweep:
 
     # -- the plan -------------------------------------------------------------
 
+    @property
+    def auto(self) -> bool:
+        """Whether collapses end by themselves (``until = "auto"``)."""
+        return self.until == AUTO
+
     def until_for(self, T: float) -> float:
-        """Collapse duration in seconds for a deposit of time scale ``T`` (s)."""
-        return self.until if self.until is not None else float(self.until_T) * T  # type: ignore[arg-type]
+        """Collapse end in seconds for a deposit of time scale ``T`` (s): the
+        fixed end, or with ``until = "auto"`` the latest end ``max_until_T`` T."""
+        if self.until == AUTO:
+            return self.max_until_T * T
+        return self.until if self.until is not None else float(self.until_T) * T  # type: ignore[arg-type,return-value]
 
     @property
     def n_runs(self) -> int:
@@ -477,6 +522,8 @@ def _result(kind: str, seed: int, bond: float | None, path: Path) -> dict[str, A
         "H": None,
         "T": None,
         "until": None,
+        "end_time": None,
+        "stop_reason": None,
         "metrics": None,
         "error": None,
     }
@@ -489,6 +536,8 @@ def _fill_from_meta(res: dict[str, Any], meta: Mapping[str, Any]) -> None:
     res["H"] = meta.get("H")
     res["T"] = meta.get("T")
     res["until"] = meta.get("until")
+    res["end_time"] = meta.get("end_time")
+    res["stop_reason"] = meta.get("stop_reason")
     if meta.get("error"):
         res["error"] = str(meta["error"])
 
@@ -510,20 +559,34 @@ def deposit_task(cfg_json: str, seed: int, out: str) -> dict[str, Any]:
 
 
 def collapse_task(
-    dep: str, bond: float, until: float, out: str, r_th: float, band: float
+    dep: str,
+    bond: float,
+    until: float,
+    out: str,
+    r_th: float,
+    band: float,
+    auto: bool = False,
 ) -> dict[str, Any]:
     """Make (or finish, or reuse) the collapse of deposit ``dep`` at Bond number
-    ``bond`` until ``until`` s in ``out``, then analyse it (threshold ``r_th`` in d,
-    relative band width ``band``); returns its record with the metrics row."""
+    ``bond`` until ``until`` s in ``out`` (with ``auto``: ending by itself once
+    the failure at ``r_th`` is characterised, ``until`` at the latest), then
+    analyse it (threshold ``r_th`` in d, relative band width ``band``); returns
+    its record with the metrics row."""
     from granstep import analysis, runs
 
     path = Path(out)
     seed = int(json.loads((Path(dep) / "run.json").read_text())["seed"])
     res = _result("collapse", seed, bond, path)
     try:
-        run, res["action"] = _ensure_run(
-            path, lambda: runs.collapse(dep, bond=bond, until=until, out=path)
-        )
+
+        def start() -> Any:
+            if auto:
+                return runs.collapse(
+                    dep, bond=bond, until=AUTO, max_time=until, stop_r_th=r_th, out=path
+                )
+            return runs.collapse(dep, bond=bond, until=until, out=path)
+
+        run, res["action"] = _ensure_run(path, start)
         _fill_from_meta(res, run.meta)
     except Exception as e:
         res["error"] = f"{type(e).__name__}: {e}"
@@ -725,12 +788,23 @@ class SweepState:
         if res is None:
             row["status"] = _read_status(task.path) or "pending"
             return row
-        for key in ("status", "wall_time_s", "analysis_s", "d", "H", "T", "until", "error"):
+        for key in (
+            "status",
+            "wall_time_s",
+            "analysis_s",
+            "d",
+            "H",
+            "T",
+            "until",
+            "end_time",
+            "stop_reason",
+            "error",
+        ):
             row[key] = res.get(key)
         metrics = res.get("metrics") or {}
         for key in METRIC_COLUMNS:
             row[key] = metrics.get(key)
-        for key in ("wall_time_s", "analysis_s", "d", "H", "T", "until"):
+        for key in ("wall_time_s", "analysis_s", "d", "H", "T", "until", "end_time"):
             row[key] = None if row[key] is None else float(row[key])
         return row
 
@@ -864,6 +938,7 @@ def _drive(state: SweepState, executor: Any, bar: _Progress) -> None:
                 str(task.path),
                 sweep.r_th,
                 sweep.band,
+                sweep.auto,
             )
         inflight[fut] = task
 

@@ -167,11 +167,36 @@ friction = 0.3
         ("seeds = [0, 0]\nbonds = [0]\nuntil = 0.1", "seeds"),
         ("seeds = [0]\nbonds = [-1]\nuntil = 0.1", "bonds"),
         ("seeds = [0]\nbonds = [0]", "until"),
+        ('seeds = [0]\nbonds = [0]\nuntil = "soon"', "until"),
+        ('seeds = [0]\nbonds = [0]\nuntil = "auto"\nmax_until_T = 0', "max_until_T"),
         ("seeds = [0]\nbonds = [0]\nuntil = 0.1\n[step]\nwidth = -1.0", "width"),
     ):
         f.write_text(bad)
         with pytest.raises(ValueError, match=field):
             Sweep.from_toml(f)
+
+
+def test_auto_sweep_ends_each_collapse_by_itself(tmp_path: Path) -> None:
+    """until = "auto": each collapse ends by itself at the sweep's own r_th,
+    at max_until_T T at the latest, and the catalog says when and why."""
+    sw = tiny_sweep(until="auto", max_until_T=1.5, r_th=0.3, seeds=(0,))
+    text = sw.to_toml()
+    assert 'until = "auto"' in text and "max_until_T = 1.5" in text
+    f = tmp_path / "auto.toml"
+    f.write_text(text)
+    assert Sweep.from_toml(f) == sw
+    out = tmp_path / "out"
+    run_sweep(sw, out, jobs=1, progress=False, log=lambda _: None)
+    assert_every_run_once(out, sw)
+    cols = load_catalog(out).filter(pl.col("kind") == "collapse")
+    assert cols.height == 2
+    for row in cols.iter_rows(named=True):
+        assert row["until"] == pytest.approx(1.5 * row["T"])
+        assert row["end_time"] <= row["until"] + 1e-9
+        assert row["stop_reason"], row
+        meta = json.loads((out / row["path"] / "run.json").read_text())
+        assert meta["auto_stop"] is True and meta["auto_stop_r_th"] == 0.3
+        assert meta["stop_reason"] == row["stop_reason"]
 
 
 def _granstep(*args: str) -> list[str]:

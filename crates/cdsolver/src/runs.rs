@@ -247,7 +247,7 @@ pub fn collapse_with(
 ) -> Result<RunSummary> {
     let (world, config, info) = load_deposit(deposit_dir)?;
     let mut run = CollapseRun::new(world, config.clone(), info.clone(), bond, until)?;
-    let auto = auto_stop.is_some();
+    let auto = auto_stop.clone();
     if let Some(a) = auto_stop {
         run = run.with_auto_stop(a)?;
     }
@@ -256,7 +256,13 @@ pub fn collapse_with(
     meta["seed"] = json!(info.seed);
     meta["bond"] = json!(bond);
     meta["until"] = json!(until);
-    meta["auto_stop"] = json!(auto);
+    meta["auto_stop"] = json!(auto.is_some());
+    if let Some(a) = &auto {
+        // What a restart from scratch needs to stop the same way.
+        meta["auto_stop_r_th"] = json!(a.r_th);
+        meta["auto_stop_margin_T"] = json!(a.margin);
+        meta["auto_stop_min_peak"] = json!(a.min_peak);
+    }
     meta["deposit"] = json!(std::fs::canonicalize(deposit_dir)
         .unwrap_or(deposit_dir.to_path_buf())
         .display()
@@ -374,10 +380,16 @@ fn restart(out: &Path, meta: &Value, opts: &mut RunOptions) -> Result<RunSummary
             let dep = PathBuf::from(meta["deposit"].as_str().unwrap_or_default());
             let bond = meta["bond"].as_f64().unwrap_or(0.0);
             let until = meta["until"].as_f64().unwrap_or(0.0);
-            let auto = meta["auto_stop"]
-                .as_bool()
-                .unwrap_or(false)
-                .then(AutoStop::default);
+            let auto = meta["auto_stop"].as_bool().unwrap_or(false).then(|| {
+                let d = AutoStop::default();
+                AutoStop::new(
+                    meta["auto_stop_r_th"].as_f64().unwrap_or(d.r_th),
+                    meta["auto_stop_margin_T"].as_f64().unwrap_or(d.margin),
+                    meta["auto_stop_min_peak"]
+                        .as_u64()
+                        .map_or(d.min_peak, |v| v as u32),
+                )
+            });
             collapse_with(&dep, bond, until, auto, out, opts)
         }
         other => Err(CdError::invalid(

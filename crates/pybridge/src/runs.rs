@@ -111,7 +111,7 @@ fn run_deposit(
 
 /// Collapses the deposit in `deposit` at Bond number `bond` until `until` s, into `out`.
 #[pyfunction]
-#[pyo3(signature = (deposit, bond, until, out, checkpoint_every = 10.0, progress = None, auto_stop = false))]
+#[pyo3(signature = (deposit, bond, until, out, checkpoint_every = 10.0, progress = None, auto_stop = false, stop_r_th = None, stop_margin_t = None))]
 #[allow(clippy::too_many_arguments)]
 fn run_collapse(
     py: Python<'_>,
@@ -122,10 +122,15 @@ fn run_collapse(
     checkpoint_every: f64,
     progress: Option<Py<PyAny>>,
     auto_stop: bool,
+    stop_r_th: Option<&Bound<'_, PyAny>>,
+    stop_margin_t: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Py<PyDict>> {
     let bond = real(bond, "bond")?;
     let until = real(until, "until")?;
-    let auto = auto_stop.then(cdsolver::scenario::AutoStop::default);
+    let d = cdsolver::scenario::AutoStop::default();
+    let r_th = stop_r_th.map_or(Ok(d.r_th), |v| real(v, "stop_r_th"))?;
+    let margin = stop_margin_t.map_or(Ok(d.margin), |v| real(v, "stop_margin_T"))?;
+    let auto = auto_stop.then(|| cdsolver::scenario::AutoStop::new(r_th, margin, d.min_peak));
     drive(py, progress, checkpoint_every, move |opts| {
         runs::collapse_with(&deposit, bond, until, auto, &out, opts)
     })

@@ -69,6 +69,12 @@ enum Command {
         /// With --until auto: the latest end, in seconds.
         #[arg(long, default_value_t = 2.0)]
         max_time: f64,
+        /// With --until auto: the displacement threshold it follows, in d.
+        #[arg(long, default_value_t = 0.2)]
+        stop_r_th: f64,
+        /// With --until auto: how long after t90 to stop, in T.
+        #[arg(long, default_value_t = 0.5)]
+        stop_margin: f64,
         #[arg(long)]
         out: PathBuf,
         #[arg(long)]
@@ -205,6 +211,8 @@ fn main() -> ExitCode {
             bond,
             until,
             max_time,
+            stop_r_th,
+            stop_margin,
             out,
             ..
         } => match until.as_str() {
@@ -217,7 +225,11 @@ fn main() -> ExitCode {
                 deposit,
                 *bond,
                 *max_time,
-                Some(AutoStop::default()),
+                Some(AutoStop::new(
+                    *stop_r_th,
+                    *stop_margin,
+                    AutoStop::default().min_peak,
+                )),
                 out,
                 &mut opts,
             ),

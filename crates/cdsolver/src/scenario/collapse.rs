@@ -69,6 +69,17 @@ impl Default for AutoStop {
 }
 
 impl AutoStop {
+    /// An automatic end at threshold `r_th` (in d), `margin` (in T) after
+    /// t_90, counting peaks of at least `min_peak` grains per frame.
+    pub fn new(r_th: f64, margin: f64, min_peak: u32) -> Self {
+        AutoStop {
+            r_th,
+            margin,
+            min_peak,
+            ..Default::default()
+        }
+    }
+
     /// Updates the analysis with a new frame; returns true when the run may stop.
     fn on_frame(&mut self, world: &World, info: &DepositInfo, config: &StepConfig) -> bool {
         let b = world.bodies();
