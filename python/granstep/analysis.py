@@ -27,7 +27,6 @@ import argparse
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -846,17 +845,9 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
 
 def write_parquet_atomic(table: pl.DataFrame, out: str | os.PathLike[str]) -> Path:
     """Write ``table`` to ``out`` via a temporary file in the same directory and os.replace."""
-    target = Path(out)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    try:
-        table.write_parquet(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
+    from granstep.atomic import write_atomic
+
+    return write_atomic(out, table.write_parquet)
 
 
 def add_analyze_parser(subparsers: Any) -> argparse.ArgumentParser:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ from matplotlib.figure import Figure
 
 from granstep import analysis, model
 from granstep.analysis import FailureMetrics, RunData
+from granstep.atomic import write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -700,15 +700,13 @@ def save_figure(
     written = []
     for fmt in formats:
         target = out / f"{name}.{fmt}"
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".{fmt}.tmp", dir=out)
-        os.close(fd)
-        try:
-            fig.savefig(tmp, format=fmt, dpi=dpi)
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        written.append(target)
+        written.append(
+            write_atomic(
+                target,
+                lambda tmp, fmt=fmt: fig.savefig(tmp, format=fmt, dpi=dpi),
+                suffix=f".{fmt}.tmp",
+            )
+        )
     return written
 
 

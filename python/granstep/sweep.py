@@ -34,7 +34,6 @@ import multiprocessing as mp
 import os
 import shutil
 import sys
-import tempfile
 import time
 import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -44,6 +43,8 @@ from typing import Any
 
 import polars as pl
 
+from granstep.analysis import write_parquet_atomic
+from granstep.atomic import write_text_atomic
 from granstep.config import StepConfig, toml_dumps
 
 __all__ = [
@@ -379,40 +380,6 @@ def deposit_dir(out: PathLike, seed: int) -> Path:
 
 def run_dir(out: PathLike, bond: float, seed: int) -> Path:
     return Path(out) / "runs" / run_name(bond, seed)
-
-
-def _umask_mode() -> int:
-    """The mode a plain ``open()`` would give a new file (mkstemp's is 0600)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-def _write_atomic(path: Path, fill: Callable[[str], None]) -> Path:
-    """Fill a temporary file beside ``path``, fsync it and rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        fill(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.chmod(tmp, _umask_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def write_text_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (readable as a plain file would be)."""
-    return _write_atomic(path, lambda tmp: Path(tmp).write_text(text))
-
-
-def write_parquet_atomic(table: pl.DataFrame, path: Path) -> Path:
-    """Write ``table`` to ``path`` atomically (readable as a plain file would be)."""
-    return _write_atomic(path, lambda tmp: table.write_parquet(tmp))
 
 
 def claim_dir(sweep: Sweep, out: PathLike) -> Path:

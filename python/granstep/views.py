@@ -31,7 +31,6 @@ import base64
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +46,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from granstep import analysis
+from granstep.atomic import write_atomic, write_text_atomic
 
 __all__ = [
     "FrameContacts",
@@ -321,20 +321,7 @@ def write_vtp(
         "</PolyData>",
         "</VTKFile>",
     ]
-    return _write_text_atomic(Path(path), "\n".join(parts) + "\n")
-
-
-def _write_text_atomic(target: Path, text: str) -> Path:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
+    return write_text_atomic(Path(path), "\n".join(parts) + "\n")
 
 
 def _cumulative(run: Any) -> pl.DataFrame:
@@ -436,7 +423,7 @@ def to_vtk(run: Any, out_dir: PathLike, every: int = 1, bond: float | None = Non
             "</VTKFile>",
         ]
     )
-    return _write_text_atomic(out / "run.pvd", pvd + "\n")
+    return write_text_atomic(out / "run.pvd", pvd + "\n")
 
 
 # ---------------------------------------------------------------------------
@@ -540,10 +527,8 @@ def animate(
     title = ax.set_title("", loc="left", fontsize=9)
     target = Path(out)
     writer, target = _writer_for(target, int(fps))
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=target.parent)
-    os.close(fd)
-    try:
+
+    def fill(tmp: str) -> None:
         with writer.saving(fig, tmp, dpi):
             for t in times:
                 snap = field.filter(pl.col("t") == t).sort("id")
@@ -551,10 +536,8 @@ def animate(
                 coll.set_array(snap["dr_d"].to_numpy())
                 title.set_text(f"$t/T$ = {t / T:.3f},  $r_{{th}}$ = {r_th:g} d")
                 writer.grab_frame()
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    write_atomic(target, fill, suffix=target.suffix)
     return target
 
 
