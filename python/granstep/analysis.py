@@ -340,6 +340,8 @@ class FailureMetrics:
     passing: pl.DataFrame
     missing: dict[str, str]
     meta: dict[str, Any] = field(default_factory=dict)
+    #: The band and its fit are taken at t_{band_at} (80: SPEC's t_80).
+    band_at: int = 80
 
     def _over_T(self, t: float | None) -> float | None:
         return None if t is None else t / self.T
@@ -414,6 +416,7 @@ class FailureMetrics:
         row.update(
             n_peak=self.n_peak,
             n_band=self.band.height,
+            band_at=self.band_at,
             alpha_deg=self.alpha_deg,
             slope=self.slope,
             intercept=self.intercept,
@@ -460,6 +463,7 @@ def failure(
     displacement: str = "path",
     onset_count: int = 20,
     g: float = G,
+    at: int = 80,
 ) -> FailureMetrics:
     """Failure instants, rate, mean speed and failure band of one run.
 
@@ -474,6 +478,8 @@ def failure(
     * ``displacement``: ``"path"`` (path length) or ``"net"`` (``|r(t) - r(0)|``).
     * ``onset_count``: N_th reached at the robust onset t_on.
     * ``g``: gravity (m/s^2) for V / sqrt(g d).
+    * ``at``: the band and its fit are taken at t_at (default 80, SPEC's t_80;
+      any percentage in (0, 100], added to ``z``).
 
     # Returns
     A :class:`FailureMetrics`; instants that cannot be found are None with a reason
@@ -482,7 +488,9 @@ def failure(
     _check_args(r_th, displacement)
     if not (math.isfinite(band) and band > 0):
         raise ValueError(f"band must be a finite number > 0, got {band!r}")
-    zs = sorted({int(v) for v in z} | set(DEFAULT_Z))
+    if isinstance(at, bool) or not isinstance(at, int) or not 0 < at <= 100:
+        raise ValueError(f"at must be a percentage in (0, 100], got {at!r}")
+    zs = sorted({int(v) for v in z} | set(DEFAULT_Z) | {at})
     for v in zs:
         if not 0 < v <= 100:
             raise ValueError(f"z must hold percentages in (0, 100], got {tuple(z)!r}")
@@ -553,21 +561,21 @@ def failure(
         schema={"id": pl.Int64, "x": pl.Float64, "y": pl.Float64, "dr": pl.Float64}
     )
     fit: LineFit | None = None
-    t80 = tz.get(80)
-    if t80 is None:
-        missing["fit"] = "t80 missing, no failure band"
+    t_band = tz.get(at)
+    if t_band is None:
+        missing["fit"] = f"t{at} missing, no failure band"
     else:
         band_df = df.filter(
-            (pl.col("t") == t80) & (pl.col("dr") >= thr) & (pl.col("dr") <= thr * (1.0 + band))
+            (pl.col("t") == t_band) & (pl.col("dr") >= thr) & (pl.col("dr") <= thr * (1.0 + band))
         ).select(pl.col("id").cast(pl.Int64), "x", "y", "dr")
         if band_df.height < 3:
-            missing["fit"] = f"only {band_df.height} band grains at t80 (need 3)"
+            missing["fit"] = f"only {band_df.height} band grains at t{at} (need 3)"
         else:
             try:
                 fit = fit_line(band_df["x"].to_numpy(), band_df["y"].to_numpy())
             except ValueError as err:
                 missing["fit"] = str(err)
-    requested = {int(v) for v in z}
+    requested = {int(v) for v in z} | {at}
     return FailureMetrics(
         d=dd,
         T=TT,
@@ -591,6 +599,7 @@ def failure(
         passing=passing,
         missing=missing,
         meta={k: v for k, v in run.meta.items() if _is_scalar_meta(v)},
+        band_at=at,
     )
 
 

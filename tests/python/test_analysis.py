@@ -74,6 +74,23 @@ def test_band_at_t80_lies_on_the_failure_plane(step):
     assert np.all(np.abs(s) < 1.0 * step.meta["d"])
 
 
+def test_band_at_another_instant_is_the_band_of_that_frame(step):
+    """failure(at=z) takes the band at t_z: the grains of that frame within
+    [r_th, r_th (1 + band)], computed here independently from the field."""
+    from granstep.analysis import displacement_field
+
+    m80, m50 = failure(step), failure(step, at=50)
+    assert m80.band_at == 80 and m50.band_at == 50
+    assert m50.tz[50] is not None and m50.tz[50] < m80.tz[80]
+    d = step.meta["d"]
+    field = displacement_field(step).filter(pl.col("t") == m50.tz[50])
+    thr = 0.2 * d
+    expected = field.filter((pl.col("dr") >= thr) & (pl.col("dr") <= 1.1 * thr))["id"].sort()
+    assert m50.band["id"].sort().to_list() == expected.to_list()
+    assert m50.band["id"].sort().to_list() != m80.band["id"].sort().to_list()
+    assert m50.as_row()["band_at"] == 50
+
+
 @pytest.mark.parametrize("displacement", ["path", "net"])
 def test_instants_equal_the_independent_numpy_reference(step, displacement):
     ref = reference_analysis(step, displacement=displacement)
@@ -250,6 +267,8 @@ def test_rate_that_never_falls_gives_missing_t90_with_a_reason():
         ({"band": -0.1}, "band"),
         ({"z": (50, 180)}, "z"),
         ({"onset_count": 0}, "onset_count"),
+        ({"at": 0}, "at"),
+        ({"at": 120}, "at"),
     ],
 )
 def test_bad_arguments_raise_value_error_naming_them(step, kwargs, name):
