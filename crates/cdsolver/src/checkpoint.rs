@@ -98,6 +98,9 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
     if used != len {
         return Err(err(path, "trailing bytes after the payload"));
     }
+    if let Some(reason) = ckpt.world.inconsistency() {
+        return Err(err(path, format!("inconsistent state: {reason}")));
+    }
     Ok(ckpt)
 }
 

@@ -67,6 +67,61 @@ pub struct WorldState {
     pub bonds_frozen: bool,
 }
 
+impl WorldState {
+    /// Why this state would make the kernel index out of bounds, if it
+    /// would: unequal array lengths, contact keys naming missing bodies or
+    /// walls or out of increasing order, invalid parameters. A checkpoint's
+    /// CRC catches corruption; this catches a forged or mismatched file.
+    pub fn inconsistency(&self) -> Option<String> {
+        if let Err(e) = self.params.validate() {
+            return Some(e.to_string());
+        }
+        let b = &self.bodies;
+        let n = b.len();
+        let lengths = [
+            b.y.len(),
+            b.theta.len(),
+            b.vx.len(),
+            b.vy.len(),
+            b.omega.len(),
+            b.radius.len(),
+            b.mass.len(),
+            b.inv_mass.len(),
+            b.inv_inertia.len(),
+            b.fixed.len(),
+        ];
+        if lengths.iter().any(|&l| l != n) {
+            return Some(format!("body arrays of unequal lengths ({n}, {lengths:?})"));
+        }
+        let c = &self.contacts;
+        let m = c.len();
+        let lengths = [
+            c.nx.len(),
+            c.ny.len(),
+            c.gap.len(),
+            c.normal_impulse.len(),
+            c.tangent_impulse.len(),
+            c.cohesion_threshold.len(),
+            c.bonded.len(),
+        ];
+        if lengths.iter().any(|&l| l != m) {
+            return Some(format!(
+                "contact arrays of unequal lengths ({m}, {lengths:?})"
+            ));
+        }
+        let walls = self.walls.len();
+        for (a, &key) in c.key.iter().enumerate() {
+            let (i, j, wall) = split_key(key);
+            let (i, j) = (i as usize, j as usize);
+            let ok = i < n && if wall { j < walls } else { i < j && j < n };
+            if !ok || (a > 0 && c.key[a - 1] >= key) {
+                return Some(format!("contact {a} (key {key:#x}) names no valid pair"));
+            }
+        }
+        None
+    }
+}
+
 /// A contact as reported to users: mean forces over the last step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContactForce {

@@ -107,3 +107,41 @@ fn truncated_or_corrupted_checkpoints_are_refused() {
     assert!(e.to_string().contains("magic"), "{e}");
     assert!(checkpoint::decode(&bytes, p).is_ok());
 }
+
+#[test]
+fn checkpoints_of_inconsistent_states_are_refused_by_the_kernel() {
+    // A well-formed file (magic, version, CRC) whose state would index out
+    // of bounds: refused by `decode` itself, so runs, the binary and the
+    // Python Scene all get the same error.
+    let cfg = small_config();
+    let mut dep = DepositRun::new(&cfg, 1).unwrap();
+    for _ in 0..20 {
+        dep.world.step().unwrap();
+    }
+    let good = dep.world.state().clone();
+    assert!(good.inconsistency().is_none());
+    assert!(good.contacts.len() > 2);
+    let p = std::path::Path::new("ck.bin");
+    let forge = |edit: &dyn Fn(&mut cdsolver::WorldState)| {
+        let mut s = good.clone();
+        edit(&mut s);
+        let bytes = checkpoint::encode(&Checkpoint {
+            world: s,
+            scenario: String::new(),
+        })
+        .unwrap();
+        checkpoint::decode(&bytes, p).unwrap_err().to_string()
+    };
+    let e = forge(&|s| {
+        s.bodies.vx.pop();
+    });
+    assert!(e.contains("inconsistent state: body arrays"), "{e}");
+    let e = forge(&|s| {
+        s.contacts.gap.pop();
+    });
+    assert!(e.contains("contact arrays"), "{e}");
+    let e = forge(&|s| s.contacts.key.swap(0, 1));
+    assert!(e.contains("names no valid pair"), "{e}");
+    let e = forge(&|s| s.params.dt = -1.0);
+    assert!(e.contains("dt"), "{e}");
+}

@@ -19,10 +19,8 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::{Duration, Instant};
 
 use cdsolver::checkpoint::{self, Checkpoint};
-use cdsolver::contacts::split_key;
 use cdsolver::{
-    BroadPhaseKind, CdError, CohesionModel, FrictionCone, Parameters, StepReport, SweepOrder,
-    World, WorldState,
+    BroadPhaseKind, CdError, CohesionModel, FrictionCone, Parameters, StepReport, SweepOrder, World,
 };
 use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2};
@@ -294,65 +292,6 @@ fn step_batch(
     (done, last, None)
 }
 
-/// Refuses a checkpoint whose state would make the kernel index out of
-/// bounds (the CRC catches corruption; this catches a forged or mismatched
-/// file): consistent array lengths, contact keys naming existing bodies and
-/// walls in increasing order, valid parameters.
-fn check_state(state: &WorldState, path: &std::path::Path) -> cdsolver::Result<()> {
-    let bad = |reason: String| CdError::Checkpoint {
-        path: path.display().to_string(),
-        reason: format!("inconsistent state: {reason}"),
-    };
-    state.params.validate()?;
-    let b = &state.bodies;
-    let n = b.len();
-    let lengths = [
-        b.y.len(),
-        b.theta.len(),
-        b.vx.len(),
-        b.vy.len(),
-        b.omega.len(),
-        b.radius.len(),
-        b.mass.len(),
-        b.inv_mass.len(),
-        b.inv_inertia.len(),
-        b.fixed.len(),
-    ];
-    if lengths.iter().any(|&l| l != n) {
-        return Err(bad(format!(
-            "body arrays of unequal lengths ({n}, {lengths:?})"
-        )));
-    }
-    let c = &state.contacts;
-    let m = c.len();
-    let lengths = [
-        c.nx.len(),
-        c.ny.len(),
-        c.gap.len(),
-        c.normal_impulse.len(),
-        c.tangent_impulse.len(),
-        c.cohesion_threshold.len(),
-        c.bonded.len(),
-    ];
-    if lengths.iter().any(|&l| l != m) {
-        return Err(bad(format!(
-            "contact arrays of unequal lengths ({m}, {lengths:?})"
-        )));
-    }
-    let walls = state.walls.len();
-    for (a, &key) in c.key.iter().enumerate() {
-        let (i, j, wall) = split_key(key);
-        let (i, j) = (i as usize, j as usize);
-        let ok = i < n && if wall { j < walls } else { i < j && j < n };
-        if !ok || (a > 0 && c.key[a - 1] >= key) {
-            return Err(bad(format!(
-                "contact {a} (key {key:#x}) names no valid pair"
-            )));
-        }
-    }
-    Ok(())
-}
-
 /// A 2D world of rigid disks and half-plane walls in contact dynamics
 /// (Moreau-Jean theta scheme, NLGS, Coulomb friction, Bond-number cohesion).
 #[pyclass(name = "Scene", module = "granstep._core", subclass)]
@@ -542,7 +481,6 @@ impl Scene {
             .detach(|| std::fs::read(&path))
             .map_err(|e| errors::os_error(&path, &e))?;
         let ckpt = checkpoint::decode(&bytes, &path).or_raise()?;
-        check_state(&ckpt.world, &path).or_raise()?;
         let obj = cls.call_method1("__new__", (cls,))?;
         {
             let mut scene: PyRefMut<'_, Scene> = obj.extract()?;
