@@ -718,6 +718,7 @@ def make_all_figures(
     H_over_d: float | None = None,
     formats: Sequence[str] = ("png", "pdf"),
     dpi: int = 150,
+    band: float = 0.10,
 ) -> list[Path]:
     """Draw every figure the inputs allow; return the list of written files.
 
@@ -730,7 +731,8 @@ def make_all_figures(
       :func:`analysis.propagation`); only the reduced results are kept.
     * ``metrics``: the metrics table (:func:`analysis.metrics_table`) if already
       computed; otherwise it is built from the runs. Figures 9, 12, 13 use it.
-    * ``r_th``: threshold (in d) for the single-run analysis.
+    * ``r_th``: threshold (in d) for the single-run analysis; ``band``: the
+      relative width of the failure band (a sweep's own ``band``).
     * ``H_over_d``: step height in d for the model (figure 13); default: the
       mean of ``meta["H"] / meta["d"]`` over the runs.
     * ``formats``, ``dpi``: passed to :func:`save_figure`.
@@ -748,7 +750,7 @@ def make_all_figures(
     results: list[FailureMetrics] = []
     props: dict[float, list[pl.DataFrame]] = {}
     for run in runs:
-        m = analysis.failure(run, r_th=r_th)
+        m = analysis.failure(run, r_th=r_th, band=band)
         results.append(m)
         bond = m.meta.get("bond")
         if bond is not None:

@@ -188,7 +188,12 @@ class _Collect(logging.Handler):
 
 
 def _draw_figures(
-    runs: Sequence[Any], out: Path, metrics: pl.DataFrame, r_th: float, H_over_d: float
+    runs: Sequence[Any],
+    out: Path,
+    metrics: pl.DataFrame,
+    r_th: float,
+    H_over_d: float,
+    band: float = 0.10,
 ) -> tuple[list[Path], dict[str, str]]:
     """All figures the runs allow into ``out`` (stale ``fig*`` files removed first)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -201,7 +206,9 @@ def _draw_figures(
     logger = logging.getLogger("granstep.figures")
     logger.addHandler(handler)
     try:
-        written = figures.make_all_figures(runs, out, metrics=metrics, r_th=r_th, H_over_d=H_over_d)
+        written = figures.make_all_figures(
+            runs, out, metrics=metrics, r_th=r_th, H_over_d=H_over_d, band=band
+        )
     finally:
         logger.removeHandler(handler)
     drawn = {p.stem for p in written}
@@ -255,7 +262,9 @@ def reproduce(
     if metrics is not None:
         say("drawing figures ...")
         runs = complete_collapses(root)
-        figs, skipped = _draw_figures(runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d)
+        figs, skipped = _draw_figures(
+            runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d, sweep.band
+        )
     stages["figures"] = time.perf_counter() - t
     stages["total (wall)"] = time.perf_counter() - t_all
 

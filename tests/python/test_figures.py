@@ -94,3 +94,19 @@ def test_figures_of_a_run_that_never_fails_are_skipped_not_faked(ensemble, tmp_p
     names = {p.stem for p in paths}
     assert "fig05_band" not in names and "fig13_model" not in names
     assert "fig03_rate" in names
+
+
+def test_make_all_figures_analyses_with_the_given_band(ensemble, tmp_path, monkeypatch):
+    """A sweep's own band width reaches the analysis behind the figures."""
+    from granstep import analysis
+
+    seen = []
+    real = analysis.failure
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("band"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(analysis, "failure", spy)
+    figures.make_all_figures(ensemble[:1], tmp_path, formats=("png",), dpi=30, band=0.25)
+    assert seen and set(seen) == {0.25}
