@@ -18,6 +18,10 @@ times from different runs are not comparable, ratios within a run mostly are.
   ``--full`` the reference deposit and its collapse to 2T; ``granstep
   reproduce --quick`` when that command exists.
 * **sweep orders and relaxation**: mean NLGS iterations per collapse step.
+* **threads**: collapse steps of one run at 1 and 2 threads from one state.
+
+With ``--full`` the comparisons are made on the reference (5572-grain)
+deposit, the size of the calibration figures of docs/performance.md.
 
 Results go to ``<out>/bench.json``; a table of ratios is printed.
 
@@ -48,7 +52,7 @@ import numpy as np
 __all__ = ["main", "run_benchmarks"]
 
 #: The keys of bench.json (checked by the tests).
-SECTIONS = ("meta", "setup", "pymunk", "siconos", "self", "sweep_orders")
+SECTIONS = ("meta", "setup", "pymunk", "siconos", "self", "sweep_orders", "threads")
 
 SWEEP_ORDERS = ("natural", "interleaved", "random", "forward_backward")
 RELAXATIONS = (0.9, 1.0, 1.2, 1.4)
@@ -587,15 +591,19 @@ def _reproduce_quick(workdir: Path) -> dict[str, Any]:
     }
 
 
-def bench_self(dep: Any, dep_wall: float, quick: bool, full: bool, work: Path) -> dict[str, Any]:
+def bench_self(
+    dep: Any,
+    dep_wall: float,
+    quick: bool,
+    work: Path,
+    paper: tuple[Any, float] | None = None,
+) -> dict[str, Any]:
     res: dict[str, Any] = {
         "deposit_reduced": _deposit_summary(dep, dep_wall),
         "collapse_reduced_2T": _collapse(dep, work / "collapse-reduced"),
     }
-    if full:
-        from granstep import StepConfig
-
-        ref, wall = _deposit(StepConfig.paper(), work / "deposit-paper")
+    if paper is not None:
+        ref, wall = paper
         res["deposit_paper"] = _deposit_summary(ref, wall)
         res["collapse_paper_2T"] = _collapse(ref, work / "collapse-paper")
     if quick:
@@ -647,6 +655,49 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
     }
 
 
+# --------------------------------------------------------------------------- threads
+
+
+def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
+    """Collapse steps at 1 and 2 threads from the same state, alternating blocks."""
+    base = _load_scene(dep)
+    if "threads" not in base.params:
+        return {"available": False, "note": "this kernel has no threads parameter"}
+    base.remove_wall(_right_wall(dep))
+    _single_thread(base)
+    lead, block, rounds = (10, 5, 2) if quick else (100, 20, 3)
+    base.step(lead)
+    counts = (1, 2)
+    times: dict[int, list[float]] = {k: [] for k in counts}
+    iters: dict[int, list[int]] = {k: [] for k in counts}
+    for _ in range(rounds):
+        for k in counts:
+            s = base.copy()
+            s.set_params(threads=k)
+            t = time.perf_counter()
+            for _ in range(block):
+                s.step()
+                iters[k].append(int(s.last_step["iterations"]))
+            times[k].append((time.perf_counter() - t) / block)
+    ms = {k: 1e3 * statistics.median(v) for k, v in times.items()}
+    return {
+        "available": True,
+        "lead_steps": lead,
+        "block_steps": block,
+        "rounds": rounds,
+        "nproc": os.cpu_count(),
+        "rows": [
+            {
+                "threads": k,
+                "ms_per_step": ms[k],
+                "mean_iterations": statistics.fmean(iters[k]),
+                "speedup": ms[1] / ms[k],
+            }
+            for k in counts
+        ],
+    }
+
+
 # --------------------------------------------------------------------------- driver
 
 
@@ -654,7 +705,9 @@ def run_benchmarks(out: Path, quick: bool, full: bool = False) -> dict[str, Any]
     """Runs every benchmark in this process session and writes ``out/bench.json``.
 
     ``quick``: tiny sizes (a 120-grain step), a few seconds in all, for tests.
-    ``full``: also the reference 5572-grain deposit and its collapse to 2T.
+    ``full``: also the reference 5572-grain deposit and its collapse to 2T,
+    and the comparisons (pymunk, Siconos, sweep orders, threads) are made on
+    the reference deposit instead of the reduced one.
     Returns the results (the contents of bench.json).
     """
     import granstep
@@ -665,7 +718,11 @@ def run_benchmarks(out: Path, quick: bool, full: bool = False) -> dict[str, Any]
     work.mkdir(exist_ok=True)
     cfg = _configs(quick)
     dep, dep_wall = _deposit(cfg, work / "deposit-reduced")
-    scene = _load_scene(dep)
+    paper = None
+    if full:
+        paper = _deposit(granstep.StepConfig.paper(), work / "deposit-paper")
+    compared = dep if paper is None else paper[0]
+    scene = _load_scene(compared)
     results: dict[str, Any] = {
         "meta": {
             "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -678,20 +735,21 @@ def run_benchmarks(out: Path, quick: bool, full: bool = False) -> dict[str, Any]
             "kernel_threads": scene.params.get("threads", "no threads parameter (serial NLGS)"),
         },
         "setup": {
-            "grains": int(dep.meta["grains"]),
-            "glued": int(dep.meta["glued"]),
-            "d": float(dep.meta["d"]),
-            "H": float(dep.meta["H"]),
-            "T": float(dep.meta["T"]),
-            "dt": float(dep.meta["dt"]),
+            "grains": int(compared.meta["grains"]),
+            "glued": int(compared.meta["glued"]),
+            "d": float(compared.meta["d"]),
+            "H": float(compared.meta["H"]),
+            "T": float(compared.meta["T"]),
+            "dt": float(compared.meta["dt"]),
             "settled_contacts": int(scene.contacts().height),
         },
     }
-    results["pymunk"] = bench_pymunk(dep, quick)
+    results["pymunk"] = bench_pymunk(compared, quick)
     with tempfile.TemporaryDirectory(prefix="granstep-bench-") as tmp:
-        results["siconos"] = bench_siconos(dep, quick, Path(tmp))
-    results["self"] = bench_self(dep, dep_wall, quick, full, work)
-    results["sweep_orders"] = bench_sweep_orders(dep, quick)
+        results["siconos"] = bench_siconos(compared, quick, Path(tmp))
+    results["self"] = bench_self(dep, dep_wall, quick, work, paper)
+    results["sweep_orders"] = bench_sweep_orders(compared, quick)
+    results["threads"] = bench_threads(compared, quick)
     (out / "bench.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
     return results
 
@@ -779,6 +837,16 @@ def format_table(res: dict[str, Any]) -> str:
             cells.append(f"{r['mean_iterations']:>7.1f}{flag or ' '}")
         lines.append(f"  {order:>18} " + " ".join(cells))
     lines.append("  (* some steps hit the iteration cap)")
+    th = res.get("threads", {})
+    lines.append("\nparallel NLGS: one run, collapse steps from the same state")
+    if not th.get("available"):
+        lines.append(f"  skipped: {th.get('note')}")
+    else:
+        for r in th["rows"]:
+            lines.append(
+                f"  threads = {r['threads']}: {r['ms_per_step']:.2f} ms/step, "
+                f"{r['mean_iterations']:.1f} it/step, speed-up {r['speedup']:.2f}"
+            )
     return "\n".join(lines)
 
 

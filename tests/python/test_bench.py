@@ -75,3 +75,12 @@ def test_quick_bench_self_and_sweep_orders(quick_bench: tuple[Path, dict]) -> No
 def test_quick_bench_prints_a_table(quick_bench: tuple[Path, dict]) -> None:
     text = bench.format_table(quick_bench[1])
     assert "pymunk" in text and "Siconos" in text and "sweep" not in text.split("\n")[0]
+
+
+def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
+    th = quick_bench[1]["threads"]
+    assert th["available"], th
+    assert [r["threads"] for r in th["rows"]] == [1, 2]
+    for r in th["rows"]:
+        assert r["ms_per_step"] > 0 and math.isfinite(r["speedup"])
+    assert th["rows"][0]["speedup"] == 1.0
