@@ -157,6 +157,7 @@ def run_collapse(
     auto_stop: bool = False,
     stop_r_th: _Real | None = None,
     stop_margin_t: _Real | None = None,
+    solver_json: str | None = None,
 ) -> dict[str, Any]: ...
 def resume_run(
     out: _Path,

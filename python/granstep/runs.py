@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -177,6 +177,7 @@ def collapse(
     max_time: float = 2.0,
     stop_r_th: float = 0.2,
     stop_margin_T: float = 0.5,
+    solver: Mapping[str, Any] | None = None,
     progress: bool | Callable[[dict[str, Any]], None] = False,
     checkpoint_every: float = 10.0,
 ) -> Run:
@@ -187,6 +188,11 @@ def collapse(
     peak, t_90, and ``stop_margin_T`` T more have passed) or the grains are
     back at rest, and at ``max_time`` seconds at the latest; run.json then
     says why in ``stop_reason``.
+
+    ``solver``: solver parameters changed for this collapse only, over the
+    deposit's (``{"relaxation": 1.4}``, ``{"threads": 2}``): the same grains
+    under another solver setting. Recorded in run.json as ``solver_overrides``;
+    unknown fields and bad values raise ValueError naming the field.
     """
     from granstep import _core
 
@@ -208,6 +214,7 @@ def collapse(
         auto_stop=auto,
         stop_r_th=stop_r_th,
         stop_margin_t=stop_margin_T,
+        solver_json=None if solver is None else json.dumps(dict(solver)),
     )
 
 

@@ -20,6 +20,7 @@ use serde_json::{json, Value};
 
 use crate::checkpoint::{self, Checkpoint};
 use crate::error::{CdError, Result};
+use crate::params::Parameters;
 use crate::recording::{self, FrameWriter, RecordError, StepLog, StepRow};
 use crate::scenario::{
     AutoStop, CollapseProgress, CollapseRun, DepositInfo, DepositProgress, DepositRun, StepConfig,
@@ -245,7 +246,48 @@ pub fn collapse_with(
     out: &Path,
     opts: &mut RunOptions,
 ) -> Result<RunSummary> {
-    let (world, config, info) = load_deposit(deposit_dir)?;
+    collapse_with_solver(deposit_dir, bond, until, auto_stop, &Value::Null, out, opts)
+}
+
+/// Solver parameters over the deposit's: `overrides` is a JSON object of
+/// [`Parameters`] fields (`{"relaxation": 1.4, "threads": 2}`), or null.
+/// Unknown fields and bad values are refused naming the field.
+pub fn override_parameters(params: &Parameters, overrides: &Value) -> Result<Parameters> {
+    let Some(map) = overrides.as_object() else {
+        if overrides.is_null() {
+            return Ok(params.clone());
+        }
+        return Err(CdError::Config(format!(
+            "solver overrides: expected a table of solver fields, got {overrides}"
+        )));
+    };
+    let mut merged = serde_json::to_value(params).map_err(|e| CdError::Config(e.to_string()))?;
+    for (k, v) in map {
+        merged[k] = v.clone();
+    }
+    let out: Parameters = serde_path_to_error::deserialize(merged)
+        .map_err(|e| CdError::Config(format!("solver overrides: `{}`: {}", e.path(), e.inner())))?;
+    out.validate()?;
+    Ok(out)
+}
+
+/// [`collapse_with`] with solver parameters changed for the collapse only
+/// (see [`override_parameters`]): the same deposit, another solver setting.
+/// The overrides are recorded in run.json (`solver_overrides`).
+pub fn collapse_with_solver(
+    deposit_dir: &Path,
+    bond: f64,
+    until: f64,
+    auto_stop: Option<AutoStop>,
+    solver: &Value,
+    out: &Path,
+    opts: &mut RunOptions,
+) -> Result<RunSummary> {
+    let (mut world, config, info) = load_deposit(deposit_dir)?;
+    if !solver.is_null() {
+        let params = override_parameters(world.params(), solver)?;
+        world.set_params(params)?;
+    }
     let mut run = CollapseRun::new(world, config.clone(), info.clone(), bond, until)?;
     let auto = auto_stop.clone();
     if let Some(a) = auto_stop {
@@ -257,6 +299,9 @@ pub fn collapse_with(
     meta["bond"] = json!(bond);
     meta["until"] = json!(until);
     meta["auto_stop"] = json!(auto.is_some());
+    if !solver.is_null() {
+        meta["solver_overrides"] = solver.clone();
+    }
     if let Some(a) = &auto {
         // What a restart from scratch needs to stop the same way.
         meta["auto_stop_r_th"] = json!(a.r_th);
@@ -390,7 +435,15 @@ fn restart(out: &Path, meta: &Value, opts: &mut RunOptions) -> Result<RunSummary
                         .map_or(d.min_peak, |v| v as u32),
                 )
             });
-            collapse_with(&dep, bond, until, auto, out, opts)
+            collapse_with_solver(
+                &dep,
+                bond,
+                until,
+                auto,
+                &meta["solver_overrides"],
+                out,
+                opts,
+            )
         }
         other => Err(CdError::invalid(
             "kind",

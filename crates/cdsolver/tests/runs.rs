@@ -145,3 +145,55 @@ fn auto_stop_ends_a_failing_collapse_after_t90_and_a_standing_one_at_rest() {
         std::fs::remove_dir_all(&d).ok();
     }
 }
+
+#[test]
+fn solver_overrides_change_the_collapse_only_and_are_recorded() {
+    use cdsolver::checkpoint;
+    use serde_json::json;
+    let cfg = config();
+    let dep = tmp("dep-solver");
+    runs::deposit(&cfg, 2, &dep, &mut RunOptions::default()).unwrap();
+    let out = tmp("solver-w14");
+    let over = json!({"relaxation": 1.4, "sweep_order": "random"});
+    runs::collapse_with_solver(
+        &dep,
+        0.0,
+        0.01,
+        None,
+        &over,
+        &out,
+        &mut RunOptions::default(),
+    )
+    .unwrap();
+    let meta = read_meta(&out).unwrap();
+    assert_eq!(meta["solver_overrides"], over);
+    let world = checkpoint::load(&out.join("checkpoint.bin")).unwrap().world;
+    assert_eq!(world.params.relaxation, 1.4);
+    assert_eq!(world.params.sweep_order, cdsolver::SweepOrder::Random);
+    // The deposit keeps its own solver.
+    let dep_world = checkpoint::load(&dep.join("checkpoint.bin")).unwrap().world;
+    assert_eq!(dep_world.params.relaxation, 1.0);
+    // Unknown fields and bad values are refused, naming the field.
+    for (bad, field) in [
+        (json!({"relaxaton": 1.4}), "relaxaton"),
+        (json!({"relaxation": "fast"}), "relaxation"),
+        (json!({"relaxation": 2.5}), "relaxation"),
+        (json!([1, 2]), "solver overrides"),
+    ] {
+        let e = runs::collapse_with_solver(
+            &dep,
+            0.0,
+            0.01,
+            None,
+            &bad,
+            &tmp("solver-bad"),
+            &mut RunOptions::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(field), "{bad}: {e}");
+    }
+    for d in [dep, out, tmp("solver-bad")] {
+        std::fs::remove_dir_all(&d).ok();
+    }
+}

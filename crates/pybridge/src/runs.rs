@@ -111,7 +111,7 @@ fn run_deposit(
 
 /// Collapses the deposit in `deposit` at Bond number `bond` until `until` s, into `out`.
 #[pyfunction]
-#[pyo3(signature = (deposit, bond, until, out, checkpoint_every = 10.0, progress = None, auto_stop = false, stop_r_th = None, stop_margin_t = None))]
+#[pyo3(signature = (deposit, bond, until, out, checkpoint_every = 10.0, progress = None, auto_stop = false, stop_r_th = None, stop_margin_t = None, solver_json = None))]
 #[allow(clippy::too_many_arguments)]
 fn run_collapse(
     py: Python<'_>,
@@ -124,6 +124,7 @@ fn run_collapse(
     auto_stop: bool,
     stop_r_th: Option<&Bound<'_, PyAny>>,
     stop_margin_t: Option<&Bound<'_, PyAny>>,
+    solver_json: Option<String>,
 ) -> PyResult<Py<PyDict>> {
     let bond = real(bond, "bond")?;
     let until = real(until, "until")?;
@@ -131,8 +132,14 @@ fn run_collapse(
     let r_th = stop_r_th.map_or(Ok(d.r_th), |v| real(v, "stop_r_th"))?;
     let margin = stop_margin_t.map_or(Ok(d.margin), |v| real(v, "stop_margin_T"))?;
     let auto = auto_stop.then(|| cdsolver::scenario::AutoStop::new(r_th, margin, d.min_peak));
+    let solver: serde_json::Value = match solver_json {
+        None => serde_json::Value::Null,
+        Some(text) => serde_json::from_str(&text).map_err(|e| {
+            pyo3::exceptions::PyValueError::new_err(format!("solver: not JSON ({e})"))
+        })?,
+    };
     drive(py, progress, checkpoint_every, move |opts| {
-        runs::collapse_with(&deposit, bond, until, auto, &out, opts)
+        runs::collapse_with_solver(&deposit, bond, until, auto, &solver, &out, opts)
     })
 }
 

@@ -75,6 +75,10 @@ enum Command {
         /// With --until auto: how long after t90 to stop, in T.
         #[arg(long, default_value_t = 0.5)]
         stop_margin: f64,
+        /// A solver parameter for this collapse only, over the deposit's:
+        /// FIELD=VALUE (repeatable), e.g. --solver relaxation=1.4 --solver threads=2.
+        #[arg(long, value_name = "FIELD=VALUE")]
+        solver: Vec<String>,
         #[arg(long)]
         out: PathBuf,
         #[arg(long)]
@@ -213,15 +217,16 @@ fn main() -> ExitCode {
             max_time,
             stop_r_th,
             stop_margin,
+            solver,
             out,
             ..
-        } => match until.as_str() {
+        } => solver_overrides(solver).and_then(|solver| match until.as_str() {
             "auto" if !(max_time.is_finite() && *max_time > 0.0) => Err(CdError::invalid(
                 "--max-time",
                 max_time,
                 "a number of seconds > 0",
             )),
-            "auto" => runs::collapse_with(
+            "auto" => runs::collapse_with_solver(
                 deposit,
                 *bond,
                 *max_time,
@@ -230,18 +235,21 @@ fn main() -> ExitCode {
                     *stop_margin,
                     AutoStop::default().min_peak,
                 )),
+                &solver,
                 out,
                 &mut opts,
             ),
             t => match t.parse::<f64>() {
-                Ok(t) => runs::collapse(deposit, *bond, t, out, &mut opts),
+                Ok(t) => {
+                    runs::collapse_with_solver(deposit, *bond, t, None, &solver, out, &mut opts)
+                }
                 Err(_) => Err(CdError::invalid(
                     "until",
                     format!("{t:?}"),
                     "a time in seconds or \"auto\"",
                 )),
             },
-        },
+        }),
         Command::Config { demo } => {
             let cfg = if *demo {
                 StepConfig::demo()
@@ -279,4 +287,25 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// `--solver FIELD=VALUE` options as a JSON object (values read as JSON,
+/// else as strings: `sweep_order=random`).
+fn solver_overrides(pairs: &[String]) -> cdsolver::Result<serde_json::Value> {
+    if pairs.is_empty() {
+        return Ok(serde_json::Value::Null);
+    }
+    let mut map = serde_json::Map::new();
+    for pair in pairs {
+        let Some((k, v)) = pair.split_once('=') else {
+            return Err(CdError::invalid(
+                "--solver",
+                format!("{pair:?}"),
+                "FIELD=VALUE",
+            ));
+        };
+        let value = serde_json::from_str(v).unwrap_or_else(|_| serde_json::Value::from(v));
+        map.insert(k.trim().to_string(), value);
+    }
+    Ok(serde_json::Value::Object(map))
 }
