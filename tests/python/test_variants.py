@@ -1,0 +1,55 @@
+"""Solver variants on a sweep's grains: paired runs, recorded overrides, resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from granstep.config import StepConfig
+from granstep.sweep import Sweep, run_sweep
+from granstep.variants import METRICS, _parse_overrides, compare_solver
+
+
+@pytest.fixture(scope="module")
+def sweep_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("variants-sweep")
+    step = StepConfig.demo().replace(grains=120, width=0.05)
+    sw = Sweep(step=step, seeds=(0, 1), bonds=(0.0,), until=0.05, base="demo", name="v")
+    run_sweep(sw, out, jobs=1, progress=False, log=lambda _: None)
+    return out
+
+
+def test_variant_runs_pair_with_the_sweep_and_record_their_solver(
+    sweep_dir: Path, tmp_path: Path
+) -> None:
+    table = compare_solver(sweep_dir, {"relaxation": 1.4}, tmp_path, seeds=[0, 1], bonds=[0])
+    assert table.height == 2 and set(table["seed"]) == {0, 1}
+    for key in METRICS:
+        assert {f"{key}_ref", f"{key}_var", f"d_{key}", f"sd_{key}"} <= set(table.columns)
+    run = tmp_path / "runs" / "relaxation1.4" / "b0-s0"
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["solver_overrides"] == {"relaxation": 1.4}
+    assert meta["until"] == pytest.approx(0.05)
+    # Same grains, another solver: the sweep's own run is the reference.
+    row = table.filter(table["seed"] == 0).row(0, named=True)
+    assert row["end_ref"] == pytest.approx(row["end_var"])
+    assert row["it_var"] > 0 and row["it_ref"] > 0
+    # Rerunning reuses the complete runs: same table.
+    again = compare_solver(sweep_dir, {"relaxation": 1.4}, tmp_path, seeds=[0, 1], bonds=[0])
+    assert again.drop("wall_s_var").equals(table.drop("wall_s_var"))
+    assert (tmp_path / "variants.parquet").is_file()
+
+
+def test_bad_variants_are_refused_naming_what(sweep_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="relaxaton"):
+        compare_solver(sweep_dir, {"relaxaton": 1.4}, tmp_path, seeds=[0], bonds=[0])
+    with pytest.raises(ValueError, match="seed 7"):
+        compare_solver(sweep_dir, {"relaxation": 1.4}, tmp_path, seeds=[7], bonds=[0])
+    with pytest.raises(ValueError, match="FIELD=VALUE"):
+        _parse_overrides(["relaxation"])
+    assert _parse_overrides(["relaxation=1.4", "sweep_order=random"]) == {
+        "relaxation": 1.4,
+        "sweep_order": "random",
+    }
