@@ -39,6 +39,10 @@ G = 9.81
 DISPLACEMENTS = ("path", "net")
 REQUIRED_COLUMNS = ("t", "id", "x", "y")
 DEFAULT_Z = (50, 80, 90)
+#: The default failure criterion: a peak rate of 0.2 % of the free grains per
+#: frame, and at least 3 grains.
+MIN_PEAK_FRACTION = 0.002
+MIN_PEAK_FLOOR = 3
 
 __all__ = [
     "FailureMetrics",
@@ -51,6 +55,7 @@ __all__ = [
     "bond_summary",
     "displacement_field",
     "ensemble_counts",
+    "failed_runs",
     "failure",
     "fit_line",
     "metrics_table",
@@ -342,6 +347,15 @@ class FailureMetrics:
     meta: dict[str, Any] = field(default_factory=dict)
     #: The band and its fit are taken at t_{band_at} (80: SPEC's t_80).
     band_at: int = 80
+    #: A run fails when its peak rate N_m reaches this many grains per frame.
+    min_peak: int = 3
+
+    @property
+    def failed(self) -> bool:
+        """Whether the step failed: its peak rate reached ``min_peak`` grains per
+        frame. A standing step (a few surface grains rolling off) has instants
+        and even a band, but they describe no failure."""
+        return self.n_peak >= self.min_peak
 
     def _over_T(self, t: float | None) -> float | None:
         return None if t is None else t / self.T
@@ -417,6 +431,7 @@ class FailureMetrics:
             n_peak=self.n_peak,
             n_band=self.band.height,
             band_at=self.band_at,
+            failed=self.failed,
             alpha_deg=self.alpha_deg,
             slope=self.slope,
             intercept=self.intercept,
@@ -464,6 +479,7 @@ def failure(
     onset_count: int = 20,
     g: float = G,
     at: int = 80,
+    min_peak: int | None = None,
 ) -> FailureMetrics:
     """Failure instants, rate, mean speed and failure band of one run.
 
@@ -480,6 +496,12 @@ def failure(
     * ``g``: gravity (m/s^2) for V / sqrt(g d).
     * ``at``: the band and its fit are taken at t_at (default 80, SPEC's t_80;
       any percentage in (0, 100], added to ``z``).
+    * ``min_peak``: the step *failed* when its peak rate N_m reaches this many
+      grains per frame; default 0.2 % of the free grains, at least 3 (11 for
+      the reference step, whose failures peak at 40 to 300 grains per frame
+      and whose standing steps at 2 to 5). ``failed`` is False otherwise, with
+      the reason in ``missing["failure"]``; ensemble summaries and fits use
+      failed runs only.
 
     # Returns
     A :class:`FailureMetrics`; instants that cannot be found are None with a reason
@@ -496,6 +518,10 @@ def failure(
             raise ValueError(f"z must hold percentages in (0, 100], got {tuple(z)!r}")
     if int(onset_count) < 1:
         raise ValueError(f"onset_count must be >= 1, got {onset_count!r}")
+    if min_peak is not None and (
+        isinstance(min_peak, bool) or not isinstance(min_peak, int) or min_peak < 1
+    ):
+        raise ValueError(f"min_peak must be an integer >= 1, got {min_peak!r}")
     run = as_run(frames, d, T)
     dd, TT = run.meta["d"], run.meta["T"]
     df = _load(run)
@@ -575,6 +601,13 @@ def failure(
                 fit = fit_line(band_df["x"].to_numpy(), band_df["y"].to_numpy())
             except ValueError as err:
                 missing["fit"] = str(err)
+    n_free = int(df["id"].n_unique())
+    if min_peak is None:
+        min_peak = max(MIN_PEAK_FLOOR, math.ceil(MIN_PEAK_FRACTION * n_free))
+    if n_peak < min_peak:
+        missing["failure"] = (
+            f"no failure: peak rate N_m = {n_peak} < min_peak = {min_peak} grains per frame"
+        )
     requested = {int(v) for v in z} | {at}
     return FailureMetrics(
         d=dd,
@@ -600,6 +633,7 @@ def failure(
         missing=missing,
         meta={k: v for k, v in run.meta.items() if _is_scalar_meta(v)},
         band_at=at,
+        min_peak=int(min_peak),
     )
 
 
@@ -818,11 +852,21 @@ def propagation_ensemble(tables: Sequence[pl.DataFrame]) -> pl.DataFrame:
     )
 
 
+def failed_runs(table: pl.DataFrame) -> pl.DataFrame:
+    """The rows of a metrics table whose step failed (all rows of a table made
+    before ``failed`` existed)."""
+    if "failed" not in table.columns:
+        return table
+    return table.filter(pl.col("failed").fill_null(False))
+
+
 def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     """Per Bond number: instants over T, durations, alpha and fit error, with counts.
 
-    Means and (sample) standard deviations skip missing values; ``n_runs`` counts
-    the runs and ``n_missing`` the runs with at least one missing value.
+    Means and (sample) standard deviations are over the runs that failed
+    (:func:`failed_runs`) and skip missing values; ``n_runs`` counts all runs,
+    ``n_failed`` those that failed and ``n_missing`` the runs with at least one
+    missing value (a standing step counts as missing its failure).
     """
     need = ["bond", "t0_T", "tm_T", "t80_T", "alpha_deg", "slope_stderr_pct", "missing"]
     absent = [c for c in need if c not in table.columns]
@@ -831,16 +875,21 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     df = table.with_columns(
         (pl.col("t80_T") - pl.col("tm_T")).alias("dur_m80_T"),
         (pl.col("t80_T") - pl.col("t0_T")).alias("dur_080_T"),
+        (pl.col("failed").fill_null(False) if "failed" in table.columns else pl.lit(True)).alias(
+            "_failed"
+        ),
     )
     stats = []
     for col in ("t0_T", "tm_T", "t80_T", "dur_m80_T", "dur_080_T", "alpha_deg"):
-        stats += [pl.col(col).mean().alias(f"{col}_mean"), pl.col(col).std().alias(f"{col}_std")]
+        kept = pl.col(col).filter(pl.col("_failed"))
+        stats += [kept.mean().alias(f"{col}_mean"), kept.std().alias(f"{col}_std")]
     return (
         df.group_by("bond")
         .agg(
             *stats,
-            pl.col("slope_stderr_pct").mean().alias("stderr_pct_mean"),
+            pl.col("slope_stderr_pct").filter(pl.col("_failed")).mean().alias("stderr_pct_mean"),
             pl.len().cast(pl.Int64).alias("n_runs"),
+            pl.col("_failed").sum().cast(pl.Int64).alias("n_failed"),
             (pl.col("missing").fill_null("") != "").sum().cast(pl.Int64).alias("n_missing"),
         )
         .sort("bond")

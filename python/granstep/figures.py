@@ -608,7 +608,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
     B = 0 runs, n fitted to each), and the full root with mu = mu_0 - a B (mu_0,
     a, n fitted); fitted values and standard errors in the legend.
     """
-    runs = table.select("bond", "alpha_deg").drop_nulls()
+    runs = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
     summary = (
         runs.group_by("bond")
         .agg(pl.col("alpha_deg").mean().alias("mean"), pl.col("alpha_deg").std().alias("std"))
@@ -803,7 +803,7 @@ def make_all_figures(
             ("fig09_instants_vs_bond", lambda: fig_instants_vs_bond(summary)),
             ("fig12_alpha_vs_bond", lambda: fig_alpha_vs_bond(summary)),
         ]
-        measured = table.select("bond", "alpha_deg").drop_nulls()
+        measured = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
         if (measured["bond"] == 0).any() and measured["bond"].n_unique() >= 3:
             plans.append(("fig13_model", lambda: fig_model(table, H_over_d)))
     written: list[Path] = []

@@ -116,6 +116,7 @@ def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
     from those of mu and n (taken independent).
     """
     fits = Fits(H_over_d=H_over_d)
+    table = analysis.failed_runs(table)
     runs = table.select("bond", "alpha_deg").drop_nulls()
     b, a, s = _per_bond_alpha(table)
     try:
@@ -405,14 +406,15 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
     if rep.summary is None or rep.metrics is None:
         return [("h", 2, "Failure across cohesion"), ("p", "No complete collapse to analyse.")]
     alpha_n = (
-        rep.metrics.group_by("bond")
+        analysis.failed_runs(rep.metrics)
+        .group_by("bond")
         .agg(pl.col("alpha_deg").is_not_null().sum().alias("n_alpha"))
         .sort("bond")
     )
     n_alpha = dict(zip(alpha_n["bond"].to_list(), alpha_n["n_alpha"].to_list(), strict=True))
     headers = [
         "B",
-        "runs (alpha measured)",
+        "runs: failed (alpha measured)",
         "with missing",
         "t0/T",
         "tm/T",
@@ -427,7 +429,7 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
         rows.append(
             [
                 f"{r['bond']:g}",
-                f"{r['n_runs']} ({n_alpha.get(r['bond'], 0)})",
+                f"{r['n_runs']}: {r.get('n_failed', r['n_runs'])} ({n_alpha.get(r['bond'], 0)})",
                 f"{r['n_missing']}",
                 _pm(r["t0_T_mean"], r["t0_T_std"]),
                 _pm(r["tm_T_mean"], r["tm_T_std"]),
@@ -443,9 +445,12 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
         ("h", 2, "Failure across cohesion"),
         (
             "p",
-            f"Per Bond number, mean ± sample std over the runs (r_th = {rep.sweep.r_th:g} d); "
-            "means skip missing values; fit error is the mean slope standard error of the "
-            "band's line fit.",
+            f"Per Bond number, mean ± sample std over the runs that failed (r_th = "
+            f"{rep.sweep.r_th:g} d): a step fails when its peak rate N_m reaches "
+            "0.2 % of the grains per frame (11 for the reference step, at least 3); a "
+            "standing step (a few grains rolling off the face) is "
+            "counted but left out of the means and the fits. Means skip missing values; "
+            "fit error is the mean slope standard error of the band's line fit.",
         ),
         ("table", headers, rows),
     ]

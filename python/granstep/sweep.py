@@ -91,6 +91,7 @@ METRIC_COLUMNS: dict[str, Any] = {
     "alpha_deg": pl.Float64,
     "slope_stderr_pct": pl.Float64,
     "n_peak": pl.Int64,
+    "failed": pl.Boolean,
     "missing": pl.String,
 }
 CATALOG_SCHEMA: dict[str, Any] = {

@@ -245,6 +245,19 @@ def test_nothing_moves_gives_missing_instants_with_a_reason(step):
     assert m.n_peak == 0
     row = m.as_row()
     assert row["t0"] is None and "no grain passed" in row["missing"]
+    assert m.failed is False and row["failed"] is False
+    assert "N_m = 0 < min_peak = 3" in m.missing["failure"]
+
+
+def test_a_failure_needs_a_peak_of_min_peak_grains_per_frame(step):
+    m = failure(step)
+    assert m.failed and m.n_peak >= m.min_peak and "failure" not in m.missing
+    assert m.min_peak == max(3, math.ceil(0.002 * m.n_grains))
+    # The same run judged with a peak it does not reach: instants kept, no failure.
+    strict = failure(step, min_peak=m.n_peak + 1)
+    assert not strict.failed and strict.tm == m.tm and strict.alpha_deg == m.alpha_deg
+    assert f"N_m = {m.n_peak} < min_peak = {m.n_peak + 1}" in strict.missing["failure"]
+    assert failure(step, min_peak=m.n_peak).failed
 
 
 def test_rate_that_never_falls_gives_missing_t90_with_a_reason():
@@ -268,6 +281,7 @@ def test_rate_that_never_falls_gives_missing_t90_with_a_reason():
         ({"z": (50, 180)}, "z"),
         ({"onset_count": 0}, "onset_count"),
         ({"at": 0}, "at"),
+        ({"min_peak": 0}, "min_peak"),
         ({"at": 120}, "at"),
     ],
 )
@@ -339,6 +353,18 @@ def test_metrics_table_and_bond_summary(ensemble):
     dur = (b0["t80_T"] - b0["tm_T"]).to_numpy()
     assert summary["dur_m80_T_mean"][0] == pytest.approx(dur.mean())
     assert summary["dur_m80_T_std"][0] == pytest.approx(dur.std(ddof=1))
+    assert summary["n_failed"].to_list() == [2, 2, 2, 2]
+    # A standing step is counted but left out of the means.
+    standing = table.with_columns(
+        failed=pl.when((pl.col("bond") == 0) & (pl.col("seed") == b0["seed"][0]))
+        .then(False)
+        .otherwise(True)
+    )
+    s2 = analysis.bond_summary(standing)
+    assert s2["n_runs"][0] == 2 and s2["n_failed"][0] == 1
+    assert s2["alpha_deg_mean"][0] == pytest.approx(b0["alpha_deg"][1])
+    assert s2["alpha_deg_std"][0] is None
+    assert analysis.failed_runs(standing).height == table.height - 1
     # alpha follows the model angle the ensemble was built with
     true = [r.meta["alpha_true_deg"] for r in ensemble]
     np.testing.assert_allclose(table["alpha_deg"].to_numpy(), true, atol=2.0)
