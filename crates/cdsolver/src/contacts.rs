@@ -90,6 +90,28 @@ impl ContactSet {
         self.bonded.push(false);
     }
 
+    /// Appends a contact's geometry only (keys in increasing order); the
+    /// narrow phase then calls [`ContactSet::zero_history`] once, which is
+    /// half the pushes per contact of [`ContactSet::push`].
+    #[inline]
+    pub fn push_geometry(&mut self, key: u64, nx: f64, ny: f64, gap: f64) {
+        debug_assert!(self.key.last().is_none_or(|&k| k < key));
+        self.key.push(key);
+        self.nx.push(nx);
+        self.ny.push(ny);
+        self.gap.push(gap);
+    }
+
+    /// Gives every contact pushed by [`ContactSet::push_geometry`] no history
+    /// (zero impulses, no bond).
+    pub fn zero_history(&mut self) {
+        let n = self.key.len();
+        self.normal_impulse.resize(n, 0.0);
+        self.tangent_impulse.resize(n, 0.0);
+        self.cohesion_threshold.resize(n, 0.0);
+        self.bonded.resize(n, false);
+    }
+
     /// Copies impulses and bond state from `previous` for the pairs that
     /// persist (both sets sorted by key). Returns how many persisted.
     pub fn inherit(&mut self, previous: &ContactSet, warm_start: bool) -> usize {

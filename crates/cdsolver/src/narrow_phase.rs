@@ -39,7 +39,7 @@ pub fn detect(
                 continue;
             }
             let gap = dist - ri - radius[j];
-            out.push(disk_key(i as u32, j as u32), dx / dist, dy / dist, gap);
+            out.push_geometry(disk_key(i as u32, j as u32), dx / dist, dy / dist, gap);
         }
         if fixed[i] {
             continue;
@@ -50,7 +50,7 @@ pub fn detect(
             }
             let gap = wall.distance(xi, yi) - ri;
             if gap < alert {
-                out.push(
+                out.push_geometry(
                     wall_key(i as u32, w as u32),
                     wall.normal[0],
                     wall.normal[1],
@@ -59,4 +59,5 @@ pub fn detect(
             }
         }
     }
+    out.zero_history();
 }

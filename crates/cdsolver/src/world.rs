@@ -688,7 +688,9 @@ impl World {
             let gap = if wall {
                 self.state.walls.walls[j].distance(b.x[i], b.y[i]) - b.radius[i]
             } else {
-                (b.x[i] - b.x[j]).hypot(b.y[i] - b.y[j]) - b.radius[i] - b.radius[j]
+                // sqrt, not hypot (a diagnostic: no overflow to guard against, 3x cheaper).
+                let (dx, dy) = (b.x[i] - b.x[j], b.y[i] - b.y[j]);
+                (dx * dx + dy * dy).sqrt() - b.radius[i] - b.radius[j]
             };
             worst = worst.max(-gap);
         }
