@@ -314,10 +314,13 @@ def test_step_releases_the_gil() -> None:
 
 def test_ctrl_c_interrupts_a_long_step() -> None:
     s = pile(20)
+    s.step(400)  # past the fall and the first impacts: the steps are now the cheap ones
     start = time.perf_counter()
-    s.step(200)
-    per_step = (time.perf_counter() - start) / 200
-    n = int(5.0 / per_step) + 1000  # about 5 s of stepping if nothing stops it
+    s.step(400)
+    per_step = (time.perf_counter() - start) / 400
+    # About 20 s of stepping if nothing stops it, so an interrupt that comes
+    # 0.1 s in cannot miss the call even if later steps get cheaper still.
+    n = int(20.0 / per_step) + 1000
     timer = threading.Timer(0.1, _thread.interrupt_main)
     done_before = s.step_index
     start = time.perf_counter()

@@ -9,7 +9,16 @@ fn main() {
         .expect("run the probe_nlgs example first: it caches the reference deposit");
     let info: DepositInfo = serde_json::from_str(&ck.scenario).unwrap();
     let mut state = ck.world;
-    state.params.max_iterations = 20; // the solve is not what is looked at here
+    // The solve is not what is looked at here: 20 sweeps unless a third argument says "full".
+    if std::env::args().nth(3).as_deref() != Some("full") {
+        state.params.max_iterations = 20;
+    }
+    if let Some(kind) = std::env::args().nth(2) {
+        state.params.broad_phase = match kind.as_str() {
+            "grid" => cdsolver::BroadPhaseKind::Grid,
+            _ => cdsolver::BroadPhaseKind::Bvh,
+        };
+    }
     let mut c = CollapseRun::new(
         World::from_state(state),
         StepConfig::paper(),
@@ -25,7 +34,9 @@ fn main() {
         det += r.detect_seconds;
     }
     println!(
-        "{:.3} ms per step outside the NLGS",
-        det / steps as f64 * 1e3
+        "{:.3} ms per step outside the NLGS, {} broad-phase rebuilds in {steps} steps ({:?})",
+        det / steps as f64 * 1e3,
+        c.world.broad_phase_rebuilds(),
+        c.world.params().broad_phase
     );
 }
