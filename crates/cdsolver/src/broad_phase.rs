@@ -18,6 +18,10 @@ use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy, BvhWorkspace};
 use crate::math::Point2;
 use crate::params::BroadPhaseKind;
 
+/// Rebuilds of the Verlet list between two fresh BVH builds (the ones
+/// between refit the last tree).
+const BVH_REBUILD_EVERY: u32 = 16;
+
 /// Candidate pairs `(i, j)` with `i < j`, stored row by row (CSR by `i`),
 /// each row sorted by `j`.
 #[derive(Default)]
@@ -33,6 +37,11 @@ pub struct BroadPhase {
     raw_pairs: Vec<(u32, u32)>,
     aabbs: Vec<Aabb>,
     workspace: BvhWorkspace,
+    /// The BVH of the last rebuild, refitted to the new boxes at the next
+    /// ones (same leaves, same topology) and built afresh every
+    /// `BVH_REBUILD_EVERY` rebuilds, when the disks change, or never yet.
+    bvh: Option<Bvh>,
+    refits: u32,
     grid: CellGrid,
     /// Number of rebuilds since creation (diagnostics).
     pub rebuilds: u64,
@@ -51,6 +60,7 @@ impl BroadPhase {
     /// Forces a rebuild at the next update (bodies added, teleported, ...).
     pub fn invalidate(&mut self) {
         self.valid = false;
+        self.bvh = None;
     }
 
     /// Refreshes the candidate pairs for disks at `(x, y)` and an alert
@@ -105,7 +115,29 @@ impl BroadPhase {
                         Point2::new(x[i] + e, y[i] + e),
                     )
                 }));
-                let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &self.aabbs);
+                // Refitting keeps the pairs exact (every pair of overlapping
+                // boxes is found whatever the tree); only the traversal's
+                // speed depends on the tree's quality, hence the fresh
+                // builds from time to time.
+                let refit = self.refits < BVH_REBUILD_EVERY
+                    && self
+                        .bvh
+                        .as_ref()
+                        .is_some_and(|t| t.leaf_count() as usize == n);
+                match (&mut self.bvh, refit) {
+                    (Some(tree), true) => {
+                        for (i, aabb) in self.aabbs.iter().enumerate() {
+                            tree.insert_or_update_partially(*aabb, i as u32, 0.0);
+                        }
+                        tree.refit(&mut self.workspace);
+                        self.refits += 1;
+                    }
+                    _ => {
+                        self.bvh = Some(Bvh::from_leaves(BvhBuildStrategy::Binned, &self.aabbs));
+                        self.refits = 0;
+                    }
+                }
+                let bvh = self.bvh.as_ref().expect("built above");
                 let pairs = &mut self.raw_pairs;
                 bvh.traverse_bvtt_single_tree::<false>(&mut self.workspace, &mut |a, b| {
                     pairs.push((a.min(b), a.max(b)));

@@ -146,3 +146,37 @@ fn contacts_and_results_do_not_depend_on_the_pair_finder() {
         "same y, bit for bit"
     );
 }
+
+#[test]
+fn refitted_bvh_finds_the_same_pairs_as_a_fresh_one_and_as_the_grid() {
+    // Disks that drift a little further than the margin between updates:
+    // every update rebuilds the Verlet list, the BVH mostly by refitting
+    // its last tree (and afresh every few rebuilds). The pairs must be
+    // exactly those of a grid built from scratch at each update.
+    let (mut x, mut y, r, fixed) = random_packing(1500, 0.002, 0.003, 0.3, 7);
+    let alert = 5e-4;
+    let margin = 5e-4;
+    let mut rng = Pcg64::seed_from_u64(3);
+    let mut bvh = BroadPhase::new(BroadPhaseKind::Bvh, margin);
+    for round in 0..40 {
+        assert!(
+            bvh.update(&x, &y, &r, &fixed, alert),
+            "round {round} did not rebuild"
+        );
+        let mut grid = BroadPhase::new(BroadPhaseKind::Grid, margin);
+        grid.update(&x, &y, &r, &fixed, alert);
+        assert_eq!(bvh.pairs(), grid.pairs(), "round {round}");
+        let truth = brute_force_pairs(&x, &y, &r, &fixed, alert);
+        let found = bvh.pairs();
+        assert!(truth.iter().all(|p| found.binary_search(p).is_ok()));
+        // A steady drift (the tree's boxes move far from where they were
+        // built) plus jitter; fixed disks stay put.
+        for i in 0..x.len() {
+            if !fixed[i] {
+                x[i] += 1.2 * margin + rng.random_range(-2e-4..2e-4);
+                y[i] += rng.random_range(-6e-4..6e-4);
+            }
+        }
+    }
+    assert_eq!(bvh.rebuilds, 40);
+}
