@@ -182,9 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     yield_height.add_yield_height_parser(sub)
     views.add_vtk_parser(sub)
     views.add_animate_parser(sub)
-    from granstep import variants
+    from granstep import compare, variants
 
     variants.add_variants_parser(sub)
+    compare.add_compare_parser(sub)
 
     # Listed for --help; its arguments go to granstep.bench.main untouched (see main).
     sub.add_parser("bench", help="benchmarks: granstep against pymunk, Siconos and itself")

@@ -116,11 +116,46 @@ def test_dask_cluster_gives_the_same_catalog(local_sweep: Path, tmp_path: Path) 
     a = load_catalog(local_sweep).drop(TIMING)
     b = load_catalog(tmp_path).drop(TIMING)
     assert a.equals(b, null_equal=True), (a, b)
+    from granstep.compare import compare_sweeps
+
+    same = compare_sweeps(local_sweep, tmp_path, frames=True)
+    assert same.identical, same.text()
+    assert same.runs == 6 and same.frames_compared == 6
     assert (
         pl.read_parquet(local_sweep / "metrics.parquet")
         .drop("path")
         .equals(pl.read_parquet(tmp_path / "metrics.parquet").drop("path"), null_equal=True)
     )
+
+
+def test_compare_reports_what_differs(local_sweep: Path, tmp_path: Path) -> None:
+    """Another sweep (other seeds): runs only in one, and the common run's
+    frames and metrics compared; the command exits 1."""
+    other = tmp_path / "other"
+    run_sweep(tiny_sweep(seeds=(1, 2)), other, jobs=2, progress=False, log=lambda _: None)
+    from granstep.compare import compare_sweeps
+
+    res = compare_sweeps(local_sweep, other, frames=True)
+    assert not res.identical
+    assert res.only_in_a == ["b0-s0", "b5-s0", "s0"]
+    assert res.only_in_b == ["b0-s2", "b5-s2", "s2"]
+    assert res.runs == 3 and res.frames_compared == 3 and res.frames_differ == []
+    # A doctored catalog value is caught, naming the column and the run.
+    cat = pl.read_parquet(other / "catalog.parquet").with_columns(
+        pl.when(pl.col("name") == "b5-s1")
+        .then(pl.col("tm_T") + 1e-12)
+        .otherwise(pl.col("tm_T"))
+        .alias("tm_T")
+    )
+    cat.write_parquet(other / "catalog.parquet")
+    res = compare_sweeps(local_sweep, other)
+    assert res.columns == {"tm_T": ["b5-s1"]}
+    out = subprocess.run(
+        [sys.executable, "-m", "granstep.cli", "compare", str(local_sweep), str(other)],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 1 and "tm_T" in out.stdout and "DIFFERENT" in out.stdout
 
 
 def test_rerun_skips_complete_runs(local_sweep: Path) -> None:
