@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import _thread
 import math
+import signal
 import threading
 import time
 
@@ -313,6 +314,17 @@ def test_step_releases_the_gil() -> None:
 
 
 def test_ctrl_c_interrupts_a_long_step() -> None:
+    # A process started in the background by a non-interactive shell inherits
+    # SIGINT ignored, and then Python installs no KeyboardInterrupt handler and
+    # interrupt_main does nothing: install Python's own handler for this test.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _ctrl_c_interrupts_a_long_step()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _ctrl_c_interrupts_a_long_step() -> None:
     s = pile(20)
     s.step(400)  # past the fall and the first impacts: the steps are now the cheap ones
     start = time.perf_counter()
