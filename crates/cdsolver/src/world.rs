@@ -148,6 +148,9 @@ pub struct World {
     next: ContactSet,
     cohesive: Vec<bool>,
     nlgs: Nlgs,
+    /// The movable grains in x order at the last strip partition: re-sorted
+    /// each step (nearly sorted already, so in about linear time).
+    x_order: Vec<u32>,
     validated: bool,
     mean_diameter: f64,
 }
@@ -180,6 +183,7 @@ impl World {
             next: ContactSet::default(),
             cohesive: Vec::new(),
             nlgs: Nlgs::default(),
+            x_order: Vec::new(),
             validated: true,
             mean_diameter,
         }
@@ -550,11 +554,26 @@ impl World {
     fn partition_into_strips(&mut self, k: usize) {
         let b = &self.state.bodies;
         let c = &self.state.contacts;
-        let mut movable: Vec<(f64, usize)> = (0..b.len())
-            .filter(|&i| b.inv_mass[i] > 0.0)
-            .map(|i| (b.x[i], i))
+        let n = b.len();
+        let n_movable = (0..n).filter(|&i| b.inv_mass[i] > 0.0).count();
+        let mut order = std::mem::take(&mut self.x_order);
+        if order.len() != n_movable
+            || order
+                .iter()
+                .any(|&i| i as usize >= n || b.inv_mass[i as usize] == 0.0)
+        {
+            order = (0..n as u32)
+                .filter(|&i| b.inv_mass[i as usize] > 0.0)
+                .collect();
+        }
+        // A total order (x, then id): the same result from any starting order.
+        // The stable sort is adaptive: last step's order is nearly sorted.
+        order.sort_by(|&p, &q| b.x[p as usize].total_cmp(&b.x[q as usize]).then(p.cmp(&q)));
+        let movable: Vec<(f64, usize)> = order
+            .iter()
+            .map(|&i| (b.x[i as usize], i as usize))
             .collect();
-        movable.sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+        self.x_order = order;
         const ANY: u32 = u32::MAX;
         let mut strip = vec![ANY; b.len() + 1];
         let per = movable.len().div_ceil(k).max(1);
