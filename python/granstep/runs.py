@@ -10,6 +10,7 @@ written from Python and one written by the binary are the same files
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -200,6 +201,12 @@ def collapse(
     auto = isinstance(until, str)
     if auto and until != "auto":
         raise ValueError(f"invalid value for `until`: {until!r} (a time in seconds or 'auto')")
+    if auto and (
+        isinstance(max_time, bool)
+        or not isinstance(max_time, int | float)
+        or not (math.isfinite(max_time) and max_time > 0)
+    ):
+        raise ValueError(f"invalid value for `max_time`: {max_time!r} (a number of seconds > 0)")
     end = max_time if auto else until
     return _call(
         _core.run_collapse,

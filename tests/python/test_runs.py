@@ -208,6 +208,16 @@ def test_until_auto_records_why_the_run_stopped(deposit_dir: Path, tmp_path: Pat
     assert run.meta["end_time"] <= 0.3 + 1e-9
     with pytest.raises(ValueError, match="until"):
         granstep.collapse(deposit_dir, bond=0.0, until="soon", out=tmp_path / "bad")
+    # The auto-stop's own settings are named as the caller wrote them.
+    for kwargs, field in (
+        ({"max_time": -1.0}, "max_time"),
+        ({"stop_r_th": -1.0}, "stop_r_th"),
+        ({"stop_margin_T": -0.5}, "stop_margin_T"),
+    ):
+        with pytest.raises(ValueError, match=f"`{field}`: -") as err:
+            granstep.collapse(deposit_dir, bond=0.0, until="auto", out=tmp_path / "bad", **kwargs)
+        assert str(next(iter(kwargs.values())))[:2] in str(err.value)
+    assert not (tmp_path / "bad").exists()
 
 
 def test_binary_ctrl_c_checkpoints_marks_the_run_and_resume_completes(

@@ -168,12 +168,12 @@ impl CollapseRun {
     pub fn with_auto_stop(mut self, auto: AutoStop) -> Result<Self> {
         if !(auto.r_th.is_finite() && auto.r_th > 0.0) {
             return Err(crate::CdError::invalid(
-                "auto_stop.r_th",
+                "stop_r_th",
                 auto.r_th,
                 "a number > 0 (in d)",
             ));
         }
-        non_negative("auto_stop.margin", auto.margin)?;
+        non_negative("stop_margin_T", auto.margin)?;
         // Displacements count from t = 0, the state at this call.
         let n = self.info.grains;
         let b = self.world.bodies();
