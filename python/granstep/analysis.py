@@ -528,6 +528,7 @@ def failure(
     if df.height == 0:
         raise ValueError("frames: no free grain in the table")
     has_v = "vx" in df.columns
+    n_free = int(df["id"].n_unique())
     thr = r_th * dd
     df = _add_displacement(df, displacement).with_columns(_speed_expr(has_v).alias("speed"))
     counts = (
@@ -601,7 +602,6 @@ def failure(
                 fit = fit_line(band_df["x"].to_numpy(), band_df["y"].to_numpy())
             except ValueError as err:
                 missing["fit"] = str(err)
-    n_free = int(df["id"].n_unique())
     if min_peak is None:
         min_peak = max(MIN_PEAK_FLOOR, math.ceil(MIN_PEAK_FRACTION * n_free))
     if n_peak < min_peak:
@@ -616,7 +616,7 @@ def failure(
         band_width=float(band),
         displacement=displacement,
         dt_frame=dt_frame,
-        n_grains=int(df["id"].n_unique()),
+        n_grains=n_free,
         t0=when(k0),
         t_on=when(k_on),
         tm=when(km),

@@ -263,21 +263,8 @@ class Sweep:
 
     def replace(self, **changes: Any) -> Sweep:
         """A copy with some fields changed."""
-        fields = {
-            k: getattr(self, k)
-            for k in (
-                "step",
-                "seeds",
-                "bonds",
-                "until",
-                "until_T",
-                "max_until_T",
-                "r_th",
-                "band",
-                "jobs",
-            )
-        }
-        fields.update(base=self.base, name=self.name)
+        fields = {k: getattr(self, k) for k in SWEEP_KEYS}
+        fields.update(base=self.base)
         if "until" in changes and "until_T" not in changes:
             fields["until_T"] = None
         if "until_T" in changes and "until" not in changes:

@@ -71,7 +71,7 @@ def compare_solver(
     d_m (var - ref) and sd_m (the sweep's std of m over its seeds at that B).
     """
     from granstep import runs
-    from granstep.sweep import Sweep, load_catalog, run_name
+    from granstep.sweep import Sweep, deposit_dir, load_catalog, run_name
 
     root = Path(sweep_dir)
     sweep = Sweep.from_toml(root / "sweep.toml")
@@ -95,7 +95,7 @@ def compare_solver(
                 )
             ref_row = ref.row(0, named=True)
             ref_dir = root / ref_row["path"]
-            dep = root / "deposits" / run_name(None, seed)
+            dep = deposit_dir(root, seed)
             var_dir = out_root / "runs" / name / run_name(bond, seed)
             meta = (
                 json.loads((var_dir / "run.json").read_text())

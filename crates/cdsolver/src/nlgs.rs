@@ -177,11 +177,7 @@ impl Nlgs {
         while iter < s.max_iterations {
             iter += 1;
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
-            // A check after the first sweep lets a warm-started quasi-static
-            // step stop at once; then every `check_interval` sweeps.
-            let check =
-                iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
-            if check {
+            if is_check_pass(iter, s) {
                 let acc = sweep::<true>(&mut self.rows, vel, s, backward);
                 if decide(&acc, self.rows.len(), s, &mut stats) {
                     break;
@@ -200,6 +196,14 @@ impl Nlgs {
         let (un, _) = local_velocity(c, &self.bodies);
         un + c.shift_n
     }
+}
+
+/// Whether sweep `iter` (from 1) is a check pass: after the first sweep,
+/// so that a warm-started quasi-static step stops at once, then every
+/// `check_interval` sweeps, and at the cap.
+#[inline]
+fn is_check_pass(iter: u32, s: &SolveSettings) -> bool {
+    iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations
 }
 
 #[derive(Default, Clone, Copy)]
@@ -500,8 +504,7 @@ fn solve_parallel(
         while iter < s.max_iterations {
             iter += 1;
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
-            let check =
-                iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
+            let check = is_check_pass(iter, s);
             let acc = if check {
                 sweep_view::<true, true>(mine, view, s, backward)
             } else {
