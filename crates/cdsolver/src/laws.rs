@@ -2,6 +2,7 @@
 //! threshold, Coulomb friction with the cone shifted by the cohesion (or
 //! not), Newton restitution, and where cohesion acts (bond memory).
 
+use crate::lanes::Lanes;
 use crate::params::{CohesionModel, FrictionCone};
 
 /// Cohesion threshold F_c = B m_ij |g| with the reduced-type mass
@@ -59,16 +60,30 @@ pub fn normal_velocity_shift(gap: f64, approach_velocity: f64, restitution: f64,
 /// mu R~_n with the shifted cone, mu max(R~_n - h F_c, 0) = mu max(R_n, 0)
 /// with the unshifted one.
 #[inline(always)]
-pub fn friction_bound(
-    rn_shifted: f64,
-    cohesion_impulse: f64,
-    friction: f64,
+pub fn friction_bound<L: Lanes>(
+    rn_shifted: L,
+    cohesion_impulse: L,
+    friction: L,
     cone: FrictionCone,
-) -> f64 {
+) -> L {
     match cone {
         FrictionCone::Shifted => friction * rn_shifted,
-        FrictionCone::Unshifted => friction * max(rn_shifted - cohesion_impulse, 0.0),
+        FrictionCone::Unshifted => friction * (rn_shifted - cohesion_impulse).max(L::splat(0.0)),
     }
+}
+
+/// The larger of `a` and `b` as one `maxsd`: `f64::max` also orders NaNs,
+/// which costs four more instructions per call in the hot loop (a NaN is
+/// caught after the step by the finiteness check anyway).
+#[inline(always)]
+pub fn max<L: Lanes>(a: L, b: L) -> L {
+    a.max(b)
+}
+
+/// The smaller of `a` and `b` as one `minsd` (see [`max`]).
+#[inline(always)]
+pub fn min<L: Lanes>(a: L, b: L) -> L {
+    a.min(b)
 }
 
 /// The exact solution of one contact's 2x2 problem with a diagonal Delassus
@@ -83,42 +98,20 @@ pub fn friction_bound(
 /// * `cohesion_impulse`: h F_c, used by the unshifted cone.
 ///
 /// Returns the new (R~_n, R_t).
-/// The larger of `a` and `b` as one `maxsd`: `f64::max` also orders NaNs,
-/// which costs four more instructions per call in the hot loop (a NaN is
-/// caught after the step by the finiteness check anyway).
-#[inline(always)]
-pub fn max(a: f64, b: f64) -> f64 {
-    if a > b {
-        a
-    } else {
-        b
-    }
-}
-
-/// The smaller of `a` and `b` as one `minsd` (see [`max`]).
-#[inline(always)]
-pub fn min(a: f64, b: f64) -> f64 {
-    if a < b {
-        a
-    } else {
-        b
-    }
-}
-
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub fn solve_local(
-    rn_shifted: f64,
-    rt: f64,
-    un_shifted: f64,
-    ut: f64,
-    inv_w_nn: f64,
-    inv_w_tt: f64,
-    friction: f64,
-    cohesion_impulse: f64,
+pub fn solve_local<L: Lanes>(
+    rn_shifted: L,
+    rt: L,
+    un_shifted: L,
+    ut: L,
+    inv_w_nn: L,
+    inv_w_tt: L,
+    friction: L,
+    cohesion_impulse: L,
     cone: FrictionCone,
-) -> (f64, f64) {
-    let rn = max(rn_shifted - un_shifted * inv_w_nn, 0.0);
+) -> (L, L) {
+    let rn = max(rn_shifted - un_shifted * inv_w_nn, L::splat(0.0));
     let bound = friction_bound(rn, cohesion_impulse, friction, cone);
     (rn, min(max(rt - ut * inv_w_tt, -bound), bound))
 }

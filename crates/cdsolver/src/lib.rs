@@ -19,6 +19,7 @@ pub mod checkpoint;
 pub mod contacts;
 pub mod error;
 pub mod integrator;
+pub mod lanes;
 pub mod laws;
 pub mod math;
 pub mod narrow_phase;

@@ -19,6 +19,7 @@ use std::sync::Mutex;
 use rand::Rng;
 use rand_pcg::Pcg64;
 
+use crate::lanes::{F64x2, Lanes};
 use crate::laws::{friction_bound, max, min, solve_local};
 use crate::params::{FrictionCone, SweepOrder};
 
@@ -112,6 +113,8 @@ pub struct Nlgs {
     /// With threads: rows `strip_ends[s-1]..strip_ends[s]` are strip `s`'s
     /// interior; the rows after the last end are the seam.
     pub strip_ends: Vec<usize>,
+    /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
+    pub pairs: Vec<bool>,
     /// The thread pool of the parallel sweep (None: sequential).
     pub pool: Option<rayon::ThreadPool>,
 }
@@ -169,21 +172,23 @@ impl Nlgs {
         }
         if let Some(pool) = &self.pool {
             if self.strip_ends.len() > 1 {
-                return solve_parallel(&mut self.rows, vel, &self.strip_ends, s, pool);
+                mark_pairs(&self.rows, vel, true, &mut self.pairs);
+                return solve_parallel(&mut self.rows, &self.pairs, vel, &self.strip_ends, s, pool);
             }
         }
+        mark_pairs(&self.rows, vel, false, &mut self.pairs);
         stats.converged = false;
         let mut iter = 0u32;
         while iter < s.max_iterations {
             iter += 1;
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
             if is_check_pass(iter, s) {
-                let acc = sweep::<true>(&mut self.rows, vel, s, backward);
+                let acc = sweep::<true>(&mut self.rows, &self.pairs, vel, s, backward);
                 if decide(&acc, self.rows.len(), s, &mut stats) {
                     break;
                 }
             } else {
-                sweep::<false>(&mut self.rows, vel, s, backward);
+                sweep::<false>(&mut self.rows, &self.pairs, vel, s, backward);
             }
         }
         stats.iterations = iter;
@@ -236,14 +241,20 @@ impl BodyView {
     }
 
     #[inline(always)]
-    fn push<const GUARD: bool>(self, i: u32, px: f64, py: f64, dt: f64) {
+    fn at(self, i: u32) -> *mut SolverBody {
+        unsafe { self.ptr.add(i as usize) }
+    }
+
+    /// Writes a body's new velocity (with `GUARD`, not an immovable body's).
+    #[inline(always)]
+    fn set<const GUARD: bool>(self, i: u32, v: [f64; 3]) {
         let b = unsafe { &mut *self.ptr.add(i as usize) };
         if GUARD && b.inv_mass == 0.0 {
             return;
         }
-        b.vx += px * b.inv_mass;
-        b.vy += py * b.inv_mass;
-        b.rim -= 2.0 * dt * b.inv_mass;
+        b.vx = v[0];
+        b.vy = v[1];
+        b.rim = v[2];
     }
 }
 
@@ -289,25 +300,19 @@ fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
     )
 }
 
-#[inline(always)]
-fn push_impulse_view<const GUARD: bool>(c: &SolverContact, b: BodyView, dn: f64, dt: f64) {
-    // P = dn n + dt t on body i, -P on body j; both rims by -r^2 dt / I = -2 dt / m.
-    let px = dn * c.nx - dt * c.ny;
-    let py = dn * c.ny + dt * c.nx;
-    b.push::<GUARD>(c.bi, px, py, dt);
-    b.push::<GUARD>(c.bj, -px, -py, dt);
-}
-
-fn push_impulse(c: &SolverContact, b: &mut [SolverBody], dn: f64, dt: f64) {
+/// Pushes the impulse (dn, drt) in contact `c`'s frame to its two bodies
+/// (the warm start; the sweeps do the same inside [`local_update`]).
+fn push_impulse(c: &SolverContact, b: &mut [SolverBody], dn: f64, drt: f64) {
     assert!((c.bi.max(c.bj) as usize) < b.len() && c.bi != c.bj);
-    push_impulse_view::<false>(
-        c,
-        BodyView {
-            ptr: b.as_mut_ptr(),
-        },
-        dn,
-        dt,
-    );
+    // P = dn n + drt t on body i, -P on body j; both rims by -r^2 drt / I = -2 drt / m.
+    let px = dn * c.nx - drt * c.ny;
+    let py = dn * c.ny + drt * c.nx;
+    for (k, px, py) in [(c.bi, px, py), (c.bj, -px, -py)] {
+        let body = &mut b[k as usize];
+        body.vx += px * body.inv_mass;
+        body.vy += py * body.inv_mass;
+        body.rim -= 2.0 * drt * body.inv_mass;
+    }
 }
 
 /// Loop constants, hoisted out of the settings so the hot loop keeps them in registers.
@@ -317,6 +322,126 @@ struct Hot {
     relaxation: f64,
 }
 
+/// What one contact update reads: the contact's row and its two bodies,
+/// one contact per lane.
+#[derive(Clone, Copy)]
+struct UpdateIn<L> {
+    nx: L,
+    ny: L,
+    inv_nn: L,
+    shift_n: L,
+    cohesion: L,
+    rn: L,
+    rt: L,
+    /// Body i: vx, vy, rim, 1/m.
+    bi: [L; 4],
+    /// Body j: vx, vy, rim, 1/m.
+    bj: [L; 4],
+}
+
+/// What one contact update writes, and its terms of the convergence check.
+#[derive(Clone, Copy)]
+struct UpdateOut<L> {
+    rn: L,
+    rt: L,
+    /// Body i: vx, vy, rim.
+    bi: [L; 3],
+    /// Body j: vx, vy, rim.
+    bj: [L; 3],
+    /// |W dR|^2 (check passes only).
+    dw2: L,
+    /// |W R|^2 (check passes only).
+    wr2: L,
+}
+
+/// One contact update, written once for one contact (`f64`) or two
+/// independent contacts at once ([`F64x2`]): the local velocity, the exact
+/// local solve, and the change of impulse pushed to both bodies.
+#[inline(always)]
+fn local_update<L: Lanes, const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
+    x: &UpdateIn<L>,
+    s: Hot,
+) -> UpdateOut<L> {
+    // A compile-time cone, so the bound has no branch in the hot loop.
+    let cone = if SHIFTED {
+        FrictionCone::Shifted
+    } else {
+        FrictionCone::Unshifted
+    };
+    let friction = L::splat(s.friction);
+    let (bi, bj) = (&x.bi, &x.bj);
+    let dvx = bi[0] - bj[0];
+    let dvy = bi[1] - bj[1];
+    // t = n turned by +90 degrees; a spin w at the contact point -r n moves it by -w r t.
+    let un = dvx * x.nx + dvy * x.ny;
+    let ut = -dvx * x.ny + dvy * x.nx - bi[2] - bj[2];
+    let inv_nn = x.inv_nn;
+    let (mut rn, mut rt) = solve_local(
+        x.rn,
+        x.rt,
+        un + x.shift_n,
+        ut,
+        inv_nn,
+        inv_nn * L::splat(1.0 / 3.0),
+        friction,
+        x.cohesion,
+        cone,
+    );
+    if RELAX {
+        let w = L::splat(s.relaxation);
+        let keep = L::splat(1.0 - s.relaxation);
+        rn = max(keep * x.rn + w * rn, L::splat(0.0));
+        let bound = friction_bound(rn, x.cohesion, friction, cone);
+        rt = min(max(keep * x.rt + w * rt, -bound), bound);
+    }
+    let dn = rn - x.rn;
+    let drt = rt - x.rt;
+    // P = dn n + drt t on body i, -P on body j; both rims by -r^2 drt / I = -2 drt / m.
+    let px = dn * x.nx - drt * x.ny;
+    let py = dn * x.ny + drt * x.nx;
+    let two_drt = L::splat(2.0) * drt;
+    let out_i = [
+        bi[0] + px * bi[3],
+        bi[1] + py * bi[3],
+        bi[2] - two_drt * bi[3],
+    ];
+    let out_j = [
+        bj[0] + -px * bj[3],
+        bj[1] + -py * bj[3],
+        bj[2] - two_drt * bj[3],
+    ];
+    let (mut dw2, mut wr2) = (L::splat(0.0), L::splat(0.0));
+    if CHECK {
+        // Local velocities W dR and W R, with W_nn = 1 / inv_nn and W_tt = 3 W_nn.
+        let w_nn = L::splat(1.0) / inv_nn;
+        let w_tt = L::splat(3.0) * w_nn;
+        let dwn = w_nn * dn;
+        let dwt = w_tt * drt;
+        dw2 = dwn * dwn + dwt * dwt;
+        let wrn = w_nn * (rn - x.cohesion);
+        let wrt = w_tt * rt;
+        wr2 = wrn * wrn + wrt * wrt;
+    }
+    UpdateOut {
+        rn,
+        rt,
+        bi: out_i,
+        bj: out_j,
+        dw2,
+        wr2,
+    }
+}
+
+impl CheckAcc {
+    #[inline(always)]
+    fn add(&mut self, dw2: f64, wr2: f64) {
+        self.sum_dw2 += dw2;
+        self.max_dw2 = max(self.max_dw2, dw2);
+        self.sum_wr2 += wr2;
+    }
+}
+
+/// Updates one contact.
 #[inline(always)]
 fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
     c: &mut SolverContact,
@@ -324,52 +449,97 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
     s: Hot,
     acc: &mut CheckAcc,
 ) {
-    // A compile-time cone, so the bound has no branch in the hot loop.
-    let cone = if SHIFTED {
-        FrictionCone::Shifted
-    } else {
-        FrictionCone::Unshifted
+    let (bi, bj) = (b.get(c.bi), b.get(c.bj));
+    let x = UpdateIn {
+        nx: c.nx,
+        ny: c.ny,
+        inv_nn: c.inv_w_nn,
+        shift_n: c.shift_n,
+        cohesion: c.cohesion_impulse,
+        rn: c.rn_shifted,
+        rt: c.rt,
+        bi: [bi.vx, bi.vy, bi.rim, bi.inv_mass],
+        bj: [bj.vx, bj.vy, bj.rim, bj.inv_mass],
     };
-    let (un, ut) = local_velocity_view(c, b);
-    let inv_nn = c.inv_w_nn;
-    let (mut rn, mut rt) = solve_local(
-        c.rn_shifted,
-        c.rt,
-        un + c.shift_n,
-        ut,
-        inv_nn,
-        inv_nn * (1.0 / 3.0),
-        s.friction,
-        c.cohesion_impulse,
-        cone,
-    );
-    if RELAX {
-        let w = s.relaxation;
-        rn = max((1.0 - w) * c.rn_shifted + w * rn, 0.0);
-        let bound = friction_bound(rn, c.cohesion_impulse, s.friction, cone);
-        rt = min(max((1.0 - w) * c.rt + w * rt, -bound), bound);
-    }
-    let dn = rn - c.rn_shifted;
-    let dt = rt - c.rt;
-    c.rn_shifted = rn;
-    c.rt = rt;
-    push_impulse_view::<GUARD>(c, b, dn, dt);
+    let y = local_update::<f64, CHECK, RELAX, SHIFTED>(&x, s);
+    c.rn_shifted = y.rn;
+    c.rt = y.rt;
+    b.set::<GUARD>(c.bi, y.bi);
+    b.set::<GUARD>(c.bj, y.bj);
     if CHECK {
-        // Local velocities W dR and W R, with W_nn = 1 / inv_nn and W_tt = 3 W_nn.
-        let w_nn = 1.0 / inv_nn;
-        let dwn = w_nn * dn;
-        let dwt = 3.0 * w_nn * dt;
-        let d2 = dwn * dwn + dwt * dwt;
-        acc.sum_dw2 += d2;
-        acc.max_dw2 = max(acc.max_dw2, d2);
-        let wrn = w_nn * (rn - c.cohesion_impulse);
-        let wrt = 3.0 * w_nn * rt;
-        acc.sum_wr2 += wrn * wrn + wrt * wrt;
+        acc.add(y.dw2, y.wr2);
     }
+}
+
+/// Updates two contacts that share no body, one per lane: the same bits
+/// as `update(a)` then `update(b)`, in about half the instructions.
+/// In guarded (parallel) sweeps neither touches an immovable body, so
+/// every write is to the strip's own bodies.
+#[inline(always)]
+fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
+    ca: &mut SolverContact,
+    cb: &mut SolverContact,
+    b: BodyView,
+    s: Hot,
+    acc: &mut CheckAcc,
+) {
+    let g = |fa: &f64, fb: &f64| unsafe { F64x2::gather(fa, fb) };
+    let (pia, pja, pib, pjb) = (b.at(ca.bi), b.at(ca.bj), b.at(cb.bi), b.at(cb.bj));
+    // SAFETY: the slots are in bounds (checked once per solve) and distinct.
+    let body = |pa: *mut SolverBody, pb: *mut SolverBody| unsafe {
+        [
+            F64x2::gather(&(*pa).vx, &(*pb).vx),
+            F64x2::gather(&(*pa).vy, &(*pb).vy),
+            F64x2::gather(&(*pa).rim, &(*pb).rim),
+            F64x2::gather(&(*pa).inv_mass, &(*pb).inv_mass),
+        ]
+    };
+    let x = UpdateIn {
+        nx: g(&ca.nx, &cb.nx),
+        ny: g(&ca.ny, &cb.ny),
+        inv_nn: g(&ca.inv_w_nn, &cb.inv_w_nn),
+        shift_n: g(&ca.shift_n, &cb.shift_n),
+        cohesion: g(&ca.cohesion_impulse, &cb.cohesion_impulse),
+        rn: g(&ca.rn_shifted, &cb.rn_shifted),
+        rt: g(&ca.rt, &cb.rt),
+        bi: body(pia, pib),
+        bj: body(pja, pjb),
+    };
+    let y = local_update::<F64x2, CHECK, RELAX, SHIFTED>(&x, s);
+    unsafe {
+        y.rn.scatter(&mut ca.rn_shifted, &mut cb.rn_shifted);
+        y.rt.scatter(&mut ca.rt, &mut cb.rt);
+        for (pa, pb, v) in [(pia, pib, y.bi), (pja, pjb, y.bj)] {
+            v[0].scatter(&mut (*pa).vx, &mut (*pb).vx);
+            v[1].scatter(&mut (*pa).vy, &mut (*pb).vy);
+            v[2].scatter(&mut (*pa).rim, &mut (*pb).rim);
+        }
+    }
+    if CHECK {
+        let (dw2, wr2) = (y.dw2.lanes(), y.wr2.lanes());
+        acc.add(dw2[0], wr2[0]);
+        acc.add(dw2[1], wr2[1]);
+    }
+}
+
+/// Marks the rows that may be updated together with the next one:
+/// `pairs[k]` when rows `k` and `k + 1` share no body slot, and with
+/// `guarded` (the parallel sweep, which never writes immovable bodies)
+/// when neither touches an immovable body either.
+fn mark_pairs(rows: &[SolverContact], bodies: &[SolverBody], guarded: bool, pairs: &mut Vec<bool>) {
+    pairs.clear();
+    pairs.extend(rows.windows(2).map(|w| {
+        let (a, b) = (&w[0], &w[1]);
+        let distinct = a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj;
+        let movable = |i: u32| bodies[i as usize].inv_mass != 0.0;
+        distinct && (!guarded || (movable(a.bi) && movable(a.bj) && movable(b.bi) && movable(b.bj)))
+    }));
+    pairs.push(false);
 }
 
 fn sweep<const CHECK: bool>(
     rows: &mut [SolverContact],
+    pairs: &[bool],
     vel: &mut [SolverBody],
     s: &SolveSettings,
     backward: bool,
@@ -377,12 +547,13 @@ fn sweep<const CHECK: bool>(
     let view = BodyView {
         ptr: vel.as_mut_ptr(),
     };
-    sweep_view::<CHECK, false>(rows, view, s, backward)
+    sweep_view::<CHECK, false>(rows, pairs, view, s, backward)
 }
 
 /// One sweep over `rows` through a body view (dispatch on the compile-time variants).
 fn sweep_view<const CHECK: bool, const GUARD: bool>(
     rows: &mut [SolverContact],
+    pairs: &[bool],
     view: BodyView,
     s: &SolveSettings,
     backward: bool,
@@ -393,28 +564,51 @@ fn sweep_view<const CHECK: bool, const GUARD: bool>(
     };
     let shifted = s.cone == FrictionCone::Shifted;
     match (s.relaxation != 1.0, shifted) {
-        (false, true) => sweep_with::<CHECK, false, true, GUARD>(rows, view, hot, backward),
-        (false, false) => sweep_with::<CHECK, false, false, GUARD>(rows, view, hot, backward),
-        (true, true) => sweep_with::<CHECK, true, true, GUARD>(rows, view, hot, backward),
-        (true, false) => sweep_with::<CHECK, true, false, GUARD>(rows, view, hot, backward),
+        (false, true) => sweep_with::<CHECK, false, true, GUARD>(rows, pairs, view, hot, backward),
+        (false, false) => {
+            sweep_with::<CHECK, false, false, GUARD>(rows, pairs, view, hot, backward)
+        }
+        (true, true) => sweep_with::<CHECK, true, true, GUARD>(rows, pairs, view, hot, backward),
+        (true, false) => sweep_with::<CHECK, true, false, GUARD>(rows, pairs, view, hot, backward),
     }
 }
 
+/// The rows in sweep order (or reversed), two at a time where `pairs`
+/// allows: the result is that of updating them one by one.
 #[inline(always)]
 fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
     rows: &mut [SolverContact],
+    pairs: &[bool],
     view: BodyView,
     s: Hot,
     backward: bool,
 ) -> CheckAcc {
+    assert_eq!(rows.len(), pairs.len());
     let mut acc = CheckAcc::default();
+    let n = rows.len();
     if backward {
-        for c in rows.iter_mut().rev() {
-            update::<CHECK, RELAX, SHIFTED, GUARD>(c, view, s, &mut acc);
+        let mut k = n;
+        while k > 0 {
+            if k >= 2 && pairs[k - 2] {
+                let (lo, hi) = rows.split_at_mut(k - 1);
+                update_pair::<CHECK, RELAX, SHIFTED>(&mut hi[0], &mut lo[k - 2], view, s, &mut acc);
+                k -= 2;
+            } else {
+                update::<CHECK, RELAX, SHIFTED, GUARD>(&mut rows[k - 1], view, s, &mut acc);
+                k -= 1;
+            }
         }
     } else {
-        for c in rows.iter_mut() {
-            update::<CHECK, RELAX, SHIFTED, GUARD>(c, view, s, &mut acc);
+        let mut k = 0;
+        while k < n {
+            if k + 1 < n && pairs[k] {
+                let (lo, hi) = rows.split_at_mut(k + 1);
+                update_pair::<CHECK, RELAX, SHIFTED>(&mut lo[k], &mut hi[0], view, s, &mut acc);
+                k += 2;
+            } else {
+                update::<CHECK, RELAX, SHIFTED, GUARD>(&mut rows[k], view, s, &mut acc);
+                k += 1;
+            }
         }
     }
     acc
@@ -471,6 +665,7 @@ impl RowsPtr {
 /// the partition (the thread count), never on the schedule.
 fn solve_parallel(
     rows: &mut [SolverContact],
+    pairs: &[bool],
     bodies: &mut [SolverBody],
     strip_ends: &[usize],
     s: &SolveSettings,
@@ -499,6 +694,7 @@ fn solve_parallel(
         // SAFETY: the strips' row ranges are disjoint; the seam is swept by
         // thread 0 only while the others wait at the barrier.
         let mine = unsafe { rows_ptr.rows(start, end) };
+        let my_pairs = &pairs[start..end];
         let mut stats = SolveStats::default();
         let mut iter = 0u32;
         while iter < s.max_iterations {
@@ -506,20 +702,21 @@ fn solve_parallel(
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
             let check = is_check_pass(iter, s);
             let acc = if check {
-                sweep_view::<true, true>(mine, view, s, backward)
+                sweep_view::<true, true>(mine, my_pairs, view, s, backward)
             } else {
-                sweep_view::<false, true>(mine, view, s, backward)
+                sweep_view::<false, true>(mine, my_pairs, view, s, backward)
             };
             *partial[t].lock().unwrap() = acc;
             barrier.wait();
             if t == 0 {
+                let seam_pairs = &pairs[seam.0..seam.1];
                 let seam_rows = unsafe {
                     std::slice::from_raw_parts_mut(rows_ptr.0.add(seam.0), seam.1 - seam.0)
                 };
                 let seam_acc = if check {
-                    sweep_view::<true, false>(seam_rows, view, s, backward)
+                    sweep_view::<true, false>(seam_rows, seam_pairs, view, s, backward)
                 } else {
-                    sweep_view::<false, false>(seam_rows, view, s, backward)
+                    sweep_view::<false, false>(seam_rows, seam_pairs, view, s, backward)
                 };
                 if check {
                     let mut total = CheckAcc::default();
@@ -553,4 +750,141 @@ fn solve_parallel(
         worker(0);
     });
     result.into_inner().unwrap()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Random contacts among a few bodies (some immovable, the last one a
+    /// wall sentinel), with impulses, shifts and cohesion.
+    fn problem(seed: u64) -> (Vec<SolverContact>, Vec<SolverBody>) {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let n_bodies = 200;
+        let bodies: Vec<SolverBody> = (0..n_bodies)
+            .map(|i| SolverBody {
+                vx: rng.random_range(-1.0..1.0),
+                vy: rng.random_range(-1.0..1.0),
+                rim: rng.random_range(-1.0..1.0),
+                inv_mass: if i % 9 == 0 {
+                    0.0
+                } else {
+                    rng.random_range(0.5..2.0)
+                },
+            })
+            .collect();
+        let rows = (0..300)
+            .map(|_| {
+                let bi = rng.random_range(1..n_bodies as u32);
+                let mut bj = rng.random_range(0..n_bodies as u32);
+                while bj == bi {
+                    bj = rng.random_range(0..n_bodies as u32);
+                }
+                let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                let w_nn = bodies[bi as usize].inv_mass + bodies[bj as usize].inv_mass;
+                let cohesion = if rng.random_bool(0.5) {
+                    rng.random_range(0.0..0.2)
+                } else {
+                    0.0
+                };
+                SolverContact {
+                    bi,
+                    bj,
+                    nx: angle.cos(),
+                    ny: angle.sin(),
+                    inv_w_nn: 1.0 / w_nn,
+                    shift_n: rng.random_range(-0.1..0.3),
+                    cohesion_impulse: cohesion,
+                    rn_shifted: rng.random_range(0.0..0.5),
+                    rt: rng.random_range(-0.1..0.1),
+                }
+            })
+            .collect();
+        (rows, bodies)
+    }
+
+    fn bits(rows: &[SolverContact], bodies: &[SolverBody]) -> Vec<u64> {
+        rows.iter()
+            .flat_map(|c| [c.rn_shifted, c.rt])
+            .chain(bodies.iter().flat_map(|b| [b.vx, b.vy, b.rim]))
+            .map(f64::to_bits)
+            .collect()
+    }
+
+    /// Updating two independent contacts at once gives the bits of updating
+    /// them one after the other, for every variant of the sweep (check
+    /// pass, over-relaxation, either cone, guarded, backward), and the
+    /// convergence sums too.
+    #[test]
+    fn paired_sweep_is_the_sequential_sweep_bit_for_bit() {
+        for seed in 0..4 {
+            let (rows0, bodies0) = problem(seed);
+            for guarded in [false, true] {
+                let mut pairs = Vec::new();
+                mark_pairs(&rows0, &bodies0, guarded, &mut pairs);
+                let paired = pairs.iter().filter(|&&p| p).count();
+                assert!(
+                    paired > rows0.len() / 3,
+                    "{paired} pairs of {}",
+                    rows0.len()
+                );
+                if guarded {
+                    // No pair touches an immovable body.
+                    for (k, _) in pairs.iter().enumerate().filter(|(_, &p)| p) {
+                        for c in &rows0[k..k + 2] {
+                            assert!(bodies0[c.bi as usize].inv_mass > 0.0);
+                            assert!(bodies0[c.bj as usize].inv_mass > 0.0);
+                        }
+                    }
+                }
+                let none = vec![false; rows0.len()];
+                for (relaxation, cone, backward) in [
+                    (1.0, FrictionCone::Shifted, false),
+                    (1.0, FrictionCone::Unshifted, false),
+                    (1.3, FrictionCone::Shifted, true),
+                    (0.8, FrictionCone::Unshifted, true),
+                ] {
+                    let s = SolveSettings {
+                        friction: 0.3,
+                        cone,
+                        tolerance: 1e-4,
+                        check_interval: 10,
+                        max_iterations: 100,
+                        relaxation,
+                        order: SweepOrder::Natural,
+                    };
+                    let run = |pairs: &[bool]| {
+                        let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
+                        let view = BodyView {
+                            ptr: bodies.as_mut_ptr(),
+                        };
+                        let mut sums = Vec::new();
+                        for sweep in 0..5 {
+                            let acc = if sweep % 2 == 0 {
+                                if guarded {
+                                    sweep_view::<true, true>(&mut rows, pairs, view, &s, backward)
+                                } else {
+                                    sweep_view::<true, false>(&mut rows, pairs, view, &s, backward)
+                                }
+                            } else if guarded {
+                                sweep_view::<false, true>(&mut rows, pairs, view, &s, backward)
+                            } else {
+                                sweep_view::<false, false>(&mut rows, pairs, view, &s, backward)
+                            };
+                            sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
+                        }
+                        (bits(&rows, &bodies), sums)
+                    };
+                    let (a, b) = (run(&pairs), run(&none));
+                    assert!(
+                        a == b,
+                        "seed {seed} guarded {guarded} w {relaxation} {cone:?}"
+                    );
+                    // The sweep did change the state.
+                    assert_ne!(a.0, bits(&rows0, &bodies0));
+                }
+            }
+        }
+    }
 }

@@ -1,0 +1,277 @@
+//! Lanes of `f64` for the NLGS hot loop: one contact update is written
+//! once, generic over [`Lanes`], and runs either on one contact (`f64`) or
+//! on two independent contacts at once ([`F64x2`], one SSE2 register).
+//!
+//! Each lane performs exactly the IEEE operations of the scalar code, in
+//! the same order (no fused multiply-add, no reassociation), so updating
+//! two contacts that share no body together gives the same bits as
+//! updating them one after the other.
+
+use std::ops::{Add, Div, Mul, Neg, Sub};
+
+/// The arithmetic the local contact law needs, lane by lane.
+pub trait Lanes:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+{
+    /// Every lane set to `x`.
+    fn splat(x: f64) -> Self;
+    /// `if self > other { self } else { other }` per lane (one `maxsd`/`maxpd`;
+    /// unlike `f64::max` it does not order NaNs, which the step's finiteness
+    /// check catches anyway).
+    fn max(self, other: Self) -> Self;
+    /// `if self < other { self } else { other }` per lane (`minsd`/`minpd`).
+    fn min(self, other: Self) -> Self;
+}
+
+impl Lanes for f64 {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn max(self, other: Self) -> Self {
+        if self > other {
+            self
+        } else {
+            other
+        }
+    }
+    #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        if self < other {
+            self
+        } else {
+            other
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod imp {
+    use super::Lanes;
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Neg, Sub};
+
+    /// Two `f64` lanes in one SSE2 register (SSE2 is part of x86-64).
+    #[derive(Clone, Copy)]
+    pub struct F64x2(__m128d);
+
+    impl F64x2 {
+        /// Lane 0 from `*a`, lane 1 from `*b`.
+        ///
+        /// # Safety
+        /// Both pointers must be valid for reads.
+        #[inline(always)]
+        pub unsafe fn gather(a: *const f64, b: *const f64) -> Self {
+            unsafe { F64x2(_mm_loadh_pd(_mm_load_sd(a), b)) }
+        }
+
+        /// Lane 0 to `*a`, lane 1 to `*b`.
+        ///
+        /// # Safety
+        /// Both pointers must be valid for writes.
+        #[inline(always)]
+        pub unsafe fn scatter(self, a: *mut f64, b: *mut f64) {
+            unsafe {
+                _mm_store_sd(a, self.0);
+                _mm_storeh_pd(b, self.0);
+            }
+        }
+
+        /// The two lanes.
+        #[inline(always)]
+        pub fn lanes(self) -> [f64; 2] {
+            let mut out = [0.0; 2];
+            unsafe { _mm_storeu_pd(out.as_mut_ptr(), self.0) };
+            out
+        }
+    }
+
+    impl Lanes for F64x2 {
+        #[inline(always)]
+        fn splat(x: f64) -> Self {
+            unsafe { F64x2(_mm_set1_pd(x)) }
+        }
+        #[inline(always)]
+        fn max(self, other: Self) -> Self {
+            // MAXPD returns the first operand where it is greater, else the second.
+            unsafe { F64x2(_mm_max_pd(self.0, other.0)) }
+        }
+        #[inline(always)]
+        fn min(self, other: Self) -> Self {
+            unsafe { F64x2(_mm_min_pd(self.0, other.0)) }
+        }
+    }
+
+    macro_rules! binary {
+        ($trait:ident, $method:ident, $intrinsic:ident) => {
+            impl $trait for F64x2 {
+                type Output = F64x2;
+                #[inline(always)]
+                fn $method(self, rhs: F64x2) -> F64x2 {
+                    unsafe { F64x2($intrinsic(self.0, rhs.0)) }
+                }
+            }
+        };
+    }
+    binary!(Add, add, _mm_add_pd);
+    binary!(Sub, sub, _mm_sub_pd);
+    binary!(Mul, mul, _mm_mul_pd);
+    binary!(Div, div, _mm_div_pd);
+
+    impl Neg for F64x2 {
+        type Output = F64x2;
+        #[inline(always)]
+        fn neg(self) -> F64x2 {
+            // Flip the sign bit, as scalar negation does.
+            unsafe { F64x2(_mm_xor_pd(self.0, _mm_set1_pd(-0.0))) }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+mod imp {
+    use super::Lanes;
+    use std::ops::{Add, Div, Mul, Neg, Sub};
+
+    /// Two `f64` lanes (portable fallback: the compiler vectorises what it can).
+    #[derive(Clone, Copy)]
+    pub struct F64x2([f64; 2]);
+
+    impl F64x2 {
+        /// Lane 0 from `*a`, lane 1 from `*b`.
+        ///
+        /// # Safety
+        /// Both pointers must be valid for reads.
+        #[inline(always)]
+        pub unsafe fn gather(a: *const f64, b: *const f64) -> Self {
+            unsafe { F64x2([*a, *b]) }
+        }
+
+        /// Lane 0 to `*a`, lane 1 to `*b`.
+        ///
+        /// # Safety
+        /// Both pointers must be valid for writes.
+        #[inline(always)]
+        pub unsafe fn scatter(self, a: *mut f64, b: *mut f64) {
+            unsafe {
+                *a = self.0[0];
+                *b = self.0[1];
+            }
+        }
+
+        /// The two lanes.
+        #[inline(always)]
+        pub fn lanes(self) -> [f64; 2] {
+            self.0
+        }
+    }
+
+    impl Lanes for F64x2 {
+        #[inline(always)]
+        fn splat(x: f64) -> Self {
+            F64x2([x, x])
+        }
+        #[inline(always)]
+        fn max(self, o: Self) -> Self {
+            F64x2([self.0[0].max_lane(o.0[0]), self.0[1].max_lane(o.0[1])])
+        }
+        #[inline(always)]
+        fn min(self, o: Self) -> Self {
+            F64x2([self.0[0].min_lane(o.0[0]), self.0[1].min_lane(o.0[1])])
+        }
+    }
+
+    trait Scalar {
+        fn max_lane(self, o: f64) -> f64;
+        fn min_lane(self, o: f64) -> f64;
+    }
+    impl Scalar for f64 {
+        #[inline(always)]
+        fn max_lane(self, o: f64) -> f64 {
+            <f64 as Lanes>::max(self, o)
+        }
+        #[inline(always)]
+        fn min_lane(self, o: f64) -> f64 {
+            <f64 as Lanes>::min(self, o)
+        }
+    }
+
+    macro_rules! binary {
+        ($trait:ident, $method:ident, $op:tt) => {
+            impl $trait for F64x2 {
+                type Output = F64x2;
+                #[inline(always)]
+                fn $method(self, rhs: F64x2) -> F64x2 {
+                    F64x2([self.0[0] $op rhs.0[0], self.0[1] $op rhs.0[1]])
+                }
+            }
+        };
+    }
+    binary!(Add, add, +);
+    binary!(Sub, sub, -);
+    binary!(Mul, mul, *);
+    binary!(Div, div, /);
+
+    impl Neg for F64x2 {
+        type Output = F64x2;
+        #[inline(always)]
+        fn neg(self) -> F64x2 {
+            F64x2([-self.0[0], -self.0[1]])
+        }
+    }
+}
+
+pub use imp::F64x2;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each lane of every operation gives the bits of the scalar operation,
+    /// signed zeros and the order of max/min's operands included.
+    #[test]
+    fn lanes_match_scalar_bit_for_bit() {
+        let values = [
+            0.0,
+            -0.0,
+            1.0,
+            -2.5,
+            1e-300,
+            3.7e12,
+            0.1,
+            -7.25e-5,
+            f64::MIN_POSITIVE,
+        ];
+        for &a in &values {
+            for &b in &values {
+                let (x, y) = (F64x2::splat(a), F64x2::splat(b));
+                let pairs: [(F64x2, f64); 8] = [
+                    (x + y, a + b),
+                    (x - y, a - b),
+                    (x * y, a * b),
+                    (x.max(y), Lanes::max(a, b)),
+                    (x.min(y), Lanes::min(a, b)),
+                    (-x, -a),
+                    (x / F64x2::splat(3.0), a / 3.0),
+                    (x.max(F64x2::splat(0.0)), Lanes::max(a, 0.0)),
+                ];
+                for (lanes, scalar) in pairs {
+                    for lane in lanes.lanes() {
+                        assert_eq!(lane.to_bits(), scalar.to_bits(), "{a} {b}");
+                    }
+                }
+            }
+        }
+        let (mut out_a, mut out_b) = (0.0, 0.0);
+        let v = unsafe { F64x2::gather(&1.5, &-4.0) };
+        assert_eq!(v.lanes(), [1.5, -4.0]);
+        unsafe { v.scatter(&mut out_a, &mut out_b) };
+        assert_eq!((out_a, out_b), (1.5, -4.0));
+    }
+}
