@@ -115,7 +115,8 @@ pub struct Nlgs {
     pub strip_ends: Vec<usize>,
     /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
     pub pairs: Vec<bool>,
-    /// The thread pool of the parallel sweep (None: sequential).
+    /// The pool of the parallel sweep's other threads: `threads - 1`, as
+    /// the calling thread sweeps strip 0 (None: sequential).
     pub pool: Option<rayon::ThreadPool>,
 }
 
@@ -657,8 +658,11 @@ impl RowsPtr {
     }
 }
 
-/// The parallel NLGS: one thread per strip for the whole solve (rayon
-/// scope on the world's pool). Each sweep: every thread sweeps its strip's
+/// The parallel NLGS: one thread per strip for the whole solve, the
+/// calling thread sweeping strip 0 and the pool's `k - 1` threads the
+/// others (a rayon `in_place_scope`: with `pool.scope` the caller slept
+/// and a third, idle thread woke with every solve, and on 2 cores it took
+/// a strip thread's core for a millisecond at a time). Each sweep: every thread sweeps its strip's
 /// interior rows (they own the strip's movable bodies), a barrier, thread
 /// 0 sweeps the seam rows and, on check passes, combines the partial sums
 /// in strip order and decides; a barrier. The arithmetic depends only on
@@ -742,7 +746,7 @@ fn solve_parallel(
             }
         }
     };
-    pool.scope(|scope| {
+    pool.in_place_scope(|scope| {
         for t in 1..k {
             let worker = &worker;
             scope.spawn(move |_| worker(t));

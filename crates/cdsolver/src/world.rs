@@ -613,9 +613,12 @@ impl World {
             .nlgs
             .pool
             .as_ref()
-            .is_none_or(|p| p.current_num_threads() != k);
+            .is_none_or(|p| p.current_num_threads() != k - 1);
         if rebuild {
-            self.nlgs.pool = rayon::ThreadPoolBuilder::new().num_threads(k).build().ok();
+            self.nlgs.pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(k - 1)
+                .build()
+                .ok();
         }
     }
 
