@@ -13,7 +13,7 @@
 //! hot loop streams memory; body velocities are packed per body with a
 //! zero-velocity sentinel body for walls, so the loop has no branch.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use rand::Rng;
@@ -110,9 +110,10 @@ pub struct Nlgs {
     pub slot_of_body: Vec<u32>,
     /// `order[k]` is the key-order index of row `k`.
     pub order: Vec<u32>,
-    /// With threads: rows `strip_ends[s-1]..strip_ends[s]` are strip `s`'s
-    /// interior; the rows after the last end are the seam.
-    pub strip_ends: Vec<usize>,
+    /// With `k` threads, `2k` bands: rows `band_ends[b-1]..band_ends[b]`
+    /// are band `b`'s (contacts within band `b` or between `b` and `b + 1`);
+    /// the rows after the last end are the seam (bands further apart).
+    pub band_ends: Vec<usize>,
     /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
     pub pairs: Vec<bool>,
     /// The pool of the parallel sweep's other threads: `threads - 1`, as
@@ -172,9 +173,9 @@ impl Nlgs {
             return stats;
         }
         if let Some(pool) = &self.pool {
-            if self.strip_ends.len() > 1 {
+            if self.band_ends.len() >= 2 {
                 mark_pairs(&self.rows, vel, true, &mut self.pairs);
-                return solve_parallel(&mut self.rows, &self.pairs, vel, &self.strip_ends, s, pool);
+                return solve_parallel(&mut self.rows, &self.pairs, vel, &self.band_ends, s, pool);
             }
         }
         mark_pairs(&self.rows, vel, false, &mut self.pairs);
@@ -658,29 +659,40 @@ impl RowsPtr {
     }
 }
 
-/// The parallel NLGS: one thread per strip for the whole solve, the
-/// calling thread sweeping strip 0 and the pool's `k - 1` threads the
+/// The parallel NLGS, `k` threads on `2k` bands of bodies (by x): band
+/// `b`'s rows touch bands `b` and `b + 1` only, so thread `t` sweeps band
+/// `2t` while the others sweep the other even bands, a barrier, then band
+/// `2t + 1`, a barrier: no two threads touch one body at once, and no
+/// thread waits for a serial seam. Rows spanning more than two bands (none
+/// unless the bands are narrower than a grain) form a seam swept by thread
+/// 0 alone, between a third barrier and the next sweep.
+///
+/// On check passes each thread stores its bands' partial sums, and after
+/// the sweep every thread sums them in band order and decides alike: the
+/// arithmetic depends only on the partition (the thread count), never on
+/// the schedule. Partial sums are kept per sweep parity, so a fast thread
+/// never overwrites a sum a slow one is still reading.
+///
+/// The calling thread is thread 0 and the pool's `k - 1` threads the
 /// others (a rayon `in_place_scope`: with `pool.scope` the caller slept
 /// and a third, idle thread woke with every solve, and on 2 cores it took
-/// a strip thread's core for a millisecond at a time). Each sweep: every thread sweeps its strip's
-/// interior rows (they own the strip's movable bodies), a barrier, thread
-/// 0 sweeps the seam rows and, on check passes, combines the partial sums
-/// in strip order and decides; a barrier. The arithmetic depends only on
-/// the partition (the thread count), never on the schedule.
+/// a strip thread's core for a millisecond at a time).
 fn solve_parallel(
     rows: &mut [SolverContact],
     pairs: &[bool],
     bodies: &mut [SolverBody],
-    strip_ends: &[usize],
+    band_ends: &[usize],
     s: &SolveSettings,
     pool: &rayon::ThreadPool,
 ) -> SolveStats {
-    let k = strip_ends.len();
+    let n_bands = band_ends.len();
+    assert!(n_bands >= 2 && n_bands.is_multiple_of(2));
+    assert!(band_ends.windows(2).all(|w| w[0] <= w[1]) && band_ends[n_bands - 1] <= rows.len());
+    let k = n_bands / 2;
     let n_rows = rows.len();
-    let ranges: Vec<(usize, usize)> = (0..k)
-        .map(|t| (if t == 0 { 0 } else { strip_ends[t - 1] }, strip_ends[t]))
-        .collect();
-    let seam = (strip_ends[k - 1], n_rows);
+    let band = |b: usize| (if b == 0 { 0 } else { band_ends[b - 1] }, band_ends[b]);
+    let seam = (band_ends[n_bands - 1], n_rows);
+    let has_seam = seam.1 > seam.0;
     let rows_ptr = RowsPtr(rows.as_mut_ptr());
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
@@ -690,60 +702,65 @@ fn solve_parallel(
         count: AtomicUsize::new(0),
         generation: AtomicUsize::new(0),
     };
-    let stop = AtomicBool::new(false);
-    let partial: Vec<Mutex<CheckAcc>> = (0..k).map(|_| Mutex::new(CheckAcc::default())).collect();
+    // [parity][band], the seam last.
+    let slots = n_bands + 1;
+    let partial: Vec<Mutex<CheckAcc>> = (0..2 * slots)
+        .map(|_| Mutex::new(CheckAcc::default()))
+        .collect();
     let result = Mutex::new(SolveStats::default());
+    let sweep_rows = |(lo, hi): (usize, usize), check: bool, guard: bool, backward: bool| {
+        // SAFETY: bands and the seam are disjoint row ranges, each swept by
+        // one thread between two barriers.
+        let mine = unsafe { rows_ptr.rows(lo, hi) };
+        let my_pairs = &pairs[lo..hi];
+        match (check, guard) {
+            (true, true) => sweep_view::<true, true>(mine, my_pairs, view, s, backward),
+            (false, true) => sweep_view::<false, true>(mine, my_pairs, view, s, backward),
+            (true, false) => sweep_view::<true, false>(mine, my_pairs, view, s, backward),
+            (false, false) => sweep_view::<false, false>(mine, my_pairs, view, s, backward),
+        }
+    };
     let worker = |t: usize| {
-        let (start, end) = ranges[t];
-        // SAFETY: the strips' row ranges are disjoint; the seam is swept by
-        // thread 0 only while the others wait at the barrier.
-        let mine = unsafe { rows_ptr.rows(start, end) };
-        let my_pairs = &pairs[start..end];
         let mut stats = SolveStats::default();
         let mut iter = 0u32;
         while iter < s.max_iterations {
             iter += 1;
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
             let check = is_check_pass(iter, s);
-            let acc = if check {
-                sweep_view::<true, true>(mine, my_pairs, view, s, backward)
-            } else {
-                sweep_view::<false, true>(mine, my_pairs, view, s, backward)
-            };
-            *partial[t].lock().unwrap() = acc;
-            barrier.wait();
-            if t == 0 {
-                let seam_pairs = &pairs[seam.0..seam.1];
-                let seam_rows = unsafe {
-                    std::slice::from_raw_parts_mut(rows_ptr.0.add(seam.0), seam.1 - seam.0)
-                };
-                let seam_acc = if check {
-                    sweep_view::<true, false>(seam_rows, seam_pairs, view, s, backward)
-                } else {
-                    sweep_view::<false, false>(seam_rows, seam_pairs, view, s, backward)
-                };
+            let parity = (iter % 2) as usize * slots;
+            for phase in 0..2 {
+                let b = 2 * t + phase;
+                let acc = sweep_rows(band(b), check, true, backward);
                 if check {
-                    let mut total = CheckAcc::default();
-                    for p in partial
-                        .iter()
-                        .map(|m| *m.lock().unwrap())
-                        .chain(std::iter::once(seam_acc))
-                    {
-                        total.sum_dw2 += p.sum_dw2;
-                        total.max_dw2 = total.max_dw2.max(p.max_dw2);
-                        total.sum_wr2 += p.sum_wr2;
-                    }
-                    if decide(&total, n_rows, s, &mut stats) {
-                        stop.store(true, Ordering::Release);
+                    *partial[parity + b].lock().unwrap() = acc;
+                }
+                barrier.wait();
+            }
+            if has_seam {
+                if t == 0 {
+                    let acc = sweep_rows(seam, check, false, backward);
+                    if check {
+                        *partial[parity + n_bands].lock().unwrap() = acc;
                     }
                 }
-                stats.iterations = iter;
-                *result.lock().unwrap() = stats;
+                barrier.wait();
             }
-            barrier.wait();
-            if stop.load(Ordering::Acquire) {
-                break;
+            if check {
+                let mut total = CheckAcc::default();
+                for p in &partial[parity..parity + slots] {
+                    let p = *p.lock().unwrap();
+                    total.sum_dw2 += p.sum_dw2;
+                    total.max_dw2 = total.max_dw2.max(p.max_dw2);
+                    total.sum_wr2 += p.sum_wr2;
+                }
+                if decide(&total, n_rows, s, &mut stats) {
+                    break;
+                }
             }
+        }
+        stats.iterations = iter;
+        if t == 0 {
+            *result.lock().unwrap() = stats;
         }
     };
     pool.in_place_scope(|scope| {
@@ -890,5 +907,118 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The parallel solve on 2 threads is, bit for bit, the sequential
+    /// sweep of its bands in phase order (even bands, then odd bands, then
+    /// the seam): bands of one phase share no body, so the schedule cannot
+    /// matter, and every row is swept once per sweep, the seam's included.
+    #[test]
+    fn parallel_bands_are_the_sequential_sweep_in_phase_order() {
+        let mut rng = Pcg64::seed_from_u64(11);
+        let (per_band, n_bands, n_fixed) = (60u32, 4u32, 8u32);
+        let movable = per_band * n_bands;
+        let bodies0: Vec<SolverBody> = (0..movable + n_fixed)
+            .map(|i| SolverBody {
+                vx: rng.random_range(-1.0..1.0),
+                vy: rng.random_range(-1.0..1.0),
+                rim: rng.random_range(-1.0..1.0),
+                inv_mass: if i < movable {
+                    rng.random_range(0.5..2.0)
+                } else {
+                    0.0
+                },
+            })
+            .collect();
+        let row = |rng: &mut Pcg64, bi: u32, bj: u32| {
+            let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            SolverContact {
+                bi,
+                bj,
+                nx: angle.cos(),
+                ny: angle.sin(),
+                inv_w_nn: 1.0 / (bodies0[bi as usize].inv_mass + bodies0[bj as usize].inv_mass),
+                shift_n: rng.random_range(-0.1..0.3),
+                cohesion_impulse: rng.random_range(0.0..0.1),
+                rn_shifted: rng.random_range(0.0..0.5),
+                rt: rng.random_range(-0.1..0.1),
+            }
+        };
+        // Band b: contacts within b, with b + 1, and with fixed bodies; then the seam (b, b + 2).
+        let mut bands: Vec<Vec<SolverContact>> = vec![Vec::new(); n_bands as usize + 1];
+        for b in 0..n_bands {
+            for _ in 0..150 {
+                let bi = b * per_band + rng.random_range(0..per_band);
+                let bj = match rng.random_range(0..3) {
+                    0 if b + 1 < n_bands => (b + 1) * per_band + rng.random_range(0..per_band),
+                    1 => movable + rng.random_range(0..n_fixed),
+                    _ => b * per_band + rng.random_range(0..per_band),
+                };
+                if bi != bj {
+                    bands[b as usize].push(row(&mut rng, bi, bj));
+                }
+            }
+        }
+        for _ in 0..20 {
+            let b = rng.random_range(0..2);
+            let bi = b * per_band + rng.random_range(0..per_band);
+            let bj = (b + 2) * per_band + rng.random_range(0..per_band);
+            bands[n_bands as usize].push(row(&mut rng, bi, bj));
+        }
+        let rows0: Vec<SolverContact> = bands.concat();
+        let mut band_ends = Vec::new();
+        let mut end = 0;
+        for b in &bands[..n_bands as usize] {
+            end += b.len();
+            band_ends.push(end);
+        }
+        let s = SolveSettings {
+            friction: 0.3,
+            cone: FrictionCone::Shifted,
+            tolerance: 0.0,
+            check_interval: 3,
+            max_iterations: 7,
+            relaxation: 1.0,
+            order: SweepOrder::Natural,
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
+        let mut pairs = Vec::new();
+        mark_pairs(&rows, &bodies, true, &mut pairs);
+        let stats = solve_parallel(&mut rows, &pairs, &mut bodies, &band_ends, &s, &pool);
+        assert_eq!(stats.iterations, 7);
+        // The same sweeps, one row at a time, bands in phase order.
+        let phase_order = [0usize, 2, 1, 3, 4];
+        let mut seq_rows: Vec<SolverContact> =
+            phase_order.iter().flat_map(|&b| bands[b].clone()).collect();
+        let mut seq_bodies = bodies0.clone();
+        let view = BodyView {
+            ptr: seq_bodies.as_mut_ptr(),
+        };
+        let n_seam = bands[4].len();
+        let split = seq_rows.len() - n_seam;
+        for _ in 0..7 {
+            let (banded, seam) = seq_rows.split_at_mut(split);
+            sweep_view::<false, true>(banded, &vec![false; split], view, &s, false);
+            sweep_view::<false, false>(seam, &vec![false; n_seam], view, &s, false);
+        }
+        let by_band = |rows: &[SolverContact], order: &[usize]| {
+            // Rows back into band order, for comparison.
+            let mut out: Vec<Vec<SolverContact>> = vec![Vec::new(); 5];
+            let mut k = 0;
+            for &b in order {
+                out[b] = rows[k..k + bands[b].len()].to_vec();
+                k += bands[b].len();
+            }
+            out.concat()
+        };
+        assert!(
+            bits(&rows, &bodies) == bits(&by_band(&seq_rows, &phase_order), &seq_bodies),
+            "parallel solve differs from the phase-order sweep"
+        );
+        assert_ne!(bits(&rows, &bodies), bits(&rows0, &bodies0));
     }
 }

@@ -451,7 +451,7 @@ impl World {
             self.partition_into_strips(threads);
         } else {
             self.nlgs.pool = None;
-            self.nlgs.strip_ends.clear();
+            self.nlgs.band_ends.clear();
             self.nlgs.body_of_slot.clear();
             self.nlgs
                 .body_of_slot
@@ -540,15 +540,16 @@ impl World {
         }
     }
 
-    /// For the parallel NLGS: splits the movable grains into `k` vertical
-    /// strips of equal counts (by x), and reorders the sweep so that each
-    /// strip's interior contacts come first, strip by strip, then the seam
-    /// (contacts between two strips). Immovable bodies and walls belong to
-    /// every strip: the parallel sweep never writes them.
+    /// For the parallel NLGS on `k` threads: splits the movable grains into
+    /// `2k` vertical bands of equal counts (by x), and reorders the sweep
+    /// band by band: band `b` takes the contacts within it and those
+    /// between it and band `b + 1`, then come the rest (the seam, empty
+    /// unless bands are narrower than a grain). Immovable bodies and walls
+    /// belong to every band: the parallel sweep never writes them.
     ///
-    /// The solver bodies are laid out strip by strip, a padding slot
-    /// between strips, immovable bodies last: with grains in their id
-    /// order the strips' bodies would alternate in memory (ids follow the
+    /// The solver bodies are laid out band by band, a padding slot
+    /// between bands, immovable bodies last: with grains in their id
+    /// order the bands' bodies would alternate in memory (ids follow the
     /// deposit's rows), and the cache lines and prefetches at every switch
     /// are shared by two cores, which halved the speed of each thread.
     fn partition_into_strips(&mut self, k: usize) {
@@ -575,10 +576,11 @@ impl World {
             .collect();
         self.x_order = order;
         const ANY: u32 = u32::MAX;
-        let mut strip = vec![ANY; b.len() + 1];
-        let per = movable.len().div_ceil(k).max(1);
+        let n_bands = 2 * k;
+        let mut band = vec![ANY; b.len() + 1];
+        let per = movable.len().div_ceil(n_bands).max(1);
         for (rank, &(_, i)) in movable.iter().enumerate() {
-            strip[i] = (rank / per) as u32;
+            band[i] = (rank / per) as u32;
         }
         let slots = &mut self.nlgs.body_of_slot;
         slots.clear();
@@ -587,26 +589,26 @@ impl World {
             // Four 32-byte slots: a whole pair of cache lines, which is what adjacent-line prefetch shares.
             slots.extend([PADDING; 4]);
         }
-        slots.extend((0..b.len() as u32).filter(|&i| strip[i as usize] == ANY));
-        let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); k + 1];
+        slots.extend((0..b.len() as u32).filter(|&i| band[i as usize] == ANY));
+        let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); n_bands + 1];
         for &a in &self.nlgs.order {
             let (i, j, wall) = split_key(c.key[a as usize]);
-            let si = strip[i as usize];
-            let sj = if wall { ANY } else { strip[j as usize] };
-            let s = match (si, sj) {
+            let bi = band[i as usize];
+            let bj = if wall { ANY } else { band[j as usize] };
+            let owner = match (bi, bj) {
                 (ANY, ANY) => 0,
                 (ANY, s) | (s, ANY) => s as usize,
-                (s, t) if s == t => s as usize,
-                _ => k,
+                (s, t) if s.abs_diff(t) <= 1 => s.min(t) as usize,
+                _ => n_bands,
             };
-            buckets[s].push(a);
+            buckets[owner].push(a);
         }
         self.nlgs.order.clear();
-        self.nlgs.strip_ends.clear();
+        self.nlgs.band_ends.clear();
         for (s, bucket) in buckets.iter().enumerate() {
             self.nlgs.order.extend_from_slice(bucket);
-            if s < k {
-                self.nlgs.strip_ends.push(self.nlgs.order.len());
+            if s < n_bands {
+                self.nlgs.band_ends.push(self.nlgs.order.len());
             }
         }
         let rebuild = self
@@ -792,5 +794,14 @@ impl World {
     /// Broad-phase rebuilds so far in this session (diagnostics).
     pub fn broad_phase_rebuilds(&self) -> u64 {
         self.broad.rebuilds
+    }
+
+    /// The last step's parallel layout (diagnostics): the number of bands
+    /// (0 when sequential) and of seam rows, swept by one thread alone.
+    pub fn parallel_layout(&self) -> (usize, usize) {
+        match self.nlgs.band_ends.last() {
+            Some(&end) => (self.nlgs.band_ends.len(), self.nlgs.rows.len() - end),
+            None => (0, 0),
+        }
     }
 }

@@ -1,4 +1,5 @@
-//! The parallel NLGS (strips swept in parallel, then their seam): the
+//! The parallel NLGS (2k bands of grains, the even then the odd ones swept
+//! in parallel, and a seam for contacts spanning more than two bands): the
 //! analytic cases hold with threads on, every step converges to the same
 //! tolerance as the sequential sweep, and results are bit-identical for a
 //! fixed thread count.
@@ -118,4 +119,62 @@ fn parallel_sweeps_converge_like_sequential_ones_and_are_deterministic() {
     assert_ne!(seq, par, "another sweep order: not the same bits");
     let (again, _) = collapse_with(2);
     assert_eq!(par, again, "bit-identical for a fixed thread count");
+}
+
+/// A column three grains wide on a floor, with 2 threads: its 4 bands are
+/// narrower than a grain, so contacts spanning three bands go to the seam,
+/// swept by one thread. Every step converges, overlaps stay below 1 % of
+/// a diameter, and the bits are the same on a second run. Three threads (an
+/// odd count, 6 bands) do the same.
+#[test]
+fn narrow_bands_sweep_a_seam_and_odd_thread_counts_converge() {
+    let column = |threads: u32| {
+        let p = Parameters {
+            tolerance: Parameters::default().tolerance,
+            max_iterations: 20_000,
+            ..threaded(threads)
+        };
+        let mut w = World::new(p).unwrap();
+        w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
+        w.add_wall([0.0, 0.0], [1.0, 0.0]).unwrap();
+        w.add_wall([6.1 * R, 0.0], [-1.0, 0.0]).unwrap();
+        for row in 0..30 {
+            for col in 0..3 {
+                // Staggered rows a hair apart: contacts across the bands.
+                let x = R + col as f64 * 2.0 * R * 1.0001 + if row % 2 == 1 { 1e-4 } else { 0.0 };
+                w.add_disk(x, R + row as f64 * 2.0 * R * 1.0001, R, false)
+                    .unwrap();
+            }
+        }
+        let mut seam = 0;
+        // Three threads on a 2-core machine oversubscribe it (slow spinning barriers): fewer steps.
+        let steps = if threads == 2 { 150 } else { 15 };
+        for _ in 0..steps {
+            let r = w.step().unwrap();
+            assert!(r.converged, "{threads} threads: residual {}", r.residual);
+            seam = seam.max(w.parallel_layout().1);
+            assert_eq!(w.parallel_layout().0, 2 * threads as usize);
+        }
+        let b = w.bodies();
+        let overlap = w.max_overlap();
+        let bits: Vec<u64> =
+            b.x.iter()
+                .chain(&b.y)
+                .chain(&b.vx)
+                .map(|v| v.to_bits())
+                .collect();
+        (bits, seam, overlap)
+    };
+    for threads in [2u32, 3] {
+        let (bits, seam, overlap) = column(threads);
+        assert!(
+            seam > 0,
+            "{threads} threads: bands narrower than a grain leave a seam"
+        );
+        assert!(
+            overlap < 0.01 * 2.0 * R,
+            "{threads} threads: overlap {overlap} m"
+        );
+        assert_eq!(bits, column(threads).0, "{threads} threads: bit-identical");
+    }
 }
