@@ -291,10 +291,15 @@ class Sweep:
         return out
 
     def identity(self) -> dict[str, Any]:
-        """What makes two sweeps the same: everything but ``jobs`` and ``name``."""
+        """What makes two sweeps the same: everything but ``jobs``, ``name``
+        and the solver settings that change the speed only (the broad
+        phase's kind and Verlet margin: the contacts are the same bits)."""
         d = self.to_dict()
         d.pop("jobs", None)
         d.pop("name", None)
+        solver = d["step"].get("solver")
+        if isinstance(solver, dict):
+            d["step"]["solver"] = {k: v for k, v in solver.items() if k not in SPEED_ONLY}
         return d
 
     def to_toml(self) -> str:
@@ -394,6 +399,10 @@ def claim_dir(sweep: Sweep, out: PathLike) -> Path:
         return target
     write_text_atomic(target, sweep.to_toml())
     return target
+
+
+#: Solver settings that change how fast a run goes but not one bit of its answer.
+SPEED_ONLY = ("broad_phase", "verlet_margin")
 
 
 def _differences(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -> list[str]:

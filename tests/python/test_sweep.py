@@ -173,6 +173,16 @@ def test_a_different_sweep_is_refused(local_sweep: Path) -> None:
     with pytest.raises(SweepMismatchError, match="step.grains"):
         run_sweep(tiny_sweep(step=tiny_step().replace(grains=121)), local_sweep, progress=False)
     assert Sweep.from_toml(local_sweep / "sweep.toml").bonds == (0.0, 5.0)
+    with pytest.raises(SweepMismatchError, match="step.solver.friction"):
+        run_sweep(tiny_sweep(step=tiny_step().replace(solver={"friction": 0.3})), local_sweep)
+
+
+def test_speed_only_settings_do_not_change_a_sweep(local_sweep: Path) -> None:
+    # The broad phase's kind and margin change no bit of a run: the sweep resumes.
+    faster = tiny_step().replace(solver={"verlet_margin": 2e-3, "broad_phase": "grid"})
+    lines: list[str] = []
+    run_sweep(tiny_sweep(step=faster, jobs=1), local_sweep, progress=False, log=lines.append)
+    assert len(lines) == 6 and all("already complete" in x for x in lines)
 
 
 def test_sweep_toml_round_trip_and_bad_input(tmp_path: Path) -> None:

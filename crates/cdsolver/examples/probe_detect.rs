@@ -9,6 +9,8 @@ fn main() {
         .expect("run the probe_nlgs example first: it caches the reference deposit");
     let info: DepositInfo = serde_json::from_str(&ck.scenario).unwrap();
     let mut state = ck.world;
+    // The current default margin (the cached deposit may have been made with an older one).
+    state.params.verlet_margin = cdsolver::Parameters::default().verlet_margin;
     // The solve is not what is looked at here: 20 sweeps unless a third argument says "full".
     if std::env::args().nth(3).as_deref() != Some("full") {
         state.params.max_iterations = 20;

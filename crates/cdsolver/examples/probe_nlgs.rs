@@ -20,7 +20,9 @@ fn main() {
         )
         .unwrap();
     }
-    let ck = checkpoint::load(path).unwrap();
+    let mut ck = checkpoint::load(path).unwrap();
+    // The current default margin (the cached deposit may have been made with an older one).
+    ck.world.params.verlet_margin = cdsolver::Parameters::default().verlet_margin;
     let info: DepositInfo = serde_json::from_str(&ck.scenario).unwrap();
     // Quasi-static steps at the default tolerance.
     let mut w = World::from_state(ck.world.clone());

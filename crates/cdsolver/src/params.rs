@@ -90,7 +90,10 @@ pub struct Parameters {
     /// Default 2.5e-4 (0.05 d for the reference grains).
     pub alert_distance: f64,
     /// Verlet margin of the broad phase: candidate pairs are recomputed when a
-    /// grain has moved more than this, in metres. Default 5e-4 (0.1 d).
+    /// grain has moved more than this, in metres. Default 1e-3 (0.2 d): in a
+    /// failing step, half the rebuilds of 0.1 d for a sixth more candidate
+    /// pairs. It changes the speed only, never the contacts (the narrow
+    /// phase keeps exactly the pairs within the alert distance).
     pub verlet_margin: f64,
     /// Convergence tolerance of the NLGS (quadratic-mean test). Default 1.666e-4.
     pub tolerance: f64,
@@ -133,7 +136,7 @@ impl Default for Parameters {
             keep_distance: 1e-6,
             cohesion_range: 0.0,
             alert_distance: 2.5e-4,
-            verlet_margin: 5e-4,
+            verlet_margin: 1e-3,
             tolerance: 1.666e-4,
             check_interval: 10,
             max_iterations: 5000,

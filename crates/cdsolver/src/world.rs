@@ -147,6 +147,8 @@ pub struct World {
     scratch: StepScratch,
     next: ContactSet,
     cohesive: Vec<bool>,
+    /// The solver rows in key order, before the permutation to sweep order.
+    rows_by_key: Vec<SolverContact>,
     nlgs: Nlgs,
     /// The movable grains in x order at the last strip partition: re-sorted
     /// each step (nearly sorted already, so in about linear time).
@@ -182,6 +184,7 @@ impl World {
             scratch: StepScratch::default(),
             next: ContactSet::default(),
             cohesive: Vec::new(),
+            rows_by_key: Vec::new(),
             nlgs: Nlgs::default(),
             x_order: Vec::new(),
             validated: true,
@@ -486,49 +489,50 @@ impl World {
         }
         let wall_slot = nlgs.bodies.len() as u32;
         nlgs.bodies.push(SolverBody::default()); // the wall sentinel
+                                                 // The rows in key order (a sequential pass over the contact
+                                                 // store), then permuted into sweep order.
+        let bond_number = p.bond_number;
+        let (cohesion, keep_distance, cohesion_range, restitution) =
+            (p.cohesion, p.keep_distance, p.cohesion_range, p.restitution);
+        let n = c.len();
         self.cohesive.clear();
-        self.cohesive.resize(c.len(), false);
-        nlgs.rows.clear();
-        for &a in &nlgs.order {
-            let a = a as usize;
+        self.cohesive.resize(n, false);
+        let by_key = &mut self.rows_by_key;
+        by_key.clear();
+        by_key.reserve(n);
+        let slot_of_body = &nlgs.slot_of_body;
+        let v_begin = &self.scratch.v_begin;
+        for a in 0..n {
             let (i, j, wall) = split_key(c.key[a]);
             let (i, j) = (i as usize, j as usize);
             let imi = b.inv_mass[i];
             let imj = if wall { 0.0 } else { b.inv_mass[j] };
             let w_nn = imi + imj;
             let cohesive = laws::is_cohesive(
-                p.cohesion,
+                cohesion,
                 c.bonded[a],
                 c.gap[a],
-                p.keep_distance,
-                p.cohesion_range,
+                keep_distance,
+                cohesion_range,
                 may_form,
             );
             self.cohesive[a] = cohesive;
             let fc = if cohesive {
-                laws::cohesion_threshold(p.bond_number, imi, imj, g)
+                laws::cohesion_threshold(bond_number, imi, imj, g)
             } else {
                 0.0
             };
             c.cohesion_threshold[a] = fc;
             let (nx, ny) = (c.nx[a], c.ny[a]);
-            let vi = self.scratch.v_begin[i];
-            let vj = if wall {
-                [0.0; 3]
-            } else {
-                self.scratch.v_begin[j]
-            };
+            let vi = v_begin[i];
+            let vj = if wall { [0.0; 3] } else { v_begin[j] };
             let approach = (vi[0] - vj[0]) * nx + (vi[1] - vj[1]) * ny;
-            let shift_n = laws::normal_velocity_shift(c.gap[a], approach, p.restitution, h);
+            let shift_n = laws::normal_velocity_shift(c.gap[a], approach, restitution, h);
             let ch = h * fc;
             let (rn, rt) = (c.normal_impulse[a], c.tangent_impulse[a]);
-            nlgs.rows.push(SolverContact {
-                bi: nlgs.slot_of_body[i],
-                bj: if wall {
-                    wall_slot
-                } else {
-                    nlgs.slot_of_body[j]
-                },
+            by_key.push(SolverContact {
+                bi: slot_of_body[i],
+                bj: if wall { wall_slot } else { slot_of_body[j] },
                 nx,
                 ny,
                 inv_w_nn: if w_nn > 0.0 { 1.0 / w_nn } else { 0.0 },
@@ -538,6 +542,9 @@ impl World {
                 rt,
             });
         }
+        nlgs.rows.clear();
+        nlgs.rows
+            .extend(nlgs.order.iter().map(|&a| by_key[a as usize]));
     }
 
     /// For the parallel NLGS on `k` threads: splits the movable grains into

@@ -180,3 +180,44 @@ fn refitted_bvh_finds_the_same_pairs_as_a_fresh_one_and_as_the_grid() {
     }
     assert_eq!(bvh.rebuilds, 40);
 }
+
+/// The broad phase's kind and Verlet margin change the speed only: a
+/// deposit's first steps (grains falling, then piling up) give the same
+/// bits with a BVH or a grid, with no margin, the default one, or a wide one.
+#[test]
+fn broad_phase_kind_and_margin_change_no_bit_of_a_run() {
+    use cdsolver::scenario::{DepositRun, StepConfig};
+    let run = |kind: BroadPhaseKind, margin: f64| {
+        let mut cfg = StepConfig::demo();
+        cfg.grains = 200;
+        cfg.width = 0.08;
+        cfg.solver.broad_phase = kind;
+        cfg.solver.verlet_margin = margin;
+        let mut dep = DepositRun::new(&cfg, 4).unwrap();
+        let mut contacts = 0;
+        for _ in 0..500 {
+            contacts = contacts.max(dep.step().unwrap().0.contacts);
+        }
+        let s = dep.world.state();
+        let bits: Vec<u64> = [&s.bodies.x, &s.bodies.y, &s.bodies.vx, &s.bodies.omega]
+            .into_iter()
+            .flatten()
+            .chain(&s.contacts.normal_impulse)
+            .map(|v| v.to_bits())
+            .collect();
+        (bits, contacts)
+    };
+    let (reference, contacts) = run(BroadPhaseKind::Bvh, Parameters::default().verlet_margin);
+    assert!(contacts > 200, "the grains are in contact ({contacts})");
+    for (kind, margin) in [
+        (BroadPhaseKind::Bvh, 0.0),
+        (BroadPhaseKind::Bvh, 3e-3),
+        (BroadPhaseKind::Grid, 5e-4),
+        (BroadPhaseKind::Grid, 0.0),
+    ] {
+        assert!(
+            run(kind, margin).0 == reference,
+            "{kind:?}, margin {margin}"
+        );
+    }
+}
