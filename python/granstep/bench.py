@@ -616,8 +616,27 @@ def bench_self(
 # --------------------------------------------------------------------------- sweep orders
 
 
+def _iterations_over(s: Any, steps: int) -> dict[str, float]:
+    """Steps `s` `steps` times: iterations per step, converged fraction, wall time."""
+    its, conv = [], 0
+    t = time.perf_counter()
+    for _ in range(steps):
+        s.step()
+        last = s.last_step
+        its.append(last["iterations"])
+        conv += bool(last["converged"])
+    wall = time.perf_counter() - t
+    return {
+        "mean_iterations": statistics.fmean(its),
+        "max_iterations": max(its),
+        "converged_fraction": conv / steps,
+        "ms_per_step": 1e3 * wall / steps,
+    }
+
+
 def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
-    """Mean iterations per collapse step, per sweep order and relaxation factor."""
+    """Mean iterations per collapse step, per sweep order and relaxation factor,
+    and with the warm start on (the default) and off."""
     base = _load_scene(dep)
     base.remove_wall(_right_wall(dep))
     lead, steps = (10, 10) if quick else (100, 50)
@@ -628,30 +647,20 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
             s = base.copy()
             _single_thread(s)
             s.set_params(sweep_order=order, relaxation=w)
-            its, conv = [], 0
-            t = time.perf_counter()
-            for _ in range(steps):
-                s.step()
-                last = s.last_step
-                its.append(last["iterations"])
-                conv += bool(last["converged"])
-            wall = time.perf_counter() - t
-            rows.append(
-                {
-                    "sweep_order": order,
-                    "relaxation": w,
-                    "mean_iterations": statistics.fmean(its),
-                    "max_iterations": max(its),
-                    "converged_fraction": conv / steps,
-                    "ms_per_step": 1e3 * wall / steps,
-                }
-            )
+            rows.append({"sweep_order": order, "relaxation": w, **_iterations_over(s, steps)})
+    warm_rows = []
+    for warm in (True, False):
+        s = base.copy()
+        _single_thread(s)
+        s.set_params(warm_start=warm)
+        warm_rows.append({"warm_start": warm, **_iterations_over(s, steps)})
     return {
         "steps": steps,
         "lead_steps": lead,
         "bond": 0.0,
         "tolerance": base.params["tolerance"],
         "rows": rows,
+        "warm_start_rows": warm_rows,
     }
 
 
@@ -837,6 +846,12 @@ def format_table(res: dict[str, Any]) -> str:
             cells.append(f"{r['mean_iterations']:>7.1f}{flag or ' '}")
         lines.append(f"  {order:>18} " + " ".join(cells))
     lines.append("  (* some steps hit the iteration cap)")
+    for r in so.get("warm_start_rows", []):
+        flag = "" if r["converged_fraction"] == 1.0 else " *"
+        lines.append(
+            f"  warm start {'on ' if r['warm_start'] else 'off'} (interleaved, w=1): "
+            f"{r['mean_iterations']:.1f} iterations per step{flag}"
+        )
     th = res.get("threads", {})
     lines.append("\nparallel NLGS: one run, collapse steps from the same state")
     if not th.get("available"):

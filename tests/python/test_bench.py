@@ -70,6 +70,11 @@ def test_quick_bench_self_and_sweep_orders(quick_bench: tuple[Path, dict]) -> No
         (o, w) for o in bench.SWEEP_ORDERS for w in bench.RELAXATIONS
     }
     assert all(r["mean_iterations"] >= 1 for r in rows)
+    warm = {r["warm_start"]: r for r in res["sweep_orders"]["warm_start_rows"]}
+    assert set(warm) == {True, False}
+    # Starting every step from zero impulses takes more sweeps than the warm start.
+    assert warm[False]["mean_iterations"] > warm[True]["mean_iterations"]
+    assert "warm start off" in bench.format_table(res)
 
 
 def test_quick_bench_prints_a_table(quick_bench: tuple[Path, dict]) -> None:

@@ -23,6 +23,27 @@ fn main() {
     let mut ck = checkpoint::load(path).unwrap();
     // The current default margin (the cached deposit may have been made with an older one).
     ck.world.params.verlet_margin = cdsolver::Parameters::default().verlet_margin;
+    // PROBE_RENUMBER=morton: grains renumbered in Morton order of their cells
+    // first (the experiment of docs/performance.md; the default keeps the
+    // deposit's ids, which follow its rows).
+    if std::env::var("PROBE_RENUMBER").as_deref() == Ok("morton") {
+        let mut w = World::from_state(ck.world.clone());
+        let d = w.mean_diameter();
+        let b = w.bodies();
+        let x0 = b.x.iter().cloned().fold(f64::INFINITY, f64::min);
+        let y0 = b.y.iter().cloned().fold(f64::INFINITY, f64::min);
+        let morton = |i: usize| {
+            let (cx, cy) = (((b.x[i] - x0) / d) as u32, ((b.y[i] - y0) / d) as u32);
+            (0..16).fold(0u64, |m, k| {
+                m | (((cx >> k) & 1) as u64) << (2 * k) | (((cy >> k) & 1) as u64) << (2 * k + 1)
+            })
+        };
+        let mut order: Vec<usize> = (0..b.len()).collect();
+        order.sort_by_key(|&i| (morton(i), i));
+        w.renumber(&order).unwrap();
+        ck.world = w.state().clone();
+        println!("renumbered in Morton order");
+    }
     let info: DepositInfo = serde_json::from_str(&ck.scenario).unwrap();
     // Quasi-static steps at the default tolerance.
     let mut w = World::from_state(ck.world.clone());

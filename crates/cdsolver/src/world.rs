@@ -153,6 +153,11 @@ pub struct World {
     /// The movable grains in x order at the last strip partition: re-sorted
     /// each step (nearly sorted already, so in about linear time).
     x_order: Vec<u32>,
+    /// Scratch of the band partition: each grain's band, each row's owner
+    /// band, the sweep order sorted by owner.
+    band_of_body: Vec<u32>,
+    owner_of_row: Vec<u32>,
+    sorted_order: Vec<u32>,
     validated: bool,
     mean_diameter: f64,
 }
@@ -187,6 +192,9 @@ impl World {
             rows_by_key: Vec::new(),
             nlgs: Nlgs::default(),
             x_order: Vec::new(),
+            band_of_body: Vec::new(),
+            owner_of_row: Vec::new(),
+            sorted_order: Vec::new(),
             validated: true,
             mean_diameter,
         }
@@ -577,47 +585,61 @@ impl World {
         // A total order (x, then id): the same result from any starting order.
         // The stable sort is adaptive: last step's order is nearly sorted.
         order.sort_by(|&p, &q| b.x[p as usize].total_cmp(&b.x[q as usize]).then(p.cmp(&q)));
-        let movable: Vec<(f64, usize)> = order
-            .iter()
-            .map(|&i| (b.x[i as usize], i as usize))
-            .collect();
-        self.x_order = order;
         const ANY: u32 = u32::MAX;
         let n_bands = 2 * k;
-        let mut band = vec![ANY; b.len() + 1];
-        let per = movable.len().div_ceil(n_bands).max(1);
-        for (rank, &(_, i)) in movable.iter().enumerate() {
-            band[i] = (rank / per) as u32;
+        let band = &mut self.band_of_body;
+        band.clear();
+        band.resize(n, ANY);
+        let per = order.len().div_ceil(n_bands).max(1);
+        for (rank, &i) in order.iter().enumerate() {
+            band[i as usize] = (rank / per) as u32;
         }
         let slots = &mut self.nlgs.body_of_slot;
         slots.clear();
-        for chunk in movable.chunks(per) {
-            slots.extend(chunk.iter().map(|&(_, i)| i as u32));
+        for chunk in order.chunks(per) {
+            slots.extend_from_slice(chunk);
             // Four 32-byte slots: a whole pair of cache lines, which is what adjacent-line prefetch shares.
             slots.extend([PADDING; 4]);
         }
-        slots.extend((0..b.len() as u32).filter(|&i| band[i as usize] == ANY));
-        let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); n_bands + 1];
-        for &a in &self.nlgs.order {
+        slots.extend((0..n as u32).filter(|&i| band[i as usize] == ANY));
+        self.x_order = order;
+        // Each row's owner band (the seam is band n_bands), then a stable
+        // counting sort of the sweep order by owner.
+        let owner = &mut self.owner_of_row;
+        owner.clear();
+        owner.extend(self.nlgs.order.iter().map(|&a| {
             let (i, j, wall) = split_key(c.key[a as usize]);
             let bi = band[i as usize];
             let bj = if wall { ANY } else { band[j as usize] };
-            let owner = match (bi, bj) {
+            match (bi, bj) {
                 (ANY, ANY) => 0,
-                (ANY, s) | (s, ANY) => s as usize,
-                (s, t) if s.abs_diff(t) <= 1 => s.min(t) as usize,
-                _ => n_bands,
-            };
-            buckets[owner].push(a);
-        }
-        self.nlgs.order.clear();
-        self.nlgs.band_ends.clear();
-        for (s, bucket) in buckets.iter().enumerate() {
-            self.nlgs.order.extend_from_slice(bucket);
-            if s < n_bands {
-                self.nlgs.band_ends.push(self.nlgs.order.len());
+                (ANY, s) | (s, ANY) => s,
+                (s, t) if s.abs_diff(t) <= 1 => s.min(t),
+                _ => n_bands as u32,
             }
+        }));
+        let ends = &mut self.nlgs.band_ends;
+        ends.clear();
+        ends.resize(n_bands + 1, 0);
+        for &o in owner.iter() {
+            ends[o as usize] += 1;
         }
+        let mut start = 0;
+        for e in ends.iter_mut() {
+            start += *e;
+            *e = start;
+        }
+        // ends[b] is now the end of band b; fill from the back to keep the order stable.
+        let sorted = &mut self.sorted_order;
+        sorted.clear();
+        sorted.resize(owner.len(), 0);
+        let mut next = ends.clone();
+        for (&a, &o) in self.nlgs.order.iter().zip(owner.iter()).rev() {
+            next[o as usize] -= 1;
+            sorted[next[o as usize]] = a;
+        }
+        std::mem::swap(&mut self.nlgs.order, sorted);
+        ends.truncate(n_bands);
         let rebuild = self
             .nlgs
             .pool
