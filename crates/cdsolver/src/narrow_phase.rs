@@ -8,6 +8,10 @@ use crate::contacts::{disk_key, wall_key, ContactSet};
 use crate::walls::WallSet;
 
 /// Fills `out` with this step's contacts (geometry only, no history).
+///
+/// `near_walls` is scratch: for each disk, a bit per wall (the first 64)
+/// that it is within the alert distance of, found in one pass per wall
+/// over the coordinate arrays before the per-disk loop.
 #[allow(clippy::too_many_arguments)]
 pub fn detect(
     x: &[f64],
@@ -18,9 +22,22 @@ pub fn detect(
     walls: &WallSet,
     alert: f64,
     out: &mut ContactSet,
+    near_walls: &mut Vec<u64>,
 ) {
     out.clear();
     let n = x.len();
+    let listed = walls.walls.len().min(64);
+    near_walls.clear();
+    near_walls.resize(n, 0);
+    for (w, wall) in walls.walls[..listed].iter().enumerate() {
+        if !wall.active {
+            continue;
+        }
+        for (i, mask) in near_walls.iter_mut().enumerate() {
+            let gap = wall.distance(x[i], y[i]) - radius[i];
+            *mask |= ((gap < alert) as u64) << w;
+        }
+    }
     for i in 0..n {
         let (xi, yi, ri) = (x[i], y[i], radius[i]);
         for &j in broad.partners(i) {
@@ -44,7 +61,21 @@ pub fn detect(
         if fixed[i] {
             continue;
         }
-        for (w, wall) in walls.walls.iter().enumerate() {
+        let mut mask = near_walls[i];
+        while mask != 0 {
+            let w = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let wall = &walls.walls[w];
+            let gap = wall.distance(xi, yi) - ri;
+            out.push_geometry(
+                wall_key(i as u32, w as u32),
+                wall.normal[0],
+                wall.normal[1],
+                gap,
+            );
+        }
+        // Walls beyond the first 64 (never in the scenarios): tested one by one.
+        for (w, wall) in walls.walls.iter().enumerate().skip(listed) {
             if !wall.active {
                 continue;
             }
@@ -60,4 +91,43 @@ pub fn detect(
         }
     }
     out.zero_history();
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::contacts::split_key;
+    use crate::{Parameters, World};
+
+    /// Disks touch walls through the per-wall masks (the first 64 walls)
+    /// and the one-by-one test beyond them, in key order either way.
+    #[test]
+    fn contacts_with_walls_below_and_beyond_the_sixty_fourth() {
+        let r = 0.0025;
+        let mut w = World::new(Parameters::default()).unwrap();
+        w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap(); // the floor, wall 0
+        for k in 1..70 {
+            // Far walls, except 40 (mask) and 66 (beyond): just right of the disk.
+            let x = if k == 40 || k == 66 {
+                0.1 + 1e-5
+            } else {
+                10.0 + k as f64
+            };
+            w.add_wall([x, 0.0], [-1.0, 0.0]).unwrap();
+        }
+        w.add_disk(0.1 - r, r, r, false).unwrap();
+        w.add_disk(0.05, r, r, false).unwrap();
+        w.step().unwrap();
+        let walls: Vec<(u32, u32)> = w
+            .contacts()
+            .key
+            .iter()
+            .map(|&k| split_key(k))
+            .filter(|k| k.2)
+            .map(|(i, j, _)| (i, j))
+            .collect();
+        assert_eq!(walls, vec![(0, 0), (0, 40), (0, 66), (1, 0)]);
+        let mut sorted = w.contacts().key.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, w.contacts().key);
+    }
 }

@@ -157,6 +157,8 @@ pub struct World {
     /// band, the sweep order sorted by owner.
     band_of_body: Vec<u32>,
     owner_of_row: Vec<u32>,
+    /// Scratch of the narrow phase: each disk's nearby walls.
+    near_walls: Vec<u64>,
     sorted_order: Vec<u32>,
     validated: bool,
     mean_diameter: f64,
@@ -194,6 +196,7 @@ impl World {
             x_order: Vec::new(),
             band_of_body: Vec::new(),
             owner_of_row: Vec::new(),
+            near_walls: Vec::new(),
             sorted_order: Vec::new(),
             validated: true,
             mean_diameter,
@@ -446,6 +449,7 @@ impl World {
             &self.state.walls,
             p.alert_distance,
             &mut self.next,
+            &mut self.near_walls,
         );
         self.next.inherit(&self.state.contacts, p.warm_start);
         std::mem::swap(&mut self.next, &mut self.state.contacts);
