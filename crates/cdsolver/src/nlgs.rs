@@ -93,7 +93,7 @@ pub struct SolveSettings {
 const INTERLEAVE_BLOCKS: usize = 16;
 
 /// A slot of the solver bodies that holds no world body (a zero body that
-/// keeps two strips' bodies off each other's cache lines).
+/// keeps two bands' bodies off each other's cache lines).
 pub const PADDING: u32 = u32::MAX;
 
 /// The solver's scratch: rows in sweep order and their key-order index.
@@ -117,7 +117,7 @@ pub struct Nlgs {
     /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
     pub pairs: Vec<bool>,
     /// The pool of the parallel sweep's other threads: `threads - 1`, as
-    /// the calling thread sweeps strip 0 (None: sequential).
+    /// the calling thread sweeps bands 0 and 1 (None: sequential).
     pub pool: Option<rayon::ThreadPool>,
 }
 
@@ -224,10 +224,12 @@ struct CheckAcc {
 ///
 /// SAFETY contract: `solve` checks once that every row's indices are in
 /// bounds; rows never name the same body twice. In the sequential sweep the
-/// view comes from an exclusive borrow. In the parallel sweep, threads only
-/// write the movable bodies of their own strip (writes to immovable bodies,
-/// shared by every strip, are skipped: `GUARD`), and read only those and
-/// immovable ones, so no two threads touch the same memory.
+/// view comes from an exclusive borrow. In the parallel sweep, the bands
+/// swept at once (all even, or all odd) touch disjoint sets of movable
+/// bodies (band b's rows touch bands b and b + 1 only), writes to immovable
+/// bodies, shared by every band, are skipped (`GUARD`), and the seam is
+/// swept by one thread while the others wait at a barrier, so no two
+/// threads touch the same memory at once.
 #[derive(Clone, Copy)]
 struct BodyView {
     ptr: *mut SolverBody,
@@ -476,7 +478,7 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
 /// Updates two contacts that share no body, one per lane: the same bits
 /// as `update(a)` then `update(b)`, in about half the instructions.
 /// In guarded (parallel) sweeps neither touches an immovable body, so
-/// every write is to the strip's own bodies.
+/// every write is to the band's own bodies.
 #[inline(always)]
 fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     ca: &mut SolverContact,
@@ -617,7 +619,7 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const G
 }
 
 /// A spinning barrier: sweeps last tens of microseconds, less than waking a
-/// sleeping thread costs, so the strip threads wait by spinning (yielding
+/// sleeping thread costs, so the band threads wait by spinning (yielding
 /// after a while, in case the machine is oversubscribed).
 struct SpinBarrier {
     n: usize,
@@ -645,7 +647,7 @@ impl SpinBarrier {
     }
 }
 
-/// Rows shared by the strip threads, each taking its own disjoint range.
+/// Rows shared by the band threads, each taking its own disjoint range.
 #[derive(Clone, Copy)]
 struct RowsPtr(*mut SolverContact);
 unsafe impl Send for RowsPtr {}
@@ -676,7 +678,7 @@ impl RowsPtr {
 /// The calling thread is thread 0 and the pool's `k - 1` threads the
 /// others (a rayon `in_place_scope`: with `pool.scope` the caller slept
 /// and a third, idle thread woke with every solve, and on 2 cores it took
-/// a strip thread's core for a millisecond at a time).
+/// a band thread's core for a millisecond at a time).
 fn solve_parallel(
     rows: &mut [SolverContact],
     pairs: &[bool],

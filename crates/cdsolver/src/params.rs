@@ -115,10 +115,10 @@ pub struct Parameters {
     pub seed: u64,
     /// Areal density of new disks, in kg/m^2: m = rho pi r^2. Default 0.1.
     pub density: f64,
-    /// Threads of the NLGS: 1 is the sequential sweep; k > 1 sweeps k
-    /// vertical strips of grains in parallel and their seam after, which
-    /// is deterministic for a given k. Default 1 (sweeps use one process
-    /// per core instead).
+    /// Threads of the NLGS: 1 is the sequential sweep; k > 1 sweeps 2k
+    /// vertical bands of grains, the even ones in parallel then the odd
+    /// ones, which is deterministic for a given k. Default 1 (sweeps use
+    /// one process per core instead).
     pub threads: u32,
 }
 

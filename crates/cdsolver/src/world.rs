@@ -150,7 +150,7 @@ pub struct World {
     /// The solver rows in key order, before the permutation to sweep order.
     rows_by_key: Vec<SolverContact>,
     nlgs: Nlgs,
-    /// The movable grains in x order at the last strip partition: re-sorted
+    /// The movable grains in x order at the last band partition: re-sorted
     /// each step (nearly sorted already, so in about linear time).
     x_order: Vec<u32>,
     /// Scratch of the band partition: each grain's band, each row's owner
@@ -463,7 +463,7 @@ impl World {
         self.nlgs
             .make_order(self.state.contacts.len(), order, &mut self.state.rng);
         if threads > 1 {
-            self.partition_into_strips(threads);
+            self.partition_into_bands(threads);
         } else {
             self.nlgs.pool = None;
             self.nlgs.band_ends.clear();
@@ -571,7 +571,7 @@ impl World {
     /// order the bands' bodies would alternate in memory (ids follow the
     /// deposit's rows), and the cache lines and prefetches at every switch
     /// are shared by two cores, which halved the speed of each thread.
-    fn partition_into_strips(&mut self, k: usize) {
+    fn partition_into_bands(&mut self, k: usize) {
         let b = &self.state.bodies;
         let c = &self.state.contacts;
         let n = b.len();
