@@ -83,6 +83,24 @@ mod imp {
             }
         }
 
+        /// Lanes from `p[0]` and `p[1]` (one unaligned 16-byte load).
+        ///
+        /// # Safety
+        /// `p` and `p + 1` must be valid for reads.
+        #[inline(always)]
+        pub unsafe fn load(p: *const f64) -> Self {
+            unsafe { F64x2(_mm_loadu_pd(p)) }
+        }
+
+        /// Lanes to `p[0]` and `p[1]` (one unaligned 16-byte store).
+        ///
+        /// # Safety
+        /// `p` and `p + 1` must be valid for writes.
+        #[inline(always)]
+        pub unsafe fn store(self, p: *mut f64) {
+            unsafe { _mm_storeu_pd(p, self.0) }
+        }
+
         /// The two lanes.
         #[inline(always)]
         pub fn lanes(self) -> [f64; 2] {
@@ -162,6 +180,27 @@ mod imp {
             unsafe {
                 *a = self.0[0];
                 *b = self.0[1];
+            }
+        }
+
+        /// Lanes from `p[0]` and `p[1]`.
+        ///
+        /// # Safety
+        /// `p` and `p + 1` must be valid for reads.
+        #[inline(always)]
+        pub unsafe fn load(p: *const f64) -> Self {
+            unsafe { F64x2([*p, *p.add(1)]) }
+        }
+
+        /// Lanes to `p[0]` and `p[1]`.
+        ///
+        /// # Safety
+        /// `p` and `p + 1` must be valid for writes.
+        #[inline(always)]
+        pub unsafe fn store(self, p: *mut f64) {
+            unsafe {
+                *p = self.0[0];
+                *p.add(1) = self.0[1];
             }
         }
 
@@ -273,5 +312,10 @@ mod tests {
         assert_eq!(v.lanes(), [1.5, -4.0]);
         unsafe { v.scatter(&mut out_a, &mut out_b) };
         assert_eq!((out_a, out_b), (1.5, -4.0));
+        let mut pair = [0.0, 2.0, 3.0, 0.0];
+        let w = unsafe { F64x2::load(pair.as_ptr().add(1)) };
+        assert_eq!(w.lanes(), [2.0, 3.0]);
+        unsafe { w.store(pair.as_mut_ptr()) };
+        assert_eq!(pair, [2.0, 3.0, 3.0, 0.0]);
     }
 }

@@ -9,8 +9,9 @@
 //! the quadratic mean of the velocities W R the impulses produce must fall
 //! below the tolerance, and the largest single change below 16.666 times it.
 //!
-//! The solver owns its rows, laid out contiguously in sweep order, so the
-//! hot loop streams memory; body velocities are packed per body with a
+//! The solver owns its rows, laid out contiguously in sweep order, one
+//! array per field ([`RowArrays`]) so that two consecutive rows load as one
+//! register each, and the hot loop streams memory; body velocities are packed per body with a
 //! zero-velocity sentinel body for walls, so the loop has no branch.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -61,6 +62,121 @@ pub struct SolverBody {
     pub rim: f64,
     /// 1/m (0 for fixed bodies and walls).
     pub inv_mass: f64,
+}
+
+/// The rows as the sweeps read them: one array per field, in sweep order,
+/// so that a field of two consecutive rows is one 16-byte load. Filled from
+/// [`Nlgs::rows`] at the start of a solve; the impulses go back at its end.
+#[derive(Default)]
+pub struct RowArrays {
+    bi: Vec<u32>,
+    bj: Vec<u32>,
+    nx: Vec<f64>,
+    ny: Vec<f64>,
+    inv_nn: Vec<f64>,
+    shift_n: Vec<f64>,
+    cohesion: Vec<f64>,
+    rn: Vec<f64>,
+    rt: Vec<f64>,
+}
+
+impl RowArrays {
+    fn load(&mut self, rows: &[SolverContact]) {
+        let n = rows.len();
+        macro_rules! each {
+            ($($field:ident),*) => { $(self.$field.clear(); self.$field.reserve(n);)* };
+        }
+        each!(bi, bj, nx, ny, inv_nn, shift_n, cohesion, rn, rt);
+        // One pass over the rows (nine would read them nine times).
+        for c in rows {
+            self.bi.push(c.bi);
+            self.bj.push(c.bj);
+            self.nx.push(c.nx);
+            self.ny.push(c.ny);
+            self.inv_nn.push(c.inv_w_nn);
+            self.shift_n.push(c.shift_n);
+            self.cohesion.push(c.cohesion_impulse);
+            self.rn.push(c.rn_shifted);
+            self.rt.push(c.rt);
+        }
+    }
+
+    fn store_impulses(&self, rows: &mut [SolverContact]) {
+        for ((c, &rn), &rt) in rows.iter_mut().zip(&self.rn).zip(&self.rt) {
+            c.rn_shifted = rn;
+            c.rt = rt;
+        }
+    }
+
+    fn view(&mut self) -> RowsView {
+        let len = self.rn.len();
+        assert!([
+            self.bi.len(),
+            self.bj.len(),
+            self.nx.len(),
+            self.ny.len(),
+            self.inv_nn.len(),
+            self.shift_n.len(),
+            self.cohesion.len(),
+            self.rt.len()
+        ]
+        .iter()
+        .all(|&l| l == len));
+        RowsView {
+            bi: self.bi.as_ptr(),
+            bj: self.bj.as_ptr(),
+            nx: self.nx.as_ptr(),
+            ny: self.ny.as_ptr(),
+            inv_nn: self.inv_nn.as_ptr(),
+            shift_n: self.shift_n.as_ptr(),
+            cohesion: self.cohesion.as_ptr(),
+            rn: self.rn.as_mut_ptr(),
+            rt: self.rt.as_mut_ptr(),
+            len,
+        }
+    }
+}
+
+/// Raw access to a range of the row arrays during a sweep. SAFETY
+/// contract: made by [`RowArrays::view`] (every array `len` long) or
+/// [`RowsView::range`] of one; the sweeps read index `k < len` only, and
+/// only one thread writes a range's impulses at a time (see [`BodyView`]).
+#[derive(Clone, Copy)]
+struct RowsView {
+    bi: *const u32,
+    bj: *const u32,
+    nx: *const f64,
+    ny: *const f64,
+    inv_nn: *const f64,
+    shift_n: *const f64,
+    cohesion: *const f64,
+    rn: *mut f64,
+    rt: *mut f64,
+    len: usize,
+}
+
+unsafe impl Send for RowsView {}
+unsafe impl Sync for RowsView {}
+
+impl RowsView {
+    /// Rows `lo..hi` of this view.
+    fn range(self, lo: usize, hi: usize) -> RowsView {
+        assert!(lo <= hi && hi <= self.len);
+        unsafe {
+            RowsView {
+                bi: self.bi.add(lo),
+                bj: self.bj.add(lo),
+                nx: self.nx.add(lo),
+                ny: self.ny.add(lo),
+                inv_nn: self.inv_nn.add(lo),
+                shift_n: self.shift_n.add(lo),
+                cohesion: self.cohesion.add(lo),
+                rn: self.rn.add(lo),
+                rt: self.rt.add(lo),
+                len: hi - lo,
+            }
+        }
+    }
 }
 
 /// How a solve ended.
@@ -114,6 +230,8 @@ pub struct Nlgs {
     /// are band `b`'s (contacts within band `b` or between `b` and `b + 1`);
     /// the rows after the last end are the seam (bands further apart).
     pub band_ends: Vec<usize>,
+    /// The rows in the sweeps' layout (see [`RowArrays`]).
+    pub arrays: RowArrays,
     /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
     pub pairs: Vec<bool>,
     /// The pool of the parallel sweep's other threads: `threads - 1`, as
@@ -172,10 +290,14 @@ impl Nlgs {
         if self.rows.is_empty() {
             return stats;
         }
+        self.arrays.load(&self.rows);
+        let rows = self.arrays.view();
         if let Some(pool) = &self.pool {
             if self.band_ends.len() >= 2 {
                 mark_pairs(&self.rows, vel, true, &mut self.pairs);
-                return solve_parallel(&mut self.rows, &self.pairs, vel, &self.band_ends, s, pool);
+                let stats = solve_parallel(rows, &self.pairs, vel, &self.band_ends, s, pool);
+                self.arrays.store_impulses(&mut self.rows);
+                return stats;
             }
         }
         mark_pairs(&self.rows, vel, false, &mut self.pairs);
@@ -185,15 +307,16 @@ impl Nlgs {
             iter += 1;
             let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
             if is_check_pass(iter, s) {
-                let acc = sweep::<true>(&mut self.rows, &self.pairs, vel, s, backward);
+                let acc = sweep::<true>(rows, &self.pairs, vel, s, backward);
                 if decide(&acc, self.rows.len(), s, &mut stats) {
                     break;
                 }
             } else {
-                sweep::<false>(&mut self.rows, &self.pairs, vel, s, backward);
+                sweep::<false>(rows, &self.pairs, vel, s, backward);
             }
         }
         stats.iterations = iter;
+        self.arrays.store_impulses(&mut self.rows);
         stats
     }
 
@@ -445,51 +568,66 @@ impl CheckAcc {
     }
 }
 
-/// Updates one contact.
+/// Updates row `k`.
 #[inline(always)]
 fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
-    c: &mut SolverContact,
+    r: RowsView,
+    k: usize,
     b: BodyView,
     s: Hot,
     acc: &mut CheckAcc,
 ) {
-    let (bi, bj) = (b.get(c.bi), b.get(c.bj));
+    debug_assert!(k < r.len);
+    // SAFETY: k < r.len (RowsView's contract).
+    let (i, j) = unsafe { (*r.bi.add(k), *r.bj.add(k)) };
+    let (bi, bj) = (b.get(i), b.get(j));
+    let at = |p: *const f64| unsafe { *p.add(k) };
     let x = UpdateIn {
-        nx: c.nx,
-        ny: c.ny,
-        inv_nn: c.inv_w_nn,
-        shift_n: c.shift_n,
-        cohesion: c.cohesion_impulse,
-        rn: c.rn_shifted,
-        rt: c.rt,
+        nx: at(r.nx),
+        ny: at(r.ny),
+        inv_nn: at(r.inv_nn),
+        shift_n: at(r.shift_n),
+        cohesion: at(r.cohesion),
+        rn: at(r.rn),
+        rt: at(r.rt),
         bi: [bi.vx, bi.vy, bi.rim, bi.inv_mass],
         bj: [bj.vx, bj.vy, bj.rim, bj.inv_mass],
     };
     let y = local_update::<f64, CHECK, RELAX, SHIFTED>(&x, s);
-    c.rn_shifted = y.rn;
-    c.rt = y.rt;
-    b.set::<GUARD>(c.bi, y.bi);
-    b.set::<GUARD>(c.bj, y.bj);
+    unsafe {
+        *r.rn.add(k) = y.rn;
+        *r.rt.add(k) = y.rt;
+    }
+    b.set::<GUARD>(i, y.bi);
+    b.set::<GUARD>(j, y.bj);
     if CHECK {
         acc.add(y.dw2, y.wr2);
     }
 }
 
-/// Updates two contacts that share no body, one per lane: the same bits
-/// as `update(a)` then `update(b)`, in about half the instructions.
-/// In guarded (parallel) sweeps neither touches an immovable body, so
-/// every write is to the band's own bodies.
+/// Updates rows `k` and `k + 1`, which share no body, one per lane: the
+/// same bits as updating them one after the other (`k` first, or `k + 1`
+/// first with `REVERSED`, the order of the convergence sums), in about half
+/// the instructions. In guarded (parallel) sweeps neither touches an
+/// immovable body, so every write is to the band's own bodies.
 #[inline(always)]
-fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
-    ca: &mut SolverContact,
-    cb: &mut SolverContact,
+fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const REVERSED: bool>(
+    r: RowsView,
+    k: usize,
     b: BodyView,
     s: Hot,
     acc: &mut CheckAcc,
 ) {
-    let g = |fa: &f64, fb: &f64| unsafe { F64x2::gather(fa, fb) };
-    let (pia, pja, pib, pjb) = (b.at(ca.bi), b.at(ca.bj), b.at(cb.bi), b.at(cb.bj));
-    // SAFETY: the slots are in bounds (checked once per solve) and distinct.
+    debug_assert!(k + 1 < r.len);
+    // SAFETY: k + 1 < r.len (RowsView's contract); the slots are in bounds
+    // (checked once per solve) and the four distinct (mark_pairs).
+    let slot = |p: *const u32, l: usize| unsafe { *p.add(k + l) };
+    let (pia, pja, pib, pjb) = (
+        b.at(slot(r.bi, 0)),
+        b.at(slot(r.bj, 0)),
+        b.at(slot(r.bi, 1)),
+        b.at(slot(r.bj, 1)),
+    );
     let body = |pa: *mut SolverBody, pb: *mut SolverBody| unsafe {
         [
             F64x2::gather(&(*pa).vx, &(*pb).vx),
@@ -498,21 +636,22 @@ fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
             F64x2::gather(&(*pa).inv_mass, &(*pb).inv_mass),
         ]
     };
+    let l = |p: *const f64| unsafe { F64x2::load(p.add(k)) };
     let x = UpdateIn {
-        nx: g(&ca.nx, &cb.nx),
-        ny: g(&ca.ny, &cb.ny),
-        inv_nn: g(&ca.inv_w_nn, &cb.inv_w_nn),
-        shift_n: g(&ca.shift_n, &cb.shift_n),
-        cohesion: g(&ca.cohesion_impulse, &cb.cohesion_impulse),
-        rn: g(&ca.rn_shifted, &cb.rn_shifted),
-        rt: g(&ca.rt, &cb.rt),
+        nx: l(r.nx),
+        ny: l(r.ny),
+        inv_nn: l(r.inv_nn),
+        shift_n: l(r.shift_n),
+        cohesion: l(r.cohesion),
+        rn: l(r.rn),
+        rt: l(r.rt),
         bi: body(pia, pib),
         bj: body(pja, pjb),
     };
     let y = local_update::<F64x2, CHECK, RELAX, SHIFTED>(&x, s);
     unsafe {
-        y.rn.scatter(&mut ca.rn_shifted, &mut cb.rn_shifted);
-        y.rt.scatter(&mut ca.rt, &mut cb.rt);
+        y.rn.store(r.rn.add(k));
+        y.rt.store(r.rt.add(k));
         for (pa, pb, v) in [(pia, pib, y.bi), (pja, pjb, y.bj)] {
             v[0].scatter(&mut (*pa).vx, &mut (*pb).vx);
             v[1].scatter(&mut (*pa).vy, &mut (*pb).vy);
@@ -521,8 +660,9 @@ fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     }
     if CHECK {
         let (dw2, wr2) = (y.dw2.lanes(), y.wr2.lanes());
-        acc.add(dw2[0], wr2[0]);
-        acc.add(dw2[1], wr2[1]);
+        let (first, second) = if REVERSED { (1, 0) } else { (0, 1) };
+        acc.add(dw2[first], wr2[first]);
+        acc.add(dw2[second], wr2[second]);
     }
 }
 
@@ -542,7 +682,7 @@ fn mark_pairs(rows: &[SolverContact], bodies: &[SolverBody], guarded: bool, pair
 }
 
 fn sweep<const CHECK: bool>(
-    rows: &mut [SolverContact],
+    rows: RowsView,
     pairs: &[bool],
     vel: &mut [SolverBody],
     s: &SolveSettings,
@@ -556,7 +696,7 @@ fn sweep<const CHECK: bool>(
 
 /// One sweep over `rows` through a body view (dispatch on the compile-time variants).
 fn sweep_view<const CHECK: bool, const GUARD: bool>(
-    rows: &mut [SolverContact],
+    rows: RowsView,
     pairs: &[bool],
     view: BodyView,
     s: &SolveSettings,
@@ -581,24 +721,23 @@ fn sweep_view<const CHECK: bool, const GUARD: bool>(
 /// allows: the result is that of updating them one by one.
 #[inline(always)]
 fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
-    rows: &mut [SolverContact],
+    rows: RowsView,
     pairs: &[bool],
     view: BodyView,
     s: Hot,
     backward: bool,
 ) -> CheckAcc {
-    assert_eq!(rows.len(), pairs.len());
+    assert_eq!(rows.len, pairs.len());
     let mut acc = CheckAcc::default();
-    let n = rows.len();
+    let n = rows.len;
     if backward {
         let mut k = n;
         while k > 0 {
             if k >= 2 && pairs[k - 2] {
-                let (lo, hi) = rows.split_at_mut(k - 1);
-                update_pair::<CHECK, RELAX, SHIFTED>(&mut hi[0], &mut lo[k - 2], view, s, &mut acc);
+                update_pair::<CHECK, RELAX, SHIFTED, true>(rows, k - 2, view, s, &mut acc);
                 k -= 2;
             } else {
-                update::<CHECK, RELAX, SHIFTED, GUARD>(&mut rows[k - 1], view, s, &mut acc);
+                update::<CHECK, RELAX, SHIFTED, GUARD>(rows, k - 1, view, s, &mut acc);
                 k -= 1;
             }
         }
@@ -606,11 +745,10 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const G
         let mut k = 0;
         while k < n {
             if k + 1 < n && pairs[k] {
-                let (lo, hi) = rows.split_at_mut(k + 1);
-                update_pair::<CHECK, RELAX, SHIFTED>(&mut lo[k], &mut hi[0], view, s, &mut acc);
+                update_pair::<CHECK, RELAX, SHIFTED, false>(rows, k, view, s, &mut acc);
                 k += 2;
             } else {
-                update::<CHECK, RELAX, SHIFTED, GUARD>(&mut rows[k], view, s, &mut acc);
+                update::<CHECK, RELAX, SHIFTED, GUARD>(rows, k, view, s, &mut acc);
                 k += 1;
             }
         }
@@ -647,20 +785,6 @@ impl SpinBarrier {
     }
 }
 
-/// Rows shared by the band threads, each taking its own disjoint range.
-#[derive(Clone, Copy)]
-struct RowsPtr(*mut SolverContact);
-unsafe impl Send for RowsPtr {}
-unsafe impl Sync for RowsPtr {}
-
-impl RowsPtr {
-    /// SAFETY: the caller guarantees that no other thread uses these rows meanwhile.
-    #[allow(clippy::mut_from_ref)]
-    unsafe fn rows<'a>(self, start: usize, end: usize) -> &'a mut [SolverContact] {
-        unsafe { std::slice::from_raw_parts_mut(self.0.add(start), end - start) }
-    }
-}
-
 /// The parallel NLGS, `k` threads on `2k` bands of bodies (by x): band
 /// `b`'s rows touch bands `b` and `b + 1` only, so thread `t` sweeps band
 /// `2t` while the others sweep the other even bands, a barrier, then band
@@ -680,7 +804,7 @@ impl RowsPtr {
 /// and a third, idle thread woke with every solve, and on 2 cores it took
 /// a band thread's core for a millisecond at a time).
 fn solve_parallel(
-    rows: &mut [SolverContact],
+    rows: RowsView,
     pairs: &[bool],
     bodies: &mut [SolverBody],
     band_ends: &[usize],
@@ -689,13 +813,12 @@ fn solve_parallel(
 ) -> SolveStats {
     let n_bands = band_ends.len();
     assert!(n_bands >= 2 && n_bands.is_multiple_of(2));
-    assert!(band_ends.windows(2).all(|w| w[0] <= w[1]) && band_ends[n_bands - 1] <= rows.len());
+    assert!(band_ends.windows(2).all(|w| w[0] <= w[1]) && band_ends[n_bands - 1] <= rows.len);
     let k = n_bands / 2;
-    let n_rows = rows.len();
+    let n_rows = rows.len;
     let band = |b: usize| (if b == 0 { 0 } else { band_ends[b - 1] }, band_ends[b]);
     let seam = (band_ends[n_bands - 1], n_rows);
     let has_seam = seam.1 > seam.0;
-    let rows_ptr = RowsPtr(rows.as_mut_ptr());
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
@@ -711,9 +834,9 @@ fn solve_parallel(
         .collect();
     let result = Mutex::new(SolveStats::default());
     let sweep_rows = |(lo, hi): (usize, usize), check: bool, guard: bool, backward: bool| {
-        // SAFETY: bands and the seam are disjoint row ranges, each swept by
-        // one thread between two barriers.
-        let mine = unsafe { rows_ptr.rows(lo, hi) };
+        // Bands and the seam are disjoint row ranges, each swept by one
+        // thread between two barriers.
+        let mine = rows.range(lo, hi);
         let my_pairs = &pairs[lo..hi];
         match (check, guard) {
             (true, true) => sweep_view::<true, true>(mine, my_pairs, view, s, backward),
@@ -779,6 +902,15 @@ fn solve_parallel(
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// Runs `f` on `rows` in the sweeps' layout, then writes the impulses back.
+    fn with_arrays<R>(rows: &mut [SolverContact], f: impl FnOnce(RowsView) -> R) -> R {
+        let mut arrays = RowArrays::default();
+        arrays.load(rows);
+        let out = f(arrays.view());
+        arrays.store_impulses(rows);
+        out
+    }
 
     /// Random contacts among a few bodies (some immovable, the last one a
     /// wall sentinel), with impulses, shifts and cohesion.
@@ -886,14 +1018,22 @@ mod tests {
                         for sweep in 0..5 {
                             let acc = if sweep % 2 == 0 {
                                 if guarded {
-                                    sweep_view::<true, true>(&mut rows, pairs, view, &s, backward)
+                                    with_arrays(&mut rows, |r| {
+                                        sweep_view::<true, true>(r, pairs, view, &s, backward)
+                                    })
                                 } else {
-                                    sweep_view::<true, false>(&mut rows, pairs, view, &s, backward)
+                                    with_arrays(&mut rows, |r| {
+                                        sweep_view::<true, false>(r, pairs, view, &s, backward)
+                                    })
                                 }
                             } else if guarded {
-                                sweep_view::<false, true>(&mut rows, pairs, view, &s, backward)
+                                with_arrays(&mut rows, |r| {
+                                    sweep_view::<false, true>(r, pairs, view, &s, backward)
+                                })
                             } else {
-                                sweep_view::<false, false>(&mut rows, pairs, view, &s, backward)
+                                with_arrays(&mut rows, |r| {
+                                    sweep_view::<false, false>(r, pairs, view, &s, backward)
+                                })
                             };
                             sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
                         }
@@ -990,7 +1130,9 @@ mod tests {
         let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
         let mut pairs = Vec::new();
         mark_pairs(&rows, &bodies, true, &mut pairs);
-        let stats = solve_parallel(&mut rows, &pairs, &mut bodies, &band_ends, &s, &pool);
+        let stats = with_arrays(&mut rows, |r| {
+            solve_parallel(r, &pairs, &mut bodies, &band_ends, &s, &pool)
+        });
         assert_eq!(stats.iterations, 7);
         // The same sweeps, one row at a time, bands in phase order.
         let phase_order = [0usize, 2, 1, 3, 4];
@@ -1004,8 +1146,12 @@ mod tests {
         let split = seq_rows.len() - n_seam;
         for _ in 0..7 {
             let (banded, seam) = seq_rows.split_at_mut(split);
-            sweep_view::<false, true>(banded, &vec![false; split], view, &s, false);
-            sweep_view::<false, false>(seam, &vec![false; n_seam], view, &s, false);
+            with_arrays(banded, |r| {
+                sweep_view::<false, true>(r, &vec![false; split], view, &s, false)
+            });
+            with_arrays(seam, |r| {
+                sweep_view::<false, false>(r, &vec![false; n_seam], view, &s, false)
+            });
         }
         let by_band = |rows: &[SolverContact], order: &[usize]| {
             // Rows back into band order, for comparison.
