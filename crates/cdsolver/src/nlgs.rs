@@ -323,7 +323,8 @@ impl Nlgs {
     /// u~_n of row `k` from the final velocities (for the bond decision).
     pub fn final_normal_velocity(&self, k: usize) -> f64 {
         let c = &self.rows[k];
-        let (un, _) = local_velocity(c, &self.bodies);
+        let (bi, bj) = (&self.bodies[c.bi as usize], &self.bodies[c.bj as usize]);
+        let (un, _) = relative_velocity(c.nx, c.ny, &bi.as_array(), &bj.as_array());
         un + c.shift_n
     }
 }
@@ -405,25 +406,45 @@ fn decide(acc: &CheckAcc, n: usize, s: &SolveSettings, stats: &mut SolveStats) -
     stats.converged
 }
 
+/// A solver body as the update reads it: vx, vy, rim velocity, 1/m.
+impl SolverBody {
+    #[inline(always)]
+    fn as_array(&self) -> [f64; 4] {
+        [self.vx, self.vy, self.rim, self.inv_mass]
+    }
+}
+
+/// The local relative velocity (u_n, u_t) of a contact with normal n
+/// between bodies i and j (each vx, vy, rim velocity, 1/m).
 #[inline(always)]
-fn local_velocity_view(c: &SolverContact, b: BodyView) -> (f64, f64) {
-    let (bi, bj) = (b.get(c.bi), b.get(c.bj));
-    let dvx = bi.vx - bj.vx;
-    let dvy = bi.vy - bj.vy;
+fn relative_velocity<L: Lanes>(nx: L, ny: L, bi: &[L; 4], bj: &[L; 4]) -> (L, L) {
+    let dvx = bi[0] - bj[0];
+    let dvy = bi[1] - bj[1];
     // t = n turned by +90 degrees; a spin w at the contact point -r n moves it by -w r t.
-    let un = dvx * c.nx + dvy * c.ny;
-    let ut = -dvx * c.ny + dvy * c.nx - bi.rim - bj.rim;
+    let un = dvx * nx + dvy * ny;
+    let ut = -dvx * ny + dvy * nx - bi[2] - bj[2];
     (un, ut)
 }
 
+/// The velocities (vx, vy, rim) of bodies i and j after the impulse change
+/// (dn, drt) in the frame of normal n: P = dn n + drt t on body i, -P on
+/// body j; both rims change by -r^2 drt / I = -2 drt / m.
 #[inline(always)]
-fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
-    assert!((c.bi.max(c.bj) as usize) < b.len());
-    local_velocity_view(
-        c,
-        BodyView {
-            ptr: b.as_ptr() as *mut SolverBody,
-        },
+fn pushed<L: Lanes>(nx: L, ny: L, dn: L, drt: L, bi: &[L; 4], bj: &[L; 4]) -> ([L; 3], [L; 3]) {
+    let px = dn * nx - drt * ny;
+    let py = dn * ny + drt * nx;
+    let two_drt = L::splat(2.0) * drt;
+    (
+        [
+            bi[0] + px * bi[3],
+            bi[1] + py * bi[3],
+            bi[2] - two_drt * bi[3],
+        ],
+        [
+            bj[0] + -px * bj[3],
+            bj[1] + -py * bj[3],
+            bj[2] - two_drt * bj[3],
+        ],
     )
 }
 
@@ -431,14 +452,10 @@ fn local_velocity(c: &SolverContact, b: &[SolverBody]) -> (f64, f64) {
 /// (the warm start; the sweeps do the same inside [`local_update`]).
 fn push_impulse(c: &SolverContact, b: &mut [SolverBody], dn: f64, drt: f64) {
     assert!((c.bi.max(c.bj) as usize) < b.len() && c.bi != c.bj);
-    // P = dn n + drt t on body i, -P on body j; both rims by -r^2 drt / I = -2 drt / m.
-    let px = dn * c.nx - drt * c.ny;
-    let py = dn * c.ny + drt * c.nx;
-    for (k, px, py) in [(c.bi, px, py), (c.bj, -px, -py)] {
-        let body = &mut b[k as usize];
-        body.vx += px * body.inv_mass;
-        body.vy += py * body.inv_mass;
-        body.rim -= 2.0 * drt * body.inv_mass;
+    let (i, j) = (c.bi as usize, c.bj as usize);
+    let (vi, vj) = pushed(c.nx, c.ny, dn, drt, &b[i].as_array(), &b[j].as_array());
+    for (k, v) in [(i, vi), (j, vj)] {
+        (b[k].vx, b[k].vy, b[k].rim) = (v[0], v[1], v[2]);
     }
 }
 
@@ -496,12 +513,7 @@ fn local_update<L: Lanes, const CHECK: bool, const RELAX: bool, const SHIFTED: b
         FrictionCone::Unshifted
     };
     let friction = L::splat(s.friction);
-    let (bi, bj) = (&x.bi, &x.bj);
-    let dvx = bi[0] - bj[0];
-    let dvy = bi[1] - bj[1];
-    // t = n turned by +90 degrees; a spin w at the contact point -r n moves it by -w r t.
-    let un = dvx * x.nx + dvy * x.ny;
-    let ut = -dvx * x.ny + dvy * x.nx - bi[2] - bj[2];
+    let (un, ut) = relative_velocity(x.nx, x.ny, &x.bi, &x.bj);
     let inv_nn = x.inv_nn;
     let (mut rn, mut rt) = solve_local(
         x.rn,
@@ -523,20 +535,7 @@ fn local_update<L: Lanes, const CHECK: bool, const RELAX: bool, const SHIFTED: b
     }
     let dn = rn - x.rn;
     let drt = rt - x.rt;
-    // P = dn n + drt t on body i, -P on body j; both rims by -r^2 drt / I = -2 drt / m.
-    let px = dn * x.nx - drt * x.ny;
-    let py = dn * x.ny + drt * x.nx;
-    let two_drt = L::splat(2.0) * drt;
-    let out_i = [
-        bi[0] + px * bi[3],
-        bi[1] + py * bi[3],
-        bi[2] - two_drt * bi[3],
-    ];
-    let out_j = [
-        bj[0] + -px * bj[3],
-        bj[1] + -py * bj[3],
-        bj[2] - two_drt * bj[3],
-    ];
+    let (out_i, out_j) = pushed(x.nx, x.ny, dn, drt, &x.bi, &x.bj);
     let (mut dw2, mut wr2) = (L::splat(0.0), L::splat(0.0));
     if CHECK {
         // Local velocities W dR and W R, with W_nn = 1 / inv_nn and W_tt = 3 W_nn.
@@ -590,8 +589,8 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
         cohesion: at(r.cohesion),
         rn: at(r.rn),
         rt: at(r.rt),
-        bi: [bi.vx, bi.vy, bi.rim, bi.inv_mass],
-        bj: [bj.vx, bj.vy, bj.rim, bj.inv_mass],
+        bi: bi.as_array(),
+        bj: bj.as_array(),
     };
     let y = local_update::<f64, CHECK, RELAX, SHIFTED>(&x, s);
     unsafe {

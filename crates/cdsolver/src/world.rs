@@ -157,9 +157,9 @@ pub struct World {
     /// band, the sweep order sorted by owner.
     band_of_body: Vec<u32>,
     owner_of_row: Vec<u32>,
+    sorted_order: Vec<u32>,
     /// Scratch of the narrow phase: each disk's nearby walls.
     near_walls: Vec<u64>,
-    sorted_order: Vec<u32>,
     validated: bool,
     mean_diameter: f64,
 }
@@ -196,8 +196,8 @@ impl World {
             x_order: Vec::new(),
             band_of_body: Vec::new(),
             owner_of_row: Vec::new(),
-            near_walls: Vec::new(),
             sorted_order: Vec::new(),
+            near_walls: Vec::new(),
             validated: true,
             mean_diameter,
         }
@@ -501,8 +501,9 @@ impl World {
         }
         let wall_slot = nlgs.bodies.len() as u32;
         nlgs.bodies.push(SolverBody::default()); // the wall sentinel
-                                                 // The rows in key order (a sequential pass over the contact
-                                                 // store), then permuted into sweep order.
+
+        // The rows in key order (a sequential pass over the contact store),
+        // then permuted into sweep order.
         let bond_number = p.bond_number;
         let (cohesion, keep_distance, cohesion_range, restitution) =
             (p.cohesion, p.keep_distance, p.cohesion_range, p.restitution);
@@ -628,19 +629,18 @@ impl World {
         for &o in owner.iter() {
             ends[o as usize] += 1;
         }
+        // Counts to starts; filling forward moves each start to its band's
+        // end and keeps the sweep order within a band.
         let mut start = 0;
         for e in ends.iter_mut() {
-            start += *e;
-            *e = start;
+            (start, *e) = (start + *e, start);
         }
-        // ends[b] is now the end of band b; fill from the back to keep the order stable.
         let sorted = &mut self.sorted_order;
         sorted.clear();
         sorted.resize(owner.len(), 0);
-        let mut next = ends.clone();
-        for (&a, &o) in self.nlgs.order.iter().zip(owner.iter()).rev() {
-            next[o as usize] -= 1;
-            sorted[next[o as usize]] = a;
+        for (&a, &o) in self.nlgs.order.iter().zip(owner.iter()) {
+            sorted[ends[o as usize]] = a;
+            ends[o as usize] += 1;
         }
         std::mem::swap(&mut self.nlgs.order, sorted);
         ends.truncate(n_bands);
