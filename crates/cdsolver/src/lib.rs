@@ -33,4 +33,4 @@ pub mod world;
 
 pub use error::{CdError, Result};
 pub use params::{BroadPhaseKind, CohesionModel, FrictionCone, Parameters, SweepOrder};
-pub use world::{ContactForce, StepReport, World, WorldState};
+pub use world::{ContactForce, ParallelLayout, StepReport, World, WorldState};

@@ -212,6 +212,10 @@ const INTERLEAVE_BLOCKS: usize = 16;
 /// keeps two bands' bodies off each other's cache lines).
 pub const PADDING: u32 = u32::MAX;
 
+/// Padding slots between two threads' bodies: four 32-byte slots, a pair
+/// of cache lines, which is what adjacent-line prefetch shares.
+pub const PADDING_SLOTS: usize = 4;
+
 /// The solver's scratch: rows in sweep order and their key-order index.
 #[derive(Default)]
 pub struct Nlgs {
@@ -230,6 +234,12 @@ pub struct Nlgs {
     /// are band `b`'s (contacts within band `b` or between `b` and `b + 1`);
     /// the rows after the last end are the seam (bands further apart).
     pub band_ends: Vec<usize>,
+    /// The first slot of the immovable bodies (then the wall sentinel) in
+    /// the parallel layout; see [`private_immovables`].
+    pub first_immovable: usize,
+    /// `shared_slots[b]`: the slots of the bodies band `b` shares with
+    /// another thread, contiguous (empty for bands 0 and `2k - 1`).
+    pub shared_slots: Vec<(u32, u32)>,
     /// The rows in the sweeps' layout (see [`RowArrays`]).
     pub arrays: RowArrays,
     /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
@@ -292,15 +302,18 @@ impl Nlgs {
         }
         self.arrays.load(&self.rows);
         let rows = self.arrays.view();
+        mark_pairs(&self.rows, &mut self.pairs);
         if let Some(pool) = &self.pool {
             if self.band_ends.len() >= 2 {
-                mark_pairs(&self.rows, vel, true, &mut self.pairs);
-                let stats = solve_parallel(rows, &self.pairs, vel, &self.band_ends, s, pool);
+                let layout = BandLayout {
+                    ends: &self.band_ends,
+                    shared_slots: &self.shared_slots,
+                };
+                let stats = solve_parallel(rows, &self.pairs, vel, layout, s, pool);
                 self.arrays.store_impulses(&mut self.rows);
                 return stats;
             }
         }
-        mark_pairs(&self.rows, vel, false, &mut self.pairs);
         stats.converged = false;
         let mut iter = 0u32;
         while iter < s.max_iterations {
@@ -318,6 +331,33 @@ impl Nlgs {
         stats.iterations = iter;
         self.arrays.store_impulses(&mut self.rows);
         stats
+    }
+
+    /// The parallel layout's race check (diagnostics and tests): the
+    /// number of body slots that two bands swept at once (both even, or
+    /// both odd) would both touch. The parallel sweep's safety rests on
+    /// this being 0.
+    pub fn phase_conflicts(&self) -> usize {
+        let n_bands = self.band_ends.len();
+        let mut conflicts = 0;
+        let mut band_of_slot = vec![usize::MAX; self.bodies.len()];
+        for phase in 0..2 {
+            band_of_slot.fill(usize::MAX);
+            for b in (phase..n_bands).step_by(2) {
+                let lo = if b == 0 { 0 } else { self.band_ends[b - 1] };
+                for c in &self.rows[lo..self.band_ends[b]] {
+                    for slot in [c.bi, c.bj] {
+                        let owner = &mut band_of_slot[slot as usize];
+                        if *owner == usize::MAX {
+                            *owner = b;
+                        } else if *owner != b {
+                            conflicts += 1;
+                        }
+                    }
+                }
+            }
+        }
+        conflicts
     }
 
     /// u~_n of row `k` from the final velocities (for the bond decision).
@@ -350,10 +390,10 @@ struct CheckAcc {
 /// bounds; rows never name the same body twice. In the sequential sweep the
 /// view comes from an exclusive borrow. In the parallel sweep, the bands
 /// swept at once (all even, or all odd) touch disjoint sets of movable
-/// bodies (band b's rows touch bands b and b + 1 only), writes to immovable
-/// bodies, shared by every band, are skipped (`GUARD`), and the seam is
-/// swept by one thread while the others wait at a barrier, so no two
-/// threads touch the same memory at once.
+/// bodies (band b's rows touch bands b and b + 1 only), each thread's
+/// rows name its own copy of the immovable bodies ([`private_immovables`]),
+/// and the seam is swept by one thread while the others wait at a barrier,
+/// so no two threads touch the same memory at once.
 #[derive(Clone, Copy)]
 struct BodyView {
     ptr: *mut SolverBody,
@@ -373,13 +413,10 @@ impl BodyView {
         unsafe { self.ptr.add(i as usize) }
     }
 
-    /// Writes a body's new velocity (with `GUARD`, not an immovable body's).
+    /// Writes a body's new velocity.
     #[inline(always)]
-    fn set<const GUARD: bool>(self, i: u32, v: [f64; 3]) {
+    fn set(self, i: u32, v: [f64; 3]) {
         let b = unsafe { &mut *self.ptr.add(i as usize) };
-        if GUARD && b.inv_mass == 0.0 {
-            return;
-        }
         b.vx = v[0];
         b.vy = v[1];
         b.rim = v[2];
@@ -569,7 +606,7 @@ impl CheckAcc {
 
 /// Updates row `k`.
 #[inline(always)]
-fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
+fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     r: RowsView,
     k: usize,
     b: BodyView,
@@ -597,8 +634,8 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
         *r.rn.add(k) = y.rn;
         *r.rt.add(k) = y.rt;
     }
-    b.set::<GUARD>(i, y.bi);
-    b.set::<GUARD>(j, y.bj);
+    b.set(i, y.bi);
+    b.set(j, y.bj);
     if CHECK {
         acc.add(y.dw2, y.wr2);
     }
@@ -607,8 +644,7 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD
 /// Updates rows `k` and `k + 1`, which share no body, one per lane: the
 /// same bits as updating them one after the other (`k` first, or `k + 1`
 /// first with `REVERSED`, the order of the convergence sums), in about half
-/// the instructions. In guarded (parallel) sweeps neither touches an
-/// immovable body, so every write is to the band's own bodies.
+/// the instructions.
 #[inline(always)]
 fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const REVERSED: bool>(
     r: RowsView,
@@ -666,16 +702,12 @@ fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const 
 }
 
 /// Marks the rows that may be updated together with the next one:
-/// `pairs[k]` when rows `k` and `k + 1` share no body slot, and with
-/// `guarded` (the parallel sweep, which never writes immovable bodies)
-/// when neither touches an immovable body either.
-fn mark_pairs(rows: &[SolverContact], bodies: &[SolverBody], guarded: bool, pairs: &mut Vec<bool>) {
+/// `pairs[k]` when rows `k` and `k + 1` share no body slot.
+fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>) {
     pairs.clear();
     pairs.extend(rows.windows(2).map(|w| {
         let (a, b) = (&w[0], &w[1]);
-        let distinct = a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj;
-        let movable = |i: u32| bodies[i as usize].inv_mass != 0.0;
-        distinct && (!guarded || (movable(a.bi) && movable(a.bj) && movable(b.bi) && movable(b.bj)))
+        a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
     }));
     pairs.push(false);
 }
@@ -690,11 +722,11 @@ fn sweep<const CHECK: bool>(
     let view = BodyView {
         ptr: vel.as_mut_ptr(),
     };
-    sweep_view::<CHECK, false>(rows, pairs, view, s, backward)
+    sweep_view::<CHECK>(rows, pairs, view, s, backward)
 }
 
 /// One sweep over `rows` through a body view (dispatch on the compile-time variants).
-fn sweep_view<const CHECK: bool, const GUARD: bool>(
+fn sweep_view<const CHECK: bool>(
     rows: RowsView,
     pairs: &[bool],
     view: BodyView,
@@ -707,19 +739,17 @@ fn sweep_view<const CHECK: bool, const GUARD: bool>(
     };
     let shifted = s.cone == FrictionCone::Shifted;
     match (s.relaxation != 1.0, shifted) {
-        (false, true) => sweep_with::<CHECK, false, true, GUARD>(rows, pairs, view, hot, backward),
-        (false, false) => {
-            sweep_with::<CHECK, false, false, GUARD>(rows, pairs, view, hot, backward)
-        }
-        (true, true) => sweep_with::<CHECK, true, true, GUARD>(rows, pairs, view, hot, backward),
-        (true, false) => sweep_with::<CHECK, true, false, GUARD>(rows, pairs, view, hot, backward),
+        (false, true) => sweep_with::<CHECK, false, true>(rows, pairs, view, hot, backward),
+        (false, false) => sweep_with::<CHECK, false, false>(rows, pairs, view, hot, backward),
+        (true, true) => sweep_with::<CHECK, true, true>(rows, pairs, view, hot, backward),
+        (true, false) => sweep_with::<CHECK, true, false>(rows, pairs, view, hot, backward),
     }
 }
 
 /// The rows in sweep order (or reversed), two at a time where `pairs`
 /// allows: the result is that of updating them one by one.
 #[inline(always)]
-fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const GUARD: bool>(
+fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     rows: RowsView,
     pairs: &[bool],
     view: BodyView,
@@ -736,7 +766,7 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const G
                 update_pair::<CHECK, RELAX, SHIFTED, true>(rows, k - 2, view, s, &mut acc);
                 k -= 2;
             } else {
-                update::<CHECK, RELAX, SHIFTED, GUARD>(rows, k - 1, view, s, &mut acc);
+                update::<CHECK, RELAX, SHIFTED>(rows, k - 1, view, s, &mut acc);
                 k -= 1;
             }
         }
@@ -747,7 +777,7 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const G
                 update_pair::<CHECK, RELAX, SHIFTED, false>(rows, k, view, s, &mut acc);
                 k += 2;
             } else {
-                update::<CHECK, RELAX, SHIFTED, GUARD>(rows, k, view, s, &mut acc);
+                update::<CHECK, RELAX, SHIFTED>(rows, k, view, s, &mut acc);
                 k += 1;
             }
         }
@@ -784,6 +814,71 @@ impl SpinBarrier {
     }
 }
 
+/// Gives each thread of the parallel sweep its own copy of the immovable
+/// bodies (slots `first_immovable..` of `bodies`, the wall sentinel
+/// included): the rows of thread `t >= 1` (bands `2t` and `2t + 1`) are
+/// renamed to copy `t`, appended after the originals; thread 0 and the
+/// seam keep the originals. No two threads then write one slot, so the
+/// sweeps need no guard and pair every row alike (a guard skipping the
+/// writes cost 9-10 % of a sweep, and rows with a fixed body or a wall
+/// could not be paired).
+///
+/// Writing an immovable body (1/m = 0) adds +-0 to its velocity, which
+/// changes no bit once no component is -0 (made +0 here first): the copies
+/// stay equal to the originals, and the solve is bit for bit the one with
+/// shared immovable bodies.
+pub fn private_immovables(
+    rows: &mut [SolverContact],
+    bodies: &mut Vec<SolverBody>,
+    band_ends: &[usize],
+    first_immovable: usize,
+) {
+    let n_bands = band_ends.len();
+    assert!(n_bands.is_multiple_of(2) && first_immovable <= bodies.len());
+    let originals = first_immovable..bodies.len();
+    for b in &mut bodies[originals.clone()] {
+        assert!(b.inv_mass == 0.0, "a movable body among the immovable ones");
+        // -0 + 0 = +0; any other value is unchanged.
+        (b.vx, b.vy, b.rim) = (b.vx + 0.0, b.vy + 0.0, b.rim + 0.0);
+    }
+    let mut lo = band_ends.get(1).copied().unwrap_or(0);
+    for t in 1..n_bands / 2 {
+        let hi = band_ends[2 * t + 1];
+        bodies.resize(bodies.len() + PADDING_SLOTS, SolverBody::default());
+        let offset = (bodies.len() - first_immovable) as u32;
+        bodies.extend_from_within(originals.clone());
+        for c in &mut rows[lo..hi] {
+            for slot in [&mut c.bi, &mut c.bj] {
+                if *slot as usize >= first_immovable {
+                    *slot += offset;
+                }
+            }
+        }
+        lo = hi;
+    }
+}
+
+/// The bands of the parallel sweep (see [`Nlgs::band_ends`] and
+/// [`Nlgs::shared_slots`]).
+#[derive(Clone, Copy)]
+struct BandLayout<'a> {
+    ends: &'a [usize],
+    shared_slots: &'a [(u32, u32)],
+}
+
+/// Asks for the cache line of `p` with the intent to write it (a hint: no
+/// effect on any result).
+#[inline(always)]
+fn prefetch_for_write(p: *const SolverBody) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing and faults on no address.
+    unsafe {
+        std::arch::asm!("prefetchw [{0}]", in(reg) p, options(nostack, preserves_flags, readonly));
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// The parallel NLGS, `k` threads on `2k` bands of bodies (by x): band
 /// `b`'s rows touch bands `b` and `b + 1` only, so thread `t` sweeps band
 /// `2t` while the others sweep the other even bands, a barrier, then band
@@ -806,11 +901,17 @@ fn solve_parallel(
     rows: RowsView,
     pairs: &[bool],
     bodies: &mut [SolverBody],
-    band_ends: &[usize],
+    layout: BandLayout,
     s: &SolveSettings,
     pool: &rayon::ThreadPool,
 ) -> SolveStats {
+    let band_ends = layout.ends;
     let n_bands = band_ends.len();
+    assert_eq!(layout.shared_slots.len(), n_bands);
+    assert!(layout
+        .shared_slots
+        .iter()
+        .all(|&(lo, hi)| lo <= hi && hi as usize <= bodies.len()));
     assert!(n_bands >= 2 && n_bands.is_multiple_of(2));
     assert!(band_ends.windows(2).all(|w| w[0] <= w[1]) && band_ends[n_bands - 1] <= rows.len);
     let k = n_bands / 2;
@@ -832,16 +933,15 @@ fn solve_parallel(
         .map(|_| Mutex::new(CheckAcc::default()))
         .collect();
     let result = Mutex::new(SolveStats::default());
-    let sweep_rows = |(lo, hi): (usize, usize), check: bool, guard: bool, backward: bool| {
+    let sweep_rows = |(lo, hi): (usize, usize), check: bool, backward: bool| {
         // Bands and the seam are disjoint row ranges, each swept by one
         // thread between two barriers.
         let mine = rows.range(lo, hi);
         let my_pairs = &pairs[lo..hi];
-        match (check, guard) {
-            (true, true) => sweep_view::<true, true>(mine, my_pairs, view, s, backward),
-            (false, true) => sweep_view::<false, true>(mine, my_pairs, view, s, backward),
-            (true, false) => sweep_view::<true, false>(mine, my_pairs, view, s, backward),
-            (false, false) => sweep_view::<false, false>(mine, my_pairs, view, s, backward),
+        if check {
+            sweep_view::<true>(mine, my_pairs, view, s, backward)
+        } else {
+            sweep_view::<false>(mine, my_pairs, view, s, backward)
         }
     };
     let worker = |t: usize| {
@@ -854,7 +954,14 @@ fn solve_parallel(
             let parity = (iter % 2) as usize * slots;
             for phase in 0..2 {
                 let b = 2 * t + phase;
-                let acc = sweep_rows(band(b), check, true, backward);
+                let (lo, hi) = layout.shared_slots[b];
+                // The shared bodies were written by the other thread in the
+                // last phase: fetched for writing all at once, their misses
+                // overlap, instead of stalling the updates one by one.
+                for slot in lo..hi {
+                    prefetch_for_write(view.at(slot));
+                }
+                let acc = sweep_rows(band(b), check, backward);
                 if check {
                     *partial[parity + b].lock().unwrap() = acc;
                 }
@@ -862,7 +969,7 @@ fn solve_parallel(
             }
             if has_seam {
                 if t == 0 {
-                    let acc = sweep_rows(seam, check, false, backward);
+                    let acc = sweep_rows(seam, check, backward);
                     if check {
                         *partial[parity + n_bands].lock().unwrap() = acc;
                     }
@@ -968,84 +1075,58 @@ mod tests {
 
     /// Updating two independent contacts at once gives the bits of updating
     /// them one after the other, for every variant of the sweep (check
-    /// pass, over-relaxation, either cone, guarded, backward), and the
-    /// convergence sums too.
+    /// pass, over-relaxation, either cone, backward), and the convergence
+    /// sums too.
     #[test]
     fn paired_sweep_is_the_sequential_sweep_bit_for_bit() {
         for seed in 0..4 {
             let (rows0, bodies0) = problem(seed);
-            for guarded in [false, true] {
-                let mut pairs = Vec::new();
-                mark_pairs(&rows0, &bodies0, guarded, &mut pairs);
-                let paired = pairs.iter().filter(|&&p| p).count();
-                assert!(
-                    paired > rows0.len() / 3,
-                    "{paired} pairs of {}",
-                    rows0.len()
-                );
-                if guarded {
-                    // No pair touches an immovable body.
-                    for (k, _) in pairs.iter().enumerate().filter(|(_, &p)| p) {
-                        for c in &rows0[k..k + 2] {
-                            assert!(bodies0[c.bi as usize].inv_mass > 0.0);
-                            assert!(bodies0[c.bj as usize].inv_mass > 0.0);
-                        }
-                    }
-                }
-                let none = vec![false; rows0.len()];
-                for (relaxation, cone, backward) in [
-                    (1.0, FrictionCone::Shifted, false),
-                    (1.0, FrictionCone::Unshifted, false),
-                    (1.3, FrictionCone::Shifted, true),
-                    (0.8, FrictionCone::Unshifted, true),
-                ] {
-                    let s = SolveSettings {
-                        friction: 0.3,
-                        cone,
-                        tolerance: 1e-4,
-                        check_interval: 10,
-                        max_iterations: 100,
-                        relaxation,
-                        order: SweepOrder::Natural,
+            let mut pairs = Vec::new();
+            mark_pairs(&rows0, &mut pairs);
+            let paired = pairs.iter().filter(|&&p| p).count();
+            assert!(
+                paired > rows0.len() / 2,
+                "{paired} pairs of {}",
+                rows0.len()
+            );
+            let none = vec![false; rows0.len()];
+            for (relaxation, cone, backward) in [
+                (1.0, FrictionCone::Shifted, false),
+                (1.0, FrictionCone::Unshifted, false),
+                (1.3, FrictionCone::Shifted, true),
+                (0.8, FrictionCone::Unshifted, true),
+            ] {
+                let s = SolveSettings {
+                    friction: 0.3,
+                    cone,
+                    tolerance: 1e-4,
+                    check_interval: 10,
+                    max_iterations: 100,
+                    relaxation,
+                    order: SweepOrder::Natural,
+                };
+                let run = |pairs: &[bool]| {
+                    let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
+                    let view = BodyView {
+                        ptr: bodies.as_mut_ptr(),
                     };
-                    let run = |pairs: &[bool]| {
-                        let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
-                        let view = BodyView {
-                            ptr: bodies.as_mut_ptr(),
-                        };
-                        let mut sums = Vec::new();
-                        for sweep in 0..5 {
-                            let acc = if sweep % 2 == 0 {
-                                if guarded {
-                                    with_arrays(&mut rows, |r| {
-                                        sweep_view::<true, true>(r, pairs, view, &s, backward)
-                                    })
-                                } else {
-                                    with_arrays(&mut rows, |r| {
-                                        sweep_view::<true, false>(r, pairs, view, &s, backward)
-                                    })
-                                }
-                            } else if guarded {
-                                with_arrays(&mut rows, |r| {
-                                    sweep_view::<false, true>(r, pairs, view, &s, backward)
-                                })
+                    let mut sums = Vec::new();
+                    for sweep in 0..5 {
+                        let acc = with_arrays(&mut rows, |r| {
+                            if sweep % 2 == 0 {
+                                sweep_view::<true>(r, pairs, view, &s, backward)
                             } else {
-                                with_arrays(&mut rows, |r| {
-                                    sweep_view::<false, false>(r, pairs, view, &s, backward)
-                                })
-                            };
-                            sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
-                        }
-                        (bits(&rows, &bodies), sums)
-                    };
-                    let (a, b) = (run(&pairs), run(&none));
-                    assert!(
-                        a == b,
-                        "seed {seed} guarded {guarded} w {relaxation} {cone:?}"
-                    );
-                    // The sweep did change the state.
-                    assert_ne!(a.0, bits(&rows0, &bodies0));
-                }
+                                sweep_view::<false>(r, pairs, view, &s, backward)
+                            }
+                        });
+                        sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
+                    }
+                    (bits(&rows, &bodies), sums)
+                };
+                let (a, b) = (run(&pairs), run(&none));
+                assert!(a == b, "seed {seed} w {relaxation} {cone:?}");
+                // The sweep did change the state.
+                assert_ne!(a.0, bits(&rows0, &bodies0));
             }
         }
     }
@@ -1126,13 +1207,53 @@ mod tests {
             .num_threads(1)
             .build()
             .unwrap();
+        // Shared fixed bodies: bands of one phase would both write them.
+        let conflicts = |rows: &[SolverContact], bodies: &[SolverBody]| {
+            let nlgs = Nlgs {
+                rows: rows.to_vec(),
+                bodies: bodies.to_vec(),
+                band_ends: band_ends.clone(),
+                ..Default::default()
+            };
+            nlgs.phase_conflicts()
+        };
+        assert!(conflicts(&rows0, &bodies0) > 0);
         let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
+        // Thread 1's rows name its own copy of the fixed bodies.
+        private_immovables(&mut rows, &mut bodies, &band_ends, movable as usize);
+        assert_eq!(conflicts(&rows, &bodies), 0);
+        assert_eq!(
+            bodies.len(),
+            bodies0.len() + PADDING_SLOTS + n_fixed as usize
+        );
+        let renamed = |c: &SolverContact| c.bi.max(c.bj) as usize >= bodies0.len();
+        assert!(rows[..band_ends[1]].iter().all(|c| !renamed(c)));
+        assert!(rows[band_ends[1]..band_ends[3]].iter().any(renamed));
+        assert!(rows[band_ends[3]..].iter().all(|c| !renamed(c)));
         let mut pairs = Vec::new();
-        mark_pairs(&rows, &bodies, true, &mut pairs);
+        mark_pairs(&rows, &mut pairs);
+        let layout = BandLayout {
+            ends: &band_ends,
+            shared_slots: &[
+                (0, 0),
+                (per_band, per_band + 20),
+                (per_band, per_band + 20),
+                (0, 0),
+            ],
+        };
         let stats = with_arrays(&mut rows, |r| {
-            solve_parallel(r, &pairs, &mut bodies, &band_ends, &s, &pool)
+            solve_parallel(r, &pairs, &mut bodies, layout, &s, &pool)
         });
         assert_eq!(stats.iterations, 7);
+        // The copies were written (as the originals were) and kept their bits.
+        let copy = &bodies[bodies0.len() + PADDING_SLOTS..];
+        assert!(bits(&[], copy) == bits(&[], &bodies[movable as usize..bodies0.len()]));
+        assert!(bits(&[], copy) == bits(&[], &bodies0[movable as usize..]));
+        // Rows back to the original slots, for comparison.
+        for (c, c0) in rows.iter_mut().zip(&rows0) {
+            (c.bi, c.bj) = (c0.bi, c0.bj);
+        }
+        bodies.truncate(bodies0.len());
         // The same sweeps, one row at a time, bands in phase order.
         let phase_order = [0usize, 2, 1, 3, 4];
         let mut seq_rows: Vec<SolverContact> =
@@ -1146,10 +1267,10 @@ mod tests {
         for _ in 0..7 {
             let (banded, seam) = seq_rows.split_at_mut(split);
             with_arrays(banded, |r| {
-                sweep_view::<false, true>(r, &vec![false; split], view, &s, false)
+                sweep_view::<false>(r, &vec![false; split], view, &s, false)
             });
             with_arrays(seam, |r| {
-                sweep_view::<false, false>(r, &vec![false; n_seam], view, &s, false)
+                sweep_view::<false>(r, &vec![false; n_seam], view, &s, false)
             });
         }
         let by_band = |rows: &[SolverContact], order: &[usize]| {

@@ -14,7 +14,9 @@ use crate::error::{finite, non_negative, CdError, Result};
 use crate::integrator::{self, StepScratch};
 use crate::laws;
 use crate::narrow_phase;
-use crate::nlgs::{Nlgs, SolveSettings, SolverBody, SolverContact, PADDING};
+use crate::nlgs::{
+    private_immovables, Nlgs, SolveSettings, SolverBody, SolverContact, PADDING, PADDING_SLOTS,
+};
 use crate::params::{CohesionModel, Parameters};
 use crate::walls::WallSet;
 
@@ -141,6 +143,17 @@ pub struct ContactForce {
 }
 
 /// A 2D world of rigid disks and walls in contact dynamics.
+/// How the last step's contacts were laid out for the parallel sweep.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ParallelLayout {
+    /// Bands (0 when sequential).
+    pub bands: usize,
+    /// Rows of the seam, swept by one thread alone.
+    pub seam_rows: usize,
+    /// Body slots two bands of one phase would both touch: must be 0.
+    pub conflicts: usize,
+}
+
 pub struct World {
     state: WorldState,
     broad: BroadPhase,
@@ -158,6 +171,7 @@ pub struct World {
     band_of_body: Vec<u32>,
     owner_of_row: Vec<u32>,
     sorted_order: Vec<u32>,
+    chunk_of_body: Vec<u32>,
     /// Scratch of the narrow phase: each disk's nearby walls.
     near_walls: Vec<u64>,
     validated: bool,
@@ -197,6 +211,7 @@ impl World {
             band_of_body: Vec::new(),
             owner_of_row: Vec::new(),
             sorted_order: Vec::new(),
+            chunk_of_body: Vec::new(),
             near_walls: Vec::new(),
             validated: true,
             mean_diameter,
@@ -558,6 +573,14 @@ impl World {
         nlgs.rows.clear();
         nlgs.rows
             .extend(nlgs.order.iter().map(|&a| by_key[a as usize]));
+        if threads > 1 {
+            private_immovables(
+                &mut nlgs.rows,
+                &mut nlgs.bodies,
+                &nlgs.band_ends,
+                nlgs.first_immovable,
+            );
+        }
     }
 
     /// For the parallel NLGS on `k` threads: splits the movable grains into
@@ -565,7 +588,8 @@ impl World {
     /// band by band: band `b` takes the contacts within it and those
     /// between it and band `b + 1`, then come the rest (the seam, empty
     /// unless bands are narrower than a grain). Immovable bodies and walls
-    /// belong to every band: the parallel sweep never writes them.
+    /// belong to every band: each thread gets its own copy of them
+    /// ([`private_immovables`]).
     ///
     /// The solver bodies are laid out band by band, a padding slot
     /// between bands, immovable bodies last: with grains in their id
@@ -601,11 +625,54 @@ impl World {
         }
         let slots = &mut self.nlgs.body_of_slot;
         slots.clear();
-        for chunk in order.chunks(per) {
-            slots.extend_from_slice(chunk);
-            // Four 32-byte slots: a whole pair of cache lines, which is what adjacent-line prefetch shares.
-            slots.extend([PADDING; 4]);
+        // The bodies a thread shares with the next one (band 2t + 2's grains
+        // in contact with band 2t + 1's) get their own chunk before their
+        // band's: were they among the band's other grains, the hardware
+        // prefetcher of the core writing them would take their neighbours'
+        // cache lines from the core that owns them (measured: that band
+        // swept 15 % slower). Chunk 2b holds band b's shared grains, chunk
+        // 2b + 1 the others, each in id order (the order of the contact
+        // keys, so that the sweep walks the bodies forward), each followed
+        // by padding.
+        let chunk = &mut self.chunk_of_body;
+        chunk.clear();
+        chunk.extend(band.iter().map(|&b| if b == ANY { ANY } else { 2 * b + 1 }));
+        for &key in &c.key {
+            let (i, j, wall) = split_key(key);
+            let (bi, bj) = (band[i as usize], if wall { ANY } else { band[j as usize] });
+            if bi != ANY && bj != ANY && bi / 2 != bj / 2 {
+                let shared = if bi > bj { i } else { j };
+                chunk[shared as usize] &= !1;
+            }
         }
+        let mut next = vec![0usize; 2 * n_bands + 1];
+        for &c in chunk.iter().filter(|&&c| c != ANY) {
+            next[c as usize + 1] += 1;
+        }
+        for c in 1..next.len() {
+            next[c] += next[c - 1] + PADDING_SLOTS;
+        }
+        // Band 2t + 2's shared grains are prefetched by both threads
+        // touching them: by band 2t + 1 and by band 2t + 2 itself.
+        let shared = &mut self.nlgs.shared_slots;
+        shared.clear();
+        shared.extend((0..n_bands).map(|b| {
+            let owner = if b % 2 == 1 { b + 1 } else { b };
+            match owner {
+                0 => (0, 0),
+                o if o >= n_bands => (0, 0),
+                o => (next[2 * o] as u32, (next[2 * o + 1] - PADDING_SLOTS) as u32),
+            }
+        }));
+        slots.clear();
+        slots.resize(next[2 * n_bands], PADDING);
+        for (i, &c) in chunk.iter().enumerate() {
+            if c != ANY {
+                slots[next[c as usize]] = i as u32;
+                next[c as usize] += 1;
+            }
+        }
+        self.nlgs.first_immovable = slots.len();
         slots.extend((0..n as u32).filter(|&i| band[i as usize] == ANY));
         self.x_order = order;
         // Each row's owner band (the seam is band n_bands), then a stable
@@ -829,12 +896,15 @@ impl World {
         self.broad.rebuilds
     }
 
-    /// The last step's parallel layout (diagnostics): the number of bands
-    /// (0 when sequential) and of seam rows, swept by one thread alone.
-    pub fn parallel_layout(&self) -> (usize, usize) {
+    /// The last step's parallel layout (diagnostics).
+    pub fn parallel_layout(&self) -> ParallelLayout {
         match self.nlgs.band_ends.last() {
-            Some(&end) => (self.nlgs.band_ends.len(), self.nlgs.rows.len() - end),
-            None => (0, 0),
+            Some(&end) => ParallelLayout {
+                bands: self.nlgs.band_ends.len(),
+                seam_rows: self.nlgs.rows.len() - end,
+                conflicts: self.nlgs.phase_conflicts(),
+            },
+            None => ParallelLayout::default(),
         }
     }
 }

@@ -84,8 +84,14 @@ fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     dep.run(|_, _, _| Ok(())).unwrap();
     let mut c = CollapseRun::new(dep.world, cfg.clone(), dep.info.clone(), 5.0, 0.04).unwrap();
     let mut reports = Vec::new();
-    c.run(|_, r, _| {
+    c.run(|w, r, _| {
         reports.push((r.converged, r.residual, r.iterations));
+        // No body slot is touched by two bands swept at once.
+        assert_eq!(w.parallel_layout().conflicts, 0);
+        assert_eq!(
+            w.parallel_layout().bands,
+            if threads > 1 { 2 * threads as usize } else { 0 }
+        );
         Ok(())
     })
     .unwrap();
@@ -152,8 +158,10 @@ fn narrow_bands_sweep_a_seam_and_odd_thread_counts_converge() {
         for _ in 0..steps {
             let r = w.step().unwrap();
             assert!(r.converged, "{threads} threads: residual {}", r.residual);
-            seam = seam.max(w.parallel_layout().1);
-            assert_eq!(w.parallel_layout().0, 2 * threads as usize);
+            let layout = w.parallel_layout();
+            seam = seam.max(layout.seam_rows);
+            assert_eq!(layout.bands, 2 * threads as usize);
+            assert_eq!(layout.conflicts, 0, "{threads} threads: {layout:?}");
         }
         let b = w.bodies();
         let overlap = w.max_overlap();
