@@ -208,6 +208,21 @@ pub struct SolveSettings {
 /// updates are a sixteenth of the contact list apart.
 const INTERLEAVE_BLOCKS: usize = 16;
 
+/// Pushes `item(0..n)` to `out` in the interleaved order: `INTERLEAVE_BLOCKS`
+/// blocks of consecutive items, one item of each block in turn.
+pub fn interleave(n: usize, item: impl Fn(usize) -> u32, out: &mut Vec<u32>) {
+    let blocks = INTERLEAVE_BLOCKS.min(n.max(1));
+    let block_len = n.div_ceil(blocks);
+    for k in 0..block_len {
+        for b in 0..blocks {
+            let idx = b * block_len + k;
+            if idx < n {
+                out.push(item(idx));
+            }
+        }
+    }
+}
+
 /// A slot of the solver bodies that holds no world body (a zero body that
 /// keeps two bands' bodies off each other's cache lines).
 pub const PADDING: u32 = u32::MAX;
@@ -256,16 +271,7 @@ impl Nlgs {
         match order {
             SweepOrder::Natural => self.order.extend(0..n as u32),
             SweepOrder::Interleaved | SweepOrder::ForwardBackward => {
-                let blocks = INTERLEAVE_BLOCKS.min(n.max(1));
-                let block_len = n.div_ceil(blocks);
-                for k in 0..block_len {
-                    for b in 0..blocks {
-                        let idx = b * block_len + k;
-                        if idx < n {
-                            self.order.push(idx as u32);
-                        }
-                    }
-                }
+                interleave(n, |idx| idx as u32, &mut self.order)
             }
             SweepOrder::Random => {
                 self.order.extend(0..n as u32);

@@ -15,9 +15,10 @@ use crate::integrator::{self, StepScratch};
 use crate::laws;
 use crate::narrow_phase;
 use crate::nlgs::{
-    private_immovables, Nlgs, SolveSettings, SolverBody, SolverContact, PADDING, PADDING_SLOTS,
+    interleave, private_immovables, Nlgs, SolveSettings, SolverBody, SolverContact, PADDING,
+    PADDING_SLOTS,
 };
-use crate::params::{CohesionModel, Parameters};
+use crate::params::{CohesionModel, Parameters, SweepOrder};
 use crate::walls::WallSet;
 
 /// What one step did: the per-step record of a run.
@@ -475,10 +476,18 @@ impl World {
     fn prepare_solver(&mut self) {
         let threads = self.state.params.threads as usize;
         let order = self.state.params.sweep_order;
+        // With bands, each band's rows are interleaved on their own (from
+        // key order, see partition_into_bands).
+        let interleaved = matches!(order, SweepOrder::Interleaved | SweepOrder::ForwardBackward);
+        let first_order = if threads > 1 && interleaved {
+            SweepOrder::Natural
+        } else {
+            order
+        };
         self.nlgs
-            .make_order(self.state.contacts.len(), order, &mut self.state.rng);
+            .make_order(self.state.contacts.len(), first_order, &mut self.state.rng);
         if threads > 1 {
-            self.partition_into_bands(threads);
+            self.partition_into_bands(threads, interleaved);
         } else {
             self.nlgs.pool = None;
             self.nlgs.band_ends.clear();
@@ -596,7 +605,7 @@ impl World {
     /// order the bands' bodies would alternate in memory (ids follow the
     /// deposit's rows), and the cache lines and prefetches at every switch
     /// are shared by two cores, which halved the speed of each thread.
-    fn partition_into_bands(&mut self, k: usize) {
+    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool) {
         let b = &self.state.bodies;
         let c = &self.state.contacts;
         let n = b.len();
@@ -709,7 +718,22 @@ impl World {
             sorted[ends[o as usize]] = a;
             ends[o as usize] += 1;
         }
-        std::mem::swap(&mut self.nlgs.order, sorted);
+        if interleave_bands {
+            // Each band (and the seam) interleaved like a sequential sweep:
+            // the sequential sweep's interleaved order filtered by band took
+            // 5 % more sweeps, and its consecutive rows were nearer in key
+            // order (a grain written by one update is read by the next ones
+            // sooner: slower sweeps).
+            let order = &mut self.nlgs.order;
+            order.clear();
+            let mut lo = 0;
+            for &hi in ends.iter() {
+                interleave(hi - lo, |idx| sorted[lo + idx], order);
+                lo = hi;
+            }
+        } else {
+            std::mem::swap(&mut self.nlgs.order, sorted);
+        }
         ends.truncate(n_bands);
         let rebuild = self
             .nlgs
