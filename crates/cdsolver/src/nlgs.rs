@@ -15,7 +15,7 @@
 //! zero-velocity sentinel body for walls, so the loop has no branch.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::{Condvar, Mutex};
 
 use rand::Rng;
 use rand_pcg::Pcg64;
@@ -792,30 +792,68 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 }
 
 /// A spinning barrier: sweeps last tens of microseconds, less than waking a
-/// sleeping thread costs, so the band threads wait by spinning (yielding
-/// after a while, in case the machine is oversubscribed).
+/// sleeping thread costs, so the band threads wait by spinning. A thread
+/// that spins long (the machine is oversubscribed: its partner is not
+/// running) sleeps until the last thread arrives, so that it gives its
+/// core to the thread it waits for.
+/// How long a band thread spins at a barrier before it sleeps. Waits are
+/// a few microseconds when every thread has its core; oversubscribed, a
+/// longer spin holds the core the awaited thread needs: two 2-thread runs
+/// side by side on 2 cores took 240 ms per collapse step each with 20,000
+/// spins then yields, 29.5 ms with a 10 us spin then sleep (27.4 ms at
+/// 5 us, 48.8 at 50 us); alone, 13.2-13.4 ms at any of these.
+const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(SPIN_US);
+const SPIN_US: u64 = 10;
+
 struct SpinBarrier {
     n: usize,
     count: AtomicUsize,
     generation: AtomicUsize,
+    sleepers: AtomicUsize,
+    lock: Mutex<()>,
+    wake: Condvar,
 }
 
 impl SpinBarrier {
+    fn new(n: usize) -> Self {
+        SpinBarrier {
+            n,
+            count: AtomicUsize::new(0),
+            generation: AtomicUsize::new(0),
+            sleepers: AtomicUsize::new(0),
+            lock: Mutex::new(()),
+            wake: Condvar::new(),
+        }
+    }
+
     fn wait(&self) {
         let g = self.generation.load(Ordering::Acquire);
         if self.count.fetch_add(1, Ordering::AcqRel) + 1 == self.n {
             self.count.store(0, Ordering::Relaxed);
-            self.generation.fetch_add(1, Ordering::AcqRel);
-        } else {
-            let mut spins = 0u32;
-            while self.generation.load(Ordering::Acquire) == g {
-                spins += 1;
-                if spins < 20_000 {
-                    std::hint::spin_loop();
-                } else {
-                    std::thread::yield_now();
-                }
+            // SeqCst with the sleepers' count: a thread about to sleep
+            // either sees the new generation or is seen and woken.
+            self.generation.fetch_add(1, Ordering::SeqCst);
+            if self.sleepers.load(Ordering::SeqCst) > 0 {
+                let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+                self.wake.notify_all();
             }
+            return;
+        }
+        let start = std::time::Instant::now();
+        let mut spins = 0u32;
+        while self.generation.load(Ordering::Acquire) == g {
+            spins += 1;
+            if !spins.is_multiple_of(64) || start.elapsed() < SPIN_LIMIT {
+                std::hint::spin_loop();
+                continue;
+            }
+            let mut guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.sleepers.fetch_add(1, Ordering::SeqCst);
+            while self.generation.load(Ordering::SeqCst) == g {
+                guard = self.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
+            }
+            self.sleepers.fetch_sub(1, Ordering::SeqCst);
+            return;
         }
     }
 }
@@ -928,11 +966,7 @@ fn solve_parallel(
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
-    let barrier = SpinBarrier {
-        n: k,
-        count: AtomicUsize::new(0),
-        generation: AtomicUsize::new(0),
-    };
+    let barrier = SpinBarrier::new(k);
     // [parity][band], the seam last.
     let slots = n_bands + 1;
     let partial: Vec<Mutex<CheckAcc>> = (0..2 * slots)
@@ -1014,6 +1048,34 @@ fn solve_parallel(
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// The barrier lets no thread through before all have arrived, whether
+    /// the others spin or sleep (a late thread makes them sleep), round
+    /// after round.
+    #[test]
+    fn barrier_holds_every_thread_until_the_last_arrives() {
+        let n = 3;
+        let rounds = 200;
+        let barrier = SpinBarrier::new(n);
+        let arrived: Vec<AtomicUsize> = (0..rounds).map(|_| AtomicUsize::new(0)).collect();
+        std::thread::scope(|scope| {
+            for t in 0..n {
+                let (barrier, arrived) = (&barrier, &arrived);
+                scope.spawn(move || {
+                    for (round, count) in arrived.iter().enumerate() {
+                        if round % 5 == t {
+                            // Late: the others spin past the limit and sleep.
+                            std::thread::sleep(std::time::Duration::from_micros(300));
+                        }
+                        count.fetch_add(1, Ordering::SeqCst);
+                        barrier.wait();
+                        assert_eq!(count.load(Ordering::SeqCst), n, "round {round}");
+                    }
+                });
+            }
+        });
+        assert_eq!(barrier.sleepers.load(Ordering::SeqCst), 0);
+    }
 
     /// Runs `f` on `rows` in the sweeps' layout, then writes the impulses back.
     fn with_arrays<R>(rows: &mut [SolverContact], f: impl FnOnce(RowsView) -> R) -> R {
