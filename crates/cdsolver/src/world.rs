@@ -144,6 +144,9 @@ pub struct ContactForce {
 }
 
 /// A 2D world of rigid disks and walls in contact dynamics.
+/// The band of an immovable body (in every band) and of a wall.
+const NO_BAND: u32 = u32::MAX;
+
 /// How the last step's contacts were laid out for the parallel sweep.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ParallelLayout {
@@ -173,6 +176,7 @@ pub struct World {
     owner_of_row: Vec<u32>,
     sorted_order: Vec<u32>,
     chunk_of_body: Vec<u32>,
+    chunk_starts: Vec<usize>,
     /// Scratch of the narrow phase: each disk's nearby walls.
     near_walls: Vec<u64>,
     validated: bool,
@@ -213,6 +217,7 @@ impl World {
             owner_of_row: Vec::new(),
             sorted_order: Vec::new(),
             chunk_of_body: Vec::new(),
+            chunk_starts: Vec::new(),
             near_walls: Vec::new(),
             validated: true,
             mean_diameter,
@@ -600,14 +605,33 @@ impl World {
     /// belong to every band: each thread gets its own copy of them
     /// ([`private_immovables`]).
     ///
-    /// The solver bodies are laid out band by band, a padding slot
-    /// between bands, immovable bodies last: with grains in their id
-    /// order the bands' bodies would alternate in memory (ids follow the
-    /// deposit's rows), and the cache lines and prefetches at every switch
-    /// are shared by two cores, which halved the speed of each thread.
+    /// The solver bodies are laid out band by band, padding between
+    /// bands, immovable bodies last: with all grains in their id order the
+    /// bands' bodies would alternate in memory (ids follow the deposit's
+    /// rows), and the cache lines and prefetches at every switch are shared
+    /// by two cores, which halved the speed of each thread.
     fn partition_into_bands(&mut self, k: usize, interleave_bands: bool) {
+        let n_bands = 2 * k;
+        self.assign_bands(n_bands);
+        self.lay_out_band_slots(n_bands);
+        self.order_rows_by_band(n_bands, interleave_bands);
+        let rebuild = self
+            .nlgs
+            .pool
+            .as_ref()
+            .is_none_or(|p| p.current_num_threads() != k - 1);
+        if rebuild {
+            self.nlgs.pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(k - 1)
+                .build()
+                .ok();
+        }
+    }
+
+    /// `band_of_body`: the movable grains in `n_bands` bands of equal
+    /// counts by x ([`NO_BAND`] for the immovable bodies).
+    fn assign_bands(&mut self, n_bands: usize) {
         let b = &self.state.bodies;
-        let c = &self.state.contacts;
         let n = b.len();
         let n_movable = (0..n).filter(|&i| b.inv_mass[i] > 0.0).count();
         let mut order = std::mem::take(&mut self.x_order);
@@ -623,39 +647,53 @@ impl World {
         // A total order (x, then id): the same result from any starting order.
         // The stable sort is adaptive: last step's order is nearly sorted.
         order.sort_by(|&p, &q| b.x[p as usize].total_cmp(&b.x[q as usize]).then(p.cmp(&q)));
-        const ANY: u32 = u32::MAX;
-        let n_bands = 2 * k;
         let band = &mut self.band_of_body;
         band.clear();
-        band.resize(n, ANY);
+        band.resize(n, NO_BAND);
         let per = order.len().div_ceil(n_bands).max(1);
         for (rank, &i) in order.iter().enumerate() {
             band[i as usize] = (rank / per) as u32;
         }
-        let slots = &mut self.nlgs.body_of_slot;
-        slots.clear();
-        // The bodies a thread shares with the next one (band 2t + 2's grains
-        // in contact with band 2t + 1's) get their own chunk before their
-        // band's: were they among the band's other grains, the hardware
-        // prefetcher of the core writing them would take their neighbours'
-        // cache lines from the core that owns them (measured: that band
-        // swept 15 % slower). Chunk 2b holds band b's shared grains, chunk
-        // 2b + 1 the others, each in id order (the order of the contact
-        // keys, so that the sweep walks the bodies forward), each followed
-        // by padding.
+        self.x_order = order;
+    }
+
+    /// The solver's body slots, band by band, then the immovable bodies
+    /// (`body_of_slot`, `first_immovable`), and the slots each band shares
+    /// with another thread (`shared_slots`).
+    ///
+    /// The grains a thread shares with the next one (band 2t + 2's grains
+    /// in contact with band 2t + 1's) get a chunk of their own before their
+    /// band's other grains: among them, band 2t + 2 swept at 7.0-7.2 ms per
+    /// collapse step against 6.5 with the chunk (a temporary probe; the
+    /// likely cause, the prefetcher of the core writing them taking their
+    /// neighbours' lines, is not proven). Chunk 2b holds band b's shared
+    /// grains, chunk 2b + 1 the others, each in id order (the order of the
+    /// contact keys, so that the sweep walks the bodies forward), each
+    /// followed by padding.
+    fn lay_out_band_slots(&mut self, n_bands: usize) {
+        let band = &self.band_of_body;
         let chunk = &mut self.chunk_of_body;
         chunk.clear();
-        chunk.extend(band.iter().map(|&b| if b == ANY { ANY } else { 2 * b + 1 }));
-        for &key in &c.key {
+        chunk.extend(
+            band.iter()
+                .map(|&b| if b == NO_BAND { NO_BAND } else { 2 * b + 1 }),
+        );
+        for &key in &self.state.contacts.key {
             let (i, j, wall) = split_key(key);
-            let (bi, bj) = (band[i as usize], if wall { ANY } else { band[j as usize] });
-            if bi != ANY && bj != ANY && bi / 2 != bj / 2 {
+            let (bi, bj) = (
+                band[i as usize],
+                if wall { NO_BAND } else { band[j as usize] },
+            );
+            if bi != NO_BAND && bj != NO_BAND && bi / 2 != bj / 2 {
                 let shared = if bi > bj { i } else { j };
                 chunk[shared as usize] &= !1;
             }
         }
-        let mut next = vec![0usize; 2 * n_bands + 1];
-        for &c in chunk.iter().filter(|&&c| c != ANY) {
+        // Chunk starts: the counts, then their prefix sums with padding.
+        let next = &mut self.chunk_starts;
+        next.clear();
+        next.resize(2 * n_bands + 1, 0);
+        for &c in chunk.iter().filter(|&&c| c != NO_BAND) {
             next[c as usize + 1] += 1;
         }
         for c in 1..next.len() {
@@ -667,34 +705,44 @@ impl World {
         shared.clear();
         shared.extend((0..n_bands).map(|b| {
             let owner = if b % 2 == 1 { b + 1 } else { b };
-            match owner {
-                0 => (0, 0),
-                o if o >= n_bands => (0, 0),
-                o => (next[2 * o] as u32, (next[2 * o + 1] - PADDING_SLOTS) as u32),
+            if owner == 0 || owner >= n_bands {
+                (0, 0)
+            } else {
+                let (lo, hi) = (next[2 * owner], next[2 * owner + 1] - PADDING_SLOTS);
+                (lo as u32, hi as u32)
             }
         }));
+        let slots = &mut self.nlgs.body_of_slot;
         slots.clear();
         slots.resize(next[2 * n_bands], PADDING);
         for (i, &c) in chunk.iter().enumerate() {
-            if c != ANY {
+            if c != NO_BAND {
                 slots[next[c as usize]] = i as u32;
                 next[c as usize] += 1;
             }
         }
         self.nlgs.first_immovable = slots.len();
-        slots.extend((0..n as u32).filter(|&i| band[i as usize] == ANY));
-        self.x_order = order;
-        // Each row's owner band (the seam is band n_bands), then a stable
-        // counting sort of the sweep order by owner.
+        slots.extend((0..band.len() as u32).filter(|&i| band[i as usize] == NO_BAND));
+    }
+
+    /// The sweep order band by band (`order`, `band_ends`): each row goes
+    /// to its owner band (the seam is band `n_bands`) by a stable counting
+    /// sort; with `interleave_bands` each band (and the seam) is then
+    /// interleaved like a sequential sweep. The sequential sweep's
+    /// interleaved order filtered by band took 5 % more sweeps (251.8
+    /// against 239.4 per collapse step), each slower.
+    fn order_rows_by_band(&mut self, n_bands: usize, interleave_bands: bool) {
+        let band = &self.band_of_body;
+        let key = &self.state.contacts.key;
         let owner = &mut self.owner_of_row;
         owner.clear();
         owner.extend(self.nlgs.order.iter().map(|&a| {
-            let (i, j, wall) = split_key(c.key[a as usize]);
+            let (i, j, wall) = split_key(key[a as usize]);
             let bi = band[i as usize];
-            let bj = if wall { ANY } else { band[j as usize] };
+            let bj = if wall { NO_BAND } else { band[j as usize] };
             match (bi, bj) {
-                (ANY, ANY) => 0,
-                (ANY, s) | (s, ANY) => s,
+                (NO_BAND, NO_BAND) => 0,
+                (NO_BAND, s) | (s, NO_BAND) => s,
                 (s, t) if s.abs_diff(t) <= 1 => s.min(t),
                 _ => n_bands as u32,
             }
@@ -719,11 +767,6 @@ impl World {
             ends[o as usize] += 1;
         }
         if interleave_bands {
-            // Each band (and the seam) interleaved like a sequential sweep:
-            // the sequential sweep's interleaved order filtered by band took
-            // 5 % more sweeps, and its consecutive rows were nearer in key
-            // order (a grain written by one update is read by the next ones
-            // sooner: slower sweeps).
             let order = &mut self.nlgs.order;
             order.clear();
             let mut lo = 0;
@@ -735,17 +778,6 @@ impl World {
             std::mem::swap(&mut self.nlgs.order, sorted);
         }
         ends.truncate(n_bands);
-        let rebuild = self
-            .nlgs
-            .pool
-            .as_ref()
-            .is_none_or(|p| p.current_num_threads() != k - 1);
-        if rebuild {
-            self.nlgs.pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(k - 1)
-                .build()
-                .ok();
-        }
     }
 
     /// Stage 3: warm start, then the NLGS loop.
