@@ -862,6 +862,9 @@ def run_sweep(
     n_jobs = jobs or sweep.jobs or os.cpu_count() or 1
     if n_jobs < 1:
         raise ValueError(f"invalid value for `jobs`: {n_jobs} (an integer >= 1)")
+    oversubscribed = _oversubscription(sweep, n_jobs, scheduler)
+    if oversubscribed:
+        (log or (lambda m: print(m, file=sys.stderr)))(oversubscribed)
     state = SweepState.plan(sweep, root)
     with _exclusive(root):
         claim_dir(sweep, root)
@@ -879,6 +882,24 @@ def run_sweep(
             bar.close()
             state.write()
     return state.catalog()
+
+
+def _oversubscription(sweep: Sweep, n_jobs: int, scheduler: str | None) -> str | None:
+    """A warning when local runs would ask for more threads than there are cores.
+
+    The parallel NLGS's threads wait for each other at barriers: a run whose
+    threads share cores with other runs' takes about twice as long per step
+    as one thread alone would (docs/performance.md), so a sweep should run
+    ``threads = 1`` per run and one run per core."""
+    threads = int(sweep.step.solver.get("threads", 1) or 1)
+    cores = os.cpu_count() or 1
+    if scheduler is not None or threads <= 1 or n_jobs * threads <= cores:
+        return None
+    return (
+        f"warning: {n_jobs} jobs x solver threads = {threads} asks for {n_jobs * threads} "
+        f"threads on {cores} cores; the runs' threads will wait for each other "
+        "(use threads = 1 in sweeps, or jobs = cores / threads)"
+    )
 
 
 def _drive(state: SweepState, executor: Any, bar: _Progress) -> None:

@@ -185,6 +185,26 @@ def test_speed_only_settings_do_not_change_a_sweep(local_sweep: Path) -> None:
     assert len(lines) == 6 and all("already complete" in x for x in lines)
 
 
+def test_more_threads_than_cores_is_warned_before_the_sweep_starts(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from granstep.sweep import _oversubscription
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    threaded = tiny_sweep(step=tiny_step().replace(solver={"threads": 2}))
+    warning = _oversubscription(threaded, 2, None)
+    assert warning is not None and "4 threads on 2 cores" in warning
+    assert _oversubscription(threaded, 1, None) is None
+    assert _oversubscription(threaded, 2, "local") is None  # dask places its workers itself
+    assert _oversubscription(tiny_sweep(), 2, None) is None
+    # The warning goes to the sweep's log, and the sweep runs.
+    lines: list[str] = []
+    small = threaded.replace(seeds=(0,), bonds=(0.0,))
+    run_sweep(small, tmp_path / "sw", jobs=2, progress=False, log=lines.append)
+    assert any("4 threads on 2 cores" in line for line in lines)
+    assert load_catalog(tmp_path / "sw")["status"].to_list() == ["complete", "complete"]
+
+
 def test_sweep_toml_round_trip_and_bad_input(tmp_path: Path) -> None:
     text = """
 name = "t"
