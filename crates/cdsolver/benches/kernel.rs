@@ -1,5 +1,6 @@
 //! Kernel benchmarks (issue 6): the broad phase alone, bare NLGS sweeps,
-//! one quasi-static step and one collapse step, all restarted from the same
+//! one quasi-static step, one collapse step, and that step's solve at 1 and
+//! 2 threads, all restarted from the same
 //! settled deposit with `World::from_state(state.clone())` so every sample
 //! sees the same contact problem.
 //!
@@ -248,6 +249,37 @@ fn bench_step(c: &mut Criterion, group: &str, f: &Fixture, state: &WorldState) {
     g.finish();
 }
 
+/// The solve of one collapse step (warm start and sweeps to the default
+/// tolerance, as the step reports it) at 1 and 2 threads, from the same
+/// state: the parallel NLGS's speed-up. The rayon pool is made in the
+/// step's set-up, outside the timed solve.
+fn bench_solve_threads(c: &mut Criterion, f: &Fixture) {
+    let mut g = c.benchmark_group(format!("collapse_solve_threads/{}", f.label));
+    for threads in [1u32, 2] {
+        let mut state = f.flowing.clone();
+        state.params.threads = threads;
+        let r = World::from_state(state.clone()).step().expect("step");
+        eprintln!(
+            "context collapse_solve_threads/{}/{threads}: {} contacts, {} iterations, solve {:.3} ms",
+            f.label,
+            r.contacts,
+            r.iterations,
+            r.solve_seconds * 1e3
+        );
+        g.bench_function(BenchmarkId::from_parameter(threads), |bench| {
+            bench.iter_custom(|n| {
+                let mut total = Duration::ZERO;
+                for _ in 0..n {
+                    let mut w = World::from_state(state.clone());
+                    total += Duration::from_secs_f64(w.step().expect("step").solve_seconds);
+                }
+                total
+            })
+        });
+    }
+    g.finish();
+}
+
 fn kernel(c: &mut Criterion) {
     let f = fixture();
     eprintln!(
@@ -263,6 +295,7 @@ fn kernel(c: &mut Criterion) {
     bench_nlgs_sweeps(c, &f);
     bench_step(c, "quasi_static_step", &f, &f.state);
     bench_step(c, "collapse_step", &f, &f.flowing);
+    bench_solve_threads(c, &f);
 }
 
 fn config() -> Criterion {
