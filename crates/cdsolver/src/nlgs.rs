@@ -366,6 +366,38 @@ impl Nlgs {
         conflicts
     }
 
+    /// The slots the rows of two threads both touch (the seam aside), and
+    /// how many of them lie outside the prefetched shared chunks
+    /// ([`Nlgs::shared_slots`]; diagnostics and tests: that must be 0).
+    pub fn shared_bodies(&self) -> (usize, usize) {
+        let n_bands = self.band_ends.len();
+        let mut thread_of_slot = vec![usize::MAX; self.bodies.len()];
+        let mut shared = vec![false; self.bodies.len()];
+        for b in 0..n_bands {
+            let lo = if b == 0 { 0 } else { self.band_ends[b - 1] };
+            for c in &self.rows[lo..self.band_ends[b]] {
+                for slot in [c.bi as usize, c.bj as usize] {
+                    let t = &mut thread_of_slot[slot];
+                    if *t == usize::MAX {
+                        *t = b / 2;
+                    } else if *t != b / 2 {
+                        shared[slot] = true;
+                    }
+                }
+            }
+        }
+        let prefetched = |slot: usize| {
+            self.shared_slots
+                .iter()
+                .any(|&(lo, hi)| (lo as usize..hi as usize).contains(&slot))
+        };
+        let n_shared = shared.iter().filter(|&&s| s).count();
+        let outside = (0..shared.len())
+            .filter(|&slot| shared[slot] && !prefetched(slot))
+            .count();
+        (n_shared, outside)
+    }
+
     /// u~_n of row `k` from the final velocities (for the bond decision).
     pub fn final_normal_velocity(&self, k: usize) -> f64 {
         let c = &self.rows[k];

@@ -156,6 +156,11 @@ pub struct ParallelLayout {
     pub seam_rows: usize,
     /// Body slots two bands of one phase would both touch: must be 0.
     pub conflicts: usize,
+    /// Grains the rows of two threads both touch (in different phases).
+    pub shared: usize,
+    /// Of those, the ones outside the chunks prefetched before each phase
+    /// (0 when the layout does what it says).
+    pub shared_unprefetched: usize,
 }
 
 pub struct World {
@@ -955,11 +960,16 @@ impl World {
     /// The last step's parallel layout (diagnostics).
     pub fn parallel_layout(&self) -> ParallelLayout {
         match self.nlgs.band_ends.last() {
-            Some(&end) => ParallelLayout {
-                bands: self.nlgs.band_ends.len(),
-                seam_rows: self.nlgs.rows.len() - end,
-                conflicts: self.nlgs.phase_conflicts(),
-            },
+            Some(&end) => {
+                let (shared, shared_unprefetched) = self.nlgs.shared_bodies();
+                ParallelLayout {
+                    bands: self.nlgs.band_ends.len(),
+                    seam_rows: self.nlgs.rows.len() - end,
+                    conflicts: self.nlgs.phase_conflicts(),
+                    shared,
+                    shared_unprefetched,
+                }
+            }
             None => ParallelLayout::default(),
         }
     }

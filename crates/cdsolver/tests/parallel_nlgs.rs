@@ -84,10 +84,17 @@ fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     dep.run(|_, _, _| Ok(())).unwrap();
     let mut c = CollapseRun::new(dep.world, cfg.clone(), dep.info.clone(), 5.0, 0.04).unwrap();
     let mut reports = Vec::new();
+    let mut shared = 0;
     c.run(|w, r, _| {
         reports.push((r.converged, r.residual, r.iterations));
-        // No body slot is touched by two bands swept at once.
-        assert_eq!(w.parallel_layout().conflicts, 0);
+        // No body slot is touched by two bands swept at once, and the grains
+        // two threads share are all in the prefetched chunks.
+        let layout = w.parallel_layout();
+        assert_eq!(layout.conflicts, 0);
+        assert_eq!(layout.shared_unprefetched, 0, "{layout:?}");
+        if threads > 1 {
+            shared = shared.max(layout.shared);
+        }
         assert_eq!(
             w.parallel_layout().bands,
             if threads > 1 { 2 * threads as usize } else { 0 }
@@ -95,6 +102,9 @@ fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
         Ok(())
     })
     .unwrap();
+    if threads > 1 {
+        assert!(shared > 0, "the two threads' bands share grains");
+    }
     let b = c.world.bodies();
     let bits =
         b.x.iter()
@@ -162,6 +172,7 @@ fn narrow_bands_sweep_a_seam_and_odd_thread_counts_converge() {
             seam = seam.max(layout.seam_rows);
             assert_eq!(layout.bands, 2 * threads as usize);
             assert_eq!(layout.conflicts, 0, "{threads} threads: {layout:?}");
+            assert_eq!(layout.shared_unprefetched, 0, "{threads} threads: {layout:?}");
         }
         let b = w.bodies();
         let overlap = w.max_overlap();
