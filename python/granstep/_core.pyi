@@ -32,7 +32,7 @@ class _Params(TypedDict):
     alert_distance: float
     verlet_margin: float
     check_interval: int
-    sweep_order: Literal["natural", "interleaved", "random", "forward_backward"]
+    sweep_order: Literal["natural", "interleaved", "random", "forward_backward", "banded"]
     relaxation: float
     warm_start: bool
     broad_phase: Literal["bvh", "grid"]
@@ -78,7 +78,7 @@ class Scene:
         verlet_margin: _Real = 5e-4,
         check_interval: SupportsIndex = 10,
         sweep_order: Literal[
-            "natural", "interleaved", "random", "forward_backward"
+            "natural", "interleaved", "random", "forward_backward", "banded"
         ] = "interleaved",
         relaxation: _Real = 1.0,
         warm_start: bool = True,

@@ -54,7 +54,7 @@ __all__ = ["main", "run_benchmarks"]
 #: The keys of bench.json (checked by the tests).
 SECTIONS = ("meta", "setup", "pymunk", "siconos", "self", "sweep_orders", "threads")
 
-SWEEP_ORDERS = ("natural", "interleaved", "random", "forward_backward")
+SWEEP_ORDERS = ("natural", "interleaved", "random", "forward_backward", "banded")
 RELAXATIONS = (0.9, 1.0, 1.2, 1.4)
 
 

@@ -242,8 +242,9 @@ def test_params_round_trip_through_the_constructor() -> None:
     assert p["cohesion"] == "range" and p["sweep_order"] == "forward_backward"
     assert p["tolerance"] == 1e-4 and p["max_iterations"] == 1000
     assert Scene(**p).params == p
-    s.set_params(friction=0.5, cone="unshifted")
+    s.set_params(friction=0.5, cone="unshifted", sweep_order="banded")
     assert s.params["friction"] == 0.5 and s.params["cone"] == "unshifted"
+    assert s.params["sweep_order"] == "banded"
     assert "Scene" in repr(s)
 
 

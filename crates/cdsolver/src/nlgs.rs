@@ -269,7 +269,8 @@ impl Nlgs {
     pub fn make_order(&mut self, n: usize, order: SweepOrder, rng: &mut Pcg64) {
         self.order.clear();
         match order {
-            SweepOrder::Natural => self.order.extend(0..n as u32),
+            // Banded rows start in key order and are interleaved band by band.
+            SweepOrder::Natural | SweepOrder::Banded => self.order.extend(0..n as u32),
             SweepOrder::Interleaved | SweepOrder::ForwardBackward => {
                 interleave(n, |idx| idx as u32, &mut self.order)
             }
@@ -309,16 +310,19 @@ impl Nlgs {
         self.arrays.load(&self.rows);
         let rows = self.arrays.view();
         mark_pairs(&self.rows, &mut self.pairs);
-        if let Some(pool) = &self.pool {
-            if self.band_ends.len() >= 2 {
-                let layout = BandLayout {
-                    ends: &self.band_ends,
-                    shared_slots: &self.shared_slots,
-                };
-                let stats = solve_parallel(rows, &self.pairs, vel, layout, s, pool);
-                self.arrays.store_impulses(&mut self.rows);
-                return stats;
-            }
+        if self.band_ends.len() >= 2 {
+            let stats = match &self.pool {
+                Some(pool) => {
+                    let layout = BandLayout {
+                        ends: &self.band_ends,
+                        shared_slots: &self.shared_slots,
+                    };
+                    solve_parallel(rows, &self.pairs, vel, layout, s, pool)
+                }
+                None => solve_bands_in_turn(rows, &self.pairs, vel, &self.band_ends, s),
+            };
+            self.arrays.store_impulses(&mut self.rows);
+            return stats;
         }
         stats.converged = false;
         let mut iter = 0u32;
@@ -932,6 +936,64 @@ pub fn private_immovables(
         }
         lo = hi;
     }
+}
+
+/// The parallel sweep's arithmetic on one thread (the banded order at
+/// `threads = 1`): the bands in phase order (even, odd, then the seam), the
+/// check passes' sums per band added in band order, as every thread of
+/// [`solve_parallel`] adds them. The same bits as the parallel solve on the
+/// same bands (tested).
+fn solve_bands_in_turn(
+    rows: RowsView,
+    pairs: &[bool],
+    bodies: &mut [SolverBody],
+    band_ends: &[usize],
+    s: &SolveSettings,
+) -> SolveStats {
+    let n_bands = band_ends.len();
+    assert!(n_bands >= 2 && band_ends[n_bands - 1] <= rows.len);
+    let band = |b: usize| {
+        let lo = if b == 0 { 0 } else { band_ends[b - 1] };
+        if b == n_bands {
+            (band_ends[n_bands - 1], rows.len)
+        } else {
+            (lo, band_ends[b])
+        }
+    };
+    let view = BodyView {
+        ptr: bodies.as_mut_ptr(),
+    };
+    let mut partial = vec![CheckAcc::default(); n_bands + 1];
+    let mut stats = SolveStats::default();
+    let mut iter = 0u32;
+    while iter < s.max_iterations {
+        iter += 1;
+        let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
+        let check = is_check_pass(iter, s);
+        let phases = (0..n_bands).step_by(2).chain((1..n_bands).step_by(2));
+        for b in phases.chain(std::iter::once(n_bands)) {
+            let (lo, hi) = band(b);
+            let (mine, my_pairs) = (rows.range(lo, hi), &pairs[lo..hi]);
+            if check {
+                partial[b] = sweep_view::<true>(mine, my_pairs, view, s, backward);
+            } else {
+                sweep_view::<false>(mine, my_pairs, view, s, backward);
+            }
+        }
+        if check {
+            let mut total = CheckAcc::default();
+            for p in &partial {
+                total.sum_dw2 += p.sum_dw2;
+                total.max_dw2 = total.max_dw2.max(p.max_dw2);
+                total.sum_wr2 += p.sum_wr2;
+            }
+            if decide(&total, rows.len, s, &mut stats) {
+                break;
+            }
+        }
+    }
+    stats.iterations = iter;
+    stats
 }
 
 /// The bands of the parallel sweep (see [`Nlgs::band_ends`] and

@@ -48,6 +48,11 @@ pub enum SweepOrder {
     Random,
     /// Interleaved order forward, then backward (symmetric Gauss-Seidel).
     ForwardBackward,
+    /// The parallel sweep's order at 2 threads, also at 1: four vertical
+    /// bands of grains (by x), the even bands then the odd ones, each
+    /// band's contacts interleaved. `threads = 1` and `threads = 2` give
+    /// the same bits; k > 2 threads sweep 2k bands (other bits).
+    Banded,
 }
 
 /// Which broad phase finds candidate pairs. Results do not depend on it

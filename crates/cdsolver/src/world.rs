@@ -486,18 +486,27 @@ impl World {
     fn prepare_solver(&mut self) {
         let threads = self.state.params.threads as usize;
         let order = self.state.params.sweep_order;
+        // The banded order is the 2-thread layout, also at 1 thread.
+        let band_threads = if order == SweepOrder::Banded {
+            threads.max(2)
+        } else {
+            threads
+        };
         // With bands, each band's rows are interleaved on their own (from
         // key order, see partition_into_bands).
-        let interleaved = matches!(order, SweepOrder::Interleaved | SweepOrder::ForwardBackward);
-        let first_order = if threads > 1 && interleaved {
+        let interleaved = matches!(
+            order,
+            SweepOrder::Interleaved | SweepOrder::ForwardBackward | SweepOrder::Banded
+        );
+        let first_order = if band_threads > 1 && interleaved {
             SweepOrder::Natural
         } else {
             order
         };
         self.nlgs
             .make_order(self.state.contacts.len(), first_order, &mut self.state.rng);
-        if threads > 1 {
-            self.partition_into_bands(threads, interleaved);
+        if band_threads > 1 {
+            self.partition_into_bands(band_threads, interleaved, threads > 1);
         } else {
             self.nlgs.pool = None;
             self.nlgs.band_ends.clear();
@@ -615,11 +624,18 @@ impl World {
     /// bands' bodies would alternate in memory (ids follow the deposit's
     /// rows), and the cache lines and prefetches at every switch are shared
     /// by two cores, which halved the speed of each thread.
-    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool) {
+    ///
+    /// Without `parallel` (the banded order at 1 thread) the bands are swept
+    /// one after the other in the same phase order, with no pool.
+    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool, parallel: bool) {
         let n_bands = 2 * k;
         self.assign_bands(n_bands);
         self.lay_out_band_slots(n_bands);
         self.order_rows_by_band(n_bands, interleave_bands);
+        if !parallel {
+            self.nlgs.pool = None;
+            return;
+        }
         let rebuild = self
             .nlgs
             .pool

@@ -5,7 +5,7 @@
 //! fixed thread count.
 
 use cdsolver::scenario::{CollapseRun, DepositRun, StepConfig};
-use cdsolver::{Parameters, World};
+use cdsolver::{Parameters, SweepOrder, World};
 
 const R: f64 = 0.0025;
 const G: f64 = 9.81;
@@ -74,12 +74,17 @@ fn side_by_side_hanging_chains_hold_or_break_at_one_bond_with_threads() {
 }
 
 fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    collapse_in_order(threads, SweepOrder::Interleaved)
+}
+
+fn collapse_in_order(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     let mut cfg = StepConfig {
         grains: 400,
         width: 0.12,
         ..StepConfig::paper()
     };
     cfg.solver.threads = threads;
+    cfg.solver.sweep_order = order;
     let mut dep = DepositRun::new(&cfg, 9).unwrap();
     dep.run(|_, _, _| Ok(())).unwrap();
     let mut c = CollapseRun::new(dep.world, cfg.clone(), dep.info.clone(), 5.0, 0.04).unwrap();
@@ -95,10 +100,12 @@ fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
         if threads > 1 {
             shared = shared.max(layout.shared);
         }
-        assert_eq!(
-            w.parallel_layout().bands,
-            if threads > 1 { 2 * threads as usize } else { 0 }
-        );
+        let bands = match (threads, order) {
+            (1, SweepOrder::Banded) => 4,
+            (1, _) => 0,
+            _ => 2 * threads as usize,
+        };
+        assert_eq!(layout.bands, bands);
         Ok(())
     })
     .unwrap();
@@ -137,6 +144,21 @@ fn parallel_sweeps_converge_like_sequential_ones_and_are_deterministic() {
     assert_eq!(par, again, "bit-identical for a fixed thread count");
 }
 
+/// The banded order is the 2-thread sweep run on one thread: the same bits
+/// at 1 and 2 threads, every step converged, and not the bits of the
+/// default order at 1 thread.
+#[test]
+fn the_banded_order_gives_the_same_bits_at_one_and_two_threads() {
+    let (one, one_reports) = collapse_in_order(1, SweepOrder::Banded);
+    let (two, two_reports) = collapse_in_order(2, SweepOrder::Banded);
+    assert!(one == two, "banded: 1 and 2 threads differ");
+    assert_eq!(one_reports, two_reports);
+    assert!(one_reports.iter().all(|r| r.0));
+    // At 2 threads the default order is the banded one.
+    assert!(collapse_with(2).0 == two);
+    assert!(collapse_with(1).0 != one);
+}
+
 /// A column three grains wide on a floor, with 2 threads: its 4 bands are
 /// narrower than a grain, so contacts spanning three bands go to the seam,
 /// swept by one thread. Every step converges, overlaps stay below 1 % of
@@ -172,7 +194,10 @@ fn narrow_bands_sweep_a_seam_and_odd_thread_counts_converge() {
             seam = seam.max(layout.seam_rows);
             assert_eq!(layout.bands, 2 * threads as usize);
             assert_eq!(layout.conflicts, 0, "{threads} threads: {layout:?}");
-            assert_eq!(layout.shared_unprefetched, 0, "{threads} threads: {layout:?}");
+            assert_eq!(
+                layout.shared_unprefetched, 0,
+                "{threads} threads: {layout:?}"
+            );
         }
         let b = w.bodies();
         let overlap = w.max_overlap();

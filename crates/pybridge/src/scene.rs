@@ -66,7 +66,20 @@ const KEYWORD_ONLY: [&str; 14] = [
 
 const COHESION: [&str; 3] = ["bond", "range", "irreversible"];
 const CONE: [&str; 2] = ["shifted", "unshifted"];
-const SWEEP: [&str; 4] = ["natural", "interleaved", "random", "forward_backward"];
+const SWEEP: [&str; 5] = [
+    "natural",
+    "interleaved",
+    "random",
+    "forward_backward",
+    "banded",
+];
+const SWEEP_ORDERS: [SweepOrder; 5] = [
+    SweepOrder::Natural,
+    SweepOrder::Interleaved,
+    SweepOrder::Random,
+    SweepOrder::ForwardBackward,
+    SweepOrder::Banded,
+];
 const BROAD: [&str; 2] = ["bvh", "grid"];
 
 /// The Scene's defaults: the kernel's, with the tighter solver settings of
@@ -107,14 +120,7 @@ fn set_parameter(p: &mut Parameters, name: &str, value: &Bound<'_, PyAny>) -> Py
         "alert_distance" => p.alert_distance = real(value, name)?,
         "verlet_margin" => p.verlet_margin = real(value, name)?,
         "check_interval" => p.check_interval = count(1)?,
-        "sweep_order" => {
-            p.sweep_order = [
-                SweepOrder::Natural,
-                SweepOrder::Interleaved,
-                SweepOrder::Random,
-                SweepOrder::ForwardBackward,
-            ][choice(value, name, &SWEEP)?]
-        }
+        "sweep_order" => p.sweep_order = SWEEP_ORDERS[choice(value, name, &SWEEP)?],
         "relaxation" => p.relaxation = real(value, name)?,
         "warm_start" => p.warm_start = flag(value, name)?,
         "broad_phase" => {
@@ -208,16 +214,7 @@ fn parameters_dict<'py>(py: Python<'py>, p: &Parameters) -> PyResult<Bound<'py, 
     d.set_item("check_interval", p.check_interval)?;
     d.set_item(
         "sweep_order",
-        enum_name(
-            p.sweep_order,
-            &[
-                SweepOrder::Natural,
-                SweepOrder::Interleaved,
-                SweepOrder::Random,
-                SweepOrder::ForwardBackward,
-            ],
-            &SWEEP,
-        ),
+        enum_name(p.sweep_order, &SWEEP_ORDERS, &SWEEP),
     )?;
     d.set_item("relaxation", p.relaxation)?;
     d.set_item("warm_start", p.warm_start)?;
