@@ -122,7 +122,8 @@ pub struct Parameters {
     pub density: f64,
     /// Threads of the NLGS: 1 is the sequential sweep; k > 1 sweeps 2k
     /// vertical bands of grains, the even ones in parallel then the odd
-    /// ones, which is deterministic for a given k. Default 1 (sweeps use
+    /// ones, which is deterministic for a given k (and, with the banded
+    /// sweep order, the same at 1 and 2 threads). Default 1 (sweeps use
     /// one process per core instead).
     pub threads: u32,
 }

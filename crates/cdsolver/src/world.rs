@@ -154,7 +154,10 @@ pub struct ParallelLayout {
     pub bands: usize,
     /// Rows of the seam, swept by one thread alone.
     pub seam_rows: usize,
-    /// Body slots two bands of one phase would both touch: must be 0.
+    /// Body slots two bands of one phase would both touch: must be 0 at
+    /// `threads > 1` (at 1 thread, in the banded order, the bands are swept
+    /// in turn and the immovable bodies are not copied: the count then only
+    /// describes the layout).
     pub conflicts: usize,
     /// Grains the rows of two threads both touch (in different phases).
     pub shared: usize,
