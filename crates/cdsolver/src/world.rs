@@ -175,9 +175,8 @@ pub struct World {
     /// The solver rows in key order, before the permutation to sweep order.
     rows_by_key: Vec<SolverContact>,
     nlgs: Nlgs,
-    /// The movable grains in x order at the last band partition: re-sorted
-    /// each step (nearly sorted already, so in about linear time).
-    x_order: Vec<u32>,
+    /// Scratch of the band partition: (x, id) of the movable grains.
+    band_keys: Vec<(f64, u32)>,
     /// Scratch of the band partition: each grain's band, each row's owner
     /// band, the sweep order sorted by owner.
     band_of_body: Vec<u32>,
@@ -220,7 +219,7 @@ impl World {
             cohesive: Vec::new(),
             rows_by_key: Vec::new(),
             nlgs: Nlgs::default(),
-            x_order: Vec::new(),
+            band_keys: Vec::new(),
             band_of_body: Vec::new(),
             owner_of_row: Vec::new(),
             sorted_order: Vec::new(),
@@ -653,32 +652,37 @@ impl World {
     }
 
     /// `band_of_body`: the movable grains in `n_bands` bands of equal
-    /// counts by x ([`NO_BAND`] for the immovable bodies).
+    /// counts by x ([`NO_BAND`] for the immovable bodies): band `b` holds
+    /// the grains of ranks `b * per..(b + 1) * per` in the total order
+    /// (x, then id). The band boundaries are found by selection, not by
+    /// sorting (the same bands: a band is a set of ranks).
     fn assign_bands(&mut self, n_bands: usize) {
         let b = &self.state.bodies;
-        let n = b.len();
-        let n_movable = (0..n).filter(|&i| b.inv_mass[i] > 0.0).count();
-        let mut order = std::mem::take(&mut self.x_order);
-        if order.len() != n_movable
-            || order
-                .iter()
-                .any(|&i| i as usize >= n || b.inv_mass[i as usize] == 0.0)
-        {
-            order = (0..n as u32)
-                .filter(|&i| b.inv_mass[i as usize] > 0.0)
-                .collect();
+        let keys = &mut self.band_keys;
+        keys.clear();
+        keys.extend(
+            (0..b.len())
+                .filter(|&i| b.inv_mass[i] > 0.0)
+                .map(|i| (b.x[i], i as u32)),
+        );
+        let by_x = |p: &(f64, u32), q: &(f64, u32)| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1));
+        let per = keys.len().div_ceil(n_bands).max(1);
+        // After each selection, keys[..at] rank below keys[at..].
+        let mut lo = 0;
+        for band in 1..n_bands {
+            let at = band * per;
+            if at >= keys.len() {
+                break;
+            }
+            keys[lo..].select_nth_unstable_by(at - lo, by_x);
+            lo = at;
         }
-        // A total order (x, then id): the same result from any starting order.
-        // The stable sort is adaptive: last step's order is nearly sorted.
-        order.sort_by(|&p, &q| b.x[p as usize].total_cmp(&b.x[q as usize]).then(p.cmp(&q)));
         let band = &mut self.band_of_body;
         band.clear();
-        band.resize(n, NO_BAND);
-        let per = order.len().div_ceil(n_bands).max(1);
-        for (rank, &i) in order.iter().enumerate() {
+        band.resize(b.len(), NO_BAND);
+        for (rank, &(_, i)) in keys.iter().enumerate() {
             band[i as usize] = (rank / per) as u32;
         }
-        self.x_order = order;
     }
 
     /// The solver's body slots, band by band, then the immovable bodies
