@@ -4,8 +4,10 @@
 //! tolerance as the sequential sweep, and results are bit-identical for a
 //! fixed thread count.
 
-use cdsolver::scenario::{CollapseRun, DepositRun, StepConfig};
-use cdsolver::{Parameters, SweepOrder, World};
+use std::sync::OnceLock;
+
+use cdsolver::scenario::{CollapseRun, DepositInfo, DepositRun, StepConfig};
+use cdsolver::{Parameters, SweepOrder, World, WorldState};
 
 const R: f64 = 0.0025;
 const G: f64 = 9.81;
@@ -77,7 +79,7 @@ fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     collapse_in_order(threads, SweepOrder::Interleaved)
 }
 
-fn collapse_in_order(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+fn small_step(threads: u32, order: SweepOrder) -> StepConfig {
     let mut cfg = StepConfig {
         grains: 400,
         width: 0.12,
@@ -85,9 +87,40 @@ fn collapse_in_order(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(bool, f
     };
     cfg.solver.threads = threads;
     cfg.solver.sweep_order = order;
+    cfg
+}
+
+/// A deposit and its collapse, both at `threads` in `order`.
+fn collapse_in_order(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    let cfg = small_step(threads, order);
     let mut dep = DepositRun::new(&cfg, 9).unwrap();
     dep.run(|_, _, _| Ok(())).unwrap();
-    let mut c = CollapseRun::new(dep.world, cfg.clone(), dep.info.clone(), 5.0, 0.04).unwrap();
+    collapse_of(dep.world, &cfg, &dep.info, threads, order)
+}
+
+/// One 1-thread deposit, made once, then collapsed at `threads` in `order`.
+fn collapse_of_one_deposit(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    static DEPOSIT: OnceLock<(WorldState, DepositInfo)> = OnceLock::new();
+    let (state, info) = DEPOSIT.get_or_init(|| {
+        let mut dep = DepositRun::new(&small_step(1, SweepOrder::Interleaved), 9).unwrap();
+        dep.run(|_, _, _| Ok(())).unwrap();
+        (dep.world.state().clone(), dep.info)
+    });
+    let mut state = state.clone();
+    state.params.threads = threads;
+    state.params.sweep_order = order;
+    let cfg = small_step(threads, order);
+    collapse_of(World::from_state(state), &cfg, info, threads, order)
+}
+
+fn collapse_of(
+    world: World,
+    cfg: &StepConfig,
+    info: &DepositInfo,
+    threads: u32,
+    order: SweepOrder,
+) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    let mut c = CollapseRun::new(world, cfg.clone(), info.clone(), 5.0, 0.04).unwrap();
     let mut reports = Vec::new();
     let mut shared = 0;
     c.run(|w, r, _| {
@@ -149,14 +182,15 @@ fn parallel_sweeps_converge_like_sequential_ones_and_are_deterministic() {
 /// default order at 1 thread.
 #[test]
 fn the_banded_order_gives_the_same_bits_at_one_and_two_threads() {
-    let (one, one_reports) = collapse_in_order(1, SweepOrder::Banded);
-    let (two, two_reports) = collapse_in_order(2, SweepOrder::Banded);
+    let run = collapse_of_one_deposit;
+    let (one, one_reports) = run(1, SweepOrder::Banded);
+    let (two, two_reports) = run(2, SweepOrder::Banded);
     assert!(one == two, "banded: 1 and 2 threads differ");
     assert_eq!(one_reports, two_reports);
     assert!(one_reports.iter().all(|r| r.0));
     // At 2 threads the default order is the banded one.
-    assert!(collapse_with(2).0 == two);
-    assert!(collapse_with(1).0 != one);
+    assert!(run(2, SweepOrder::Interleaved).0 == two);
+    assert!(run(1, SweepOrder::Interleaved).0 != one);
 }
 
 /// A column three grains wide on a floor, with 2 threads: its 4 bands are
