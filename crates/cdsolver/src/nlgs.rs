@@ -638,6 +638,16 @@ fn local_update<L: Lanes, const CHECK: bool, const RELAX: bool, const SHIFTED: b
 }
 
 impl CheckAcc {
+    /// The sums of several ranges' sums, in the order given (every thread
+    /// adds the bands' sums in band order, so all decide alike).
+    fn total(parts: impl Iterator<Item = CheckAcc>) -> CheckAcc {
+        parts.fold(CheckAcc::default(), |t, p| CheckAcc {
+            sum_dw2: t.sum_dw2 + p.sum_dw2,
+            max_dw2: t.max_dw2.max(p.max_dw2),
+            sum_wr2: t.sum_wr2 + p.sum_wr2,
+        })
+    }
+
     #[inline(always)]
     fn add(&mut self, dw2: f64, wr2: f64) {
         self.sum_dw2 += dw2;
@@ -952,14 +962,6 @@ fn solve_bands_in_turn(
 ) -> SolveStats {
     let n_bands = band_ends.len();
     assert!(n_bands >= 2 && band_ends[n_bands - 1] <= rows.len);
-    let band = |b: usize| {
-        let lo = if b == 0 { 0 } else { band_ends[b - 1] };
-        if b == n_bands {
-            (band_ends[n_bands - 1], rows.len)
-        } else {
-            (lo, band_ends[b])
-        }
-    };
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
@@ -972,21 +974,14 @@ fn solve_bands_in_turn(
         let check = is_check_pass(iter, s);
         let phases = (0..n_bands).step_by(2).chain((1..n_bands).step_by(2));
         for b in phases.chain(std::iter::once(n_bands)) {
-            let (lo, hi) = band(b);
-            let (mine, my_pairs) = (rows.range(lo, hi), &pairs[lo..hi]);
+            let range = band_rows(band_ends, rows.len, b);
+            let acc = sweep_rows(rows, pairs, view, s, range, check, backward);
             if check {
-                partial[b] = sweep_view::<true>(mine, my_pairs, view, s, backward);
-            } else {
-                sweep_view::<false>(mine, my_pairs, view, s, backward);
+                partial[b] = acc;
             }
         }
         if check {
-            let mut total = CheckAcc::default();
-            for p in &partial {
-                total.sum_dw2 += p.sum_dw2;
-                total.max_dw2 = total.max_dw2.max(p.max_dw2);
-                total.sum_wr2 += p.sum_wr2;
-            }
+            let total = CheckAcc::total(partial.iter().copied());
             if decide(&total, rows.len, s, &mut stats) {
                 break;
             }
@@ -994,6 +989,37 @@ fn solve_bands_in_turn(
     }
     stats.iterations = iter;
     stats
+}
+
+/// Rows `lo..hi` of band `b`, or of the seam when `b` is the band count.
+fn band_rows(band_ends: &[usize], n_rows: usize, b: usize) -> (usize, usize) {
+    let lo = if b == 0 { 0 } else { band_ends[b - 1] };
+    let hi = if b == band_ends.len() {
+        n_rows
+    } else {
+        band_ends[b]
+    };
+    (lo, hi)
+}
+
+/// One sweep of rows `lo..hi` (a band or the seam); its convergence sums on
+/// a check pass (zeros otherwise).
+#[allow(clippy::too_many_arguments)]
+fn sweep_rows(
+    rows: RowsView,
+    pairs: &[bool],
+    view: BodyView,
+    s: &SolveSettings,
+    (lo, hi): (usize, usize),
+    check: bool,
+    backward: bool,
+) -> CheckAcc {
+    let (mine, my_pairs) = (rows.range(lo, hi), &pairs[lo..hi]);
+    if check {
+        sweep_view::<true>(mine, my_pairs, view, s, backward)
+    } else {
+        sweep_view::<false>(mine, my_pairs, view, s, backward)
+    }
 }
 
 /// The bands of the parallel sweep (see [`Nlgs::band_ends`] and
@@ -1054,8 +1080,8 @@ fn solve_parallel(
     assert!(band_ends.windows(2).all(|w| w[0] <= w[1]) && band_ends[n_bands - 1] <= rows.len);
     let k = n_bands / 2;
     let n_rows = rows.len;
-    let band = |b: usize| (if b == 0 { 0 } else { band_ends[b - 1] }, band_ends[b]);
-    let seam = (band_ends[n_bands - 1], n_rows);
+    let band = |b: usize| band_rows(band_ends, n_rows, b);
+    let seam = band(n_bands);
     let has_seam = seam.1 > seam.0;
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
@@ -1067,17 +1093,10 @@ fn solve_parallel(
         .map(|_| Mutex::new(CheckAcc::default()))
         .collect();
     let result = Mutex::new(SolveStats::default());
-    let sweep_rows = |(lo, hi): (usize, usize), check: bool, backward: bool| {
-        // Bands and the seam are disjoint row ranges, each swept by one
-        // thread between two barriers.
-        let mine = rows.range(lo, hi);
-        let my_pairs = &pairs[lo..hi];
-        if check {
-            sweep_view::<true>(mine, my_pairs, view, s, backward)
-        } else {
-            sweep_view::<false>(mine, my_pairs, view, s, backward)
-        }
-    };
+    // Bands and the seam are disjoint row ranges, each swept by one thread
+    // between two barriers.
+    let sweep_rows =
+        |range, check, backward| sweep_rows(rows, pairs, view, s, range, check, backward);
     let worker = |t: usize| {
         let mut stats = SolveStats::default();
         let mut iter = 0u32;
@@ -1111,13 +1130,8 @@ fn solve_parallel(
                 barrier.wait();
             }
             if check {
-                let mut total = CheckAcc::default();
-                for p in &partial[parity..parity + slots] {
-                    let p = *p.lock().unwrap();
-                    total.sum_dw2 += p.sum_dw2;
-                    total.max_dw2 = total.max_dw2.max(p.max_dw2);
-                    total.sum_wr2 += p.sum_wr2;
-                }
+                let parts = partial[parity..parity + slots].iter();
+                let total = CheckAcc::total(parts.map(|p| *p.lock().unwrap()));
                 if decide(&total, n_rows, s, &mut stats) {
                     break;
                 }
