@@ -317,27 +317,72 @@ rc, sbm = sn.SBM_from_csparse(2, sn.NM_csc(sn.NumericsMatrix(W)))
 M = sn.NM_new_SBM(m, m, sbm)
 q, mu = np.ascontiguousarray(data["q"]), np.ascontiguousarray(data["mu"])
 problem = sn.FrictionContactProblem(2, M, q, mu)
-out = {}
-# "from_granstep" starts from granstep's impulses: a cross-check of the rebuilt
-# problem (it should stop at once if granstep's solution is one in Siconos' measure).
-starts = (("cold", np.zeros(m)), ("warm", data["r_warm"]), ("from_granstep", data["r_granstep"]))
-for name, r0 in starts:
+tol = float(data["tol"])
+
+
+def nsgs(r0, max_iter):
     opts = sn.SolverOptions(sn.SICONOS_FRICTION_2D_NSGS)
-    opts.dparam[sn.SICONOS_DPARAM_TOL] = float(data["tol"])
-    opts.iparam[sn.SICONOS_IPARAM_MAX_ITER] = int(data["max_iter"])
+    opts.dparam[sn.SICONOS_DPARAM_TOL] = tol
+    opts.iparam[sn.SICONOS_IPARAM_MAX_ITER] = int(max_iter)
     r = np.array(r0, dtype=float)
     v = np.zeros(m)
     t = time.perf_counter()
     info = sn.fc2d_driver(problem, r, v, opts)
     seconds = time.perf_counter() - t
-    out[name] = {
+    return {
         "info": int(info),
         "seconds": seconds,
         "iterations": int(opts.iparam[sn.SICONOS_IPARAM_ITER_DONE]),
         "error": float(opts.dparam[sn.SICONOS_DPARAM_RESIDU]),
     }
+
+
+def fewest_iterations(r0, cap=100000):
+    # The smallest k whose k-th NSGS iterate has error <= tol in Siconos'
+    # own measure (doubling, then bisection; each run starts again from r0).
+    k, run = 1, nsgs(r0, 1)
+    while run["error"] > tol and k < cap:
+        lo, k = k, min(2 * k, cap)
+        run = nsgs(r0, k)
+    if run["error"] > tol:
+        return None
+    lo = k // 2 if k > 1 else 0
+    while k - lo > 1:
+        mid = (lo + k) // 2
+        trial = nsgs(r0, mid)
+        if trial["error"] <= tol:
+            k, run = mid, trial
+        else:
+            lo = mid
+    return run
+
+
+out = {}
+# "from_granstep" starts from granstep's impulses: a cross-check of the rebuilt
+# problem (it should stop at once if granstep's solution is one in Siconos' measure).
+starts = (("cold", np.zeros(m)), ("warm", data["r_warm"]), ("from_granstep", data["r_granstep"]))
+for name, r0 in starts:
+    out[name] = nsgs(r0, int(data["max_iter"]))
+# One measure for both solvers: Siconos' fc2d error (max_iter = 0 evaluates
+# the given impulses without iterating), of granstep's iterates after k sweeps
+# and of Siconos' own after k iterations.
+out["common"] = {}
+for name, r0 in starts[:2]:
+    errors = [nsgs(z, 0)["error"] for z in data[f"gs_{name}_iterates"]]
+    out["common"][name] = {"siconos": fewest_iterations(r0), "granstep_errors": errors}
 print(json.dumps(out))
 """
+
+
+def _format_common(c: dict[str, Any]) -> str:
+    gs, si = c["granstep"], c["siconos"]
+    if gs is None or si is None:
+        return "not reached " + ("by granstep" if gs is None else "by Siconos")
+    return (
+        f"siconos {1e3 * si['seconds']:.2f} ms / {si['iterations']} it, "
+        f"granstep {1e3 * gs['seconds']:.2f} ms / {gs['iterations']} it, "
+        f"ratio {c['time_ratio']:.1f}"
+    )
 
 
 def _siconos_python() -> tuple[str | None, str]:
@@ -446,9 +491,11 @@ def _contact_problem(scene: Any, before: Any) -> dict[str, np.ndarray]:
     }
 
 
-def _granstep_solve(scene: Any, warm: bool) -> dict[str, Any]:
+def _granstep_solve(scene: Any, warm: bool, threads: int = 1) -> dict[str, Any]:
     s = scene.copy()
     _single_thread(s)
+    if threads > 1 and "threads" in s.params:
+        s.set_params(threads=threads)
     if not warm:
         s.set_params(warm_start=False)
     t = time.perf_counter()
@@ -462,6 +509,49 @@ def _granstep_solve(scene: Any, warm: bool) -> dict[str, Any]:
         "converged": last["converged"],
         "residual": last["residual"],
         "updates_per_s": last["iterations"] * last["contacts"] / max(last["solve_seconds"], 1e-12),
+    }
+
+
+#: Sweep counts at which granstep's iterates are measured in Siconos' error
+#: (granstep checks its own convergence every 10 sweeps, and after the first).
+COMMON_SWEEPS = (1, *range(10, 200, 10), *range(200, 1000, 50), *range(1000, 5001, 250))
+
+
+def _granstep_iterates(before: Any, warm: bool) -> tuple[list[int], np.ndarray, list[float]]:
+    """granstep's impulses (fc2d order) after k sweeps, for each k of COMMON_SWEEPS.
+
+    Each is one step from ``before`` with ``tolerance = 1e-30`` and
+    ``max_iterations = k``; also the solve time of each.
+    """
+    iterates, seconds = [], []
+    for k in COMMON_SWEEPS:
+        s = before.copy()
+        _single_thread(s)
+        s.set_params(tolerance=1e-30, max_iterations=k, warm_start=warm)
+        s.step()
+        c = s.contacts()
+        z = np.empty(2 * c.height)
+        z[0::2] = c["fn"].to_numpy() * s.dt
+        z[1::2] = c["ft"].to_numpy() * s.dt
+        iterates.append(z)
+        seconds.append(s.last_step["solve_seconds"])
+    return list(COMMON_SWEEPS), np.array(iterates), seconds
+
+
+def _common_measure(
+    sic: dict[str, Any], sweeps: list[int], seconds: list[float], start: str, tol: float
+) -> dict[str, Any]:
+    """Both solvers' fewest iterations to reach ``tol`` in Siconos' error measure."""
+    errors = sic["common"][start]["granstep_errors"]
+    k = next((i for i, e in enumerate(errors) if e <= tol), None)
+    gs = None if k is None else {"iterations": sweeps[k], "seconds": seconds[k], "error": errors[k]}
+    si = sic["common"][start]["siconos"]
+    ratio = None if gs is None or si is None else si["seconds"] / max(gs["seconds"], 1e-12)
+    return {
+        "granstep": gs,
+        "siconos": si,
+        "time_ratio": ratio,
+        "granstep_errors": [{"sweeps": n, "error": e} for n, e in zip(sweeps, errors, strict=True)],
     }
 
 
@@ -483,12 +573,22 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         _single_thread(before)
         gs_warm = _granstep_solve(scene, warm=True)
         gs_cold = _granstep_solve(scene, warm=False)
+        gs_warm_2t = _granstep_solve(scene, warm=True, threads=2)
         stepped = scene.copy()
         _single_thread(stepped)
         stepped.step()
         prob = _contact_problem(stepped, before)
+        sweeps, cold_iterates, cold_seconds = _granstep_iterates(before, warm=False)
+        _, warm_iterates, warm_seconds = _granstep_iterates(before, warm=True)
         path = workdir / f"fc2d-{name}.npz"
-        np.savez(path, tol=tol, max_iter=100000, **prob)
+        np.savez(
+            path,
+            tol=tol,
+            max_iter=100000,
+            gs_cold_iterates=cold_iterates,
+            gs_warm_iterates=warm_iterates,
+            **prob,
+        )
         try:
             p = subprocess.run(
                 [exe, "-c", _SICONOS_SOLVE, str(path)],
@@ -507,6 +607,11 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         for run in ("cold", "warm", "from_granstep"):
             s = sic[run]
             s["updates_per_s"] = s["iterations"] * contacts / max(s["seconds"], 1e-12)
+        common = {
+            "cold": _common_measure(sic, sweeps, cold_seconds, "cold", tol),
+            "warm": _common_measure(sic, sweeps, warm_seconds, "warm", tol),
+        }
+        del sic["common"]
         problems.append(
             {
                 "name": name,
@@ -514,9 +619,13 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
                 "tolerance": tol,
                 "granstep_warm": gs_warm,
                 "granstep_cold": gs_cold,
+                "granstep_warm_2_threads": gs_warm_2t,
                 "siconos": sic,
                 "time_ratio_cold": sic["cold"]["seconds"] / max(gs_cold["seconds"], 1e-12),
                 "time_ratio_warm": sic["warm"]["seconds"] / max(gs_warm["seconds"], 1e-12),
+                "time_ratio_warm_2_threads": sic["warm"]["seconds"]
+                / max(gs_warm_2t["seconds"], 1e-12),
+                "common_measure": common,
             }
         )
     return {
@@ -526,7 +635,9 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         "solver": "fc2d_nsgs (SICONOS_FRICTION_2D_NSGS), sparse-block W",
         "note": "Siconos' tolerance is on its own error measure (fc2d_compute_error), "
         "granstep's on the QM/16 test: same number, different measures; "
-        "'from_granstep' is Siconos started from granstep's impulses",
+        "'from_granstep' is Siconos started from granstep's impulses; "
+        "'common_measure': each solver's fewest iterations (granstep: at its check "
+        "points) whose iterate has Siconos' error <= tolerance, and their time",
         "problems": problems,
     }
 
@@ -811,7 +922,14 @@ def format_table(res: dict[str, Any]) -> str:
                 f"\n    warm: siconos {1e3 * si['warm']['seconds']:.2f} ms / "
                 f"{si['warm']['iterations']} it, granstep {1e3 * gw['seconds']:.2f} ms / "
                 f"{gw['iterations']} it, ratio {p['time_ratio_warm']:.1f}"
-                f"\n    updates/s: siconos {si['cold']['updates_per_s']:.3g}, "
+                f"\n    warm, granstep at 2 threads: {1e3 * p['granstep_warm_2_threads']['seconds']:.2f}"
+                f" ms, ratio {p['time_ratio_warm_2_threads']:.1f} (Siconos is serial)"
+                + "".join(
+                    f"\n    {start}, both to Siconos' error <= tol: "
+                    + _format_common(p["common_measure"][start])
+                    for start in ("cold", "warm")
+                )
+                + f"\n    updates/s: siconos {si['cold']['updates_per_s']:.3g}, "
                 f"granstep {gc['updates_per_s']:.3g}; Siconos from granstep's solution: "
                 f"{si['from_granstep']['iterations']} it, error {si['from_granstep']['error']:.2e}"
             )

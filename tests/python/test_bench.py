@@ -58,6 +58,15 @@ def test_quick_bench_siconos_section_ran_or_says_why(quick_bench: tuple[Path, di
         assert "error" not in p, p.get("error")
         assert p["siconos"]["cold"]["iterations"] >= 1
         assert p["granstep_cold"]["converged"]
+        assert p["granstep_warm_2_threads"]["converged"]
+        # In one measure (Siconos' own error) both solvers reach the tolerance,
+        # and more sweeps leave granstep's iterate closer to a solution.
+        for start in ("cold", "warm"):
+            c = p["common_measure"][start]
+            assert c["granstep"] is not None and c["siconos"] is not None
+            assert c["granstep"]["error"] <= p["tolerance"] >= c["siconos"]["error"]
+            errors = [e["error"] for e in c["granstep_errors"]]
+            assert errors[-1] < errors[0]
 
 
 def test_quick_bench_self_and_sweep_orders(quick_bench: tuple[Path, dict]) -> None:
