@@ -914,6 +914,7 @@ def format_table(res: dict[str, Any]) -> str:
                 lines.append(f"  {p['name']}: failed: {p['error'][:300]}")
                 continue
             si, gw, gc = p["siconos"], p["granstep_warm"], p["granstep_cold"]
+            g2, r2 = p["granstep_warm_2_threads"], p["time_ratio_warm_2_threads"]
             lines.append(
                 f"  {p['name']} ({p['contacts']} contacts, tol {p['tolerance']:.3g}):"
                 f"\n    cold: siconos {1e3 * si['cold']['seconds']:.2f} ms / "
@@ -922,8 +923,8 @@ def format_table(res: dict[str, Any]) -> str:
                 f"\n    warm: siconos {1e3 * si['warm']['seconds']:.2f} ms / "
                 f"{si['warm']['iterations']} it, granstep {1e3 * gw['seconds']:.2f} ms / "
                 f"{gw['iterations']} it, ratio {p['time_ratio_warm']:.1f}"
-                f"\n    warm, granstep at 2 threads: {1e3 * p['granstep_warm_2_threads']['seconds']:.2f}"
-                f" ms, ratio {p['time_ratio_warm_2_threads']:.1f} (Siconos is serial)"
+                f"\n    warm, granstep at 2 threads: "
+                f"{1e3 * g2['seconds']:.2f} ms, ratio {r2:.1f} (Siconos is serial)"
                 + "".join(
                     f"\n    {start}, both to Siconos' error <= tol: "
                     + _format_common(p["common_measure"][start])
