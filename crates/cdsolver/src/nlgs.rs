@@ -14,7 +14,7 @@
 //! register each, and the hot loop streams memory; body velocities are packed per body with a
 //! zero-velocity sentinel body for walls, so the loop has no branch.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 
 use rand::Rng;
@@ -837,11 +837,6 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     acc
 }
 
-/// A spinning barrier: sweeps last tens of microseconds, less than waking a
-/// sleeping thread costs, so the band threads wait by spinning. A thread
-/// that spins long (the machine is oversubscribed: its partner is not
-/// running) sleeps until the last thread arrives, so that it gives its
-/// core to the thread it waits for.
 /// How long a band thread spins at a barrier before it sleeps. Waits are
 /// a few microseconds when every thread has its core; oversubscribed, a
 /// longer spin holds the core the awaited thread needs: two 2-thread runs
@@ -851,13 +846,35 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(SPIN_US);
 const SPIN_US: u64 = 10;
 
+/// A spinning barrier: sweeps last tens of microseconds, less than waking a
+/// sleeping thread costs, so the band threads wait by spinning. A thread
+/// that spins long (the machine is oversubscribed: its partner is not
+/// running) sleeps until the last thread arrives, so that it gives its
+/// core to the thread it waits for.
+///
+/// A thread that panics poisons the barrier (see [`PoisonOnPanic`]): the
+/// others, spinning or asleep, are let through and told so, and stop,
+/// instead of waiting for ever for a thread that will not come; the panic
+/// then reaches the caller of the solve.
 struct SpinBarrier {
     n: usize,
     count: AtomicUsize,
     generation: AtomicUsize,
     sleepers: AtomicUsize,
+    poisoned: AtomicBool,
     lock: Mutex<()>,
     wake: Condvar,
+}
+
+/// Poisons its barrier if dropped while its thread unwinds from a panic.
+struct PoisonOnPanic<'a>(&'a SpinBarrier);
+
+impl Drop for PoisonOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.poison();
+        }
+    }
 }
 
 impl SpinBarrier {
@@ -867,23 +884,24 @@ impl SpinBarrier {
             count: AtomicUsize::new(0),
             generation: AtomicUsize::new(0),
             sleepers: AtomicUsize::new(0),
+            poisoned: AtomicBool::new(false),
             lock: Mutex::new(()),
             wake: Condvar::new(),
         }
     }
 
-    fn wait(&self) {
+    /// Lets no thread through before all `n` have arrived. Returns false if
+    /// the barrier was poisoned (a thread panicked): the caller must stop.
+    #[must_use]
+    fn wait(&self) -> bool {
         let g = self.generation.load(Ordering::Acquire);
+        if self.poisoned.load(Ordering::SeqCst) {
+            return false;
+        }
         if self.count.fetch_add(1, Ordering::AcqRel) + 1 == self.n {
             self.count.store(0, Ordering::Relaxed);
-            // SeqCst with the sleepers' count: a thread about to sleep
-            // either sees the new generation or is seen and woken.
-            self.generation.fetch_add(1, Ordering::SeqCst);
-            if self.sleepers.load(Ordering::SeqCst) > 0 {
-                let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
-                self.wake.notify_all();
-            }
-            return;
+            self.release();
+            return !self.poisoned.load(Ordering::SeqCst);
         }
         let start = std::time::Instant::now();
         let mut spins = 0u32;
@@ -899,8 +917,26 @@ impl SpinBarrier {
                 guard = self.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
             }
             self.sleepers.fetch_sub(1, Ordering::SeqCst);
-            return;
+            break;
         }
+        !self.poisoned.load(Ordering::SeqCst)
+    }
+
+    /// Opens the barrier: a new generation, and the sleepers woken.
+    fn release(&self) {
+        // SeqCst with the sleepers' count: a thread about to sleep
+        // either sees the new generation or is seen and woken.
+        self.generation.fetch_add(1, Ordering::SeqCst);
+        if self.sleepers.load(Ordering::SeqCst) > 0 {
+            let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.wake.notify_all();
+        }
+    }
+
+    /// Lets every waiting thread through, now and at every later wait.
+    fn poison(&self) {
+        self.poisoned.store(true, Ordering::SeqCst);
+        self.release();
     }
 }
 
@@ -1098,6 +1134,7 @@ fn solve_parallel(
     let sweep_rows =
         |range, check, backward| sweep_rows(rows, pairs, view, s, range, check, backward);
     let worker = |t: usize| {
+        let _poison = PoisonOnPanic(&barrier);
         let mut stats = SolveStats::default();
         let mut iter = 0u32;
         while iter < s.max_iterations {
@@ -1118,7 +1155,9 @@ fn solve_parallel(
                 if check {
                     *partial[parity + b].lock().unwrap() = acc;
                 }
-                barrier.wait();
+                if !barrier.wait() {
+                    return; // another thread panicked
+                }
             }
             if has_seam {
                 if t == 0 {
@@ -1127,7 +1166,9 @@ fn solve_parallel(
                         *partial[parity + n_bands].lock().unwrap() = acc;
                     }
                 }
-                barrier.wait();
+                if !barrier.wait() {
+                    return;
+                }
             }
             if check {
                 let parts = partial[parity..parity + slots].iter();
@@ -1157,6 +1198,47 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    /// A thread that panics between two barriers releases the others, which
+    /// spin or sleep there (they are told to stop), so that the solve ends
+    /// with the panic instead of hanging.
+    #[test]
+    fn a_panicking_thread_releases_the_others_at_the_barrier() {
+        let n = 3;
+        let (done, finished) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let barrier = SpinBarrier::new(n);
+            let stopped = AtomicUsize::new(0);
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                std::thread::scope(|scope| {
+                    for t in 0..n {
+                        let (barrier, stopped) = (&barrier, &stopped);
+                        scope.spawn(move || {
+                            let _poison = PoisonOnPanic(barrier);
+                            for round in 0..1000 {
+                                if t == 1 && round == 7 {
+                                    // Late, so that the others sleep first.
+                                    std::thread::sleep(std::time::Duration::from_millis(2));
+                                    panic!("injected");
+                                }
+                                if !barrier.wait() {
+                                    stopped.fetch_add(1, Ordering::SeqCst);
+                                    return;
+                                }
+                            }
+                        });
+                    }
+                })
+            }));
+            done.send((outcome.is_err(), stopped.load(Ordering::SeqCst)))
+                .unwrap();
+        });
+        let (panicked, stopped) = finished
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("the other threads still wait at the barrier");
+        assert!(panicked, "the panic reaches the caller");
+        assert_eq!(stopped, n - 1, "every other thread was told to stop");
+    }
+
     /// The barrier lets no thread through before all have arrived, whether
     /// the others spin or sleep (a late thread makes them sleep), round
     /// after round.
@@ -1176,7 +1258,7 @@ mod tests {
                             std::thread::sleep(std::time::Duration::from_micros(300));
                         }
                         count.fetch_add(1, Ordering::SeqCst);
-                        barrier.wait();
+                        assert!(barrier.wait());
                         assert_eq!(count.load(Ordering::SeqCst), n, "round {round}");
                     }
                 });
