@@ -1,16 +1,25 @@
-"""Are two sweeps the same? ``granstep compare A B [--frames]``.
+"""Are two sweeps the same? ``granstep compare A B [--frames] [--rtol R] [--atol A]``.
 
 Reproducibility, checked rather than claimed: the catalogs of two sweep
 directories are joined on the run name and compared column by column (every
 column but wall times, paths and errors), and with ``--frames`` the recorded
-frames of every run common to both are compared value for value (bit for
-bit: polars compares floats exactly). Exit status 0 when everything matches,
-1 otherwise, with what differs.
+frames of every run common to both are compared value for value. Exit status
+0 when everything matches, 1 otherwise, with what differs and by how much.
+
+By default the comparison is exact (bit for bit: polars compares floats
+exactly), which is what the same config and seed must give. With a tolerance,
+two floats ``x`` (of A) and ``y`` (of B) match when
+``|x - y| <= atol + rtol * |y|`` (numpy's ``isclose`` rule), or when both are
+null, or both NaN; other types must still be equal. That is for comparing
+what is not bit-identical by design: another thread count, another release,
+another machine's libm. Frames of two runs match only if they hold the same
+frames and grains.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,28 +45,75 @@ class SweepComparison:
     #: Runs whose frames were compared, and those that differ.
     frames_compared: int = 0
     frames_differ: list[str] = field(default_factory=list)
+    #: The tolerance of the comparison (0, 0: exact).
+    rtol: float = 0.0
+    atol: float = 0.0
+    #: Largest |x - y| of each float column (catalog) among the common runs,
+    #: and of each frame column among the compared frames (key "frames.<col>").
+    max_abs_diff: dict[str, float] = field(default_factory=dict)
 
     @property
     def identical(self) -> bool:
+        """Nothing differs beyond the tolerance (bit for bit at the default)."""
         return not (self.columns or self.only_in_a or self.only_in_b or self.frames_differ)
+
+    @property
+    def exact(self) -> bool:
+        """The comparison was bit for bit (no tolerance)."""
+        return self.rtol == 0.0 and self.atol == 0.0
 
     def text(self) -> str:
         lines = [f"{self.runs} runs in both sweeps"]
         if self.only_in_a or self.only_in_b:
             lines.append(f"only in A: {self.only_in_a}; only in B: {self.only_in_b}")
         for col, names in self.columns.items():
-            lines.append(f"column {col} differs in {len(names)} runs: {names[:5]}")
+            diff = self.max_abs_diff.get(col)
+            by = f" (largest |difference| {diff:.3g})" if diff is not None else ""
+            lines.append(f"column {col} differs in {len(names)} runs{by}: {names[:5]}")
         if self.frames_compared:
             lines.append(
                 f"frames of {self.frames_compared} runs compared: "
                 + (
                     f"{len(self.frames_differ)} differ {self.frames_differ[:5]}"
                     if self.frames_differ
-                    else "identical"
+                    else ("identical" if self.exact else "match")
                 )
             )
-        lines.append("identical" if self.identical else "DIFFERENT")
+            worst = {k[7:]: v for k, v in self.max_abs_diff.items() if k.startswith("frames.")}
+            if worst and any(v > 0 for v in worst.values()):
+                lines.append(
+                    "largest |difference| in the frames: "
+                    + ", ".join(f"{c} {v:.3g}" for c, v in worst.items())
+                )
+        if not self.identical:
+            lines.append("DIFFERENT")
+        elif self.exact:
+            lines.append("identical")
+        else:
+            lines.append(f"the same within rtol = {self.rtol:g}, atol = {self.atol:g}")
         return "\n".join(lines)
+
+
+def _check_tolerance(name: str, value: float) -> float:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name}: {value!r} (a finite number >= 0)")
+    return float(value)
+
+
+def _matches(x: pl.Series, y: pl.Series, rtol: float, atol: float) -> pl.Series:
+    """Element-wise: x and y equal, or (floats) within the tolerance; nulls match nulls."""
+    both_null = x.is_null() & y.is_null()
+    if x.dtype.is_float() and y.dtype.is_float():
+        close = (x == y) | ((x - y).abs() <= atol + rtol * y.abs()) | (x.is_nan() & y.is_nan())
+        return (close | both_null).fill_null(False)
+    return ((x == y) | both_null).fill_null(False)
+
+
+def _largest_difference(x: pl.Series, y: pl.Series) -> float | None:
+    if not (x.dtype.is_float() and y.dtype.is_float()):
+        return None
+    d = (x - y).abs().drop_nulls().drop_nans()
+    return float(d.max()) if d.len() else 0.0
 
 
 def _frames(run_dir: Path) -> pl.DataFrame:
@@ -65,10 +121,42 @@ def _frames(run_dir: Path) -> pl.DataFrame:
     return pl.read_parquet(parts).sort("frame", "id") if parts else pl.DataFrame()
 
 
-def compare_sweeps(a: str | Path, b: str | Path, frames: bool = False) -> SweepComparison:
-    """Compare the sweeps in directories ``a`` and ``b`` (see the module text)."""
+def _frames_match(
+    fa: pl.DataFrame, fb: pl.DataFrame, rtol: float, atol: float, worst: dict[str, float]
+) -> bool:
+    if fa.columns != fb.columns or fa.height != fb.height:
+        return False
+    if rtol == 0.0 and atol == 0.0 and fa.equals(fb, null_equal=True):
+        for c in fa.columns:
+            if fa[c].dtype.is_float():
+                worst.setdefault(f"frames.{c}", 0.0)
+        return True
+    same = True
+    for c in fa.columns:
+        x, y = fa[c], fb[c]
+        diff = _largest_difference(x, y)
+        if diff is not None:
+            key = f"frames.{c}"
+            worst[key] = max(worst.get(key, 0.0), diff)
+        if not _matches(x, y, rtol, atol).all():
+            same = False
+    return same
+
+
+def compare_sweeps(
+    a: str | Path,
+    b: str | Path,
+    frames: bool = False,
+    rtol: float = 0.0,
+    atol: float = 0.0,
+) -> SweepComparison:
+    """Compare the sweeps in directories ``a`` and ``b`` (see the module text).
+
+    ``rtol``, ``atol``: the tolerance on floats (default 0, 0: bit for bit).
+    """
     from granstep.sweep import load_catalog
 
+    rtol, atol = _check_tolerance("rtol", rtol), _check_tolerance("atol", atol)
     ca, cb = load_catalog(a), load_catalog(b)
     names_a, names_b = set(ca["name"]), set(cb["name"])
     common = [c for c in ca.columns if c in cb.columns and c not in UNCOMPARED and c != "name"]
@@ -79,10 +167,15 @@ def compare_sweeps(a: str | Path, b: str | Path, frames: bool = False) -> SweepC
         runs=joined.height,
         only_in_a=sorted(names_a - names_b),
         only_in_b=sorted(names_b - names_a),
+        rtol=rtol,
+        atol=atol,
     )
     for col in common:
         x, y = joined[col], joined[f"{col}__b"]
-        same = ((x == y) | (x.is_null() & y.is_null())).fill_null(False)
+        diff = _largest_difference(x, y)
+        if diff is not None:
+            out.max_abs_diff[col] = diff
+        same = _matches(x, y, rtol, atol)
         if not same.all():
             out.columns[col] = joined.filter(~same)["name"].to_list()
     if frames:
@@ -91,7 +184,7 @@ def compare_sweeps(a: str | Path, b: str | Path, frames: bool = False) -> SweepC
         for name in sorted(names_a & names_b):
             fa, fb = _frames(Path(a) / pa[name]), _frames(Path(b) / pb[name])
             out.frames_compared += 1
-            if not fa.equals(fb, null_equal=True):
+            if not _frames_match(fa, fb, rtol, atol, out.max_abs_diff):
                 out.frames_differ.append(name)
     return out
 
@@ -103,11 +196,24 @@ def add_compare_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("a", metavar="SWEEP_DIR_A")
     p.add_argument("b", metavar="SWEEP_DIR_B")
     p.add_argument("--frames", action="store_true", help="also compare every run's frames")
+    p.add_argument(
+        "--rtol",
+        type=float,
+        default=0.0,
+        help="relative tolerance on floats: |a - b| <= atol + rtol |b| (default 0: exact)",
+    )
+    p.add_argument(
+        "--atol", type=float, default=0.0, help="absolute tolerance on floats (default 0: exact)"
+    )
     p.set_defaults(func=_handler)
     return p
 
 
 def _handler(args: argparse.Namespace) -> int:
-    result = compare_sweeps(args.a, args.b, frames=args.frames)
+    try:
+        result = compare_sweeps(args.a, args.b, frames=args.frames, rtol=args.rtol, atol=args.atol)
+    except ValueError as e:
+        print(f"granstep compare: {e}")
+        return 2
     print(result.text())
     return 0 if result.identical else 1

@@ -158,6 +158,48 @@ def test_compare_reports_what_differs(local_sweep: Path, tmp_path: Path) -> None
     assert out.returncode == 1 and "tm_T" in out.stdout and "DIFFERENT" in out.stdout
 
 
+def test_compare_with_a_tolerance(local_sweep: Path, tmp_path: Path) -> None:
+    """A copy of the sweep with one run's x moved by 1e-9 m and one metric by
+    1e-12: exact comparison catches both and says by how much; a tolerance
+    above the change lets them match, one below it does not."""
+    import shutil
+
+    from granstep.compare import compare_sweeps
+
+    other = tmp_path / "copy"
+    shutil.copytree(local_sweep, other)
+    part = sorted((other / "runs" / "b5-s1" / "frames").glob("part-*.parquet"))[0]
+    pl.read_parquet(part).with_columns(pl.col("x") + 1e-9).write_parquet(part)
+    cat = pl.read_parquet(other / "catalog.parquet")
+    cat = cat.with_columns(
+        pl.when(pl.col("name") == "b0-s0")
+        .then(pl.col("tm_T") * (1 + 1e-12))
+        .otherwise(pl.col("tm_T"))
+        .alias("tm_T")
+    )
+    cat.write_parquet(other / "catalog.parquet")
+
+    exact = compare_sweeps(local_sweep, other, frames=True)
+    assert exact.columns == {"tm_T": ["b0-s0"]} and exact.frames_differ == ["b5-s1"]
+    assert 0.9e-9 < exact.max_abs_diff["frames.x"] < 1.1e-9
+    assert exact.max_abs_diff["frames.y"] == 0.0
+    assert "largest |difference| in the frames: " in exact.text()
+    loose = compare_sweeps(local_sweep, other, frames=True, rtol=1e-9, atol=1e-8)
+    assert loose.identical and loose.frames_compared == 6, loose.text()
+    assert "the same within rtol = 1e-09, atol = 1e-08" in loose.text()
+    tight = compare_sweeps(local_sweep, other, frames=True, rtol=1e-9, atol=1e-10)
+    assert tight.columns == {} and tight.frames_differ == ["b5-s1"]
+    with pytest.raises(ValueError, match="rtol: -1"):
+        compare_sweeps(local_sweep, other, rtol=-1)
+    cli = [sys.executable, "-m", "granstep.cli", "compare", str(local_sweep), str(other)]
+    out = subprocess.run(
+        [*cli, "--frames", "--atol", "1e-8", "--rtol", "1e-9"], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    out = subprocess.run([*cli, "--atol", "nan"], capture_output=True, text=True)
+    assert out.returncode == 2 and "atol: nan" in out.stdout
+
+
 def test_rerun_skips_complete_runs(local_sweep: Path) -> None:
     before = {p: p.stat().st_mtime_ns for p in (local_sweep / "runs").rglob("*") if p.is_file()}
     lines: list[str] = []
