@@ -7,6 +7,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
+use crate::bands::{count_by_runs, owner_band, scatter_by_runs, sort_movable_by_x, NO_BAND};
 use crate::bodies::BodySet;
 use crate::broad_phase::BroadPhase;
 use crate::contacts::{split_key, ContactSet};
@@ -143,10 +144,6 @@ pub struct ContactForce {
     pub bonded: bool,
 }
 
-/// A 2D world of rigid disks and walls in contact dynamics.
-/// The band of an immovable body (in every band) and of a wall.
-const NO_BAND: u32 = u32::MAX;
-
 /// How the last step's contacts were laid out for the parallel sweep.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ParallelLayout {
@@ -166,6 +163,7 @@ pub struct ParallelLayout {
     pub shared_unprefetched: usize,
 }
 
+/// A 2D world of rigid disks and walls in contact dynamics.
 pub struct World {
     state: WorldState,
     broad: BroadPhase,
@@ -175,11 +173,17 @@ pub struct World {
     /// The solver rows in key order, before the permutation to sweep order.
     rows_by_key: Vec<SolverContact>,
     nlgs: Nlgs,
-    /// Scratch of the band partition: (x, id) of the movable grains.
+    /// The band partition's (x, id) of the movable grains, sorted by x then
+    /// id at the last step: a cache that makes this step's sort a short
+    /// insertion sort (the grains move little between steps). The sorted
+    /// order is a function of this step's positions alone, so the cache
+    /// never changes a result.
     band_keys: Vec<(f64, u32)>,
-    /// Scratch of the band partition: each grain's band, each row's owner
-    /// band, the sweep order sorted by owner.
+    /// Scratch of the band partition: each grain's band, each contact's
+    /// owner band in key order and in sweep order, the sweep order sorted
+    /// by owner.
     band_of_body: Vec<u32>,
+    owner_of_key: Vec<u32>,
     owner_of_row: Vec<u32>,
     sorted_order: Vec<u32>,
     chunk_of_body: Vec<u32>,
@@ -221,6 +225,7 @@ impl World {
             nlgs: Nlgs::default(),
             band_keys: Vec::new(),
             band_of_body: Vec::new(),
+            owner_of_key: Vec::new(),
             owner_of_row: Vec::new(),
             sorted_order: Vec::new(),
             chunk_of_body: Vec::new(),
@@ -654,29 +659,12 @@ impl World {
     /// `band_of_body`: the movable grains in `n_bands` bands of equal
     /// counts by x ([`NO_BAND`] for the immovable bodies): band `b` holds
     /// the grains of ranks `b * per..(b + 1) * per` in the total order
-    /// (x, then id). The band boundaries are found by selection, not by
-    /// sorting (the same bands: a band is a set of ranks).
+    /// (x, then id).
     fn assign_bands(&mut self, n_bands: usize) {
         let b = &self.state.bodies;
-        let keys = &mut self.band_keys;
-        keys.clear();
-        keys.extend(
-            (0..b.len())
-                .filter(|&i| b.inv_mass[i] > 0.0)
-                .map(|i| (b.x[i], i as u32)),
-        );
-        let by_x = |p: &(f64, u32), q: &(f64, u32)| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1));
+        sort_movable_by_x(&mut self.band_keys, &b.x, &b.inv_mass);
+        let keys = &self.band_keys;
         let per = keys.len().div_ceil(n_bands).max(1);
-        // After each selection, keys[..at] rank below keys[at..].
-        let mut lo = 0;
-        for band in 1..n_bands {
-            let at = band * per;
-            if at >= keys.len() {
-                break;
-            }
-            keys[lo..].select_nth_unstable_by(at - lo, by_x);
-            lo = at;
-        }
         let band = &mut self.band_of_body;
         band.clear();
         band.resize(b.len(), NO_BAND);
@@ -706,7 +694,11 @@ impl World {
             band.iter()
                 .map(|&b| if b == NO_BAND { NO_BAND } else { 2 * b + 1 }),
         );
-        for &key in &self.state.contacts.key {
+        // Each contact's owner band, in key order (for order_rows_by_band),
+        // in the same pass.
+        let owner = &mut self.owner_of_key;
+        owner.clear();
+        owner.extend(self.state.contacts.key.iter().map(|&key| {
             let (i, j, wall) = split_key(key);
             let (bi, bj) = (
                 band[i as usize],
@@ -716,14 +708,13 @@ impl World {
                 let shared = if bi > bj { i } else { j };
                 chunk[shared as usize] &= !1;
             }
-        }
+            owner_band(bi, bj, n_bands)
+        }));
         // Chunk starts: the counts, then their prefix sums with padding.
         let next = &mut self.chunk_starts;
         next.clear();
         next.resize(2 * n_bands + 1, 0);
-        for &c in chunk.iter().filter(|&&c| c != NO_BAND) {
-            next[c as usize + 1] += 1;
-        }
+        count_by_runs(chunk, &mut next[1..]);
         for c in 1..next.len() {
             next[c] += next[c - 1] + PADDING_SLOTS;
         }
@@ -743,12 +734,7 @@ impl World {
         let slots = &mut self.nlgs.body_of_slot;
         slots.clear();
         slots.resize(next[2 * n_bands], PADDING);
-        for (i, &c) in chunk.iter().enumerate() {
-            if c != NO_BAND {
-                slots[next[c as usize]] = i as u32;
-                next[c as usize] += 1;
-            }
-        }
+        scatter_by_runs(chunk, next, slots, |i| i as u32);
         self.nlgs.first_immovable = slots.len();
         slots.extend((0..band.len() as u32).filter(|&i| band[i as usize] == NO_BAND));
     }
@@ -760,27 +746,14 @@ impl World {
     /// interleaved order filtered by band took 5 % more sweeps (251.8
     /// against 239.4 per collapse step), each slower.
     fn order_rows_by_band(&mut self, n_bands: usize, interleave_bands: bool) {
-        let band = &self.band_of_body;
-        let key = &self.state.contacts.key;
+        let by_key = &self.owner_of_key;
         let owner = &mut self.owner_of_row;
         owner.clear();
-        owner.extend(self.nlgs.order.iter().map(|&a| {
-            let (i, j, wall) = split_key(key[a as usize]);
-            let bi = band[i as usize];
-            let bj = if wall { NO_BAND } else { band[j as usize] };
-            match (bi, bj) {
-                (NO_BAND, NO_BAND) => 0,
-                (NO_BAND, s) | (s, NO_BAND) => s,
-                (s, t) if s.abs_diff(t) <= 1 => s.min(t),
-                _ => n_bands as u32,
-            }
-        }));
+        owner.extend(self.nlgs.order.iter().map(|&a| by_key[a as usize]));
         let ends = &mut self.nlgs.band_ends;
         ends.clear();
         ends.resize(n_bands + 1, 0);
-        for &o in owner.iter() {
-            ends[o as usize] += 1;
-        }
+        count_by_runs(owner, ends);
         // Counts to starts; filling forward moves each start to its band's
         // end and keeps the sweep order within a band.
         let mut start = 0;
@@ -790,10 +763,8 @@ impl World {
         let sorted = &mut self.sorted_order;
         sorted.clear();
         sorted.resize(owner.len(), 0);
-        for (&a, &o) in self.nlgs.order.iter().zip(owner.iter()) {
-            sorted[ends[o as usize]] = a;
-            ends[o as usize] += 1;
-        }
+        let order = &self.nlgs.order;
+        scatter_by_runs(owner, ends, sorted, |k| order[k]);
         if interleave_bands {
             let order = &mut self.nlgs.order;
             order.clear();
