@@ -347,3 +347,43 @@ def _ctrl_c_interrupts_a_long_step() -> None:
     assert s.step_index - done_before < n
     assert time.perf_counter() - start < 3.0
     s.step(1)  # still usable
+
+
+_CAPPED = """
+import sys
+import numpy as np
+sys.path.insert(0, {tests!r})
+from test_scene import pile
+s = pile(40, bond=3.0, threads=2, seed=3)
+s.step(150)
+np.save({out!r}, np.concatenate([s.positions.ravel(), s.velocities.ravel()]))
+"""
+
+
+def test_a_thread_cap_from_the_environment_keeps_the_bits(tmp_path) -> None:
+    """GRANSTEP_MAX_THREADS caps the threads; the `threads` parameter still sets
+    the bands, so a 2-thread run capped at one thread gives the same bits; a
+    bad cap is an error naming the variable."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tests = str(Path(__file__).parent)
+
+    def run(cap: str | None) -> subprocess.CompletedProcess[str]:
+        env = {k: v for k, v in os.environ.items() if k != "GRANSTEP_MAX_THREADS"}
+        if cap is not None:
+            env["GRANSTEP_MAX_THREADS"] = cap
+        out = str(tmp_path / f"state-{cap}.npy")
+        code = _CAPPED.format(tests=tests, out=out)
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+
+    free, capped = run(None), run("1")
+    assert free.returncode == 0 and capped.returncode == 0, free.stderr + capped.stderr
+    a = np.load(tmp_path / "state-None.npy")
+    b = np.load(tmp_path / "state-1.npy")
+    assert a.tobytes() == b.tobytes()
+    bad = run("two")
+    assert bad.returncode != 0
+    assert "GRANSTEP_MAX_THREADS" in bad.stderr and '"two"' in bad.stderr, bad.stderr

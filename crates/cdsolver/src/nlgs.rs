@@ -1079,24 +1079,27 @@ fn prefetch_for_write(p: *const SolverBody) {
     let _ = p;
 }
 
-/// The parallel NLGS, `k` threads on `2k` bands of bodies (by x): band
-/// `b`'s rows touch bands `b` and `b + 1` only, so thread `t` sweeps band
-/// `2t` while the others sweep the other even bands, a barrier, then band
-/// `2t + 1`, a barrier: no two threads touch one body at once, and no
-/// thread waits for a serial seam. Rows spanning more than two bands (none
-/// unless the bands are narrower than a grain) form a seam swept by thread
-/// 0 alone, between a third barrier and the next sweep.
+/// The parallel NLGS on `2k` bands of bodies (by x), `k` pairs of bands:
+/// band `b`'s rows touch bands `b` and `b + 1` only, so the even bands are
+/// swept at once, a barrier, then the odd ones, a barrier: no two threads
+/// touch one body at once, and no thread waits for a serial seam. Rows
+/// spanning more than two bands (none unless the bands are narrower than a
+/// grain) form a seam swept by thread 0 alone, between a third barrier and
+/// the next sweep. With `k` threads, thread `t` sweeps pair `t` (bands
+/// `2t`, `2t + 1`); with fewer (`GRANSTEP_MAX_THREADS`), each sweeps a run
+/// of consecutive pairs, one band after the other.
 ///
-/// On check passes each thread stores its bands' partial sums, and after
-/// the sweep every thread sums them in band order and decides alike: the
-/// arithmetic depends only on the partition (the thread count), never on
-/// the schedule. Partial sums are kept per sweep parity, so a fast thread
-/// never overwrites a sum a slow one is still reading.
+/// On check passes the partial sums are stored per band, and after the
+/// sweep every thread sums them in band order and decides alike: the
+/// arithmetic depends only on the partition (the `threads` parameter),
+/// never on the schedule nor on how many threads execute it. Partial sums
+/// are kept per sweep parity, so a fast thread never overwrites a sum a
+/// slow one is still reading.
 ///
-/// The calling thread is thread 0 and the pool's `k - 1` threads the
-/// others (a rayon `in_place_scope`: with `pool.scope` the caller slept
-/// and a third, idle thread woke with every solve, and on 2 cores it took
-/// a band thread's core for a millisecond at a time).
+/// The calling thread is thread 0 and the pool's threads the others (a
+/// rayon `in_place_scope`: with `pool.scope` the caller slept and a third,
+/// idle thread woke with every solve, and on 2 cores it took a band
+/// thread's core for a millisecond at a time).
 fn solve_parallel(
     rows: RowsView,
     pairs: &[bool],
@@ -1115,6 +1118,10 @@ fn solve_parallel(
     assert!(n_bands >= 2 && n_bands.is_multiple_of(2));
     assert!(band_ends.windows(2).all(|w| w[0] <= w[1]) && band_ends[n_bands - 1] <= rows.len);
     let k = n_bands / 2;
+    let threads = pool.current_num_threads() + 1;
+    assert!(threads <= k, "{threads} threads for {k} pairs of bands");
+    // Thread t sweeps the pairs first_pair(t)..first_pair(t + 1).
+    let first_pair = |t: usize| t * k / threads;
     let n_rows = rows.len;
     let band = |b: usize| band_rows(band_ends, n_rows, b);
     let seam = band(n_bands);
@@ -1122,7 +1129,7 @@ fn solve_parallel(
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
-    let barrier = SpinBarrier::new(k);
+    let barrier = SpinBarrier::new(threads);
     // [parity][band], the seam last.
     let slots = n_bands + 1;
     let partial: Vec<Mutex<CheckAcc>> = (0..2 * slots)
@@ -1143,17 +1150,20 @@ fn solve_parallel(
             let check = is_check_pass(iter, s);
             let parity = (iter % 2) as usize * slots;
             for phase in 0..2 {
-                let b = 2 * t + phase;
-                let (lo, hi) = layout.shared_slots[b];
-                // The shared bodies were written by the other thread in the
-                // last phase: fetched for writing all at once, their misses
-                // overlap, instead of stalling the updates one by one.
-                for slot in lo..hi {
-                    prefetch_for_write(view.at(slot));
-                }
-                let acc = sweep_rows(band(b), check, backward);
-                if check {
-                    *partial[parity + b].lock().unwrap() = acc;
+                for pair in first_pair(t)..first_pair(t + 1) {
+                    let b = 2 * pair + phase;
+                    let (lo, hi) = layout.shared_slots[b];
+                    // The shared bodies were written by another thread in
+                    // the last phase: fetched for writing all at once, their
+                    // misses overlap, instead of stalling the updates one by
+                    // one.
+                    for slot in lo..hi {
+                        prefetch_for_write(view.at(slot));
+                    }
+                    let acc = sweep_rows(band(b), check, backward);
+                    if check {
+                        *partial[parity + b].lock().unwrap() = acc;
+                    }
                 }
                 if !barrier.wait() {
                     return; // another thread panicked
@@ -1184,7 +1194,7 @@ fn solve_parallel(
         }
     };
     pool.in_place_scope(|scope| {
-        for t in 1..k {
+        for t in 1..threads {
             let worker = &worker;
             scope.spawn(move |_| worker(t));
         }

@@ -123,8 +123,10 @@ pub struct Parameters {
     /// Threads of the NLGS: 1 is the sequential sweep; k > 1 sweeps 2k
     /// vertical bands of grains, the even ones in parallel then the odd
     /// ones, which is deterministic for a given k (and, with the banded
-    /// sweep order, the same at 1 and 2 threads). Default 1 (sweeps use
-    /// one process per core instead).
+    /// sweep order, the same at 1 and 2 threads). `GRANSTEP_MAX_THREADS`
+    /// (or `World::set_max_threads`) caps the threads that execute it
+    /// without changing the bands or any bit. Default 1 (sweeps use one
+    /// process per core instead).
     pub threads: u32,
 }
 

@@ -149,6 +149,9 @@ pub struct ContactForce {
 pub struct ParallelLayout {
     /// Bands (0 when sequential).
     pub bands: usize,
+    /// Threads that swept them (1: in turn, on the calling thread; 0 when
+    /// sequential): the `threads` parameter, or fewer under a cap.
+    pub threads: usize,
     /// Rows of the seam, swept by one thread alone.
     pub seam_rows: usize,
     /// Body slots two bands of one phase would both touch: must be 0 at
@@ -192,6 +195,30 @@ pub struct World {
     near_walls: Vec<u64>,
     validated: bool,
     mean_diameter: f64,
+    /// The most threads the parallel NLGS may use ([`World::set_max_threads`]);
+    /// None: `GRANSTEP_MAX_THREADS`, else the `threads` parameter.
+    max_threads: Option<u32>,
+}
+
+/// The environment variable that caps the threads a run uses (see
+/// [`World::set_max_threads`]).
+pub const MAX_THREADS_ENV: &str = "GRANSTEP_MAX_THREADS";
+
+/// The cap on threads read from [`MAX_THREADS_ENV`]'s value: None when
+/// unset or empty, an error naming the variable for anything but an
+/// integer >= 1.
+pub fn max_threads_from_env(value: Option<&str>) -> Result<Option<u32>> {
+    match value.map(str::trim) {
+        None | Some("") => Ok(None),
+        Some(v) => match v.parse::<u32>() {
+            Ok(n) if n >= 1 => Ok(Some(n)),
+            _ => Err(CdError::invalid(
+                MAX_THREADS_ENV,
+                format!("{v:?}"),
+                "an integer >= 1: the most threads a run may use",
+            )),
+        },
+    }
 }
 
 impl World {
@@ -233,7 +260,38 @@ impl World {
             near_walls: Vec::new(),
             validated: true,
             mean_diameter,
+            max_threads: None,
         }
+    }
+
+    /// Caps the threads the parallel NLGS uses at `n` (None: the
+    /// `GRANSTEP_MAX_THREADS` environment variable if set, else no cap).
+    /// The `threads` parameter sets the partition into `2 x threads` bands,
+    /// which sets the results; the cap only sets how many threads sweep
+    /// them (each a run of consecutive band pairs), so a run keeps its bits
+    /// on a machine with fewer cores, and a run capped at one thread sweeps
+    /// the bands in turn. Not part of the state: a checkpoint does not
+    /// carry it.
+    pub fn set_max_threads(&mut self, n: Option<u32>) -> Result<()> {
+        if n == Some(0) {
+            return Err(CdError::invalid(
+                "max_threads",
+                0,
+                "an integer >= 1, or none for the `threads` parameter",
+            ));
+        }
+        self.max_threads = n;
+        Ok(())
+    }
+
+    /// The threads that sweep this step's bands: the `threads` parameter,
+    /// capped by [`World::set_max_threads`] or `GRANSTEP_MAX_THREADS`.
+    fn executing_threads(&self) -> Result<usize> {
+        let cap = match self.max_threads {
+            Some(n) => Some(n),
+            None => max_threads_from_env(std::env::var(MAX_THREADS_ENV).ok().as_deref())?,
+        };
+        Ok(self.state.params.threads.min(cap.unwrap_or(u32::MAX)) as usize)
     }
 
     /// The exact state (for checkpoints).
@@ -424,10 +482,11 @@ impl World {
         if self.mean_diameter.is_nan() {
             self.mean_diameter = self.state.bodies.mean_diameter();
         }
+        let executing = self.executing_threads()?;
         let start = Instant::now();
         integrator::predict(&self.state.bodies, &self.state.params, &mut self.scratch);
         self.detect_contacts();
-        self.prepare_solver();
+        self.prepare_solver(executing);
         let solve_start = Instant::now();
         let stats = self.solve();
         let solve_seconds = solve_start.elapsed().as_secs_f64();
@@ -490,7 +549,7 @@ impl World {
 
     /// Stage 2: the solver rows in sweep order: Delassus blocks, cohesion
     /// thresholds, velocity shifts, warm-start impulses.
-    fn prepare_solver(&mut self) {
+    fn prepare_solver(&mut self, executing: usize) {
         let threads = self.state.params.threads as usize;
         let order = self.state.params.sweep_order;
         // The banded order is the 2-thread layout, also at 1 thread.
@@ -513,7 +572,7 @@ impl World {
         self.nlgs
             .make_order(self.state.contacts.len(), first_order, &mut self.state.rng);
         if band_threads > 1 {
-            self.partition_into_bands(band_threads, interleaved, threads > 1);
+            self.partition_into_bands(band_threads, interleaved, executing);
         } else {
             self.nlgs.pool = None;
             self.nlgs.band_ends.clear();
@@ -608,6 +667,8 @@ impl World {
         nlgs.rows.clear();
         nlgs.rows
             .extend(nlgs.order.iter().map(|&a| by_key[a as usize]));
+        // Copies for every layout of more than one thread, swept by one
+        // thread or more (a cap): the same rows and bodies either way.
         if threads > 1 {
             private_immovables(
                 &mut nlgs.rows,
@@ -632,14 +693,16 @@ impl World {
     /// rows), and the cache lines and prefetches at every switch are shared
     /// by two cores, which halved the speed of each thread.
     ///
-    /// Without `parallel` (the banded order at 1 thread) the bands are swept
-    /// one after the other in the same phase order, with no pool.
-    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool, parallel: bool) {
+    /// `executing` threads sweep the bands (at most `k`); with one (the
+    /// banded order at 1 thread, or a cap of one) the bands are swept one
+    /// after the other in the same phase order, with no pool: the same bits.
+    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool, executing: usize) {
         let n_bands = 2 * k;
         self.assign_bands(n_bands);
         self.lay_out_band_slots(n_bands);
         self.order_rows_by_band(n_bands, interleave_bands);
-        if !parallel {
+        let executing = executing.min(k);
+        if executing <= 1 {
             self.nlgs.pool = None;
             return;
         }
@@ -647,10 +710,10 @@ impl World {
             .nlgs
             .pool
             .as_ref()
-            .is_none_or(|p| p.current_num_threads() != k - 1);
+            .is_none_or(|p| p.current_num_threads() != executing - 1);
         if rebuild {
             self.nlgs.pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(k - 1)
+                .num_threads(executing - 1)
                 .build()
                 .ok();
         }
@@ -958,6 +1021,11 @@ impl World {
                 let (shared, shared_unprefetched) = self.nlgs.shared_bodies();
                 ParallelLayout {
                     bands: self.nlgs.band_ends.len(),
+                    threads: self
+                        .nlgs
+                        .pool
+                        .as_ref()
+                        .map_or(1, |p| p.current_num_threads() + 1),
                     seam_rows: self.nlgs.rows.len() - end,
                     conflicts: self.nlgs.phase_conflicts(),
                     shared,

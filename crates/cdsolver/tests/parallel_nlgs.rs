@@ -95,11 +95,20 @@ fn collapse_in_order(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(bool, f
     let cfg = small_step(threads, order);
     let mut dep = DepositRun::new(&cfg, 9).unwrap();
     dep.run(|_, _, _| Ok(())).unwrap();
-    collapse_of(dep.world, &cfg, &dep.info, threads, order)
+    collapse_of(dep.world, &cfg, &dep.info, threads, order, threads as usize)
 }
 
 /// One 1-thread deposit, made once, then collapsed at `threads` in `order`.
 fn collapse_of_one_deposit(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    collapse_of_one_deposit_capped(threads, order, None)
+}
+
+/// The same, with at most `cap` threads sweeping the `threads` layout.
+fn collapse_of_one_deposit_capped(
+    threads: u32,
+    order: SweepOrder,
+    cap: Option<u32>,
+) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     static DEPOSIT: OnceLock<(WorldState, DepositInfo)> = OnceLock::new();
     let (state, info) = DEPOSIT.get_or_init(|| {
         let mut dep = DepositRun::new(&small_step(1, SweepOrder::Interleaved), 9).unwrap();
@@ -110,7 +119,10 @@ fn collapse_of_one_deposit(threads: u32, order: SweepOrder) -> (Vec<u64>, Vec<(b
     state.params.threads = threads;
     state.params.sweep_order = order;
     let cfg = small_step(threads, order);
-    collapse_of(World::from_state(state), &cfg, info, threads, order)
+    let mut world = World::from_state(state);
+    world.set_max_threads(cap).unwrap();
+    let sweeping = cap.map_or(threads, |c| c.min(threads)) as usize;
+    collapse_of(world, &cfg, info, threads, order, sweeping)
 }
 
 fn collapse_of(
@@ -119,6 +131,7 @@ fn collapse_of(
     info: &DepositInfo,
     threads: u32,
     order: SweepOrder,
+    sweeping: usize,
 ) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     let mut c = CollapseRun::new(world, cfg.clone(), info.clone(), 5.0, 0.04).unwrap();
     let mut reports = Vec::new();
@@ -139,6 +152,7 @@ fn collapse_of(
             _ => 2 * threads as usize,
         };
         assert_eq!(layout.bands, bands);
+        assert_eq!(layout.threads, if bands > 0 { sweeping } else { 0 });
         Ok(())
     })
     .unwrap();
@@ -191,6 +205,47 @@ fn the_banded_order_gives_the_same_bits_at_one_and_two_threads() {
     // At 2 threads the default order is the banded one.
     assert!(run(2, SweepOrder::Interleaved).0 == two);
     assert!(run(1, SweepOrder::Interleaved).0 != one);
+}
+
+/// The `threads` parameter sets the partition (and so the bits); a cap
+/// on the threads (`World::set_max_threads`, `GRANSTEP_MAX_THREADS`) only
+/// sets how many threads sweep it: a 3-thread layout (6 bands) swept by 1,
+/// 2 or 3 threads gives the same bits and the same report at every step.
+#[test]
+fn a_cap_on_threads_keeps_the_bits_of_the_threads_parameter() {
+    let run = |cap| collapse_of_one_deposit_capped(3, SweepOrder::Interleaved, cap);
+    let (three, three_reports) = run(None);
+    assert!(three_reports.iter().all(|r| r.0));
+    for cap in [1, 2] {
+        let (capped, reports) = run(Some(cap));
+        assert!(
+            capped == three,
+            "3-thread layout swept by {cap}: other bits"
+        );
+        assert_eq!(reports, three_reports);
+    }
+    assert!(
+        run(Some(4)).0 == three,
+        "a cap above `threads` changes nothing"
+    );
+    let mut w = World::new(threaded(2)).unwrap();
+    let err = w.set_max_threads(Some(0)).unwrap_err().to_string();
+    assert!(err.contains("max_threads") && err.contains('0'), "{err}");
+}
+
+#[test]
+fn the_thread_cap_from_the_environment_is_an_integer_or_an_error_naming_it() {
+    use cdsolver::world::max_threads_from_env;
+    assert_eq!(max_threads_from_env(None).unwrap(), None);
+    assert_eq!(max_threads_from_env(Some("")).unwrap(), None);
+    assert_eq!(max_threads_from_env(Some(" 2 ")).unwrap(), Some(2));
+    for bad in ["0", "-1", "two", "1.5"] {
+        let err = max_threads_from_env(Some(bad)).unwrap_err().to_string();
+        assert!(
+            err.contains("GRANSTEP_MAX_THREADS") && err.contains(bad),
+            "{err}"
+        );
+    }
 }
 
 /// A column three grains wide on a floor, with 2 threads: its 4 bands are
