@@ -890,8 +890,12 @@ def _oversubscription(sweep: Sweep, n_jobs: int, scheduler: str | None) -> str |
     The parallel NLGS's threads wait for each other at barriers: a run whose
     threads share cores with other runs' takes about twice as long per step
     as one thread alone would (docs/performance.md), so a sweep should run
-    ``threads = 1`` per run and one run per core."""
+    ``threads = 1`` per run and one run per core. ``GRANSTEP_MAX_THREADS``
+    caps the threads each run uses (the kernel's own cap, same bits)."""
     threads = int(sweep.step.solver.get("threads", 1) or 1)
+    cap = os.environ.get("GRANSTEP_MAX_THREADS", "").strip()
+    if cap.isdigit() and int(cap) >= 1:  # the kernel rejects any other value itself
+        threads = min(threads, int(cap))
     cores = os.cpu_count() or 1
     if scheduler is not None or threads <= 1 or n_jobs * threads <= cores:
         return None

@@ -233,9 +233,14 @@ def test_more_threads_than_cores_is_warned_before_the_sweep_starts(
     from granstep.sweep import _oversubscription
 
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.delenv("GRANSTEP_MAX_THREADS", raising=False)
     threaded = tiny_sweep(step=tiny_step().replace(solver={"threads": 2}))
     warning = _oversubscription(threaded, 2, None)
     assert warning is not None and "4 threads on 2 cores" in warning
+    # The kernel's cap on threads counts: 2 runs x 1 thread fit.
+    monkeypatch.setenv("GRANSTEP_MAX_THREADS", "1")
+    assert _oversubscription(threaded, 2, None) is None
+    monkeypatch.delenv("GRANSTEP_MAX_THREADS")
     assert _oversubscription(threaded, 1, None) is None
     assert _oversubscription(threaded, 2, "local") is None  # dask places its workers itself
     assert _oversubscription(tiny_sweep(), 2, None) is None
