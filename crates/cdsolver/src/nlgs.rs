@@ -940,11 +940,12 @@ impl SpinBarrier {
     }
 }
 
-/// Gives each thread of the parallel sweep its own copy of the immovable
-/// bodies (slots `first_immovable..` of `bodies`, the wall sentinel
-/// included): the rows of thread `t >= 1` (bands `2t` and `2t + 1`) are
-/// renamed to copy `t`, appended after the originals; thread 0 and the
-/// seam keep the originals. No two threads then write one slot, so the
+/// Gives each pair of bands of the parallel sweep its own copy of the
+/// immovable bodies (slots `first_immovable..` of `bodies`, the wall
+/// sentinel included): the rows of pair `t >= 1` (bands `2t` and `2t + 1`,
+/// swept by thread `t`, or by a thread that sweeps several pairs under a
+/// cap) are renamed to copy `t`, appended after the originals; pair 0 and
+/// the seam keep the originals. No two threads then write one slot, so the
 /// sweeps need no guard and pair every row alike (a guard skipping the
 /// writes cost 9-10 % of a sweep, and rows with a fixed body or a wall
 /// could not be paired).
