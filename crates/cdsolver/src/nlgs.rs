@@ -857,7 +857,10 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 
 /// How a forward sweep of a range of rows goes: `pairs` (see
 /// [`mark_pairs`]) and, from them, the rows of the range updated alone,
-/// in increasing order (positions within the range).
+/// in increasing order (positions within the range). `singles` must be
+/// [`forward_singles`] of these `pairs` (or list every row): the rows
+/// between two singles are updated two by two, which is sound only for
+/// rows that share no body.
 #[derive(Clone, Copy)]
 struct Walk<'a> {
     pairs: &'a [bool],
