@@ -259,8 +259,9 @@ pub struct Nlgs {
     pub arrays: RowArrays,
     /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
     pub pairs: Vec<bool>,
-    /// The rows a forward sequential sweep updates alone (see [`Walk`]).
-    singles: Vec<u32>,
+    /// The forward walks of the solve's ranges: the whole rows, or each
+    /// band and the seam (see [`Walk`]).
+    walks: Walks,
     /// The pool of the parallel sweep's other threads: `threads - 1`, as
     /// the calling thread sweeps bands 0 and 1 (None: sequential).
     pub pool: Option<rayon::ThreadPool>,
@@ -312,32 +313,35 @@ impl Nlgs {
         self.arrays.load(&self.rows);
         let rows = self.arrays.view();
         mark_pairs(&self.rows, &mut self.pairs);
+        let n = self.rows.len();
         if self.band_ends.len() >= 2 {
+            let ends = &self.band_ends;
+            let ranges = (0..=ends.len()).map(|b| band_rows(ends, n, b));
+            self.walks.fill(&self.pairs, ranges);
             let stats = match &self.pool {
                 Some(pool) => {
                     let layout = BandLayout {
                         ends: &self.band_ends,
                         shared_slots: &self.shared_slots,
                     };
-                    solve_parallel(rows, &self.pairs, vel, layout, s, pool)
+                    solve_parallel(rows, &self.pairs, &self.walks, vel, layout, s, pool)
                 }
-                None => solve_bands_in_turn(rows, &self.pairs, vel, &self.band_ends, s),
+                None => {
+                    let (pairs, walks) = (&self.pairs, &self.walks);
+                    solve_bands_in_turn(rows, pairs, walks, vel, &self.band_ends, s)
+                }
             };
             self.arrays.store_impulses(&mut self.rows);
             return stats;
         }
         stats.converged = false;
-        self.singles.clear();
-        forward_singles(&self.pairs, &mut self.singles);
-        let walk = Walk {
-            pairs: &self.pairs,
-            singles: &self.singles,
-        };
+        self.walks.fill(&self.pairs, std::iter::once((0, n)));
+        let walk = self.walks.walk(&self.pairs, 0, (0, n));
         let mut iter = 0u32;
         while iter < s.max_iterations {
             iter += 1;
-            let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
-            if is_check_pass(iter, s) {
+            let (backward, check) = pass_kind(iter, s);
+            if check {
                 let acc = sweep::<true>(rows, walk, vel, s, backward);
                 if decide(&acc, self.rows.len(), s, &mut stats) {
                     break;
@@ -419,12 +423,15 @@ impl Nlgs {
     }
 }
 
-/// Whether sweep `iter` (from 1) is a check pass: after the first sweep,
-/// so that a warm-started quasi-static step stops at once, then every
-/// `check_interval` sweeps, and at the cap.
+/// Sweep `iter` (from 1): whether it goes backward (every second sweep of
+/// the forward-backward order), and whether it is a check pass: after the
+/// first sweep, so that a warm-started quasi-static step stops at once,
+/// then every `check_interval` sweeps, and at the cap.
 #[inline]
-fn is_check_pass(iter: u32, s: &SolveSettings) -> bool {
-    iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations
+fn pass_kind(iter: u32, s: &SolveSettings) -> (bool, bool) {
+    let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
+    let check = iter == 1 || iter.is_multiple_of(s.check_interval) || iter == s.max_iterations;
+    (backward, check)
 }
 
 #[derive(Default, Clone, Copy)]
@@ -882,24 +889,24 @@ fn forward_singles(pairs: &[bool], out: &mut Vec<u32>) {
     }
 }
 
-/// The walks of the ranges `lo..hi` of `ranges` (bands and seam), their
-/// singles in one vector: `ends[b]` closes range `b`'s.
+/// The walks of a solve's ranges `lo..hi` (the whole rows, or the bands
+/// and the seam), their singles in one vector: `ends[b]` closes range
+/// `b`'s.
+#[derive(Default)]
 struct Walks {
     singles: Vec<u32>,
     ends: Vec<usize>,
 }
 
 impl Walks {
-    fn of(pairs: &[bool], ranges: impl Iterator<Item = (usize, usize)>) -> Self {
-        let mut w = Walks {
-            singles: Vec::new(),
-            ends: Vec::new(),
-        };
+    /// The walks of `ranges` (in place: the vectors are reused).
+    fn fill(&mut self, pairs: &[bool], ranges: impl Iterator<Item = (usize, usize)>) {
+        self.singles.clear();
+        self.ends.clear();
         for (lo, hi) in ranges {
-            forward_singles(&pairs[lo..hi], &mut w.singles);
-            w.ends.push(w.singles.len());
+            forward_singles(&pairs[lo..hi], &mut self.singles);
+            self.ends.push(self.singles.len());
         }
-        w
     }
 
     /// Range `b`'s walk, `pairs` being the whole rows' flags.
@@ -1068,6 +1075,7 @@ pub fn private_immovables(
 fn solve_bands_in_turn(
     rows: RowsView,
     pairs: &[bool],
+    walks: &Walks,
     bodies: &mut [SolverBody],
     band_ends: &[usize],
     s: &SolveSettings,
@@ -1078,16 +1086,11 @@ fn solve_bands_in_turn(
         ptr: bodies.as_mut_ptr(),
     };
     let mut partial = vec![CheckAcc::default(); n_bands + 1];
-    let walks = Walks::of(
-        pairs,
-        (0..=n_bands).map(|b| band_rows(band_ends, rows.len, b)),
-    );
     let mut stats = SolveStats::default();
     let mut iter = 0u32;
     while iter < s.max_iterations {
         iter += 1;
-        let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
-        let check = is_check_pass(iter, s);
+        let (backward, check) = pass_kind(iter, s);
         let phases = (0..n_bands).step_by(2).chain((1..n_bands).step_by(2));
         for b in phases.chain(std::iter::once(n_bands)) {
             let range = band_rows(band_ends, rows.len, b);
@@ -1184,6 +1187,7 @@ fn prefetch_for_write(p: *const SolverBody) {
 fn solve_parallel(
     rows: RowsView,
     pairs: &[bool],
+    walks: &Walks,
     bodies: &mut [SolverBody],
     layout: BandLayout,
     s: &SolveSettings,
@@ -1219,7 +1223,6 @@ fn solve_parallel(
     let result = Mutex::new(SolveStats::default());
     // Bands and the seam are disjoint row ranges, each swept by one thread
     // between two barriers.
-    let walks = Walks::of(pairs, (0..=n_bands).map(band));
     let sweep_rows = |b: usize, check, backward| {
         let range = band(b);
         sweep_rows(
@@ -1238,8 +1241,7 @@ fn solve_parallel(
         let mut iter = 0u32;
         while iter < s.max_iterations {
             iter += 1;
-            let backward = s.order == SweepOrder::ForwardBackward && iter.is_multiple_of(2);
-            let check = is_check_pass(iter, s);
+            let (backward, check) = pass_kind(iter, s);
             let parity = (iter % 2) as usize * slots;
             for phase in 0..2 {
                 for pair in first_pair(t)..first_pair(t + 1) {
@@ -1628,7 +1630,10 @@ mod tests {
             ],
         };
         let stats = with_arrays(&mut rows, |r| {
-            solve_parallel(r, &pairs, &mut bodies, layout, &s, &pool)
+            let mut walks = Walks::default();
+            let ranges = (0..=band_ends.len()).map(|b| band_rows(&band_ends, rows0.len(), b));
+            walks.fill(&pairs, ranges);
+            solve_parallel(r, &pairs, &walks, &mut bodies, layout, &s, &pool)
         });
         assert_eq!(stats.iterations, 7);
         // The copies were written (as the originals were) and kept their bits.
