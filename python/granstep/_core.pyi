@@ -35,6 +35,8 @@ class _Params(TypedDict):
     sweep_order: Literal["natural", "interleaved", "random", "forward_backward", "banded"]
     relaxation: float
     warm_start: bool
+    anderson_depth: int
+    anderson_interval: int
     broad_phase: Literal["bvh", "grid"]
     max_initial_overlap: float
     seed: int
@@ -82,6 +84,8 @@ class Scene:
         ] = "interleaved",
         relaxation: _Real = 1.0,
         warm_start: bool = True,
+        anderson_depth: SupportsIndex = 0,
+        anderson_interval: SupportsIndex = 2,
         broad_phase: Literal["bvh", "grid"] = "bvh",
         max_initial_overlap: _Real = 1e-6,
         seed: SupportsIndex = 0,

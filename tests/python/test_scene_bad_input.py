@@ -63,6 +63,8 @@ INVALID_VALUES = [
     ("cohesion_range", NON_FINITE),
     ("max_iterations", st.integers(max_value=0) | st.integers(min_value=2**32) | HUGE_INT),
     ("check_interval", st.integers(max_value=0) | HUGE_INT),
+    ("anderson_depth", st.integers(max_value=-1) | st.integers(min_value=9) | HUGE_INT),
+    ("anderson_interval", st.integers(max_value=0) | HUGE_INT),
     ("seed", st.integers(max_value=-1) | st.integers(min_value=2**64)),
     ("gravity", st.tuples(NON_FINITE, st.floats()) | st.lists(st.floats(), max_size=1)),
     ("cohesion", st.text(max_size=8).filter(lambda s: s not in ("bond", "range", "irreversible"))),
@@ -96,7 +98,9 @@ def test_wrong_types_for_numbers_are_type_errors_naming_the_field(name: str, val
 
 @FEW
 @given(
-    name=st.sampled_from(["max_iterations", "check_interval", "seed"]),
+    name=st.sampled_from(
+        ["max_iterations", "check_interval", "seed", "anderson_depth", "anderson_interval"]
+    ),
     value=st.floats() | st.text(max_size=3) | st.booleans() | st.none(),
 )
 def test_wrong_types_for_integers_are_type_errors_naming_the_field(name: str, value) -> None:

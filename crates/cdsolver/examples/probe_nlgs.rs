@@ -70,33 +70,78 @@ fn main() {
         r.detect_seconds * 1e3,
         (r.iterations as f64 * r.contacts as f64) / r.solve_seconds
     );
-    // Collapse steps, one and two threads.
-    for threads in [1u32, 2] {
-        let mut state = ck.world.clone();
-        state.params.threads = threads;
-        let mut c = CollapseRun::new(
-            World::from_state(state),
-            cfg.clone(),
-            info.clone(),
-            0.0,
-            1.0,
-        )
-        .unwrap();
-        let t0 = Instant::now();
-        let (mut it, mut det, mut sol) = (0u64, 0.0, 0.0);
-        let n = 100;
-        for _ in 0..n {
-            let (r, _) = c.step().unwrap();
-            it += r.iterations as u64;
-            det += r.detect_seconds;
-            sol += r.solve_seconds;
+    // Collapse steps: PROBE_AA="depth,interval;..." settings (0,2: plain
+    // NLGS), PROBE_THREADS="1,2", PROBE_ROUNDS rounds, the settings
+    // interleaved in each round so that the machine's noise hits all alike.
+    let settings: Vec<(u32, u32)> = std::env::var("PROBE_AA")
+        .unwrap_or("0,2".into())
+        .split(';')
+        .map(|x| {
+            let v: Vec<u32> = x.split(',').map(|y| y.parse().unwrap()).collect();
+            (v[0], v[1])
+        })
+        .collect();
+    let threads: Vec<u32> = std::env::var("PROBE_THREADS")
+        .unwrap_or("1,2".into())
+        .split(',')
+        .map(|y| y.parse().unwrap())
+        .collect();
+    let rounds: usize = std::env::var("PROBE_ROUNDS").map_or(1, |r| r.parse().unwrap());
+    let bond = std::env::var("PROBE_BOND").map_or(0.0, |b| b.parse().unwrap());
+    // The settings run in lockstep: chunks of 5 steps, one setting after
+    // the other, so that each chunk's ratio to the first setting compares
+    // runs a few milliseconds apart; the median ratio is robust to the noise.
+    let steps: usize = std::env::var("PROBE_STEPS").map_or(100, |r| r.parse().unwrap());
+    for &t in &threads {
+        for _ in 0..rounds {
+            let mut runs: Vec<CollapseRun> = settings
+                .iter()
+                .map(|&(depth, interval)| {
+                    let mut state = ck.world.clone();
+                    state.params.threads = t;
+                    (state.params.anderson_depth, state.params.anderson_interval) =
+                        (depth, interval);
+                    CollapseRun::new(
+                        World::from_state(state),
+                        cfg.clone(),
+                        info.clone(),
+                        bond,
+                        1.0,
+                    )
+                    .unwrap()
+                })
+                .collect();
+            let chunk = 5;
+            let mut time = vec![0.0; settings.len()];
+            let mut sweeps = vec![0u64; settings.len()];
+            let mut ratios = vec![Vec::new(); settings.len()];
+            for _ in 0..steps / chunk {
+                let mut dt = vec![0.0; settings.len()];
+                for (si, run) in runs.iter_mut().enumerate() {
+                    let t0 = Instant::now();
+                    for _ in 0..chunk {
+                        let (r, _) = run.step().unwrap();
+                        sweeps[si] += r.iterations as u64;
+                    }
+                    dt[si] = t0.elapsed().as_secs_f64();
+                    time[si] += dt[si];
+                }
+                for si in 0..settings.len() {
+                    ratios[si].push(dt[0] / dt[si]);
+                }
+            }
+            for (si, &(depth, interval)) in settings.iter().enumerate() {
+                let mut r = ratios[si].clone();
+                r.sort_by(f64::total_cmp);
+                println!(
+                    "B={bond} threads {t} anderson {depth},{interval}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3})",
+                    sweeps[si] as f64 / steps as f64,
+                    time[si] / steps as f64 * 1e3,
+                    r[r.len() / 2],
+                    r[r.len() / 4],
+                    r[3 * r.len() / 4]
+                );
+            }
         }
-        println!(
-            "collapse B=0: {:.2} ms/step, {:.1} it/step, detect {:.3} ms, solve {:.2} ms",
-            t0.elapsed().as_secs_f64() / n as f64 * 1e3,
-            it as f64 / n as f64,
-            det / n as f64 * 1e3,
-            sol / n as f64 * 1e3
-        );
     }
 }

@@ -19,7 +19,9 @@ use crate::world::WorldState;
 
 const MAGIC: &[u8; 8] = b"GSTPCKPT";
 /// Version of the checkpoint format; bumped on any change of [`WorldState`].
-pub const CHECKPOINT_VERSION: u32 = 2;
+/// Version 3 added the Anderson parameters; version 2 files are still read
+/// (see [`v2`]).
+pub const CHECKPOINT_VERSION: u32 = 3;
 const HEADER: usize = 8 + 4 + 8 + 4;
 
 /// What a checkpoint file holds.
@@ -71,10 +73,10 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
         return Err(err(path, "not a granstep checkpoint (bad magic)"));
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-    if version != CHECKPOINT_VERSION {
+    if version != CHECKPOINT_VERSION && version != 2 {
         return Err(err(
             path,
-            format!("format version {version}, this build reads version {CHECKPOINT_VERSION}"),
+            format!("format version {version}, this build reads versions 2 to {CHECKPOINT_VERSION}"),
         ));
     }
     let len = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
@@ -92,9 +94,16 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
     if crc32fast::hash(payload) != crc {
         return Err(err(path, "corrupted: checksum mismatch"));
     }
-    let (ckpt, used): (Checkpoint, usize) =
-        bincode::serde::decode_from_slice(payload, bincode::config::standard())
-            .map_err(|e| err(path, format!("undecodable payload: {e}")))?;
+    let undecodable =
+        |e: bincode::error::DecodeError| err(path, format!("undecodable payload: {e}"));
+    let standard = bincode::config::standard();
+    let (ckpt, used): (Checkpoint, usize) = if version == 2 {
+        let (old, used): (v2::Checkpoint, usize) =
+            bincode::serde::decode_from_slice(payload, standard).map_err(undecodable)?;
+        (old.into(), used)
+    } else {
+        bincode::serde::decode_from_slice(payload, standard).map_err(undecodable)?
+    };
     if used != len {
         return Err(err(path, "trailing bytes after the payload"));
     }
@@ -140,4 +149,169 @@ pub fn save(path: &Path, ckpt: &Checkpoint) -> Result<()> {
 pub fn load(path: &Path) -> Result<Checkpoint> {
     let bytes = std::fs::read(path).map_err(|e| err(path, e.to_string()))?;
     decode(&bytes, path)
+}
+
+/// The version 2 layout (before the Anderson parameters), read into the
+/// current one with the plain NLGS it ran (`anderson_depth = 0`), so that a
+/// run resumed from a version 2 checkpoint goes on bit for bit as it began.
+pub mod v2 {
+    use serde::{Deserialize, Serialize};
+
+    use crate::bodies::BodySet;
+    use crate::contacts::ContactSet;
+    use crate::params::{BroadPhaseKind, CohesionModel, FrictionCone, Parameters, SweepOrder};
+    use crate::walls::WallSet;
+    use rand_pcg::Pcg64;
+
+    /// [`Parameters`] as version 2 wrote them (same fields, same order).
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct ParametersV2 {
+        pub dt: f64,
+        pub theta: f64,
+        pub gravity: [f64; 2],
+        pub friction: f64,
+        pub restitution: f64,
+        pub bond_number: f64,
+        pub cohesion: CohesionModel,
+        pub cone: FrictionCone,
+        pub keep_distance: f64,
+        pub cohesion_range: f64,
+        pub alert_distance: f64,
+        pub verlet_margin: f64,
+        pub tolerance: f64,
+        pub check_interval: u32,
+        pub max_iterations: u32,
+        pub sweep_order: SweepOrder,
+        pub relaxation: f64,
+        pub warm_start: bool,
+        pub broad_phase: BroadPhaseKind,
+        pub max_initial_overlap: f64,
+        pub seed: u64,
+        pub density: f64,
+        pub threads: u32,
+    }
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct WorldState {
+        pub params: ParametersV2,
+        pub bodies: BodySet,
+        pub walls: WallSet,
+        pub contacts: ContactSet,
+        pub time: f64,
+        pub step_index: u64,
+        pub rng: Pcg64,
+        pub bonds_frozen: bool,
+    }
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Checkpoint {
+        pub world: WorldState,
+        pub scenario: String,
+    }
+
+    impl From<ParametersV2> for Parameters {
+        fn from(p: ParametersV2) -> Parameters {
+            Parameters {
+                dt: p.dt,
+                theta: p.theta,
+                gravity: p.gravity,
+                friction: p.friction,
+                restitution: p.restitution,
+                bond_number: p.bond_number,
+                cohesion: p.cohesion,
+                cone: p.cone,
+                keep_distance: p.keep_distance,
+                cohesion_range: p.cohesion_range,
+                alert_distance: p.alert_distance,
+                verlet_margin: p.verlet_margin,
+                tolerance: p.tolerance,
+                check_interval: p.check_interval,
+                max_iterations: p.max_iterations,
+                sweep_order: p.sweep_order,
+                relaxation: p.relaxation,
+                warm_start: p.warm_start,
+                anderson_depth: 0,
+                anderson_interval: Parameters::default().anderson_interval,
+                broad_phase: p.broad_phase,
+                max_initial_overlap: p.max_initial_overlap,
+                seed: p.seed,
+                density: p.density,
+                threads: p.threads,
+            }
+        }
+    }
+
+    impl From<Checkpoint> for super::Checkpoint {
+        fn from(c: Checkpoint) -> super::Checkpoint {
+            let w = c.world;
+            super::Checkpoint {
+                world: crate::world::WorldState {
+                    params: w.params.into(),
+                    bodies: w.bodies,
+                    walls: w.walls,
+                    contacts: w.contacts,
+                    time: w.time,
+                    step_index: w.step_index,
+                    rng: w.rng,
+                    bonds_frozen: w.bonds_frozen,
+                },
+                scenario: c.scenario,
+            }
+        }
+    }
+
+    /// The version 2 form of a current checkpoint whose parameters version
+    /// 2 could hold (for the tests of the reader; None with Anderson on).
+    pub fn downgrade(c: &super::Checkpoint) -> Option<Checkpoint> {
+        let (w, p) = (&c.world, &c.world.params);
+        (p.anderson_depth == 0).then(|| Checkpoint {
+            world: WorldState {
+                params: ParametersV2 {
+                    dt: p.dt,
+                    theta: p.theta,
+                    gravity: p.gravity,
+                    friction: p.friction,
+                    restitution: p.restitution,
+                    bond_number: p.bond_number,
+                    cohesion: p.cohesion,
+                    cone: p.cone,
+                    keep_distance: p.keep_distance,
+                    cohesion_range: p.cohesion_range,
+                    alert_distance: p.alert_distance,
+                    verlet_margin: p.verlet_margin,
+                    tolerance: p.tolerance,
+                    check_interval: p.check_interval,
+                    max_iterations: p.max_iterations,
+                    sweep_order: p.sweep_order,
+                    relaxation: p.relaxation,
+                    warm_start: p.warm_start,
+                    broad_phase: p.broad_phase,
+                    max_initial_overlap: p.max_initial_overlap,
+                    seed: p.seed,
+                    density: p.density,
+                    threads: p.threads,
+                },
+                bodies: w.bodies.clone(),
+                walls: w.walls.clone(),
+                contacts: w.contacts.clone(),
+                time: w.time,
+                step_index: w.step_index,
+                rng: w.rng.clone(),
+                bonds_frozen: w.bonds_frozen,
+            },
+            scenario: c.scenario.clone(),
+        })
+    }
+
+    /// Encodes a version 2 file (tests of the reader).
+    pub fn encode(c: &Checkpoint) -> Vec<u8> {
+        let payload = bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap();
+        let mut out = Vec::new();
+        out.extend_from_slice(super::MAGIC);
+        out.extend_from_slice(&2u32.to_le_bytes());
+        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        out.extend_from_slice(&payload);
+        out
+    }
 }

@@ -13,6 +13,7 @@
 //! [`integrator`] again (velocities and positions). [`scenario`] builds
 //! deposits and collapses; [`checkpoint`] saves exact states.
 
+pub mod anderson;
 mod bands;
 pub mod bodies;
 pub mod broad_phase;

@@ -20,6 +20,7 @@ use std::sync::{Condvar, Mutex};
 use rand::Rng;
 use rand_pcg::Pcg64;
 
+use crate::anderson::Anderson;
 use crate::lanes::{F64x2, Lanes};
 use crate::laws::{friction_bound, max, min, solve_local};
 use crate::params::{FrictionCone, SweepOrder};
@@ -159,6 +160,19 @@ unsafe impl Send for RowsView {}
 unsafe impl Sync for RowsView {}
 
 impl RowsView {
+    /// The impulses R~_n and R_t of every row, for the mixing.
+    ///
+    /// SAFETY: between sweeps only, with no other thread sweeping, and the
+    /// slices dropped before the next sweep.
+    unsafe fn impulses_mut<'a>(self) -> (&'a mut [f64], &'a mut [f64]) {
+        unsafe {
+            (
+                std::slice::from_raw_parts_mut(self.rn, self.len),
+                std::slice::from_raw_parts_mut(self.rt, self.len),
+            )
+        }
+    }
+
     /// Rows `lo..hi` of this view.
     fn range(self, lo: usize, hi: usize) -> RowsView {
         assert!(lo <= hi && hi <= self.len);
@@ -202,6 +216,20 @@ pub struct SolveSettings {
     pub max_iterations: u32,
     pub relaxation: f64,
     pub order: SweepOrder,
+    /// Anderson mixing: sweeps mixed (0: plain NLGS) and sweeps between two mixings.
+    pub anderson_depth: u32,
+    pub anderson_interval: u32,
+}
+
+impl SolveSettings {
+    /// Whether the impulses are mixed after sweep `iter` (never after the
+    /// last sweep a solve may do: a solve ends on a sweep).
+    #[inline]
+    fn mixes_after(&self, iter: u32) -> bool {
+        self.anderson_depth > 0
+            && iter.is_multiple_of(self.anderson_interval)
+            && iter < self.max_iterations
+    }
 }
 
 /// Number of blocks interleaved by the `Interleaved` order: consecutive
@@ -262,6 +290,8 @@ pub struct Nlgs {
     /// The forward walks of the solve's ranges: the whole rows, or each
     /// band and the seam (see [`Walk`]).
     walks: Walks,
+    /// The Anderson mixing scratch (see [`crate::anderson`]).
+    anderson: Anderson,
     /// The pool of the parallel sweep's other threads: `threads - 1`, as
     /// the calling thread sweeps bands 0 and 1 (None: sequential).
     pub pool: Option<rayon::ThreadPool>,
@@ -314,6 +344,11 @@ impl Nlgs {
         let rows = self.arrays.view();
         mark_pairs(&self.rows, &mut self.pairs);
         let n = self.rows.len();
+        if s.anderson_depth > 0 {
+            let (a, vel) = (&self.arrays, &*vel);
+            self.anderson.start(s.anderson_depth, &a.rn, &a.rt, vel);
+        }
+        let anderson = &mut self.anderson;
         if self.band_ends.len() >= 2 {
             let ends = &self.band_ends;
             let ranges = (0..=ends.len()).map(|b| band_rows(ends, n, b));
@@ -324,11 +359,12 @@ impl Nlgs {
                         ends: &self.band_ends,
                         shared_slots: &self.shared_slots,
                     };
-                    solve_parallel(rows, &self.pairs, &self.walks, vel, layout, s, pool)
+                    let (pairs, walks) = (&self.pairs, &self.walks);
+                    solve_parallel(rows, pairs, walks, vel, layout, s, anderson, pool)
                 }
                 None => {
                     let (pairs, walks) = (&self.pairs, &self.walks);
-                    solve_bands_in_turn(rows, pairs, walks, vel, &self.band_ends, s)
+                    solve_bands_in_turn(rows, pairs, walks, vel, &self.band_ends, s, anderson)
                 }
             };
             self.arrays.store_impulses(&mut self.rows);
@@ -348,6 +384,11 @@ impl Nlgs {
                 }
             } else {
                 sweep::<false>(rows, walk, vel, s, backward);
+            }
+            if s.mixes_after(iter) {
+                // SAFETY: between two sweeps, on this thread only.
+                let (rn, rt) = unsafe { rows.impulses_mut() };
+                anderson.mix(rn, rt, vel);
             }
         }
         stats.iterations = iter;
@@ -1079,6 +1120,7 @@ fn solve_bands_in_turn(
     bodies: &mut [SolverBody],
     band_ends: &[usize],
     s: &SolveSettings,
+    anderson: &mut Anderson,
 ) -> SolveStats {
     let n_bands = band_ends.len();
     assert!(n_bands >= 2 && band_ends[n_bands - 1] <= rows.len);
@@ -1105,6 +1147,11 @@ fn solve_bands_in_turn(
             if decide(&total, rows.len, s, &mut stats) {
                 break;
             }
+        }
+        if s.mixes_after(iter) {
+            // SAFETY: between two sweeps, on this thread only.
+            let (rn, rt) = unsafe { rows.impulses_mut() };
+            anderson.mix(rn, rt, bodies);
         }
     }
     stats.iterations = iter;
@@ -1184,6 +1231,7 @@ fn prefetch_for_write(p: *const SolverBody) {
 /// rayon `in_place_scope`: with `pool.scope` the caller slept and a third,
 /// idle thread woke with every solve, and on 2 cores it took a band
 /// thread's core for a millisecond at a time).
+#[allow(clippy::too_many_arguments)]
 fn solve_parallel(
     rows: RowsView,
     pairs: &[bool],
@@ -1191,6 +1239,7 @@ fn solve_parallel(
     bodies: &mut [SolverBody],
     layout: BandLayout,
     s: &SolveSettings,
+    anderson: &mut Anderson,
     pool: &rayon::ThreadPool,
 ) -> SolveStats {
     let band_ends = layout.ends;
@@ -1211,9 +1260,12 @@ fn solve_parallel(
     let band = |b: usize| band_rows(band_ends, n_rows, b);
     let seam = band(n_bands);
     let has_seam = seam.1 > seam.0;
+    let n_bodies = bodies.len();
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
+    // Thread 0's alone (a lock never contended).
+    let anderson = Mutex::new(anderson);
     let barrier = SpinBarrier::new(threads);
     // [parity][band], the seam last.
     let slots = n_bands + 1;
@@ -1279,6 +1331,19 @@ fn solve_parallel(
                 let total = CheckAcc::total(parts.map(|p| *p.lock().unwrap()));
                 if decide(&total, n_rows, s, &mut stats) {
                     break;
+                }
+            }
+            if s.mixes_after(iter) {
+                // Every thread decided alike and waits while thread 0 mixes
+                // (in the order of the sequential mixing: the same bits).
+                if t == 0 {
+                    // SAFETY: the other threads wait at the barrier below.
+                    let (rn, rt) = unsafe { rows.impulses_mut() };
+                    let vel = unsafe { std::slice::from_raw_parts_mut(view.ptr, n_bodies) };
+                    anderson.lock().unwrap().mix(rn, rt, vel);
+                }
+                if !barrier.wait() {
+                    return;
                 }
             }
         }
@@ -1486,6 +1551,8 @@ mod tests {
                     max_iterations: 100,
                     relaxation,
                     order: SweepOrder::Natural,
+                    anderson_depth: 0,
+                    anderson_interval: 2,
                 };
                 let run = |pairs: &[bool]| {
                     let mut singles = Vec::new();
@@ -1590,6 +1657,8 @@ mod tests {
             max_iterations: 7,
             relaxation: 1.0,
             order: SweepOrder::Natural,
+            anderson_depth: 0,
+            anderson_interval: 2,
         };
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
@@ -1633,7 +1702,17 @@ mod tests {
             let mut walks = Walks::default();
             let ranges = (0..=band_ends.len()).map(|b| band_rows(&band_ends, rows0.len(), b));
             walks.fill(&pairs, ranges);
-            solve_parallel(r, &pairs, &walks, &mut bodies, layout, &s, &pool)
+            let mut anderson = Anderson::default();
+            solve_parallel(
+                r,
+                &pairs,
+                &walks,
+                &mut bodies,
+                layout,
+                &s,
+                &mut anderson,
+                &pool,
+            )
         });
         assert_eq!(stats.iterations, 7);
         // The copies were written (as the originals were) and kept their bits.

@@ -112,6 +112,12 @@ pub struct Parameters {
     pub relaxation: f64,
     /// Warm-start persisting contacts with last step's impulses. Default true.
     pub warm_start: bool,
+    /// Anderson acceleration of the NLGS: the number of past sweeps whose
+    /// outputs are mixed (see `anderson.rs`), 0 for the plain NLGS, at most
+    /// 8. Default 0.
+    pub anderson_depth: u32,
+    /// Sweeps between two Anderson mixings, >= 1. Default 2.
+    pub anderson_interval: u32,
     /// Broad phase. Default `bvh`.
     pub broad_phase: BroadPhaseKind,
     /// Largest overlap accepted in a configuration given by the user, in metres. Default 1e-6.
@@ -151,6 +157,8 @@ impl Default for Parameters {
             sweep_order: SweepOrder::Interleaved,
             relaxation: 1.0,
             warm_start: true,
+            anderson_depth: 0,
+            anderson_interval: 2,
             broad_phase: BroadPhaseKind::Bvh,
             max_initial_overlap: 1e-6,
             seed: 0,
@@ -195,6 +203,16 @@ impl Parameters {
                 self.relaxation,
                 "a number in (0, 2)",
             ));
+        }
+        if self.anderson_depth > crate::anderson::MAX_DEPTH {
+            return Err(CdError::invalid(
+                "anderson_depth",
+                self.anderson_depth,
+                format!("an integer in [0, {}]", crate::anderson::MAX_DEPTH),
+            ));
+        }
+        if self.anderson_interval == 0 {
+            return Err(CdError::invalid("anderson_interval", 0, "an integer >= 1"));
         }
         non_negative("max_initial_overlap", self.max_initial_overlap)?;
         positive("density", self.density)?;

@@ -853,6 +853,8 @@ impl World {
             max_iterations: p.max_iterations,
             relaxation: p.relaxation,
             order: p.sweep_order,
+            anderson_depth: p.anderson_depth,
+            anderson_interval: p.anderson_interval,
         };
         self.nlgs.apply_impulses();
         let stats = self.nlgs.solve(&settings);

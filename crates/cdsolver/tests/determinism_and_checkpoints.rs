@@ -41,9 +41,15 @@ fn same_seed_gives_the_same_deposit_bit_for_bit() {
 
 #[test]
 fn checkpoint_round_trip_continues_bit_for_bit() {
-    for order in [SweepOrder::Interleaved, SweepOrder::Random] {
+    // The Anderson scratch lives within one solve: a mixed run resumes exactly too.
+    for (order, anderson_depth) in [
+        (SweepOrder::Interleaved, 0),
+        (SweepOrder::Random, 0),
+        (SweepOrder::Interleaved, 2),
+    ] {
         let mut cfg = small_config();
         cfg.solver.sweep_order = order;
+        cfg.solver.anderson_depth = anderson_depth;
         let mut dep = DepositRun::new(&cfg, 2).unwrap();
         for _ in 0..150 {
             dep.step().unwrap();
@@ -52,8 +58,10 @@ fn checkpoint_round_trip_continues_bit_for_bit() {
         let world = dep.world;
         let mut straight =
             CollapseRun::new(world, cfg.clone(), dep.info.clone(), 20.0, 1.0).unwrap();
-        let dir =
-            std::env::temp_dir().join(format!("cdsolver-ckpt-{}-{order:?}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!(
+            "cdsolver-ckpt-{}-{order:?}-{anderson_depth}",
+            std::process::id()
+        ));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("checkpoint.bin");
         for _ in 0..60 {
@@ -81,6 +89,37 @@ fn checkpoint_round_trip_continues_bit_for_bit() {
         );
         std::fs::remove_dir_all(&dir).ok();
     }
+}
+
+/// A version 2 checkpoint (before the Anderson parameters) is read as the
+/// plain NLGS it ran, and goes on bit for bit as the run it came from.
+#[test]
+fn version_2_checkpoints_are_read_and_resume_bit_for_bit() {
+    let cfg = small_config();
+    let mut dep = DepositRun::new(&cfg, 3).unwrap();
+    for _ in 0..120 {
+        dep.step().unwrap();
+    }
+    let current = Checkpoint {
+        world: dep.world.state().clone(),
+        scenario: "{\"kind\": \"deposit\"}".into(),
+    };
+    let old = checkpoint::v2::downgrade(&current).expect("plain NLGS fits version 2");
+    let bytes = checkpoint::v2::encode(&old);
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
+    let read = checkpoint::decode(&bytes, std::path::Path::new("v2.bin")).unwrap();
+    assert_eq!(read, current);
+    assert_eq!(read.world.params.anderson_depth, 0);
+    let (mut a, mut b) = (World::from_state(read.world), dep.world);
+    for _ in 0..30 {
+        a.step().unwrap();
+        b.step().unwrap();
+    }
+    assert_eq!(fingerprint(&a), fingerprint(&b));
+    // A mixed run has no version 2 form.
+    let mut mixed = current.clone();
+    mixed.world.params.anderson_depth = 2;
+    assert!(checkpoint::v2::downgrade(&mixed).is_none());
 }
 
 #[test]

@@ -1,0 +1,428 @@
+//! Anderson acceleration of the NLGS (type II, in the form of Walker and
+//! Ni, SIAM J. Numer. Anal. 49, 2011).
+//!
+//! The NLGS sweep is a fixed-point map g = G(z) of the impulses. Its slow
+//! mode in a dense packing is the redistribution of a hyperstatic
+//! network's impulses, which every sweep shrinks by the same factor close
+//! to 1; no ordering of the sweep changes that (BENCHMARKS.md, "Fewer
+//! sweeps"). Every `interval` sweeps, Anderson mixing replaces the impulses
+//! by the combination of the last `depth + 1` sweep outputs whose changes
+//! f_j = g_j - z_(j-1) combine to the least residual:
+//!
+//!   gamma = argmin |f_k - sum_p gamma_p (f_k - f_(k-p))|,
+//!   z     = g_k - sum_p gamma_p (g_k - g_(k-p)).
+//!
+//! The body velocities are affine in the impulses (v = v_free + M^-1 H R),
+//! so the same combination of the velocities the sweeps left is exactly the
+//! velocity of the mixed impulses: mixing keeps momentum balance, as a
+//! sweep does. A mixed impulse may leave the friction cone; the next sweep
+//! projects it back (its local solve is a projection of R - W^-1 u, valid
+//! from any R), and a solve always ends on a sweep, so what the solver
+//! returns satisfies the contact laws exactly. When the residual grows
+//! (more than twice its last norm) the history is dropped and mixing starts
+//! again: the safeguard of a nonsmooth map whose active set changed.
+//!
+//! All arithmetic is sequential and in a fixed order (the sums in four
+//! fixed lanes), so a mixed solve is bit for bit reproducible, and the same
+//! at any number of executing threads (one thread mixes).
+
+use crate::nlgs::SolverBody;
+
+/// Largest accepted depth (the small least-squares problem is dense).
+pub const MAX_DEPTH: u32 = 8;
+
+/// Growth of the squared residual norm past which the history is dropped.
+const RESTART_GROWTH: f64 = 4.0;
+
+/// A mixing that has not reduced the residual by this factor in
+/// `STALL_MIXES` mixings is stagnating (the combination keeps returning
+/// to the same point, a known failure of Anderson mixing on a nonsmooth
+/// map); the rest of the solve is then the plain NLGS, which converges.
+const PROGRESS: f64 = 0.9;
+const STALL_MIXES: u32 = 10;
+
+/// Relative Tikhonov term of the normal equations (keeps them solvable
+/// when two sweeps' changes are parallel).
+const REGULARISATION: f64 = 1e-12;
+
+/// The mixing scratch of one solver, reused from solve to solve.
+#[derive(Default)]
+pub struct Anderson {
+    depth: usize,
+    n: usize,
+    /// The impulses the last block of sweeps started from (rn then rt).
+    z: Vec<f64>,
+    /// Ring of the last `depth + 1` sweep outputs (rn then rt).
+    g: Vec<Vec<f64>>,
+    /// Their changes f_j = g_j - z_(j-1).
+    f: Vec<Vec<f64>>,
+    /// The body velocities left with each.
+    v: Vec<Vec<SolverBody>>,
+    /// gram[i * slots + j] = <f_i, f_j>.
+    gram: Vec<f64>,
+    newest: usize,
+    count: usize,
+    /// The least |f|^2 of the solve so far, and the mixings since it fell
+    /// by `PROGRESS`.
+    best: f64,
+    since_progress: u32,
+    /// Mixing stagnated: the solve goes on with plain sweeps.
+    pub gave_up: bool,
+    /// Mixings done and histories dropped in this solve (diagnostics).
+    pub mixes: u32,
+    pub restarts: u32,
+}
+
+/// Runs `$body` with the const `$h` equal to the runtime `$n` (0..=MAX_DEPTH).
+macro_rules! dispatch {
+    ($n:expr, $h:ident => $body:block) => {
+        match $n {
+            0 => {
+                const $h: usize = 0;
+                $body
+            }
+            1 => {
+                const $h: usize = 1;
+                $body
+            }
+            2 => {
+                const $h: usize = 2;
+                $body
+            }
+            3 => {
+                const $h: usize = 3;
+                $body
+            }
+            4 => {
+                const $h: usize = 4;
+                $body
+            }
+            5 => {
+                const $h: usize = 5;
+                $body
+            }
+            6 => {
+                const $h: usize = 6;
+                $body
+            }
+            7 => {
+                const $h: usize = 7;
+                $body
+            }
+            8 => {
+                const $h: usize = 8;
+                $body
+            }
+            n => unreachable!("Anderson history of {n} > MAX_DEPTH"),
+        }
+    };
+}
+
+/// One pass over the sweeps' output `out` (rn, rt): stores it in `g` and
+/// its change since `z` in `f` (rn then rt), and returns <f, f> then the
+/// <f, f_old[p]>, each summed in four fixed lanes.
+fn record<const H: usize>(
+    out: [&[f64]; 2],
+    z: &[f64],
+    g: &mut [f64],
+    f: &mut [f64],
+    f_old: [&[f64]; H],
+) -> [f64; MAX_DEPTH as usize + 1] {
+    let n = out[0].len();
+    assert!(out[1].len() == n && z.len() == 2 * n && g.len() == 2 * n && f.len() == 2 * n);
+    assert!(f_old.iter().all(|o| o.len() == 2 * n));
+    // Lane l sums the elements i = l mod 4 (registers, not a chain).
+    let (mut sq, mut cross) = ([0.0f64; 4], [[0.0f64; 4]; H]);
+    for (half, src) in out.into_iter().enumerate() {
+        let lo = half * n;
+        let (z, g, f) = (&z[lo..lo + n], &mut g[lo..lo + n], &mut f[lo..lo + n]);
+        let f_old: [&[f64]; H] = std::array::from_fn(|p| &f_old[p][lo..lo + n]);
+        let whole = n - n % 4;
+        for base in (0..whole).step_by(4) {
+            for l in 0..4 {
+                let i = base + l;
+                let d = src[i] - z[i];
+                g[i] = src[i];
+                f[i] = d;
+                sq[l] += d * d;
+                for p in 0..H {
+                    cross[p][l] += d * f_old[p][i];
+                }
+            }
+        }
+        for i in whole..n {
+            let d = src[i] - z[i];
+            g[i] = src[i];
+            f[i] = d;
+            sq[0] += d * d;
+            for p in 0..H {
+                cross[p][0] += d * f_old[p][i];
+            }
+        }
+    }
+    let total = |a: [f64; 4]| (a[0] + a[1]) + (a[2] + a[3]);
+    let mut dots = [0.0; MAX_DEPTH as usize + 1];
+    dots[0] = total(sq);
+    for p in 0..H {
+        dots[p + 1] = total(cross[p]);
+    }
+    dots
+}
+
+/// out[i] <- out[i] - sum_p gamma_p (out[i] - g_old[p][i]), also into z.
+fn combine<const H: usize>(out: &mut [f64], z: &mut [f64], g_old: [&[f64]; H], gamma: [f64; H]) {
+    let n = out.len();
+    assert!(z.len() == n && g_old.iter().all(|g| g.len() == n));
+    for i in 0..n {
+        let gs = out[i];
+        let mut x = gs;
+        for p in 0..H {
+            x -= gamma[p] * (gs - g_old[p][i]);
+        }
+        out[i] = x;
+        z[i] = x;
+    }
+}
+
+/// The same combination of the body velocities (`bodies` holds the
+/// newest, also stored into `v_new`).
+fn combine_velocities<const H: usize>(
+    bodies: &mut [SolverBody],
+    v_new: &mut [SolverBody],
+    v_old: [&[SolverBody]; H],
+    gamma: [f64; H],
+) {
+    let n = bodies.len();
+    assert!(v_new.len() == n && v_old.iter().all(|v| v.len() == n));
+    for b in 0..n {
+        let vs = bodies[b];
+        v_new[b] = vs;
+        let (mut vx, mut vy, mut rim) = (vs.vx, vs.vy, vs.rim);
+        for p in 0..H {
+            let vj = &v_old[p][b];
+            vx -= gamma[p] * (vs.vx - vj.vx);
+            vy -= gamma[p] * (vs.vy - vj.vy);
+            rim -= gamma[p] * (vs.rim - vj.rim);
+        }
+        (bodies[b].vx, bodies[b].vy, bodies[b].rim) = (vx, vy, rim);
+    }
+}
+
+impl Anderson {
+    /// Starts a solve of `rn.len()` rows from impulses `rn`, `rt`.
+    pub fn start(&mut self, depth: u32, rn: &[f64], rt: &[f64], bodies: &[SolverBody]) {
+        assert!((1..=MAX_DEPTH).contains(&depth) && rn.len() == rt.len());
+        let (n, slots) = (rn.len(), depth as usize + 1);
+        self.depth = depth as usize;
+        self.n = n;
+        self.z.clear();
+        self.z.extend_from_slice(rn);
+        self.z.extend_from_slice(rt);
+        self.g.resize_with(slots, Vec::new);
+        self.f.resize_with(slots, Vec::new);
+        self.v.resize_with(slots, Vec::new);
+        for s in 0..slots {
+            self.g[s].resize(2 * n, 0.0);
+            self.f[s].resize(2 * n, 0.0);
+            self.v[s].resize(bodies.len(), SolverBody::default());
+        }
+        self.gram.clear();
+        self.gram.resize(slots * slots, 0.0);
+        self.newest = 0;
+        self.count = 0;
+        self.mixes = 0;
+        self.restarts = 0;
+        self.best = f64::INFINITY;
+        self.since_progress = 0;
+        self.gave_up = false;
+    }
+
+    fn slots(&self) -> usize {
+        self.depth + 1
+    }
+
+    /// Records the sweeps' output (`rn`, `rt`, `bodies`) and replaces it
+    /// with the mixed impulses and their velocities.
+    pub fn mix(&mut self, rn: &mut [f64], rt: &mut [f64], bodies: &mut [SolverBody]) {
+        if self.gave_up {
+            return;
+        }
+        let (n, slots) = (self.n, self.slots());
+        assert!(rn.len() == n && rt.len() == n && self.v[0].len() == bodies.len());
+        let s = if self.count == 0 {
+            0
+        } else {
+            (self.newest + 1) % slots
+        };
+        let mut older: Vec<usize> = (1..=self.count.min(self.depth))
+            .map(|p| (s + slots - p) % slots)
+            .collect();
+        // The new output g_s and its change f_s, with <f_s, f_s> and <f_s, f_j>.
+        let (mut g_s, mut f_s) = (
+            std::mem::take(&mut self.g[s]),
+            std::mem::take(&mut self.f[s]),
+        );
+        let dots = dispatch!(older.len(), H => {
+            let f_old: [&[f64]; H] = std::array::from_fn(|p| &self.f[older[p]][..]);
+            record::<H>([&*rn, &*rt], &self.z, &mut g_s, &mut f_s, f_old).to_vec()
+        });
+        (self.g[s], self.f[s]) = (g_s, f_s);
+        if dots[0] < PROGRESS * PROGRESS * self.best {
+            (self.best, self.since_progress) = (dots[0], 0);
+        } else {
+            self.since_progress += 1;
+            if self.since_progress >= STALL_MIXES {
+                // The sweeps' output stands, and the next sweeps are plain.
+                self.gave_up = true;
+                return;
+            }
+        }
+        let grew =
+            self.count > 0 && dots[0] > RESTART_GROWTH * self.gram[self.newest * (slots + 1)];
+        if grew {
+            self.restarts += 1;
+            older.clear();
+        }
+        self.gram[s * (slots + 1)] = dots[0];
+        for (&j, &d) in older.iter().zip(&dots[1..]) {
+            self.gram[s * slots + j] = d;
+            self.gram[j * slots + s] = d;
+        }
+        self.newest = s;
+        self.count = older.len() + 1;
+        let gamma = if older.is_empty() {
+            None
+        } else {
+            let gamma = self.least_squares(s, &older);
+            if gamma.is_none() {
+                // A degenerate history: dropped, the sweeps' output stands.
+                self.restarts += 1;
+                self.count = 1;
+            }
+            gamma
+        };
+        let Some(gamma) = gamma else {
+            self.z[..n].copy_from_slice(rn);
+            self.z[n..].copy_from_slice(rt);
+            let v_s = &mut self.v[s];
+            v_s.copy_from_slice(bodies);
+            return;
+        };
+        self.mixes += 1;
+        // z = g_s - sum_p gamma_p (g_s - g_p), and the same for velocities.
+        let mut v_s = std::mem::take(&mut self.v[s]);
+        dispatch!(older.len(), H => {
+            let gam: [f64; H] = std::array::from_fn(|p| gamma[p]);
+            let (z_rn, z_rt) = self.z.split_at_mut(n);
+            for (half, (out, z)) in [(&mut *rn, z_rn), (&mut *rt, z_rt)].into_iter().enumerate() {
+                let g_old: [&[f64]; H] =
+                    std::array::from_fn(|p| &self.g[older[p]][half * n..(half + 1) * n]);
+                combine::<H>(out, z, g_old, gam);
+            }
+            let v_old: [&[SolverBody]; H] = std::array::from_fn(|p| &self.v[older[p]][..]);
+            combine_velocities::<H>(bodies, &mut v_s, v_old, gam);
+        });
+        self.v[s] = v_s;
+    }
+
+    /// gamma minimising |f_s - sum_p gamma_p (f_s - f_older[p])|, from the
+    /// Gram matrix of the f's (None if the system is degenerate).
+    fn least_squares(&self, s: usize, older: &[usize]) -> Option<Vec<f64>> {
+        let (h, slots) = (older.len(), self.slots());
+        let r = |i: usize, j: usize| self.gram[i * slots + j];
+        // D_p = f_s - f_p: <D_p, D_q> and <D_p, f_s>.
+        let mut a = vec![0.0; h * h];
+        let mut b = vec![0.0; h];
+        for (p, &jp) in older.iter().enumerate() {
+            for (q, &jq) in older.iter().enumerate() {
+                a[p * h + q] = r(s, s) - r(s, jq) - r(jp, s) + r(jp, jq);
+            }
+            b[p] = r(s, s) - r(jp, s);
+        }
+        let trace: f64 = (0..h).map(|p| a[p * h + p]).sum();
+        if !(trace.is_finite() && trace > 0.0) {
+            return None;
+        }
+        for p in 0..h {
+            a[p * h + p] += REGULARISATION * trace;
+        }
+        solve_dense(&mut a, &mut b, h)?;
+        b.iter().all(|x| x.is_finite()).then_some(b)
+    }
+}
+
+/// Solves the h x h system `a x = b` in place (Gaussian elimination with
+/// partial pivoting); None if singular.
+fn solve_dense(a: &mut [f64], b: &mut [f64], h: usize) -> Option<()> {
+    for c in 0..h {
+        let piv = (c..h).max_by(|&i, &j| a[i * h + c].abs().total_cmp(&a[j * h + c].abs()))?;
+        if a[piv * h + c] == 0.0 {
+            return None;
+        }
+        if piv != c {
+            for k in 0..h {
+                a.swap(c * h + k, piv * h + k);
+            }
+            b.swap(c, piv);
+        }
+        for r in c + 1..h {
+            let factor = a[r * h + c] / a[c * h + c];
+            for k in c..h {
+                a[r * h + k] -= factor * a[c * h + k];
+            }
+            b[r] -= factor * b[c];
+        }
+    }
+    for c in (0..h).rev() {
+        let mut x = b[c];
+        for k in c + 1..h {
+            x -= a[c * h + k] * b[k];
+        }
+        b[c] = x / a[c * h + c];
+    }
+    Some(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dense_solve_matches_a_known_system() {
+        // A permutation is needed (zero first pivot).
+        let mut a = vec![0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 2.0, 0.0, 1.0];
+        let mut b = vec![3.0, 3.0, 5.0];
+        solve_dense(&mut a, &mut b, 3).unwrap();
+        for (x, want) in b.iter().zip([2.0, 1.0, 1.0]) {
+            assert!((x - want).abs() < 1e-14, "{b:?}");
+        }
+        let mut singular = vec![1.0, 2.0, 2.0, 4.0];
+        assert!(solve_dense(&mut singular, &mut [1.0, 2.0], 2).is_none());
+    }
+
+    /// On a linear contraction g = M z + c, Anderson mixing of depth 2
+    /// finds the fixed point of a 2-dimensional problem in a few mixings,
+    /// where the plain iteration (factor 0.95) needs hundreds.
+    #[test]
+    fn mixing_solves_a_linear_fixed_point_in_few_steps() {
+        let m = [[0.95, 0.0], [0.0, 0.5]];
+        let c = [1.0, 1.0];
+        let fixed = [1.0 / 0.05, 1.0 / 0.5];
+        let mut aa = Anderson::default();
+        let (mut rn, mut rt) = (vec![0.0], vec![0.0]);
+        let mut bodies = vec![SolverBody::default()];
+        aa.start(2, &rn, &rt, &bodies);
+        for _ in 0..6 {
+            let (z0, z1) = (rn[0], rt[0]);
+            rn[0] = m[0][0] * z0 + m[0][1] * z1 + c[0];
+            rt[0] = m[1][0] * z0 + m[1][1] * z1 + c[1];
+            // A body velocity affine in the impulses follows them.
+            bodies[0].vx = 2.0 * rn[0] - rt[0];
+            aa.mix(&mut rn, &mut rt, &mut bodies);
+            assert!((bodies[0].vx - (2.0 * rn[0] - rt[0])).abs() < 1e-9);
+        }
+        assert!((rn[0] - fixed[0]).abs() < 1e-9, "{rn:?}");
+        assert!((rt[0] - fixed[1]).abs() < 1e-9, "{rt:?}");
+        assert!(aa.mixes >= 4);
+    }
+}

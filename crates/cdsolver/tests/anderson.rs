@@ -1,0 +1,257 @@
+//! Anderson mixing of the NLGS (`anderson.rs`): the mixed solve keeps the
+//! momentum balance of every grain exactly, converges to the same
+//! tolerance in fewer sweeps, stays near the plain solve's answer, keeps the
+//! analytic cases, and is bit-identical for a fixed thread count whatever
+//! the number of threads executing it.
+
+use std::sync::OnceLock;
+
+use cdsolver::contacts::split_key;
+use cdsolver::scenario::{CollapseRun, DepositInfo, DepositRun, StepConfig};
+use cdsolver::{Parameters, SweepOrder, World, WorldState};
+
+const R: f64 = 0.0025;
+const G: f64 = 9.81;
+
+fn small_step() -> StepConfig {
+    StepConfig {
+        grains: 400,
+        width: 0.12,
+        ..StepConfig::paper()
+    }
+}
+
+/// One plain deposit, made once.
+fn deposit() -> &'static (WorldState, DepositInfo) {
+    static DEPOSIT: OnceLock<(WorldState, DepositInfo)> = OnceLock::new();
+    DEPOSIT.get_or_init(|| {
+        let mut dep = DepositRun::new(&small_step(), 9).unwrap();
+        dep.run(|_, _, _| Ok(())).unwrap();
+        (dep.world.state().clone(), dep.info)
+    })
+}
+
+/// Its collapse at Bond number 5 with the given solver settings.
+fn collapse(depth: u32, interval: u32, threads: u32, cap: Option<u32>) -> CollapseRun {
+    collapse_in(depth, interval, threads, cap, SweepOrder::Interleaved)
+}
+
+fn collapse_in(
+    depth: u32,
+    interval: u32,
+    threads: u32,
+    cap: Option<u32>,
+    order: SweepOrder,
+) -> CollapseRun {
+    let (state, info) = deposit();
+    let mut state = state.clone();
+    state.params.sweep_order = order;
+    state.params.anderson_depth = depth;
+    state.params.anderson_interval = interval;
+    state.params.threads = threads;
+    let mut cfg = small_step();
+    cfg.solver = state.params.clone();
+    let mut world = World::from_state(state);
+    world.set_max_threads(cap).unwrap();
+    CollapseRun::new(world, cfg, info.clone(), 5.0, 0.04).unwrap()
+}
+
+/// Largest momentum imbalance of a step over the grains, relative to the
+/// impulses at stake: m (v+ - v-) - m g h - sum of the contact impulses.
+fn worst_imbalance(w: &World, vx0: &[f64], vy0: &[f64]) -> f64 {
+    let (b, c, p) = (w.bodies(), w.contacts(), w.params());
+    let n = b.len();
+    let (mut fx, mut fy, mut scale) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    for k in 0..c.len() {
+        let (i, j, wall) = split_key(c.key[k]);
+        let (nx, ny) = (c.nx[k], c.ny[k]);
+        let (rn, rt) = (c.normal_impulse[k], c.tangent_impulse[k]);
+        // P = R_n n + R_t t on i, -P on j, with t = n turned by +90 degrees.
+        let (px, py) = (rn * nx - rt * ny, rn * ny + rt * nx);
+        let size = rn.abs() + rt.abs();
+        fx[i as usize] += px;
+        fy[i as usize] += py;
+        scale[i as usize] += size;
+        if !wall {
+            fx[j as usize] -= px;
+            fy[j as usize] -= py;
+            scale[j as usize] += size;
+        }
+    }
+    let h = p.dt;
+    (0..n)
+        .filter(|&i| !b.fixed[i])
+        .map(|i| {
+            let m = b.mass[i];
+            let ex = m * (b.vx[i] - vx0[i]) - m * p.gravity[0] * h - fx[i];
+            let ey = m * (b.vy[i] - vy0[i]) - m * p.gravity[1] * h - fy[i];
+            let at_stake = scale[i] + m * G * h;
+            ex.abs().max(ey.abs()) / at_stake
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn mixed_solves_balance_the_momentum_of_every_grain() {
+    for (depth, threads) in [(0, 1), (2, 1), (3, 2)] {
+        let mut c = collapse(depth, 2, threads, None);
+        let mut worst: f64 = 0.0;
+        for _ in 0..40 {
+            let (vx0, vy0) = (c.world.bodies().vx.clone(), c.world.bodies().vy.clone());
+            c.step().unwrap();
+            worst = worst.max(worst_imbalance(&c.world, &vx0, &vy0));
+        }
+        // Rounding only: velocities mixed like the impulses they follow.
+        assert!(
+            worst < 1e-9,
+            "depth {depth}, {threads} threads: imbalance {worst:e}"
+        );
+    }
+}
+
+/// Convergence, residual and sweeps of every step.
+type Reports = Vec<(bool, f64, u32)>;
+
+/// The reports of every step, the final positions' bits and values.
+fn run(mut c: CollapseRun) -> (Reports, Vec<u64>, Vec<f64>) {
+    let mut reports = Vec::new();
+    c.run(|_, r, _| {
+        reports.push((r.converged, r.residual, r.iterations));
+        Ok(())
+    })
+    .unwrap();
+    let b = c.world.bodies();
+    let bits = b.x.iter().chain(&b.y).map(|v| v.to_bits()).collect();
+    let xy = b.x.iter().chain(&b.y).copied().collect();
+    (reports, bits, xy)
+}
+
+#[test]
+fn mixing_reaches_the_tolerance_in_fewer_sweeps_near_the_plain_answer() {
+    let tol = Parameters::default().tolerance;
+    let (plain, _, plain_xy) = run(collapse(0, 2, 1, None));
+    let (mixed, mixed_bits, mixed_xy) = run(collapse(2, 2, 1, None));
+    for (converged, residual, it) in plain.iter().chain(&mixed) {
+        assert!(
+            *converged && *residual < tol,
+            "residual {residual} after {it}, {converged}"
+        );
+    }
+    let mean = |r: &[(bool, f64, u32)]| r.iter().map(|x| x.2 as f64).sum::<f64>() / r.len() as f64;
+    let (mp, mm) = (mean(&plain), mean(&mixed));
+    assert!(mm < 0.75 * mp, "sweeps per step: mixed {mm}, plain {mp}");
+    // Each step's answer is only known to the tolerance, and a failing
+    // packing amplifies the difference: the mixed run must stay as near the
+    // plain one as another plain sweep order does.
+    let (_, _, natural_xy) = run(collapse_in(0, 2, 1, None, SweepOrder::Natural));
+    let far = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    let (mixed_far, order_far) = (far(&plain_xy, &mixed_xy), far(&plain_xy, &natural_xy));
+    eprintln!("largest position differences: mixed {mixed_far:e} m, natural order {order_far:e} m");
+    assert!(
+        mixed_far < 2.0 * order_far.max(1e-6 * R),
+        "largest position difference {mixed_far:e} m, natural order {order_far:e} m"
+    );
+    let (_, again, _) = run(collapse(2, 2, 1, None));
+    assert_eq!(mixed_bits, again, "bit-identical on a rerun");
+}
+
+#[test]
+fn mixed_parallel_solves_converge_and_keep_their_bits_under_a_thread_cap() {
+    let tol = Parameters::default().tolerance;
+    let (three, bits, _) = run(collapse(2, 2, 3, None));
+    for (converged, residual, _) in &three {
+        assert!(*converged && *residual < tol, "residual {residual}");
+    }
+    for cap in [1, 2] {
+        let (_, capped, _) = run(collapse(2, 2, 3, Some(cap)));
+        assert_eq!(bits, capped, "3-thread layout swept by {cap}");
+    }
+}
+
+fn mixed() -> Parameters {
+    Parameters {
+        tolerance: 1e-10,
+        max_iterations: 2000,
+        anderson_depth: 2,
+        anderson_interval: 2,
+        ..Parameters::default()
+    }
+}
+
+#[test]
+fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_with_mixing() {
+    let angle = (0.3f64).atan();
+    let p = Parameters {
+        gravity: [G * angle.sin(), -G * angle.cos()],
+        ..mixed()
+    };
+    let mut w = World::new(p).unwrap();
+    w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
+    for k in 0..40 {
+        w.add_disk(k as f64 * 3.0 * R, R - 1e-9, R, false).unwrap();
+    }
+    for _ in 0..200 {
+        w.step().unwrap();
+    }
+    let expected = 2.0 / 3.0 * G * angle.sin();
+    for &vx in &w.bodies().vx {
+        let acc = vx / w.time();
+        assert!(
+            (acc - expected).abs() < 0.01 * expected,
+            "a = {acc} vs {expected}"
+        );
+    }
+}
+
+#[test]
+fn a_hanging_chain_holds_or_breaks_at_one_bond_with_mixing() {
+    for (bond, holds) in [(1.05, true), (0.95, false)] {
+        let p = Parameters {
+            bond_number: bond,
+            ..mixed()
+        };
+        let mut w = World::new(p).unwrap();
+        w.add_wall([0.0, 0.0], [0.0, -1.0]).unwrap();
+        let top = w.add_disk(0.0, -(R - 1e-9), R, false).unwrap();
+        let bottom = w
+            .add_disk(0.0, -(R - 1e-9) - (2.0 * R - 1e-9), R, false)
+            .unwrap();
+        let y0 = w.bodies().y[bottom];
+        for _ in 0..500 {
+            w.step().unwrap();
+        }
+        let drop = y0 - w.bodies().y[bottom];
+        assert_eq!(drop < 1e-8, holds, "B = {bond}: dropped {drop}");
+        if holds {
+            assert!(w.bodies().y[top] > -R, "the top grain hangs on the ceiling");
+        }
+    }
+}
+
+#[test]
+fn anderson_parameters_out_of_range_are_refused_by_name() {
+    for (p, field) in [
+        (
+            Parameters {
+                anderson_depth: 9,
+                ..Parameters::default()
+            },
+            "anderson_depth",
+        ),
+        (
+            Parameters {
+                anderson_interval: 0,
+                ..Parameters::default()
+            },
+            "anderson_interval",
+        ),
+    ] {
+        let e = World::new(p).err().expect("refused").to_string();
+        assert!(e.contains(field), "{e}");
+    }
+}
