@@ -17,7 +17,8 @@ times from different runs are not comparable, ratios within a run mostly are.
 * **granstep itself**: a reduced deposit, a collapse of it to 2T; with
   ``--full`` the reference deposit and its collapse to 2T; ``granstep
   reproduce --quick`` when that command exists.
-* **sweep orders and relaxation**: mean NLGS iterations per collapse step.
+* **sweep orders, relaxation and Anderson mixing**: mean NLGS iterations per
+  collapse step.
 * **threads**: collapse steps of one run at 1 and 2 threads from one state.
 
 With ``--full`` the comparisons are made on the reference (5572-grain)
@@ -56,6 +57,8 @@ SECTIONS = ("meta", "setup", "pymunk", "siconos", "self", "sweep_orders", "threa
 
 SWEEP_ORDERS = ("natural", "interleaved", "random", "forward_backward", "banded")
 RELAXATIONS = (0.9, 1.0, 1.2, 1.4)
+#: (anderson_depth, anderson_interval) of the sweeps table; depth 0 is the plain NLGS.
+ANDERSON = ((0, 2), (1, 2), (2, 2), (2, 4), (3, 6))
 
 
 # --------------------------------------------------------------------------- machine
@@ -757,8 +760,17 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
         for w in RELAXATIONS:
             s = base.copy()
             _single_thread(s)
-            s.set_params(sweep_order=order, relaxation=w)
+            # The orders of the plain NLGS (Anderson mixing has its own rows).
+            s.set_params(sweep_order=order, relaxation=w, anderson_depth=0)
             rows.append({"sweep_order": order, "relaxation": w, **_iterations_over(s, steps)})
+    anderson_rows = []
+    for depth, interval in ANDERSON:
+        s = base.copy()
+        _single_thread(s)
+        s.set_params(anderson_depth=depth, anderson_interval=interval)
+        anderson_rows.append(
+            {"anderson_depth": depth, "anderson_interval": interval, **_iterations_over(s, steps)}
+        )
     warm_rows = []
     for warm in (True, False):
         s = base.copy()
@@ -771,6 +783,7 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
         "bond": 0.0,
         "tolerance": base.params["tolerance"],
         "rows": rows,
+        "anderson_rows": anderson_rows,
         "warm_start_rows": warm_rows,
     }
 
@@ -953,7 +966,7 @@ def format_table(res: dict[str, Any]) -> str:
             lines.append(f"  {name}: {r.get('note')}")
     so = res["sweep_orders"]
     lines.append(
-        f"\nmean NLGS iterations per collapse step ({so['steps']} steps after "
+        f"\nmean NLGS iterations per collapse step, plain NLGS ({so['steps']} steps after "
         f"{so['lead_steps']}, tolerance {so['tolerance']:.4g})"
     )
     lines.append(f"  {'order':>18} " + " ".join(f"{'w=' + str(w):>8}" for w in RELAXATIONS))
@@ -965,6 +978,17 @@ def format_table(res: dict[str, Any]) -> str:
             cells.append(f"{r['mean_iterations']:>7.1f}{flag or ' '}")
         lines.append(f"  {order:>18} " + " ".join(cells))
     lines.append("  (* some steps hit the iteration cap)")
+    for r in so.get("anderson_rows", []):
+        flag = "" if r["converged_fraction"] == 1.0 else " *"
+        what = (
+            "plain NLGS"
+            if r["anderson_depth"] == 0
+            else f"Anderson depth {r['anderson_depth']}, every {r['anderson_interval']} sweeps"
+        )
+        lines.append(
+            f"  {what:>34} (interleaved, w=1): {r['mean_iterations']:.1f} sweeps, "
+            f"{r['ms_per_step']:.2f} ms per step{flag}"
+        )
     for r in so.get("warm_start_rows", []):
         flag = "" if r["converged_fraction"] == 1.0 else " *"
         lines.append(

@@ -79,6 +79,10 @@ def test_quick_bench_self_and_sweep_orders(quick_bench: tuple[Path, dict]) -> No
         (o, w) for o in bench.SWEEP_ORDERS for w in bench.RELAXATIONS
     }
     assert all(r["mean_iterations"] >= 1 for r in rows)
+    mixed = res["sweep_orders"]["anderson_rows"]
+    assert [(r["anderson_depth"], r["anderson_interval"]) for r in mixed] == list(bench.ANDERSON)
+    assert all(r["converged_fraction"] == 1.0 and r["mean_iterations"] >= 1 for r in mixed)
+    assert "Anderson depth 2, every 4 sweeps" in bench.format_table(res)
     warm = {r["warm_start"]: r for r in res["sweep_orders"]["warm_start_rows"]}
     assert set(warm) == {True, False}
     # Starting every step from zero impulses takes more sweeps than the warm start.

@@ -76,7 +76,9 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
     if version != CHECKPOINT_VERSION && version != 2 {
         return Err(err(
             path,
-            format!("format version {version}, this build reads versions 2 to {CHECKPOINT_VERSION}"),
+            format!(
+                "format version {version}, this build reads versions 2 to {CHECKPOINT_VERSION}"
+            ),
         ));
     }
     let len = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;

@@ -114,9 +114,10 @@ pub struct Parameters {
     pub warm_start: bool,
     /// Anderson acceleration of the NLGS: the number of past sweeps whose
     /// outputs are mixed (see `anderson.rs`), 0 for the plain NLGS, at most
-    /// 8. Default 0.
+    /// 8. Default 2 (2.5x fewer sweeps per collapse step, 1.8x faster
+    /// collapses; BENCHMARKS.md, "Anderson mixing").
     pub anderson_depth: u32,
-    /// Sweeps between two Anderson mixings, >= 1. Default 2.
+    /// Sweeps between two Anderson mixings, >= 1. Default 4.
     pub anderson_interval: u32,
     /// Broad phase. Default `bvh`.
     pub broad_phase: BroadPhaseKind,
@@ -157,8 +158,8 @@ impl Default for Parameters {
             sweep_order: SweepOrder::Interleaved,
             relaxation: 1.0,
             warm_start: true,
-            anderson_depth: 0,
-            anderson_interval: 2,
+            anderson_depth: 2,
+            anderson_interval: 4,
             broad_phase: BroadPhaseKind::Bvh,
             max_initial_overlap: 1e-6,
             seed: 0,

@@ -1,8 +1,9 @@
-//! Anderson mixing of the NLGS (`anderson.rs`): the mixed solve keeps the
-//! momentum balance of every grain exactly, converges to the same
-//! tolerance in fewer sweeps, stays near the plain solve's answer, keeps the
-//! analytic cases, and is bit-identical for a fixed thread count whatever
-//! the number of threads executing it.
+//! Anderson mixing of the NLGS (`anderson.rs`, on by default): the mixed
+//! solve keeps the momentum balance of every grain exactly, converges to
+//! the same tolerance in fewer sweeps, stays near the plain solve's answer,
+//! and is bit-identical for a fixed thread count whatever the number of
+//! threads executing it; the plain NLGS (`anderson_depth = 0`) keeps the
+//! analytic cases too.
 
 use std::sync::OnceLock;
 
@@ -173,22 +174,23 @@ fn mixed_parallel_solves_converge_and_keep_their_bits_under_a_thread_cap() {
     }
 }
 
-fn mixed() -> Parameters {
+/// The analytic cases of `analytic_cases.rs` run with the default solver
+/// (Anderson mixing on); these keep the plain NLGS to the same laws.
+fn plain() -> Parameters {
     Parameters {
         tolerance: 1e-10,
         max_iterations: 2000,
-        anderson_depth: 2,
-        anderson_interval: 2,
+        anderson_depth: 0,
         ..Parameters::default()
     }
 }
 
 #[test]
-fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_with_mixing() {
+fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_without_mixing() {
     let angle = (0.3f64).atan();
     let p = Parameters {
         gravity: [G * angle.sin(), -G * angle.cos()],
-        ..mixed()
+        ..plain()
     };
     let mut w = World::new(p).unwrap();
     w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
@@ -209,11 +211,11 @@ fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_with_mixing() {
 }
 
 #[test]
-fn a_hanging_chain_holds_or_breaks_at_one_bond_with_mixing() {
+fn a_hanging_chain_holds_or_breaks_at_one_bond_without_mixing() {
     for (bond, holds) in [(1.05, true), (0.95, false)] {
         let p = Parameters {
             bond_number: bond,
-            ..mixed()
+            ..plain()
         };
         let mut w = World::new(p).unwrap();
         w.add_wall([0.0, 0.0], [0.0, -1.0]).unwrap();

@@ -95,7 +95,9 @@ fn checkpoint_round_trip_continues_bit_for_bit() {
 /// plain NLGS it ran, and goes on bit for bit as the run it came from.
 #[test]
 fn version_2_checkpoints_are_read_and_resume_bit_for_bit() {
-    let cfg = small_config();
+    let mut cfg = small_config();
+    // Version 2 had the plain NLGS only.
+    cfg.solver.anderson_depth = 0;
     let mut dep = DepositRun::new(&cfg, 3).unwrap();
     for _ in 0..120 {
         dep.step().unwrap();
