@@ -146,6 +146,17 @@ class ConstantFrictionFit:
     bonds_used: tuple[float, ...] = (0.0,)
 
 
+#: Upper bound of the fitted n. n -> infinity is alpha independent of B: a fit
+#: that ends at the bound says the measured alpha does not rise with B as the
+#: model needs, and its n (and B_c, and their errors) mean nothing.
+N_MAX = 1e4
+
+
+def n_at_bound(n: float) -> bool:
+    """Whether a fitted n sits at its upper bound :data:`N_MAX`."""
+    return n >= 0.999 * N_MAX
+
+
 @dataclass(frozen=True)
 class NFit:
     """Adhesion length n fitted with a constant friction mu (held fixed)."""
@@ -157,6 +168,11 @@ class NFit:
     bonds_used: tuple[float, ...]
     bonds_excluded: dict[float, str] = field(default_factory=dict)
     chi2_reduced: float = float("nan")
+
+    @property
+    def at_bound(self) -> bool:
+        """n ended at :data:`N_MAX`: no rise of alpha with B to fit."""
+        return n_at_bound(self.n)
 
 
 @dataclass(frozen=True)
@@ -173,6 +189,11 @@ class WeakeningFrictionFit:
     bonds_excluded: dict[float, str] = field(default_factory=dict)
     chi2_reduced: float = float("nan")
     n_fixed: bool = False
+
+    @property
+    def at_bound(self) -> bool:
+        """n ended at :data:`N_MAX` (see :class:`NFit`)."""
+        return n_at_bound(self.n)
 
 
 def fit_constant_friction(alpha_deg: ArrayLike, bond: ArrayLike) -> ConstantFrictionFit:
@@ -283,7 +304,7 @@ def fit_weakening_friction(
         return (_alpha_model_extended(bb, mu0 - slope * bb, k) - aa) / ss
 
     lower = [-np.inf, -np.inf, 1e-3][:n_par]
-    upper = [np.inf, np.inf, 1e4][:n_par]
+    upper = [np.inf, np.inf, N_MAX][:n_par]
     x0 = np.asarray(p0[:n_par], dtype=float)
     keep = np.ones(b.size, dtype=bool)
     for _ in range(10):  # refit until the set of points below B_c is stable
@@ -355,7 +376,7 @@ def fit_n_constant_friction(
     for _ in range(10):  # refit until the set of points below B_c is stable
         if not np.any(keep):
             raise ValueError("bond: no point left below B_c to fit n")
-        sol = least_squares(resid, x0, args=(b[keep], a[keep], s[keep]), bounds=([1e-3], [1e4]))
+        sol = least_squares(resid, x0, args=(b[keep], a[keep], s[keep]), bounds=([1e-3], [N_MAX]))
         nn = float(sol.x[0])
         x0 = sol.x
         if model != "full":

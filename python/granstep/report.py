@@ -460,6 +460,13 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
     return blocks
 
 
+def _n_value(n: float, err: float) -> str:
+    """A fitted n, or what its fit says when it ended at the bound."""
+    if model.n_at_bound(n):
+        return f"at the fit's bound {model.N_MAX:g}: alpha does not rise with B as the model needs"
+    return _pm(n, err)
+
+
 def _fit_blocks(fits: Fits | None) -> list[Block]:
     blocks: list[Block] = [("h", 2, "Wedge model")]
     if fits is None:
@@ -472,20 +479,23 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
         )
     for label, f in (("n (full root, constant mu)", fits.n_full), ("n (small-B)", fits.n_small)):
         if f is not None:
-            rows.append([label, _pm(f.n, f.n_stderr), _used(f.bonds_used, f.bonds_excluded)])
+            rows.append([label, _n_value(f.n, f.n_stderr), _used(f.bonds_used, f.bonds_excluded)])
     w = fits.weakening
     if w is not None:
         used = _used(w.bonds_used, w.bonds_excluded)
         rows += [
             ["mu_0 (mu = mu_0 − a B)", _pm(w.mu0, w.mu0_stderr, ".4f"), used],
             ["a", _pm(w.a, w.a_stderr, ".5f"), used],
-            ["n (with mu = mu_0 − a B)", _pm(w.n, w.n_stderr), used],
+            ["n (with mu = mu_0 − a B)", _n_value(w.n, w.n_stderr), used],
         ]
     if fits.critical_bond is not None:
+        bc_at_bound = fits.n_full is not None and fits.n_full.at_bound
         rows.append(
             [
                 "B_c (mu, n of the full root)",
-                _pm(fits.critical_bond, fits.critical_bond_stderr, ".2f"),
+                "not defined (n at its bound)"
+                if bc_at_bound
+                else _pm(fits.critical_bond, fits.critical_bond_stderr, ".2f"),
                 "from mu and n above",
             ]
         )

@@ -188,3 +188,31 @@ def test_n_fit_at_constant_friction_recovers_n(which):
     assert abs(fit.n - n) < 3 * fit.n_stderr
     with pytest.raises(ValueError, match="model"):
         model.fit_n_constant_friction(bonds, alpha, mu, model="quadratic")
+
+
+def test_an_n_fit_on_angles_that_do_not_rise_with_bond_says_it_ended_at_its_bound():
+    # alpha flat in B: the model's rise needs n -> infinity, the fit stops at N_MAX.
+    bonds = np.array([0.0, 5, 10, 20, 30, 40, 50])
+    alpha = np.full(bonds.size, 56.0) + np.array([0.0, 0.5, -0.5, 0.3, -0.3, 0.2, -0.2])
+    mu = math.tan(math.radians(56.0))
+    fit = model.fit_n_constant_friction(bonds, alpha, mu, np.full(bonds.size, 5.0), 46.0)
+    assert fit.at_bound and fit.n >= 0.999 * model.N_MAX
+    # A rising curve is fitted well inside the bound.
+    rising = model.failure_angle(bonds[:4], 0.9, 6.0, 46.0)
+    assert not model.fit_n_constant_friction(bonds[:4], rising, 0.9, H_over_d=46.0).at_bound
+
+
+def test_the_report_says_when_the_n_fit_ended_at_its_bound():
+    import polars as pl
+
+    from granstep import report
+
+    rng = np.random.default_rng(1)
+    bonds = np.repeat([0.0, 5, 10, 20, 30, 40, 50], 3)
+    table = pl.DataFrame(
+        {"bond": bonds, "alpha_deg": 56.0 + rng.normal(0, 2, bonds.size), "failed": True}
+    )
+    fits = report.fit_models(table, 46.0)
+    text = str(report._fit_blocks(fits))
+    assert fits.n_full is not None and fits.n_full.at_bound
+    assert "at the fit's bound" in text and "not defined (n at its bound)" in text
