@@ -11,8 +11,8 @@ use cdsolver::contacts::split_key;
 use cdsolver::scenario::{CollapseRun, DepositInfo, DepositRun, StepConfig};
 use cdsolver::{Parameters, SweepOrder, World, WorldState};
 
-const R: f64 = 0.0025;
-const G: f64 = 9.81;
+mod common;
+use common::{G, R};
 
 fn small_step() -> StepConfig {
     StepConfig {
@@ -187,52 +187,12 @@ fn plain() -> Parameters {
 
 #[test]
 fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_without_mixing() {
-    let angle = (0.3f64).atan();
-    let p = Parameters {
-        gravity: [G * angle.sin(), -G * angle.cos()],
-        ..plain()
-    };
-    let mut w = World::new(p).unwrap();
-    w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
-    for k in 0..40 {
-        w.add_disk(k as f64 * 3.0 * R, R - 1e-9, R, false).unwrap();
-    }
-    for _ in 0..200 {
-        w.step().unwrap();
-    }
-    let expected = 2.0 / 3.0 * G * angle.sin();
-    for &vx in &w.bodies().vx {
-        let acc = vx / w.time();
-        assert!(
-            (acc - expected).abs() < 0.01 * expected,
-            "a = {acc} vs {expected}"
-        );
-    }
+    common::assert_a_row_rolls_at_two_thirds_g_sin_a(plain());
 }
 
 #[test]
-fn a_hanging_chain_holds_or_breaks_at_one_bond_without_mixing() {
-    for (bond, holds) in [(1.05, true), (0.95, false)] {
-        let p = Parameters {
-            bond_number: bond,
-            ..plain()
-        };
-        let mut w = World::new(p).unwrap();
-        w.add_wall([0.0, 0.0], [0.0, -1.0]).unwrap();
-        let top = w.add_disk(0.0, -(R - 1e-9), R, false).unwrap();
-        let bottom = w
-            .add_disk(0.0, -(R - 1e-9) - (2.0 * R - 1e-9), R, false)
-            .unwrap();
-        let y0 = w.bodies().y[bottom];
-        for _ in 0..500 {
-            w.step().unwrap();
-        }
-        let drop = y0 - w.bodies().y[bottom];
-        assert_eq!(drop < 1e-8, holds, "B = {bond}: dropped {drop}");
-        if holds {
-            assert!(w.bodies().y[top] > -R, "the top grain hangs on the ceiling");
-        }
-    }
+fn hanging_chains_hold_or_break_at_one_bond_without_mixing() {
+    common::assert_hanging_chains_hold_or_break_at_one_bond(plain(), 3);
 }
 
 #[test]

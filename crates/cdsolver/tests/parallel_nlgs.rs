@@ -9,8 +9,8 @@ use std::sync::OnceLock;
 use cdsolver::scenario::{CollapseRun, DepositInfo, DepositRun, StepConfig};
 use cdsolver::{Parameters, SweepOrder, World, WorldState};
 
-const R: f64 = 0.0025;
-const G: f64 = 9.81;
+mod common;
+use common::R;
 
 fn threaded(threads: u32) -> Parameters {
     Parameters {
@@ -23,56 +23,12 @@ fn threaded(threads: u32) -> Parameters {
 
 #[test]
 fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_with_threads() {
-    let angle = (0.3f64).atan();
-    let p = Parameters {
-        gravity: [G * angle.sin(), -G * angle.cos()],
-        ..threaded(2)
-    };
-    let mut w = World::new(p).unwrap();
-    w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
-    for k in 0..40 {
-        w.add_disk(k as f64 * 3.0 * R, R - 1e-9, R, false).unwrap();
-    }
-    for _ in 0..200 {
-        w.step().unwrap();
-    }
-    let expected = 2.0 / 3.0 * G * angle.sin();
-    for &vx in &w.bodies().vx {
-        let acc = vx / w.time();
-        assert!(
-            (acc - expected).abs() < 0.01 * expected,
-            "a = {acc} vs {expected}"
-        );
-    }
+    common::assert_a_row_rolls_at_two_thirds_g_sin_a(threaded(2));
 }
 
 #[test]
 fn side_by_side_hanging_chains_hold_or_break_at_one_bond_with_threads() {
-    for (bond, holds) in [(1.05, true), (0.95, false)] {
-        let p = Parameters {
-            bond_number: bond,
-            ..threaded(2)
-        };
-        let mut w = World::new(p).unwrap();
-        w.add_wall([0.0, 0.0], [0.0, -1.0]).unwrap();
-        let mut bottoms = Vec::new();
-        for c in 0..10 {
-            let x = c as f64 * 4.0 * R;
-            w.add_disk(x, -(R - 1e-9), R, false).unwrap();
-            bottoms.push(
-                w.add_disk(x, -(R - 1e-9) - (2.0 * R - 1e-9), R, false)
-                    .unwrap(),
-            );
-        }
-        let y0: Vec<f64> = bottoms.iter().map(|&i| w.bodies().y[i]).collect();
-        for _ in 0..500 {
-            w.step().unwrap();
-        }
-        for (k, &i) in bottoms.iter().enumerate() {
-            let drop = y0[k] - w.bodies().y[i];
-            assert_eq!(drop < 1e-8, holds, "B = {bond}: chain {k} dropped {drop}");
-        }
-    }
+    common::assert_hanging_chains_hold_or_break_at_one_bond(threaded(2), 10);
 }
 
 fn collapse_with(threads: u32) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
