@@ -68,6 +68,9 @@ pub struct Anderson {
     since_progress: u32,
     /// Mixing stagnated: the solve goes on with plain sweeps.
     pub gave_up: bool,
+    /// Bodies of this solve, and whether the history is sized for it.
+    n_bodies: usize,
+    sized: bool,
     /// Mixings done and histories dropped in this solve (diagnostics).
     pub mixes: u32,
     pub restarts: u32,
@@ -218,14 +221,10 @@ impl Anderson {
         self.z.clear();
         self.z.extend_from_slice(rn);
         self.z.extend_from_slice(rt);
-        self.g.resize_with(slots, Vec::new);
-        self.f.resize_with(slots, Vec::new);
-        self.v.resize_with(slots, Vec::new);
-        for s in 0..slots {
-            self.g[s].resize(2 * n, 0.0);
-            self.f[s].resize(2 * n, 0.0);
-            self.v[s].resize(bodies.len(), SolverBody::default());
-        }
+        // The history is sized at the first mixing: a solve that converges
+        // before it (a quasi-static step) neither allocates nor touches it.
+        self.n_bodies = bodies.len();
+        self.sized = false;
         self.gram.clear();
         self.gram.resize(slots * slots, 0.0);
         self.newest = 0;
@@ -241,11 +240,29 @@ impl Anderson {
         self.depth + 1
     }
 
+    /// The ring of `depth + 1` outputs, changes and velocities for this
+    /// solve's rows and bodies (allocations kept from solve to solve).
+    fn size_history(&mut self) {
+        let (n, slots) = (self.n, self.slots());
+        self.g.resize_with(slots, Vec::new);
+        self.f.resize_with(slots, Vec::new);
+        self.v.resize_with(slots, Vec::new);
+        for s in 0..slots {
+            self.g[s].resize(2 * n, 0.0);
+            self.f[s].resize(2 * n, 0.0);
+            self.v[s].resize(self.n_bodies, SolverBody::default());
+        }
+        self.sized = true;
+    }
+
     /// Records the sweeps' output (`rn`, `rt`, `bodies`) and replaces it
     /// with the mixed impulses and their velocities.
     pub fn mix(&mut self, rn: &mut [f64], rt: &mut [f64], bodies: &mut [SolverBody]) {
         if self.gave_up {
             return;
+        }
+        if !self.sized {
+            self.size_history();
         }
         let (n, slots) = (self.n, self.slots());
         assert!(rn.len() == n && rt.len() == n && self.v[0].len() == bodies.len());
