@@ -31,6 +31,9 @@ use crate::nlgs::SolverBody;
 /// Largest accepted depth (the small least-squares problem is dense).
 pub const MAX_DEPTH: u32 = 8;
 
+/// Room for the history's indices and coefficients (no allocation per mixing).
+const M: usize = MAX_DEPTH as usize;
+
 /// Growth of the squared residual norm past which the history is dropped.
 const RESTART_GROWTH: f64 = 4.0;
 
@@ -271,9 +274,13 @@ impl Anderson {
         } else {
             (self.newest + 1) % slots
         };
-        let mut older: Vec<usize> = (1..=self.count.min(self.depth))
-            .map(|p| (s + slots - p) % slots)
-            .collect();
+        // The slots of the older outputs, newest first.
+        let mut h = self.count.min(self.depth);
+        let mut older_slots = [0usize; M];
+        for (p, o) in older_slots.iter_mut().enumerate().take(h) {
+            *o = (s + slots - (p + 1)) % slots;
+        }
+        let older = &older_slots[..h];
         // The new output g_s and its change f_s, with <f_s, f_s> and <f_s, f_j>.
         let (mut g_s, mut f_s) = (
             std::mem::take(&mut self.g[s]),
@@ -281,7 +288,7 @@ impl Anderson {
         );
         let dots = dispatch!(older.len(), H => {
             let f_old: [&[f64]; H] = std::array::from_fn(|p| &self.f[older[p]][..]);
-            record::<H>([&*rn, &*rt], &self.z, &mut g_s, &mut f_s, f_old).to_vec()
+            record::<H>([&*rn, &*rt], &self.z, &mut g_s, &mut f_s, f_old)
         });
         (self.g[s], self.f[s]) = (g_s, f_s);
         if dots[0] < PROGRESS * PROGRESS * self.best {
@@ -298,8 +305,9 @@ impl Anderson {
             self.count > 0 && dots[0] > RESTART_GROWTH * self.gram[self.newest * (slots + 1)];
         if grew {
             self.restarts += 1;
-            older.clear();
+            h = 0;
         }
+        let older = &older[..h];
         self.gram[s * (slots + 1)] = dots[0];
         for (&j, &d) in older.iter().zip(&dots[1..]) {
             self.gram[s * slots + j] = d;
@@ -310,7 +318,7 @@ impl Anderson {
         let gamma = if older.is_empty() {
             None
         } else {
-            let gamma = self.least_squares(s, &older);
+            let gamma = self.least_squares(s, older);
             if gamma.is_none() {
                 // A degenerate history: dropped, the sweeps' output stands.
                 self.restarts += 1;
@@ -344,12 +352,12 @@ impl Anderson {
 
     /// gamma minimising |f_s - sum_p gamma_p (f_s - f_older[p])|, from the
     /// Gram matrix of the f's (None if the system is degenerate).
-    fn least_squares(&self, s: usize, older: &[usize]) -> Option<Vec<f64>> {
+    fn least_squares(&self, s: usize, older: &[usize]) -> Option<[f64; M]> {
         let (h, slots) = (older.len(), self.slots());
         let r = |i: usize, j: usize| self.gram[i * slots + j];
         // D_p = f_s - f_p: <D_p, D_q> and <D_p, f_s>.
-        let mut a = vec![0.0; h * h];
-        let mut b = vec![0.0; h];
+        let (mut a_all, mut b) = ([0.0; M * M], [0.0; M]);
+        let a = &mut a_all[..h * h];
         for (p, &jp) in older.iter().enumerate() {
             for (q, &jq) in older.iter().enumerate() {
                 a[p * h + q] = r(s, s) - r(s, jq) - r(jp, s) + r(jp, jq);
@@ -363,7 +371,7 @@ impl Anderson {
         for p in 0..h {
             a[p * h + p] += REGULARISATION * trace;
         }
-        solve_dense(&mut a, &mut b, h)?;
+        solve_dense(a, &mut b[..h], h)?;
         b.iter().all(|x| x.is_finite()).then_some(b)
     }
 }
