@@ -165,32 +165,60 @@ pub mod v2 {
     use crate::walls::WallSet;
     use rand_pcg::Pcg64;
 
-    /// [`Parameters`] as version 2 wrote them (same fields, same order).
-    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct ParametersV2 {
-        pub dt: f64,
-        pub theta: f64,
-        pub gravity: [f64; 2],
-        pub friction: f64,
-        pub restitution: f64,
-        pub bond_number: f64,
-        pub cohesion: CohesionModel,
-        pub cone: FrictionCone,
-        pub keep_distance: f64,
-        pub cohesion_range: f64,
-        pub alert_distance: f64,
-        pub verlet_margin: f64,
-        pub tolerance: f64,
-        pub check_interval: u32,
-        pub max_iterations: u32,
-        pub sweep_order: SweepOrder,
-        pub relaxation: f64,
-        pub warm_start: bool,
-        pub broad_phase: BroadPhaseKind,
-        pub max_initial_overlap: f64,
-        pub seed: u64,
-        pub density: f64,
-        pub threads: u32,
+    /// [`ParametersV2`] and its conversions from one list of the fields,
+    /// in version 2's order (the order bincode wrote them in).
+    macro_rules! parameters_v2 {
+        ($($field:ident: $ty:ty),* $(,)?) => {
+            /// [`Parameters`] as version 2 wrote them (same fields, same order).
+            #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+            pub struct ParametersV2 {
+                $(pub $field: $ty,)*
+            }
+
+            /// Version 2 ran the plain NLGS: no Anderson mixing.
+            impl From<ParametersV2> for Parameters {
+                fn from(p: ParametersV2) -> Parameters {
+                    Parameters {
+                        $($field: p.$field,)*
+                        anderson_depth: 0,
+                        anderson_interval: Parameters::default().anderson_interval,
+                    }
+                }
+            }
+
+            impl ParametersV2 {
+                /// The fields version 2 had (the Anderson ones dropped).
+                fn of(p: &Parameters) -> ParametersV2 {
+                    ParametersV2 { $($field: p.$field,)* }
+                }
+            }
+        };
+    }
+
+    parameters_v2! {
+        dt: f64,
+        theta: f64,
+        gravity: [f64; 2],
+        friction: f64,
+        restitution: f64,
+        bond_number: f64,
+        cohesion: CohesionModel,
+        cone: FrictionCone,
+        keep_distance: f64,
+        cohesion_range: f64,
+        alert_distance: f64,
+        verlet_margin: f64,
+        tolerance: f64,
+        check_interval: u32,
+        max_iterations: u32,
+        sweep_order: SweepOrder,
+        relaxation: f64,
+        warm_start: bool,
+        broad_phase: BroadPhaseKind,
+        max_initial_overlap: f64,
+        seed: u64,
+        density: f64,
+        threads: u32,
     }
 
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -209,38 +237,6 @@ pub mod v2 {
     pub struct Checkpoint {
         pub world: WorldState,
         pub scenario: String,
-    }
-
-    impl From<ParametersV2> for Parameters {
-        fn from(p: ParametersV2) -> Parameters {
-            Parameters {
-                dt: p.dt,
-                theta: p.theta,
-                gravity: p.gravity,
-                friction: p.friction,
-                restitution: p.restitution,
-                bond_number: p.bond_number,
-                cohesion: p.cohesion,
-                cone: p.cone,
-                keep_distance: p.keep_distance,
-                cohesion_range: p.cohesion_range,
-                alert_distance: p.alert_distance,
-                verlet_margin: p.verlet_margin,
-                tolerance: p.tolerance,
-                check_interval: p.check_interval,
-                max_iterations: p.max_iterations,
-                sweep_order: p.sweep_order,
-                relaxation: p.relaxation,
-                warm_start: p.warm_start,
-                anderson_depth: 0,
-                anderson_interval: Parameters::default().anderson_interval,
-                broad_phase: p.broad_phase,
-                max_initial_overlap: p.max_initial_overlap,
-                seed: p.seed,
-                density: p.density,
-                threads: p.threads,
-            }
-        }
     }
 
     impl From<Checkpoint> for super::Checkpoint {
@@ -268,31 +264,7 @@ pub mod v2 {
         let (w, p) = (&c.world, &c.world.params);
         (p.anderson_depth == 0).then(|| Checkpoint {
             world: WorldState {
-                params: ParametersV2 {
-                    dt: p.dt,
-                    theta: p.theta,
-                    gravity: p.gravity,
-                    friction: p.friction,
-                    restitution: p.restitution,
-                    bond_number: p.bond_number,
-                    cohesion: p.cohesion,
-                    cone: p.cone,
-                    keep_distance: p.keep_distance,
-                    cohesion_range: p.cohesion_range,
-                    alert_distance: p.alert_distance,
-                    verlet_margin: p.verlet_margin,
-                    tolerance: p.tolerance,
-                    check_interval: p.check_interval,
-                    max_iterations: p.max_iterations,
-                    sweep_order: p.sweep_order,
-                    relaxation: p.relaxation,
-                    warm_start: p.warm_start,
-                    broad_phase: p.broad_phase,
-                    max_initial_overlap: p.max_initial_overlap,
-                    seed: p.seed,
-                    density: p.density,
-                    threads: p.threads,
-                },
+                params: ParametersV2::of(p),
                 bodies: w.bodies.clone(),
                 walls: w.walls.clone(),
                 contacts: w.contacts.clone(),
