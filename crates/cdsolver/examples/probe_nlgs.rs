@@ -131,10 +131,16 @@ fn main() {
                 }
             }
             for (si, &(depth, interval)) in settings.iter().enumerate() {
+                // A fingerprint of the final positions' bits (FNV-1a), to
+                // check that a change keeps the answer bit for bit.
+                let b = runs[si].world.bodies();
+                let bits = b.x.iter().chain(&b.y).fold(0xcbf29ce484222325u64, |h, v| {
+                    (h ^ v.to_bits()).wrapping_mul(0x100000001b3)
+                });
                 let mut r = ratios[si].clone();
                 r.sort_by(f64::total_cmp);
                 println!(
-                    "B={bond} threads {t} anderson {depth},{interval}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3})",
+                    "B={bond} threads {t} anderson {depth},{interval}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3}), bits {bits:016x}",
                     sweeps[si] as f64 / steps as f64,
                     time[si] / steps as f64 * 1e3,
                     r[r.len() / 2],

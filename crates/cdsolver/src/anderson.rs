@@ -22,9 +22,14 @@
 //! (more than twice its last norm) the history is dropped and mixing starts
 //! again: the safeguard of a nonsmooth map whose active set changed.
 //!
-//! All arithmetic is sequential and in a fixed order (the sums in four
-//! fixed lanes), so a mixed solve is bit for bit reproducible, and the same
-//! at any number of executing threads (one thread mixes).
+//! The sums over the rows are taken range by range (the whole rows in a
+//! sequential solve; each band, then the seam, in a banded one), each in
+//! four fixed lanes, and the ranges' sums added in range order. In a
+//! parallel solve each thread records and combines its own bands and a
+//! share of the bodies ([`MixPass`]) and one thread solves the small
+//! least-squares problem ([`Anderson::conclude`]): the bits are those of
+//! the same layout mixed on one thread ([`Anderson::mix`]), whatever the
+//! number of threads executing it.
 
 use crate::nlgs::SolverBody;
 
@@ -65,6 +70,9 @@ pub struct Anderson {
     gram: Vec<f64>,
     newest: usize,
     count: usize,
+    /// The slot of the mixing under way and its older slots, newest first.
+    s: usize,
+    older: [usize; M],
     /// The least |f|^2 of the solve so far, and the mixings since it fell
     /// by `PROGRESS`.
     best: f64,
@@ -124,25 +132,37 @@ macro_rules! dispatch {
     };
 }
 
-/// One pass over the sweeps' output `out` (rn, rt): stores it in `g` and
-/// its change since `z` in `f` (rn then rt), and returns <f, f> then the
-/// <f, f_old[p]>, each summed in four fixed lanes.
-fn record<const H: usize>(
-    out: [&[f64]; 2],
-    z: &[f64],
-    g: &mut [f64],
-    f: &mut [f64],
-    f_old: [&[f64]; H],
-) -> [f64; MAX_DEPTH as usize + 1] {
-    let n = out[0].len();
-    assert!(out[1].len() == n && z.len() == 2 * n && g.len() == 2 * n && f.len() == 2 * n);
-    assert!(f_old.iter().all(|o| o.len() == 2 * n));
+/// The sums a mixing needs from the new output: <f, f> then the
+/// <f, f_old[p]>.
+pub type Dots = [f64; M + 1];
+
+/// One half (normal or tangential impulses) of a range of rows, as
+/// [`record`] reads and writes it.
+struct Half<'a, const H: usize> {
+    out: &'a [f64],
+    z: &'a [f64],
+    g: &'a mut [f64],
+    f: &'a mut [f64],
+    f_old: [&'a [f64]; H],
+}
+
+/// One pass over a range of the sweeps' output (its normal then its
+/// tangential impulses): stores it in `g` and its change since `z` in
+/// `f`, and returns its [`Dots`], each summed in four fixed lanes.
+fn record<const H: usize>(halves: [Half<'_, H>; 2]) -> Dots {
     // Lane l sums the elements i = l mod 4 (registers, not a chain).
     let (mut sq, mut cross) = ([0.0f64; 4], [[0.0f64; 4]; H]);
-    for (half, src) in out.into_iter().enumerate() {
-        let lo = half * n;
-        let (z, g, f) = (&z[lo..lo + n], &mut g[lo..lo + n], &mut f[lo..lo + n]);
-        let f_old: [&[f64]; H] = std::array::from_fn(|p| &f_old[p][lo..lo + n]);
+    for Half {
+        out: src,
+        z,
+        g,
+        f,
+        f_old,
+    } in halves
+    {
+        let n = src.len();
+        assert!(z.len() == n && g.len() == n && f.len() == n);
+        assert!(f_old.iter().all(|o| o.len() == n));
         let whole = n - n % 4;
         for base in (0..whole).step_by(4) {
             for l in 0..4 {
@@ -167,12 +187,21 @@ fn record<const H: usize>(
         }
     }
     let total = |a: [f64; 4]| (a[0] + a[1]) + (a[2] + a[3]);
-    let mut dots = [0.0; MAX_DEPTH as usize + 1];
+    let mut dots = [0.0; M + 1];
     dots[0] = total(sq);
     for p in 0..H {
         dots[p + 1] = total(cross[p]);
     }
     dots
+}
+
+/// The [`Dots`] of a solve from those of its ranges, summed in range
+/// order (the one order, whichever threads recorded them).
+pub fn total_dots(ranges: impl IntoIterator<Item = Dots>) -> Dots {
+    ranges
+        .into_iter()
+        .reduce(|a, b| std::array::from_fn(|p| a[p] + b[p]))
+        .unwrap_or([0.0; M + 1])
 }
 
 /// out[i] <- out[i] - sum_p gamma_p (out[i] - g_old[p][i]), also into z.
@@ -211,6 +240,132 @@ fn combine_velocities<const H: usize>(
             rim -= gamma[p] * (vs.rim - vj.rim);
         }
         (bodies[b].vx, bodies[b].vy, bodies[b].rim) = (vx, vy, rim);
+    }
+}
+
+/// What a mixing does with the sweeps' output once its residual is known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MixStep {
+    /// Mixing gave up: the output stands and nothing is stored.
+    Stand,
+    /// The output stands and starts the next block (z, and its velocities
+    /// into the history).
+    Keep,
+    /// The output is replaced by the combination of it and its `h` older
+    /// outputs with weights `gamma`.
+    Mix { h: usize, gamma: [f64; M] },
+}
+
+/// One mixing under way: where the new output goes and which older ones it
+/// is combined with. Raw pointers into the history, so that threads can
+/// record and combine disjoint ranges of rows and bodies at once; valid
+/// until the next [`Anderson::begin`] or [`Anderson::start`].
+#[derive(Clone, Copy)]
+pub struct MixPass {
+    n: usize,
+    n_bodies: usize,
+    h: usize,
+    z: *mut f64,
+    g_new: *mut f64,
+    f_new: *mut f64,
+    v_new: *mut SolverBody,
+    g_old: [*const f64; M],
+    f_old: [*const f64; M],
+    v_old: [*const SolverBody; M],
+}
+
+unsafe impl Send for MixPass {}
+unsafe impl Sync for MixPass {}
+
+/// Elements `lo..hi` of the array at `p`.
+///
+/// SAFETY: `p` points to at least `hi` elements, and no other thread
+/// touches `lo..hi` while the slice lives.
+unsafe fn part<'a, T>(p: *const T, lo: usize, hi: usize) -> &'a [T] {
+    unsafe { std::slice::from_raw_parts(p.add(lo), hi - lo) }
+}
+
+/// As [`part`], mutable.
+///
+/// SAFETY: as [`part`].
+#[allow(clippy::mut_from_ref)]
+unsafe fn part_mut<'a, T>(p: *mut T, lo: usize, hi: usize) -> &'a mut [T] {
+    unsafe { std::slice::from_raw_parts_mut(p.add(lo), hi - lo) }
+}
+
+impl MixPass {
+    /// Records rows `lo..hi` of the sweeps' output (`rn`, `rt`: the solve's
+    /// whole impulse arrays) and returns their [`Dots`].
+    ///
+    /// # Safety
+    /// `rn` and `rt` hold the solve's `n` rows; no other thread
+    /// touches rows `lo..hi` of them or of the history meanwhile.
+    pub unsafe fn record(&self, rn: *const f64, rt: *const f64, (lo, hi): (usize, usize)) -> Dots {
+        assert!(lo <= hi && hi <= self.n);
+        let n = self.n;
+        dispatch!(self.h, H => {
+            let half = |src: *const f64, at: usize| unsafe {
+                Half::<H> {
+                    out: part(src, lo, hi),
+                    z: part(self.z, at + lo, at + hi),
+                    g: part_mut(self.g_new, at + lo, at + hi),
+                    f: part_mut(self.f_new, at + lo, at + hi),
+                    f_old: std::array::from_fn(|p| part(self.f_old[p], at + lo, at + hi)),
+                }
+            };
+            record::<H>([half(rn, 0), half(rt, n)])
+        })
+    }
+
+    /// Applies `step` to rows `lo..hi` of the impulses.
+    ///
+    /// # Safety
+    /// As for [`MixPass::record`].
+    pub unsafe fn combine_rows(
+        &self,
+        step: &MixStep,
+        rn: *mut f64,
+        rt: *mut f64,
+        (lo, hi): (usize, usize),
+    ) {
+        assert!(lo <= hi && hi <= self.n);
+        let n = self.n;
+        for (out, at) in [(rn, 0), (rt, n)] {
+            let (out, z) = unsafe { (part_mut(out, lo, hi), part_mut(self.z, at + lo, at + hi)) };
+            match *step {
+                MixStep::Stand => {}
+                MixStep::Keep => z.copy_from_slice(out),
+                MixStep::Mix { h, gamma } => dispatch!(h, H => {
+                    let g_old: [&[f64]; H] =
+                        std::array::from_fn(|p| unsafe { part(self.g_old[p], at + lo, at + hi) });
+                    combine::<H>(out, z, g_old, std::array::from_fn(|p| gamma[p]));
+                }),
+            }
+        }
+    }
+
+    /// Applies `step` to body slots `lo..hi` of the velocities.
+    ///
+    /// # Safety
+    /// `bodies` holds the solve's bodies; no other thread touches
+    /// slots `lo..hi` of them or of the history meanwhile.
+    pub unsafe fn combine_bodies(
+        &self,
+        step: &MixStep,
+        bodies: *mut SolverBody,
+        (lo, hi): (usize, usize),
+    ) {
+        assert!(lo <= hi && hi <= self.n_bodies);
+        let (bodies, v_new) = unsafe { (part_mut(bodies, lo, hi), part_mut(self.v_new, lo, hi)) };
+        match *step {
+            MixStep::Stand => {}
+            MixStep::Keep => v_new.copy_from_slice(bodies),
+            MixStep::Mix { h, gamma } => dispatch!(h, H => {
+                let v_old: [&[SolverBody]; H] =
+                    std::array::from_fn(|p| unsafe { part(self.v_old[p], lo, hi) });
+                combine_velocities::<H>(bodies, v_new, v_old, std::array::from_fn(|p| gamma[p]));
+            }),
+        }
     }
 }
 
@@ -259,38 +414,80 @@ impl Anderson {
     }
 
     /// Records the sweeps' output (`rn`, `rt`, `bodies`) and replaces it
-    /// with the mixed impulses and their velocities.
-    pub fn mix(&mut self, rn: &mut [f64], rt: &mut [f64], bodies: &mut [SolverBody]) {
-        if self.gave_up {
+    /// with the mixed impulses and their velocities, on this thread: the
+    /// sums over the rows are taken range by range in `ranges` (which must
+    /// cover the rows), as the threads of a parallel solve take them, so
+    /// that both give the same bits.
+    pub fn mix(
+        &mut self,
+        rn: &mut [f64],
+        rt: &mut [f64],
+        bodies: &mut [SolverBody],
+        ranges: impl Iterator<Item = (usize, usize)> + Clone,
+    ) {
+        let Some(pass) = self.begin() else {
             return;
+        };
+        assert!(rn.len() == self.n && rt.len() == self.n && bodies.len() == self.n_bodies);
+        let (rn, rt, vel) = (rn.as_mut_ptr(), rt.as_mut_ptr(), bodies.as_mut_ptr());
+        // SAFETY: the arrays are the solve's, borrowed here alone.
+        let dots = total_dots(ranges.clone().map(|r| unsafe { pass.record(rn, rt, r) }));
+        let step = self.conclude(&pass, dots);
+        for r in ranges {
+            unsafe { pass.combine_rows(&step, rn, rt, r) };
+        }
+        unsafe { pass.combine_bodies(&step, vel, (0, self.n_bodies)) };
+    }
+
+    /// Starts a mixing of the sweeps' output: None if mixing gave up in
+    /// this solve. The output is then recorded ([`MixPass::record`]), its
+    /// sums given to [`Anderson::conclude`], and the step it returns applied
+    /// to every row and body ([`MixPass::combine_rows`], [`MixPass::combine_bodies`]).
+    pub fn begin(&mut self) -> Option<MixPass> {
+        if self.gave_up {
+            return None;
         }
         if !self.sized {
             self.size_history();
         }
-        let (n, slots) = (self.n, self.slots());
-        assert!(rn.len() == n && rt.len() == n && self.v[0].len() == bodies.len());
+        let slots = self.slots();
         let s = if self.count == 0 {
             0
         } else {
             (self.newest + 1) % slots
         };
         // The slots of the older outputs, newest first.
-        let mut h = self.count.min(self.depth);
-        let mut older_slots = [0usize; M];
-        for (p, o) in older_slots.iter_mut().enumerate().take(h) {
-            *o = (s + slots - (p + 1)) % slots;
+        let h = self.count.min(self.depth);
+        for p in 0..h {
+            self.older[p] = (s + slots - (p + 1)) % slots;
         }
-        let older = &older_slots[..h];
-        // The new output g_s and its change f_s, with <f_s, f_s> and <f_s, f_j>.
-        let (mut g_s, mut f_s) = (
-            std::mem::take(&mut self.g[s]),
-            std::mem::take(&mut self.f[s]),
+        self.s = s;
+        let (g_new, f_new, v_new) = (
+            self.g[s].as_mut_ptr(),
+            self.f[s].as_mut_ptr(),
+            self.v[s].as_mut_ptr(),
         );
-        let dots = dispatch!(older.len(), H => {
-            let f_old: [&[f64]; H] = std::array::from_fn(|p| &self.f[older[p]][..]);
-            record::<H>([&*rn, &*rt], &self.z, &mut g_s, &mut f_s, f_old)
-        });
-        (self.g[s], self.f[s]) = (g_s, f_s);
+        let z = self.z.as_mut_ptr();
+        // (Unused pointers, past h, repeat the last older slot.)
+        let older = |p: usize| self.older[p.min(h.max(1) - 1)];
+        Some(MixPass {
+            n: self.n,
+            n_bodies: self.n_bodies,
+            h,
+            z,
+            g_new,
+            f_new,
+            v_new,
+            g_old: std::array::from_fn(|p| self.g[older(p)].as_ptr()),
+            f_old: std::array::from_fn(|p| self.f[older(p)].as_ptr()),
+            v_old: std::array::from_fn(|p| self.v[older(p)].as_ptr()),
+        })
+    }
+
+    /// Decides what the mixing begun as `pass` does, from the sums of the
+    /// whole output ([`total_dots`]).
+    pub fn conclude(&mut self, pass: &MixPass, dots: Dots) -> MixStep {
+        let (s, slots) = (self.s, self.slots());
         if dots[0] < PROGRESS * PROGRESS * self.best {
             (self.best, self.since_progress) = (dots[0], 0);
         } else {
@@ -298,15 +495,17 @@ impl Anderson {
             if self.since_progress >= STALL_MIXES {
                 // The sweeps' output stands, and the next sweeps are plain.
                 self.gave_up = true;
-                return;
+                return MixStep::Stand;
             }
         }
+        let mut h = pass.h;
         let grew =
             self.count > 0 && dots[0] > RESTART_GROWTH * self.gram[self.newest * (slots + 1)];
         if grew {
             self.restarts += 1;
             h = 0;
         }
+        let older: [usize; M] = self.older;
         let older = &older[..h];
         self.gram[s * (slots + 1)] = dots[0];
         for (&j, &d) in older.iter().zip(&dots[1..]) {
@@ -315,39 +514,21 @@ impl Anderson {
         }
         self.newest = s;
         self.count = older.len() + 1;
-        let gamma = if older.is_empty() {
-            None
-        } else {
-            let gamma = self.least_squares(s, older);
-            if gamma.is_none() {
+        if older.is_empty() {
+            return MixStep::Keep;
+        }
+        match self.least_squares(s, older) {
+            Some(gamma) => {
+                self.mixes += 1;
+                MixStep::Mix { h, gamma }
+            }
+            None => {
                 // A degenerate history: dropped, the sweeps' output stands.
                 self.restarts += 1;
                 self.count = 1;
+                MixStep::Keep
             }
-            gamma
-        };
-        let Some(gamma) = gamma else {
-            self.z[..n].copy_from_slice(rn);
-            self.z[n..].copy_from_slice(rt);
-            let v_s = &mut self.v[s];
-            v_s.copy_from_slice(bodies);
-            return;
-        };
-        self.mixes += 1;
-        // z = g_s - sum_p gamma_p (g_s - g_p), and the same for velocities.
-        let mut v_s = std::mem::take(&mut self.v[s]);
-        dispatch!(older.len(), H => {
-            let gam: [f64; H] = std::array::from_fn(|p| gamma[p]);
-            let (z_rn, z_rt) = self.z.split_at_mut(n);
-            for (half, (out, z)) in [(&mut *rn, z_rn), (&mut *rt, z_rt)].into_iter().enumerate() {
-                let g_old: [&[f64]; H] =
-                    std::array::from_fn(|p| &self.g[older[p]][half * n..(half + 1) * n]);
-                combine::<H>(out, z, g_old, gam);
-            }
-            let v_old: [&[SolverBody]; H] = std::array::from_fn(|p| &self.v[older[p]][..]);
-            combine_velocities::<H>(bodies, &mut v_s, v_old, gam);
-        });
-        self.v[s] = v_s;
+        }
     }
 
     /// gamma minimising |f_s - sum_p gamma_p (f_s - f_older[p])|, from the
@@ -443,7 +624,7 @@ mod tests {
             rt[0] = m[1][0] * z0 + m[1][1] * z1 + c[1];
             // A body velocity affine in the impulses follows them.
             bodies[0].vx = 2.0 * rn[0] - rt[0];
-            aa.mix(&mut rn, &mut rt, &mut bodies);
+            aa.mix(&mut rn, &mut rt, &mut bodies, std::iter::once((0, 1)));
             assert!((bodies[0].vx - (2.0 * rn[0] - rt[0])).abs() < 1e-9);
         }
         assert!((rn[0] - fixed[0]).abs() < 1e-9, "{rn:?}");

@@ -20,7 +20,7 @@ use std::sync::{Condvar, Mutex};
 use rand::Rng;
 use rand_pcg::Pcg64;
 
-use crate::anderson::Anderson;
+use crate::anderson::{total_dots, Anderson, Dots, MixPass, MixStep};
 use crate::lanes::{F64x2, Lanes};
 use crate::laws::{friction_bound, max, min, solve_local};
 use crate::params::{FrictionCone, SweepOrder};
@@ -171,6 +171,16 @@ impl RowsView {
                 std::slice::from_raw_parts_mut(self.rt, self.len),
             )
         }
+    }
+
+    /// The impulse arrays, for the mixing's ranges (a method, so that a
+    /// closure captures the whole view, which is Sync, not the pointer).
+    fn rn_ptr(self) -> *mut f64 {
+        self.rn
+    }
+
+    fn rt_ptr(self) -> *mut f64 {
+        self.rt
     }
 
     /// Rows `lo..hi` of this view.
@@ -388,7 +398,7 @@ impl Nlgs {
             if s.mixes_after(iter) {
                 // SAFETY: between two sweeps, on this thread only.
                 let (rn, rt) = unsafe { rows.impulses_mut() };
-                anderson.mix(rn, rt, vel);
+                anderson.mix(rn, rt, vel, std::iter::once((0, n)));
             }
         }
         stats.iterations = iter;
@@ -1151,7 +1161,9 @@ fn solve_bands_in_turn(
         if s.mixes_after(iter) {
             // SAFETY: between two sweeps, on this thread only.
             let (rn, rt) = unsafe { rows.impulses_mut() };
-            anderson.mix(rn, rt, bodies);
+            // Range by range, as the parallel solve sums them (the same bits).
+            let ranges = (0..=n_bands).map(|b| band_rows(band_ends, rows.len, b));
+            anderson.mix(rn, rt, bodies, ranges);
         }
     }
     stats.iterations = iter;
@@ -1264,8 +1276,12 @@ fn solve_parallel(
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
-    // Thread 0's alone (a lock never contended).
+    // The mixing: the state is thread 0's alone (a lock never contended);
+    // the pass and step it shares, the sums of each band (the seam last).
     let anderson = Mutex::new(anderson);
+    let mix_pass: Mutex<Option<MixPass>> = Mutex::new(None);
+    let mix_step = Mutex::new(MixStep::Stand);
+    let band_dots: Vec<Mutex<Dots>> = (0..=n_bands).map(|_| Mutex::new(Dots::default())).collect();
     let barrier = SpinBarrier::new(threads);
     // [parity][band], the seam last.
     let slots = n_bands + 1;
@@ -1334,14 +1350,45 @@ fn solve_parallel(
                 }
             }
             if s.mixes_after(iter) {
-                // Every thread decided alike and waits while thread 0 mixes
-                // (in the order of the sequential mixing: the same bits).
+                // Every thread decided alike. Thread 0 begins the mixing;
+                // each thread records its bands (thread 0 the seam too),
+                // thread 0 concludes from the sums in band order, and each
+                // combines its bands and its share of the bodies: the bits
+                // of the mixing in turn, whatever threads execute it.
                 if t == 0 {
-                    // SAFETY: the other threads wait at the barrier below.
-                    let (rn, rt) = unsafe { rows.impulses_mut() };
-                    let vel = unsafe { std::slice::from_raw_parts_mut(view.ptr, n_bodies) };
-                    anderson.lock().unwrap().mix(rn, rt, vel);
+                    *mix_pass.lock().unwrap() = anderson.lock().unwrap().begin();
                 }
+                if !barrier.wait() {
+                    return;
+                }
+                let Some(pass) = *mix_pass.lock().unwrap() else {
+                    continue; // mixing gave up in this solve
+                };
+                let my_bands = 2 * first_pair(t)..2 * first_pair(t + 1);
+                let seam_too = (t == 0).then_some(n_bands);
+                for b in my_bands.clone().chain(seam_too) {
+                    // SAFETY: band b's rows are this thread's alone here.
+                    let dots = unsafe { pass.record(rows.rn_ptr(), rows.rt_ptr(), band(b)) };
+                    *band_dots[b].lock().unwrap() = dots;
+                }
+                if !barrier.wait() {
+                    return;
+                }
+                if t == 0 {
+                    let dots = total_dots(band_dots.iter().map(|d| *d.lock().unwrap()));
+                    *mix_step.lock().unwrap() = anderson.lock().unwrap().conclude(&pass, dots);
+                }
+                if !barrier.wait() {
+                    return;
+                }
+                let step = *mix_step.lock().unwrap();
+                for b in my_bands.chain(seam_too) {
+                    // SAFETY: as for the recording.
+                    unsafe { pass.combine_rows(&step, rows.rn_ptr(), rows.rt_ptr(), band(b)) };
+                }
+                let my_bodies = (t * n_bodies / threads, (t + 1) * n_bodies / threads);
+                // SAFETY: the threads' body ranges are disjoint.
+                unsafe { pass.combine_bodies(&step, view.ptr, my_bodies) };
                 if !barrier.wait() {
                     return;
                 }
@@ -1584,6 +1631,120 @@ mod tests {
                 assert_ne!(a.0, bits(&rows0, &bodies0));
             }
         }
+    }
+
+    /// Anderson mixing in a parallel solve (each thread records and
+    /// combines its own bands and a share of the bodies, the sums taken
+    /// band by band in band order) gives the bits of the mixing in turn,
+    /// whatever the number of threads executing the layout: through
+    /// mixings, restarts and the giving up of a stagnating solve.
+    #[test]
+    fn parallel_mixing_is_the_mixing_in_turn_bit_for_bit() {
+        let mut rng = Pcg64::seed_from_u64(5);
+        let (per_band, n_bands) = (40u32, 6u32);
+        let bodies0: Vec<SolverBody> = (0..per_band * n_bands)
+            .map(|_| SolverBody {
+                vx: rng.random_range(-1.0..1.0),
+                vy: rng.random_range(-1.0..1.0),
+                rim: rng.random_range(-1.0..1.0),
+                inv_mass: rng.random_range(0.5..2.0),
+            })
+            .collect();
+        let mut row = |bi: u32, bj: u32| {
+            let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            let w_nn = bodies0[bi as usize].inv_mass + bodies0[bj as usize].inv_mass;
+            SolverContact {
+                bi,
+                bj,
+                nx: angle.cos(),
+                ny: angle.sin(),
+                inv_w_nn: 1.0 / w_nn,
+                shift_n: rng.random_range(-0.3..0.1),
+                cohesion_impulse: rng.random_range(0.0..0.05),
+                rn_shifted: rng.random_range(0.0..0.5),
+                rt: rng.random_range(-0.1..0.1),
+            }
+        };
+        // Band b: contacts within b and with b + 1; the seam: b with b + 2.
+        let (mut rows0, mut band_ends) = (Vec::new(), Vec::new());
+        for b in 0..n_bands {
+            for _ in 0..25 {
+                let bi = b * per_band + (row(0, 1).rt.to_bits() % per_band as u64) as u32;
+                let other = if b + 1 < n_bands && rows0.len() % 3 == 0 {
+                    b + 1
+                } else {
+                    b
+                };
+                let bj = other * per_band + (row(0, 1).rt.to_bits() % per_band as u64) as u32;
+                if bi != bj {
+                    rows0.push(row(bi, bj));
+                }
+            }
+            band_ends.push(rows0.len());
+        }
+        for k in 0..30u32 {
+            let b = k % (n_bands - 2);
+            rows0.push(row(b * per_band + k, (b + 2) * per_band + k));
+        }
+        let solve = |threads: usize, depth: u32, interval: u32, iterations: u32, friction: f64| {
+            let pool = (threads > 1).then(|| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads - 1)
+                    .build()
+                    .unwrap()
+            });
+            let mut nlgs = Nlgs {
+                rows: rows0.clone(),
+                bodies: bodies0.clone(),
+                band_ends: band_ends.clone(),
+                shared_slots: vec![(0, 0); n_bands as usize],
+                pool,
+                ..Default::default()
+            };
+            assert_eq!(nlgs.phase_conflicts(), 0);
+            let s = SolveSettings {
+                friction,
+                cone: FrictionCone::Shifted,
+                tolerance: 0.0,
+                check_interval: 5,
+                max_iterations: iterations,
+                relaxation: 1.0,
+                order: SweepOrder::Banded,
+                anderson_depth: depth,
+                anderson_interval: interval,
+            };
+            let stats = nlgs.solve(&s);
+            let a = &nlgs.anderson;
+            let diagnostics = (a.mixes, a.restarts, a.gave_up);
+            (bits(&nlgs.rows, &nlgs.bodies), stats, diagnostics)
+        };
+        let mut gave_up = Vec::new();
+        for (depth, interval, iterations, friction) in [
+            (2, 2, 40, 0.4),
+            (3, 1, 60, 0.4),
+            (8, 1, 400, 0.0),
+            (2, 4, 400, 0.4),
+        ] {
+            let (in_turn, stats, diagnostics) = solve(1, depth, interval, iterations, friction);
+            eprintln!(
+                "depth {depth} mu {friction}: {stats:?}, mixes, restarts, gave up: {diagnostics:?}"
+            );
+            assert!(diagnostics.0 > 0, "the solve mixed");
+            gave_up.push(diagnostics.2);
+            for threads in [2, 3] {
+                let (parallel, p_stats, p_diagnostics) =
+                    solve(threads, depth, interval, iterations, friction);
+                assert!(parallel == in_turn, "depth {depth}, {threads} threads");
+                assert_eq!((p_stats, p_diagnostics), (stats, diagnostics));
+            }
+            // And mixing changed the answer (it is not a no-op).
+            assert!(solve(1, 0, 2, iterations, friction).0 != in_turn);
+        }
+        // Both ends of a solve were met: mixing to the cap, and giving up.
+        assert!(
+            gave_up.contains(&true) && gave_up.contains(&false),
+            "{gave_up:?}"
+        );
     }
 
     /// The parallel solve on 2 threads is, bit for bit, the sequential
