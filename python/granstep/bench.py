@@ -381,11 +381,18 @@ def _format_common(c: dict[str, Any]) -> str:
     gs, si = c["granstep"], c["siconos"]
     if gs is None or si is None:
         return "not reached " + ("by granstep" if gs is None else "by Siconos")
-    return (
+    text = (
         f"siconos {1e3 * si['seconds']:.2f} ms / {si['iterations']} it, "
         f"granstep {1e3 * gs['seconds']:.2f} ms / {gs['iterations']} it, "
         f"ratio {c['time_ratio']:.1f}"
     )
+    any_sweep = c.get("granstep_any_sweep")
+    if any_sweep is not None and any_sweep["iterations"] != gs["iterations"]:
+        text += (
+            f" (at any sweep: {1e3 * any_sweep['seconds']:.2f} ms / "
+            f"{any_sweep['iterations']} it, ratio {c['time_ratio_any_sweep']:.1f})"
+        )
+    return text
 
 
 def _siconos_python() -> tuple[str | None, str]:
@@ -515,9 +522,16 @@ def _granstep_solve(scene: Any, warm: bool, threads: int = 1) -> dict[str, Any]:
     }
 
 
-#: Sweep counts at which granstep's iterates are measured in Siconos' error
-#: (granstep checks its own convergence every 10 sweeps, and after the first).
-COMMON_SWEEPS = (1, *range(10, 200, 10), *range(200, 1000, 50), *range(1000, 5001, 250))
+#: Sweep counts at which granstep's iterates are measured in Siconos' error:
+#: every count up to 100 (the resolution of Siconos' own count, found by
+#: bisection), then coarser. granstep checks its own convergence every
+#: ``check_interval`` sweeps (10) and after the first: its check points.
+COMMON_SWEEPS = (
+    *range(1, 101),
+    *range(110, 200, 10),
+    *range(200, 1000, 50),
+    *range(1000, 5001, 250),
+)
 
 
 def _granstep_iterates(before: Any, warm: bool) -> tuple[list[int], np.ndarray, list[float]]:
@@ -542,18 +556,39 @@ def _granstep_iterates(before: Any, warm: bool) -> tuple[list[int], np.ndarray, 
 
 
 def _common_measure(
-    sic: dict[str, Any], sweeps: list[int], seconds: list[float], start: str, tol: float
+    sic: dict[str, Any],
+    sweeps: list[int],
+    seconds: list[float],
+    start: str,
+    tol: float,
+    check_interval: int,
 ) -> dict[str, Any]:
-    """Both solvers' fewest iterations to reach ``tol`` in Siconos' error measure."""
+    """Both solvers' fewest iterations to reach ``tol`` in Siconos' error measure.
+
+    granstep's is given twice: at its check points (where a solve can stop:
+    the time a run would take if its test were Siconos'), and at any sweep
+    (the same resolution as Siconos' count: the two algorithms compared).
+    """
     errors = sic["common"][start]["granstep_errors"]
-    k = next((i for i, e in enumerate(errors) if e <= tol), None)
-    gs = None if k is None else {"iterations": sweeps[k], "seconds": seconds[k], "error": errors[k]}
     si = sic["common"][start]["siconos"]
-    ratio = None if gs is None or si is None else si["seconds"] / max(gs["seconds"], 1e-12)
+
+    def first(at: Any) -> dict[str, Any] | None:
+        k = next((i for i, e in enumerate(errors) if e <= tol and at(sweeps[i])), None)
+        if k is None:
+            return None
+        return {"iterations": sweeps[k], "seconds": seconds[k], "error": errors[k]}
+
+    def ratio(gs: dict[str, Any] | None) -> float | None:
+        return None if gs is None or si is None else si["seconds"] / max(gs["seconds"], 1e-12)
+
+    gs = first(lambda k: k == 1 or k % check_interval == 0)
+    any_sweep = first(lambda k: True)
     return {
         "granstep": gs,
         "siconos": si,
-        "time_ratio": ratio,
+        "time_ratio": ratio(gs),
+        "granstep_any_sweep": any_sweep,
+        "time_ratio_any_sweep": ratio(any_sweep),
         "granstep_errors": [{"sweeps": n, "error": e} for n, e in zip(sweeps, errors, strict=True)],
     }
 
@@ -564,6 +599,7 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         return {"available": False, "note": note}
     base = _load_scene(dep)
     tol = base.params["tolerance"]
+    check = int(base.params["check_interval"])
     states = [("settled", base.copy())]
     flowing = base.copy()
     _single_thread(flowing)
@@ -611,8 +647,8 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
             s = sic[run]
             s["updates_per_s"] = s["iterations"] * contacts / max(s["seconds"], 1e-12)
         common = {
-            "cold": _common_measure(sic, sweeps, cold_seconds, "cold", tol),
-            "warm": _common_measure(sic, sweeps, warm_seconds, "warm", tol),
+            "cold": _common_measure(sic, sweeps, cold_seconds, "cold", tol, check),
+            "warm": _common_measure(sic, sweeps, warm_seconds, "warm", tol, check),
         }
         del sic["common"]
         problems.append(
@@ -640,7 +676,8 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         "granstep's on the QM/16 test: same number, different measures; "
         "'from_granstep' is Siconos started from granstep's impulses; "
         "'common_measure': each solver's fewest iterations (granstep: at its check "
-        "points) whose iterate has Siconos' error <= tolerance, and their time",
+        "points, and at any sweep) whose iterate has Siconos' error <= tolerance, "
+        "and their time",
         "problems": problems,
     }
 

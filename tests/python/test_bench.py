@@ -67,6 +67,9 @@ def test_quick_bench_siconos_section_ran_or_says_why(quick_bench: tuple[Path, di
             assert c["granstep"]["error"] <= p["tolerance"] >= c["siconos"]["error"]
             errors = [e["error"] for e in c["granstep_errors"]]
             assert errors[-1] < errors[0]
+            any_sweep = c["granstep_any_sweep"]
+            assert any_sweep["iterations"] <= c["granstep"]["iterations"]
+            assert any_sweep["error"] <= p["tolerance"]
 
 
 def test_quick_bench_self_and_sweep_orders(quick_bench: tuple[Path, dict]) -> None:
@@ -102,3 +105,28 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     for r in th["rows"]:
         assert r["ms_per_step"] > 0 and math.isfinite(r["speedup"])
     assert th["rows"][0]["speedup"] == 1.0
+
+
+def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
+    # Synthetic errors falling below the tolerance at sweep 23: at granstep's
+    # check points (1 and every 10th) the first within it is sweep 30.
+    sweeps = list(range(1, 41))
+    errors = [1.0 / k for k in sweeps]
+    tol = 1.0 / 23
+    seconds = [1e-3 * k for k in sweeps]
+    sic = {
+        "common": {
+            "warm": {"granstep_errors": errors, "siconos": {"seconds": 0.5, "iterations": 33}}
+        }
+    }
+    c = bench._common_measure(sic, sweeps, seconds, "warm", tol, 10)
+    assert c["granstep"]["iterations"] == 30
+    assert c["granstep_any_sweep"]["iterations"] == 23
+    assert c["time_ratio"] == pytest.approx(0.5 / 0.030)
+    assert c["time_ratio_any_sweep"] == pytest.approx(0.5 / 0.023)
+    text = bench._format_common(c)
+    assert "/ 30 it" in text and "at any sweep" in text and "/ 23 it" in text
+    # Never within the tolerance: no ratio.
+    c = bench._common_measure(sic, sweeps, seconds, "warm", 1e-6, 10)
+    assert c["granstep"] is None and c["time_ratio_any_sweep"] is None
+    assert bench._format_common(c) == "not reached by granstep"

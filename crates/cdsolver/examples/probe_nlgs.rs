@@ -73,12 +73,13 @@ fn main() {
     // Collapse steps: PROBE_AA="depth,interval;..." settings (0,2: plain
     // NLGS), PROBE_THREADS="1,2", PROBE_ROUNDS rounds, the settings
     // interleaved in each round so that the machine's noise hits all alike.
-    let settings: Vec<(u32, u32)> = std::env::var("PROBE_AA")
+    // A third number sets the check interval (default: the parameter's).
+    let settings: Vec<(u32, u32, Option<u32>)> = std::env::var("PROBE_AA")
         .unwrap_or("0,2".into())
         .split(';')
         .map(|x| {
             let v: Vec<u32> = x.split(',').map(|y| y.parse().unwrap()).collect();
-            (v[0], v[1])
+            (v[0], v[1], v.get(2).copied())
         })
         .collect();
     let threads: Vec<u32> = std::env::var("PROBE_THREADS")
@@ -96,11 +97,14 @@ fn main() {
         for _ in 0..rounds {
             let mut runs: Vec<CollapseRun> = settings
                 .iter()
-                .map(|&(depth, interval)| {
+                .map(|&(depth, interval, check)| {
                     let mut state = ck.world.clone();
                     state.params.threads = t;
                     (state.params.anderson_depth, state.params.anderson_interval) =
                         (depth, interval);
+                    if let Some(c) = check {
+                        state.params.check_interval = c;
+                    }
                     CollapseRun::new(
                         World::from_state(state),
                         cfg.clone(),
@@ -130,7 +134,8 @@ fn main() {
                     ratios[si].push(dt[0] / dt[si]);
                 }
             }
-            for (si, &(depth, interval)) in settings.iter().enumerate() {
+            for (si, &(depth, interval, check)) in settings.iter().enumerate() {
+                let check = check.map_or(String::new(), |c| format!(" check {c}"));
                 // A fingerprint of the final positions' bits (FNV-1a), to
                 // check that a change keeps the answer bit for bit.
                 let b = runs[si].world.bodies();
@@ -140,7 +145,7 @@ fn main() {
                 let mut r = ratios[si].clone();
                 r.sort_by(f64::total_cmp);
                 println!(
-                    "B={bond} threads {t} anderson {depth},{interval}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3}), bits {bits:016x}",
+                    "B={bond} threads {t} anderson {depth},{interval}{check}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3}), bits {bits:016x}",
                     sweeps[si] as f64 / steps as f64,
                     time[si] / steps as f64 * 1e3,
                     r[r.len() / 2],
