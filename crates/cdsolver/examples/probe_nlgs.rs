@@ -73,13 +73,16 @@ fn main() {
     // Collapse steps: PROBE_AA="depth,interval;..." settings (0,2: plain
     // NLGS), PROBE_THREADS="1,2", PROBE_ROUNDS rounds, the settings
     // interleaved in each round so that the machine's noise hits all alike.
-    // A third number sets the check interval (default: the parameter's).
-    let settings: Vec<(u32, u32, Option<u32>)> = std::env::var("PROBE_AA")
+    // A third number sets the check interval (0: the parameter's), a fourth
+    // the threads (default: each of PROBE_THREADS), so that thread counts
+    // can run in lockstep too.
+    let settings: Vec<(u32, u32, Option<u32>, Option<u32>)> = std::env::var("PROBE_AA")
         .unwrap_or("0,2".into())
         .split(';')
         .map(|x| {
             let v: Vec<u32> = x.split(',').map(|y| y.parse().unwrap()).collect();
-            (v[0], v[1], v.get(2).copied())
+            let check = v.get(2).copied().filter(|&c| c > 0);
+            (v[0], v[1], check, v.get(3).copied())
         })
         .collect();
     let threads: Vec<u32> = std::env::var("PROBE_THREADS")
@@ -97,9 +100,9 @@ fn main() {
         for _ in 0..rounds {
             let mut runs: Vec<CollapseRun> = settings
                 .iter()
-                .map(|&(depth, interval, check)| {
+                .map(|&(depth, interval, check, threads)| {
                     let mut state = ck.world.clone();
-                    state.params.threads = t;
+                    state.params.threads = threads.unwrap_or(t);
                     (state.params.anderson_depth, state.params.anderson_interval) =
                         (depth, interval);
                     if let Some(c) = check {
@@ -134,8 +137,9 @@ fn main() {
                     ratios[si].push(dt[0] / dt[si]);
                 }
             }
-            for (si, &(depth, interval, check)) in settings.iter().enumerate() {
+            for (si, &(depth, interval, check, threads)) in settings.iter().enumerate() {
                 let check = check.map_or(String::new(), |c| format!(" check {c}"));
+                let t = threads.unwrap_or(t);
                 // A fingerprint of the final positions' bits (FNV-1a), to
                 // check that a change keeps the answer bit for bit.
                 let b = runs[si].world.bodies();
