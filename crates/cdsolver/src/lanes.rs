@@ -1,11 +1,12 @@
 //! Lanes of `f64` for the NLGS hot loop: one contact update is written
-//! once, generic over [`Lanes`], and runs either on one contact (`f64`) or
-//! on two independent contacts at once ([`F64x2`], one SSE2 register).
+//! once, generic over [`Lanes`], and runs either on one contact (`f64`), on
+//! two independent contacts at once ([`F64x2`], one SSE2 register) or, on
+//! x86-64 processors with AVX (detected at run time), on four (`F64x4`).
 //!
 //! Each lane performs exactly the IEEE operations of the scalar code, in
 //! the same order (no fused multiply-add, no reassociation), so updating
-//! two contacts that share no body together gives the same bits as
-//! updating them one after the other.
+//! two or four contacts that share no body together gives the same bits as
+//! updating them one after the other, with or without AVX.
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -151,6 +152,136 @@ mod imp {
         }
     }
 }
+
+/// Four `f64` lanes in one AVX register, for four contacts that share no
+/// body. Every method needs AVX: use them only inside a function compiled
+/// with `#[target_feature(enable = "avx")]`, called after
+/// `is_x86_feature_detected!("avx")` (they are inlined into it).
+#[cfg(target_arch = "x86_64")]
+mod imp4 {
+    use super::Lanes;
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Neg, Sub};
+
+    #[derive(Clone, Copy)]
+    pub struct F64x4(__m256d);
+
+    /// The 4 x 4 transpose: lane l of output f is element f of input l.
+    #[inline(always)]
+    unsafe fn transpose(r: [__m256d; 4]) -> [__m256d; 4] {
+        unsafe {
+            let t0 = _mm256_unpacklo_pd(r[0], r[1]);
+            let t1 = _mm256_unpackhi_pd(r[0], r[1]);
+            let t2 = _mm256_unpacklo_pd(r[2], r[3]);
+            let t3 = _mm256_unpackhi_pd(r[2], r[3]);
+            [
+                _mm256_permute2f128_pd(t0, t2, 0x20),
+                _mm256_permute2f128_pd(t1, t3, 0x20),
+                _mm256_permute2f128_pd(t0, t2, 0x31),
+                _mm256_permute2f128_pd(t1, t3, 0x31),
+            ]
+        }
+    }
+
+    impl F64x4 {
+        /// Four records of four `f64` (at `p[l]`, lane l) as four vectors of
+        /// their fields: out[f] holds field f of each record.
+        ///
+        /// # Safety
+        /// AVX must be available; each `p[l]` valid for reading 4 `f64`.
+        #[inline(always)]
+        pub unsafe fn load_transposed(p: [*const f64; 4]) -> [Self; 4] {
+            unsafe {
+                let r = p.map(|q| _mm256_loadu_pd(q));
+                transpose(r).map(F64x4)
+            }
+        }
+
+        /// The inverse of [`F64x4::load_transposed`]: field f of record l
+        /// from lane l of `fields[f]`.
+        ///
+        /// # Safety
+        /// AVX must be available; each `p[l]` valid for writing 4 `f64`.
+        #[inline(always)]
+        pub unsafe fn store_transposed(fields: [Self; 4], p: [*mut f64; 4]) {
+            unsafe {
+                let r = transpose(fields.map(|f| f.0));
+                for (q, v) in p.into_iter().zip(r) {
+                    _mm256_storeu_pd(q, v);
+                }
+            }
+        }
+
+        /// Lanes from `p[0..4]` (one unaligned 32-byte load).
+        ///
+        /// # Safety
+        /// AVX must be available; `p..p + 4` valid for reads.
+        #[inline(always)]
+        pub unsafe fn load(p: *const f64) -> Self {
+            unsafe { F64x4(_mm256_loadu_pd(p)) }
+        }
+
+        /// Lanes to `p[0..4]`.
+        ///
+        /// # Safety
+        /// AVX must be available; `p..p + 4` valid for writes.
+        #[inline(always)]
+        pub unsafe fn store(self, p: *mut f64) {
+            unsafe { _mm256_storeu_pd(p, self.0) }
+        }
+
+        /// The four lanes.
+        #[inline(always)]
+        pub fn lanes(self) -> [f64; 4] {
+            let mut out = [0.0; 4];
+            unsafe { _mm256_storeu_pd(out.as_mut_ptr(), self.0) };
+            out
+        }
+    }
+
+    impl Lanes for F64x4 {
+        #[inline(always)]
+        fn splat(x: f64) -> Self {
+            unsafe { F64x4(_mm256_set1_pd(x)) }
+        }
+        #[inline(always)]
+        fn max(self, other: Self) -> Self {
+            // VMAXPD: the first operand where it is greater, else the second.
+            unsafe { F64x4(_mm256_max_pd(self.0, other.0)) }
+        }
+        #[inline(always)]
+        fn min(self, other: Self) -> Self {
+            unsafe { F64x4(_mm256_min_pd(self.0, other.0)) }
+        }
+    }
+
+    macro_rules! binary {
+        ($trait:ident, $method:ident, $intrinsic:ident) => {
+            impl $trait for F64x4 {
+                type Output = F64x4;
+                #[inline(always)]
+                fn $method(self, rhs: F64x4) -> F64x4 {
+                    unsafe { F64x4($intrinsic(self.0, rhs.0)) }
+                }
+            }
+        };
+    }
+    binary!(Add, add, _mm256_add_pd);
+    binary!(Sub, sub, _mm256_sub_pd);
+    binary!(Mul, mul, _mm256_mul_pd);
+    binary!(Div, div, _mm256_div_pd);
+
+    impl Neg for F64x4 {
+        type Output = F64x4;
+        #[inline(always)]
+        fn neg(self) -> F64x4 {
+            unsafe { F64x4(_mm256_xor_pd(self.0, _mm256_set1_pd(-0.0))) }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+pub use imp4::F64x4;
 
 #[cfg(not(target_arch = "x86_64"))]
 mod imp {
@@ -317,5 +448,58 @@ mod tests {
         assert_eq!(w.lanes(), [2.0, 3.0]);
         unsafe { w.store(pair.as_mut_ptr()) };
         assert_eq!(pair, [2.0, 3.0, 3.0, 0.0]);
+    }
+
+    /// The four-lane type too, and its transposed loads and stores of
+    /// four 4-field records (where the machine has AVX).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn four_lanes_match_scalar_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx") {
+            eprintln!("no AVX here: F64x4 is not used");
+            return;
+        }
+        let values = [0.0, -0.0, 1.0, -2.5, 1e-300, 3.7e12, 0.1, -7.25e-5];
+        for &a in &values {
+            for &b in &values {
+                let (x, y) = (F64x4::splat(a), F64x4::splat(b));
+                let cases: [(F64x4, f64); 8] = [
+                    (x + y, a + b),
+                    (x - y, a - b),
+                    (x * y, a * b),
+                    (x.max(y), Lanes::max(a, b)),
+                    (x.min(y), Lanes::min(a, b)),
+                    (-x, -a),
+                    (x / F64x4::splat(3.0), a / 3.0),
+                    (x.max(F64x4::splat(0.0)), Lanes::max(a, 0.0)),
+                ];
+                for (lanes, scalar) in cases {
+                    for lane in lanes.lanes() {
+                        assert_eq!(lane.to_bits(), scalar.to_bits(), "{a} {b}");
+                    }
+                }
+            }
+        }
+        // Record l holds 10 l + field.
+        let mut records: Vec<[f64; 4]> = (0..4)
+            .map(|l| std::array::from_fn(|f| (10 * l + f) as f64))
+            .collect();
+        let fields =
+            unsafe { F64x4::load_transposed(std::array::from_fn(|l| records[l].as_ptr())) };
+        for (f, v) in fields.iter().enumerate() {
+            assert_eq!(v.lanes(), std::array::from_fn(|l| (10 * l + f) as f64));
+        }
+        let doubled = fields.map(|v| v + v);
+        let ptrs: [*mut f64; 4] = std::array::from_fn(|l| records[l].as_mut_ptr());
+        unsafe { F64x4::store_transposed(doubled, ptrs) };
+        for (l, r) in records.iter().enumerate() {
+            assert_eq!(*r, std::array::from_fn(|f| 2.0 * (10 * l + f) as f64));
+        }
+        let row = [1.0, 2.0, 3.0, 4.0, 5.0];
+        let v = unsafe { F64x4::load(row.as_ptr().add(1)) };
+        assert_eq!(v.lanes(), [2.0, 3.0, 4.0, 5.0]);
+        let mut out = [0.0; 4];
+        unsafe { v.store(out.as_mut_ptr()) };
+        assert_eq!(out, [2.0, 3.0, 4.0, 5.0]);
     }
 }

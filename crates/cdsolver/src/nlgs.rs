@@ -362,7 +362,7 @@ impl Nlgs {
         if self.band_ends.len() >= 2 {
             let ends = &self.band_ends;
             let ranges = (0..=ends.len()).map(|b| band_rows(ends, n, b));
-            self.walks.fill(&self.pairs, ranges);
+            self.walks.fill(&self.rows, &self.pairs, ranges);
             let stats = match &self.pool {
                 Some(pool) => {
                     let layout = BandLayout {
@@ -381,7 +381,8 @@ impl Nlgs {
             return stats;
         }
         stats.converged = false;
-        self.walks.fill(&self.pairs, std::iter::once((0, n)));
+        self.walks
+            .fill(&self.rows, &self.pairs, std::iter::once((0, n)));
         let walk = self.walks.walk(&self.pairs, 0, (0, n));
         let mut iter = 0u32;
         while iter < s.max_iterations {
@@ -819,6 +820,66 @@ fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const 
     }
 }
 
+/// Updates rows `k..k + 4`, which share no body, one per lane (AVX): the
+/// same bits as updating them one after the other. Without AVX (not
+/// x86-64), as two pairs.
+#[inline(always)]
+fn update_quad<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
+    r: RowsView,
+    k: usize,
+    b: BodyView,
+    s: Hot,
+    acc: &mut CheckAcc,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::lanes::F64x4;
+        debug_assert!(k + 3 < r.len);
+        // SAFETY: k + 3 < r.len (the forward walk's contract); the slots
+        // are in bounds (checked once per solve) and the eight distinct
+        // (mark_quads); only a function compiled for AVX, called once it
+        // is detected, runs this (sweep_quads).
+        let slot = |p: *const u32, l: usize| unsafe { *p.add(k + l) };
+        // A SolverBody is vx, vy, rim, 1/m: four f64.
+        const _: () = assert!(std::mem::size_of::<SolverBody>() == 32);
+        let pi: [*mut f64; 4] = std::array::from_fn(|l| b.at(slot(r.bi, l)).cast::<f64>());
+        let pj: [*mut f64; 4] = std::array::from_fn(|l| b.at(slot(r.bj, l)).cast::<f64>());
+        unsafe {
+            let bi = F64x4::load_transposed(pi.map(|p| p.cast_const()));
+            let bj = F64x4::load_transposed(pj.map(|p| p.cast_const()));
+            let l = |p: *const f64| F64x4::load(p.add(k));
+            let x = UpdateIn {
+                nx: l(r.nx),
+                ny: l(r.ny),
+                inv_nn: l(r.inv_nn),
+                shift_n: l(r.shift_n),
+                cohesion: l(r.cohesion),
+                rn: l(r.rn),
+                rt: l(r.rt),
+                bi,
+                bj,
+            };
+            let y = local_update::<F64x4, CHECK, RELAX, SHIFTED>(&x, s);
+            y.rn.store(r.rn.add(k));
+            y.rt.store(r.rt.add(k));
+            // 1/m goes back unchanged with the velocities.
+            F64x4::store_transposed([y.bi[0], y.bi[1], y.bi[2], bi[3]], pi);
+            F64x4::store_transposed([y.bj[0], y.bj[1], y.bj[2], bj[3]], pj);
+            if CHECK {
+                let (dw2, wr2) = (y.dw2.lanes(), y.wr2.lanes());
+                for l in 0..4 {
+                    acc.add(dw2[l], wr2[l]);
+                }
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        update_pair::<CHECK, RELAX, SHIFTED, false>(r, k, b, s, acc);
+        update_pair::<CHECK, RELAX, SHIFTED, false>(r, k + 2, b, s, acc);
+    }
+}
+
 /// Marks the rows that may be updated together with the next one:
 /// `pairs[k]` when rows `k` and `k + 1` share no body slot.
 fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>) {
@@ -828,6 +889,26 @@ fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>) {
         a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
     }));
     pairs.push(false);
+}
+
+/// Marks the rows that may be updated together with the next three:
+/// `quads[k]` when rows `k..k + 4` share no body slot, `pairs` being
+/// [`mark_pairs`] of `rows`.
+fn mark_quads(rows: &[SolverContact], pairs: &[bool], quads: &mut Vec<bool>) {
+    assert_eq!(rows.len(), pairs.len());
+    let apart = |a: &SolverContact, b: &SolverContact| {
+        a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
+    };
+    quads.clear();
+    quads.extend((0..rows.len()).map(|k| {
+        k + 3 < rows.len()
+            && pairs[k]
+            && pairs[k + 1]
+            && pairs[k + 2]
+            && apart(&rows[k], &rows[k + 2])
+            && apart(&rows[k], &rows[k + 3])
+            && apart(&rows[k + 1], &rows[k + 3])
+    }));
 }
 
 fn sweep<const CHECK: bool>(
@@ -856,18 +937,63 @@ fn sweep_view<const CHECK: bool>(
         relaxation: s.relaxation,
     };
     let shifted = s.cone == FrictionCone::Shifted;
-    match (s.relaxation != 1.0, shifted) {
-        (false, true) => sweep_with::<CHECK, false, true>(rows, walk, view, hot, backward),
-        (false, false) => sweep_with::<CHECK, false, false>(rows, walk, view, hot, backward),
-        (true, true) => sweep_with::<CHECK, true, true>(rows, walk, view, hot, backward),
-        (true, false) => sweep_with::<CHECK, true, false>(rows, walk, view, hot, backward),
+    #[cfg(target_arch = "x86_64")]
+    if quads_available() {
+        // SAFETY: AVX is available.
+        return unsafe { sweep_quads::<CHECK>(rows, walk, view, hot, shifted, backward) };
+    }
+    match (hot.relaxation != 1.0, shifted) {
+        (false, true) => sweep_with::<CHECK, false, true, false>(rows, walk, view, hot, backward),
+        (false, false) => sweep_with::<CHECK, false, false, false>(rows, walk, view, hot, backward),
+        (true, true) => sweep_with::<CHECK, true, true, false>(rows, walk, view, hot, backward),
+        (true, false) => sweep_with::<CHECK, true, false, false>(rows, walk, view, hot, backward),
+    }
+}
+
+/// Whether sweeps update four rows at once (`F64x4`, AVX; std caches the
+/// detection). The bits are the same either way.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn quads_available() -> bool {
+    std::arch::is_x86_feature_detected!("avx") && !NO_QUADS.load(Ordering::Relaxed)
+}
+
+static NO_QUADS: AtomicBool = AtomicBool::new(false);
+
+/// Turns the four-row updates off (or back on) in this process: for
+/// benchmarks that compare both in one run (`probe_nlgs`). Results are the
+/// same bits either way.
+pub fn set_four_row_updates(on: bool) {
+    NO_QUADS.store(!on, Ordering::Relaxed);
+}
+
+/// [`sweep_with`] with quads, compiled for AVX.
+///
+/// # Safety
+/// AVX must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn sweep_quads<const CHECK: bool>(
+    rows: RowsView,
+    walk: Walk,
+    view: BodyView,
+    hot: Hot,
+    shifted: bool,
+    backward: bool,
+) -> CheckAcc {
+    match (hot.relaxation != 1.0, shifted) {
+        (false, true) => sweep_with::<CHECK, false, true, true>(rows, walk, view, hot, backward),
+        (false, false) => sweep_with::<CHECK, false, false, true>(rows, walk, view, hot, backward),
+        (true, true) => sweep_with::<CHECK, true, true, true>(rows, walk, view, hot, backward),
+        (true, false) => sweep_with::<CHECK, true, false, true>(rows, walk, view, hot, backward),
     }
 }
 
 /// The rows in sweep order (or reversed), two at a time where the pairing
-/// allows: the result is that of updating them one by one.
+/// allows (four with `QUADS`, forward): the result is that of updating them
+/// one by one.
 #[inline(always)]
-fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
+fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const QUADS: bool>(
     rows: RowsView,
     walk: Walk,
     view: BodyView,
@@ -876,6 +1002,7 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 ) -> CheckAcc {
     let pairs = walk.pairs;
     assert_eq!(rows.len, pairs.len());
+    assert_eq!(rows.len, walk.quads.len());
     let mut acc = CheckAcc::default();
     let n = rows.len;
     if !backward {
@@ -887,8 +1014,15 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
             // Upholds update_pair's contract: k + 1 < alone <= n.
             assert!(k <= alone && alone <= n && (alone - k).is_multiple_of(2));
             while k < alone {
-                update_pair::<CHECK, RELAX, SHIFTED, false>(rows, k, view, s, &mut acc);
-                k += 2;
+                // Two pairs at once where they share no body either (the
+                // same updates: the pairs are those of the walk).
+                if QUADS && k + 3 < alone && walk.quads[k] {
+                    update_quad::<CHECK, RELAX, SHIFTED>(rows, k, view, s, &mut acc);
+                    k += 4;
+                } else {
+                    update_pair::<CHECK, RELAX, SHIFTED, false>(rows, k, view, s, &mut acc);
+                    k += 2;
+                }
             }
             if alone < n {
                 update::<CHECK, RELAX, SHIFTED>(rows, alone, view, s, &mut acc);
@@ -923,6 +1057,8 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 struct Walk<'a> {
     pairs: &'a [bool],
     singles: &'a [u32],
+    /// `quads[k]`: rows `k..k + 4` share no body (see [`mark_quads`]).
+    quads: &'a [bool],
 }
 
 /// The rows a forward sweep of `pairs` updates alone: from the first row,
@@ -947,11 +1083,18 @@ fn forward_singles(pairs: &[bool], out: &mut Vec<u32>) {
 struct Walks {
     singles: Vec<u32>,
     ends: Vec<usize>,
+    quads: Vec<bool>,
 }
 
 impl Walks {
-    /// The walks of `ranges` (in place: the vectors are reused).
-    fn fill(&mut self, pairs: &[bool], ranges: impl Iterator<Item = (usize, usize)>) {
+    /// The walks of `ranges` of `rows` (in place: the vectors are reused).
+    fn fill(
+        &mut self,
+        rows: &[SolverContact],
+        pairs: &[bool],
+        ranges: impl Iterator<Item = (usize, usize)>,
+    ) {
+        mark_quads(rows, pairs, &mut self.quads);
         self.singles.clear();
         self.ends.clear();
         for (lo, hi) in ranges {
@@ -966,6 +1109,7 @@ impl Walks {
         Walk {
             pairs: &pairs[lo..hi],
             singles: &self.singles[start..self.ends[b]],
+            quads: &self.quads[lo..hi],
         }
     }
 }
@@ -1604,9 +1748,11 @@ mod tests {
                 let run = |pairs: &[bool]| {
                     let mut singles = Vec::new();
                     forward_singles(pairs, &mut singles);
+                    let no_quads = vec![false; pairs.len()];
                     let walk = Walk {
                         pairs,
                         singles: &singles,
+                        quads: &no_quads,
                     };
                     let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
                     let view = BodyView {
@@ -1629,6 +1775,86 @@ mod tests {
                 assert!(a == b, "seed {seed} w {relaxation} {cone:?}");
                 // The sweep did change the state.
                 assert_ne!(a.0, bits(&rows0, &bodies0));
+            }
+        }
+    }
+
+    /// Updating four independent contacts at once (AVX, where the machine
+    /// has it) gives the bits of updating them two by two and one by one,
+    /// for every variant of the sweep and the convergence sums too.
+    #[test]
+    fn four_rows_at_once_are_the_sequential_sweep_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        eprintln!("AVX quads: {}", quads_available());
+        for seed in 0..4 {
+            let (rows0, bodies0) = problem(seed);
+            let mut pairs = Vec::new();
+            mark_pairs(&rows0, &mut pairs);
+            let mut walks = Walks::default();
+            walks.fill(&rows0, &pairs, std::iter::once((0, rows0.len())));
+            let quads = walks.quads.clone();
+            assert!(quads.iter().filter(|&&q| q).count() > rows0.len() / 4);
+            // A quad's rows share no body.
+            for k in (0..rows0.len()).filter(|&k| quads[k]) {
+                let mut slots: Vec<u32> =
+                    rows0[k..k + 4].iter().flat_map(|c| [c.bi, c.bj]).collect();
+                slots.sort_unstable();
+                slots.dedup();
+                assert_eq!(slots.len(), 8, "row {k}");
+            }
+            let (none, no_quads) = (vec![false; rows0.len()], vec![false; rows0.len()]);
+            for (relaxation, cone) in [
+                (1.0, FrictionCone::Shifted),
+                (1.0, FrictionCone::Unshifted),
+                (1.3, FrictionCone::Shifted),
+                (0.8, FrictionCone::Unshifted),
+            ] {
+                let s = SolveSettings {
+                    friction: 0.3,
+                    cone,
+                    tolerance: 1e-4,
+                    check_interval: 10,
+                    max_iterations: 100,
+                    relaxation,
+                    order: SweepOrder::Natural,
+                    anderson_depth: 0,
+                    anderson_interval: 2,
+                };
+                let run = |pairs: &[bool], quads: &[bool]| {
+                    let mut singles = Vec::new();
+                    forward_singles(pairs, &mut singles);
+                    let walk = Walk {
+                        pairs,
+                        singles: &singles,
+                        quads,
+                    };
+                    let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
+                    let view = BodyView {
+                        ptr: bodies.as_mut_ptr(),
+                    };
+                    let mut sums = Vec::new();
+                    for sweep in 0..5 {
+                        let acc = with_arrays(&mut rows, |r| {
+                            if sweep % 2 == 0 {
+                                sweep_view::<true>(r, walk, view, &s, false)
+                            } else {
+                                sweep_view::<false>(r, walk, view, &s, false)
+                            }
+                        });
+                        sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
+                    }
+                    (bits(&rows, &bodies), sums)
+                };
+                let four = run(&pairs, &quads);
+                assert!(
+                    four == run(&pairs, &no_quads),
+                    "seed {seed} w {relaxation} {cone:?}"
+                );
+                assert!(
+                    four == run(&none, &none),
+                    "seed {seed} w {relaxation} {cone:?}"
+                );
+                assert_ne!(four.0, bits(&rows0, &bodies0));
             }
         }
     }
@@ -1859,10 +2085,10 @@ mod tests {
                 (0, 0),
             ],
         };
+        let mut walks = Walks::default();
+        let ranges = (0..=band_ends.len()).map(|b| band_rows(&band_ends, rows0.len(), b));
+        walks.fill(&rows, &pairs, ranges);
         let stats = with_arrays(&mut rows, |r| {
-            let mut walks = Walks::default();
-            let ranges = (0..=band_ends.len()).map(|b| band_rows(&band_ends, rows0.len(), b));
-            walks.fill(&pairs, ranges);
             let mut anderson = Anderson::default();
             solve_parallel(
                 r,
@@ -1903,12 +2129,14 @@ mod tests {
             let walk = Walk {
                 pairs: &p,
                 singles: &singles,
+                quads: &p,
             };
             with_arrays(banded, |r| sweep_view::<false>(r, walk, view, &s, false));
             let (p, singles) = one_by_one(n_seam);
             let walk = Walk {
                 pairs: &p,
                 singles: &singles,
+                quads: &p,
             };
             with_arrays(seam, |r| sweep_view::<false>(r, walk, view, &s, false));
         }
