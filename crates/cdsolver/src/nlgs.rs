@@ -884,11 +884,14 @@ fn update_quad<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 /// `pairs[k]` when rows `k` and `k + 1` share no body slot.
 fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>) {
     pairs.clear();
-    pairs.extend(rows.windows(2).map(|w| {
-        let (a, b) = (&w[0], &w[1]);
-        a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
-    }));
+    pairs.extend(rows.windows(2).map(|w| share_no_body(&w[0], &w[1])));
     pairs.push(false);
+}
+
+/// Whether two rows name four different body slots.
+#[inline]
+fn share_no_body(a: &SolverContact, b: &SolverContact) -> bool {
+    a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
 }
 
 /// Marks the rows that may be updated together with the next three:
@@ -896,9 +899,7 @@ fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>) {
 /// [`mark_pairs`] of `rows`.
 fn mark_quads(rows: &[SolverContact], pairs: &[bool], quads: &mut Vec<bool>) {
     assert_eq!(rows.len(), pairs.len());
-    let apart = |a: &SolverContact, b: &SolverContact| {
-        a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
-    };
+    let apart = share_no_body;
     quads.clear();
     quads.extend((0..rows.len()).map(|k| {
         k + 3 < rows.len()
