@@ -74,7 +74,16 @@ def _machine() -> dict[str, Any]:
                 break
     except (OSError, subprocess.SubprocessError):
         pass
-    return {"nproc": os.cpu_count(), "cpu_model": model, "platform": platform.platform()}
+    from granstep import _core
+
+    return {
+        "nproc": os.cpu_count(),
+        "cpu_model": model,
+        "platform": platform.platform(),
+        # The NLGS updates four contacts per register where the processor has
+        # AVX: same results, other timings.
+        "four_row_updates": bool(_core.four_row_updates()),
+    }
 
 
 def _git_commit() -> str | None:
@@ -930,7 +939,9 @@ def format_table(res: dict[str, Any]) -> str:
     m, s = res["meta"], res["setup"]
     lines.append(
         f"granstep bench — {m['date']} — {m['machine']['cpu_model']}, "
-        f"{m['machine']['nproc']} cores — {s['grains']} grains, "
+        f"{m['machine']['nproc']} cores"
+        + (", four-row updates (AVX)" if m["machine"].get("four_row_updates") else "")
+        + f" — {s['grains']} grains, "
         f"{s['settled_contacts']} contacts settled"
     )
     pm = res["pymunk"]

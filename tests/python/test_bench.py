@@ -31,6 +31,7 @@ def test_quick_bench_writes_every_section(quick_bench: tuple[Path, dict]) -> Non
     assert set(bench.SECTIONS) <= set(res)
     assert res["meta"]["quick"] is True
     assert res["meta"]["machine"]["nproc"] >= 1
+    assert isinstance(res["meta"]["machine"]["four_row_updates"], bool)
     assert res["setup"]["grains"] > 0 and res["setup"]["settled_contacts"] > 0
 
 

@@ -961,6 +961,15 @@ fn quads_available() -> bool {
 
 static NO_QUADS: AtomicBool = AtomicBool::new(false);
 
+/// Whether this process's sweeps update four rows at once (the processor
+/// has AVX and they were not turned off): for benchmark reports.
+pub fn four_row_updates() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return quads_available();
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
+}
+
 /// Turns the four-row updates off (or back on) in this process: for
 /// benchmarks that compare both in one run (`probe_nlgs`). Results are the
 /// same bits either way.
@@ -1786,7 +1795,11 @@ mod tests {
     #[test]
     fn four_rows_at_once_are_the_sequential_sweep_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
-        eprintln!("AVX quads: {}", quads_available());
+        assert_eq!(
+            four_row_updates(),
+            std::arch::is_x86_feature_detected!("avx")
+        );
+        eprintln!("four-row updates: {}", four_row_updates());
         for seed in 0..4 {
             let (rows0, bodies0) = problem(seed);
             let mut pairs = Vec::new();

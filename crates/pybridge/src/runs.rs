@@ -186,6 +186,13 @@ fn software() -> (String, String) {
     runs::software()
 }
 
+/// Whether the NLGS sweeps update four contacts at once here (AVX): the
+/// same bits either way, recorded with benchmarks.
+#[pyfunction]
+fn four_row_updates() -> bool {
+    cdsolver::nlgs::four_row_updates()
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_deposit, m)?)?;
     m.add_function(wrap_pyfunction!(run_collapse, m)?)?;
@@ -193,5 +200,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
     m.add_function(wrap_pyfunction!(validate_config, m)?)?;
     m.add_function(wrap_pyfunction!(software, m)?)?;
+    m.add_function(wrap_pyfunction!(four_row_updates, m)?)?;
     Ok(())
 }
