@@ -837,7 +837,7 @@ fn update_quad<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
         debug_assert!(k + 3 < r.len);
         // SAFETY: k + 3 < r.len (the forward walk's contract); the slots
         // are in bounds (checked once per solve) and the eight distinct
-        // (mark_quads); only a function compiled for AVX, called once it
+        // (Walks::fill); only a function compiled for AVX, called once it
         // is detected, runs this (sweep_quads).
         let slot = |p: *const u32, l: usize| unsafe { *p.add(k + l) };
         // A SolverBody is vx, vy, rim, 1/m: four f64.
@@ -892,24 +892,6 @@ fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>) {
 #[inline]
 fn share_no_body(a: &SolverContact, b: &SolverContact) -> bool {
     a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
-}
-
-/// Marks the rows that may be updated together with the next three:
-/// `quads[k]` when rows `k..k + 4` share no body slot, `pairs` being
-/// [`mark_pairs`] of `rows`.
-fn mark_quads(rows: &[SolverContact], pairs: &[bool], quads: &mut Vec<bool>) {
-    assert_eq!(rows.len(), pairs.len());
-    let apart = share_no_body;
-    quads.clear();
-    quads.extend((0..rows.len()).map(|k| {
-        k + 3 < rows.len()
-            && pairs[k]
-            && pairs[k + 1]
-            && pairs[k + 2]
-            && apart(&rows[k], &rows[k + 2])
-            && apart(&rows[k], &rows[k + 3])
-            && apart(&rows[k + 1], &rows[k + 3])
-    }));
 }
 
 fn sweep<const CHECK: bool>(
@@ -1067,7 +1049,8 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const Q
 struct Walk<'a> {
     pairs: &'a [bool],
     singles: &'a [u32],
-    /// `quads[k]`: rows `k..k + 4` share no body (see [`mark_quads`]).
+    /// `quads[k]`, at a pair of the walk: rows `k..k + 4` share no body
+    /// (found with the walk, [`Walks::fill`]; false elsewhere).
     quads: &'a [bool],
 }
 
@@ -1104,12 +1087,30 @@ impl Walks {
         pairs: &[bool],
         ranges: impl Iterator<Item = (usize, usize)>,
     ) {
-        mark_quads(rows, pairs, &mut self.quads);
+        assert_eq!(rows.len(), pairs.len());
         self.singles.clear();
         self.ends.clear();
+        self.quads.clear();
+        self.quads.resize(rows.len(), false);
         for (lo, hi) in ranges {
+            let first = self.singles.len();
             forward_singles(&pairs[lo..hi], &mut self.singles);
             self.ends.push(self.singles.len());
+            // Between two singles the walk updates pairs k, k + 2, ...; at
+            // each, whether the pair and the next share no body (a quad).
+            let mut k = 0;
+            let ends = self.singles[first..].iter().map(|&a| a as usize);
+            for alone in ends.chain(std::iter::once(hi - lo)) {
+                while k + 3 < alone {
+                    let (g, r) = (lo + k, &rows[lo + k..lo + k + 4]);
+                    self.quads[g] = pairs[g + 1]
+                        && share_no_body(&r[0], &r[2])
+                        && share_no_body(&r[0], &r[3])
+                        && share_no_body(&r[1], &r[3]);
+                    k += 2;
+                }
+                k = alone + 1;
+            }
         }
     }
 
