@@ -416,8 +416,8 @@ impl Anderson {
     /// Records the sweeps' output (`rn`, `rt`, `bodies`) and replaces it
     /// with the mixed impulses and their velocities, on this thread: the
     /// sums over the rows are taken range by range in `ranges` (which must
-    /// cover the rows), as the threads of a parallel solve take them, so
-    /// that both give the same bits.
+    /// tile the rows in order), as the threads of a parallel solve take
+    /// them, so that both give the same bits.
     pub fn mix(
         &mut self,
         rn: &mut [f64],
@@ -425,6 +425,15 @@ impl Anderson {
         bodies: &mut [SolverBody],
         ranges: impl Iterator<Item = (usize, usize)> + Clone,
     ) {
+        // The ranges tile the rows, in order.
+        let end = ranges
+            .clone()
+            .try_fold(0, |at, (lo, hi)| (lo == at && hi >= lo).then_some(hi));
+        assert_eq!(
+            end,
+            Some(rn.len()),
+            "the ranges must tile the rows in order"
+        );
         let Some(pass) = self.begin() else {
             return;
         };
