@@ -1869,6 +1869,16 @@ mod tests {
                     four == run(&none, &none),
                     "seed {seed} w {relaxation} {cone:?}"
                 );
+                // The sweeps compiled without AVX (those of a processor
+                // without it). Other tests running meanwhile get the same
+                // bits either way.
+                set_four_row_updates(false);
+                let without = run(&pairs, &quads);
+                set_four_row_updates(true);
+                assert!(
+                    four == without,
+                    "seed {seed} w {relaxation} {cone:?}, no AVX"
+                );
                 assert_ne!(four.0, bits(&rows0, &bodies0));
             }
         }
