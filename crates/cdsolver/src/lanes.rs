@@ -52,11 +52,55 @@ impl Lanes for f64 {
     }
 }
 
+/// [`Lanes`] and the arithmetic operators of a type wrapping one x86
+/// register, each one intrinsic: the IEEE operations of the scalar code,
+/// lane by lane. MAXPD/MINPD return the first operand where it is greater
+/// (smaller), else the second, as `Lanes for f64` does; negation flips the
+/// sign bit, as scalar negation does.
+#[cfg(target_arch = "x86_64")]
+macro_rules! register_lanes {
+    ($t:ident, $set1:ident, $max:ident, $min:ident, $add:ident, $sub:ident, $mul:ident,
+     $div:ident, $xor:ident) => {
+        impl $crate::lanes::Lanes for $t {
+            #[inline(always)]
+            fn splat(x: f64) -> Self {
+                unsafe { $t($set1(x)) }
+            }
+            #[inline(always)]
+            fn max(self, other: Self) -> Self {
+                unsafe { $t($max(self.0, other.0)) }
+            }
+            #[inline(always)]
+            fn min(self, other: Self) -> Self {
+                unsafe { $t($min(self.0, other.0)) }
+            }
+        }
+        register_lanes!(@binary $t, Add, add, $add);
+        register_lanes!(@binary $t, Sub, sub, $sub);
+        register_lanes!(@binary $t, Mul, mul, $mul);
+        register_lanes!(@binary $t, Div, div, $div);
+        impl std::ops::Neg for $t {
+            type Output = $t;
+            #[inline(always)]
+            fn neg(self) -> $t {
+                unsafe { $t($xor(self.0, $set1(-0.0))) }
+            }
+        }
+    };
+    (@binary $t:ident, $trait:ident, $method:ident, $intrinsic:ident) => {
+        impl std::ops::$trait for $t {
+            type Output = $t;
+            #[inline(always)]
+            fn $method(self, rhs: $t) -> $t {
+                unsafe { $t($intrinsic(self.0, rhs.0)) }
+            }
+        }
+    };
+}
+
 #[cfg(target_arch = "x86_64")]
 mod imp {
-    use super::Lanes;
     use std::arch::x86_64::*;
-    use std::ops::{Add, Div, Mul, Neg, Sub};
 
     /// Two `f64` lanes in one SSE2 register (SSE2 is part of x86-64).
     #[derive(Clone, Copy)]
@@ -111,46 +155,17 @@ mod imp {
         }
     }
 
-    impl Lanes for F64x2 {
-        #[inline(always)]
-        fn splat(x: f64) -> Self {
-            unsafe { F64x2(_mm_set1_pd(x)) }
-        }
-        #[inline(always)]
-        fn max(self, other: Self) -> Self {
-            // MAXPD returns the first operand where it is greater, else the second.
-            unsafe { F64x2(_mm_max_pd(self.0, other.0)) }
-        }
-        #[inline(always)]
-        fn min(self, other: Self) -> Self {
-            unsafe { F64x2(_mm_min_pd(self.0, other.0)) }
-        }
-    }
-
-    macro_rules! binary {
-        ($trait:ident, $method:ident, $intrinsic:ident) => {
-            impl $trait for F64x2 {
-                type Output = F64x2;
-                #[inline(always)]
-                fn $method(self, rhs: F64x2) -> F64x2 {
-                    unsafe { F64x2($intrinsic(self.0, rhs.0)) }
-                }
-            }
-        };
-    }
-    binary!(Add, add, _mm_add_pd);
-    binary!(Sub, sub, _mm_sub_pd);
-    binary!(Mul, mul, _mm_mul_pd);
-    binary!(Div, div, _mm_div_pd);
-
-    impl Neg for F64x2 {
-        type Output = F64x2;
-        #[inline(always)]
-        fn neg(self) -> F64x2 {
-            // Flip the sign bit, as scalar negation does.
-            unsafe { F64x2(_mm_xor_pd(self.0, _mm_set1_pd(-0.0))) }
-        }
-    }
+    register_lanes!(
+        F64x2,
+        _mm_set1_pd,
+        _mm_max_pd,
+        _mm_min_pd,
+        _mm_add_pd,
+        _mm_sub_pd,
+        _mm_mul_pd,
+        _mm_div_pd,
+        _mm_xor_pd
+    );
 }
 
 /// Four `f64` lanes in one AVX register, for four contacts that share no
@@ -159,9 +174,7 @@ mod imp {
 /// `is_x86_feature_detected!("avx")` (they are inlined into it).
 #[cfg(target_arch = "x86_64")]
 mod imp4 {
-    use super::Lanes;
     use std::arch::x86_64::*;
-    use std::ops::{Add, Div, Mul, Neg, Sub};
 
     #[derive(Clone, Copy)]
     pub struct F64x4(__m256d);
@@ -239,45 +252,17 @@ mod imp4 {
         }
     }
 
-    impl Lanes for F64x4 {
-        #[inline(always)]
-        fn splat(x: f64) -> Self {
-            unsafe { F64x4(_mm256_set1_pd(x)) }
-        }
-        #[inline(always)]
-        fn max(self, other: Self) -> Self {
-            // VMAXPD: the first operand where it is greater, else the second.
-            unsafe { F64x4(_mm256_max_pd(self.0, other.0)) }
-        }
-        #[inline(always)]
-        fn min(self, other: Self) -> Self {
-            unsafe { F64x4(_mm256_min_pd(self.0, other.0)) }
-        }
-    }
-
-    macro_rules! binary {
-        ($trait:ident, $method:ident, $intrinsic:ident) => {
-            impl $trait for F64x4 {
-                type Output = F64x4;
-                #[inline(always)]
-                fn $method(self, rhs: F64x4) -> F64x4 {
-                    unsafe { F64x4($intrinsic(self.0, rhs.0)) }
-                }
-            }
-        };
-    }
-    binary!(Add, add, _mm256_add_pd);
-    binary!(Sub, sub, _mm256_sub_pd);
-    binary!(Mul, mul, _mm256_mul_pd);
-    binary!(Div, div, _mm256_div_pd);
-
-    impl Neg for F64x4 {
-        type Output = F64x4;
-        #[inline(always)]
-        fn neg(self) -> F64x4 {
-            unsafe { F64x4(_mm256_xor_pd(self.0, _mm256_set1_pd(-0.0))) }
-        }
-    }
+    register_lanes!(
+        F64x4,
+        _mm256_set1_pd,
+        _mm256_max_pd,
+        _mm256_min_pd,
+        _mm256_add_pd,
+        _mm256_sub_pd,
+        _mm256_mul_pd,
+        _mm256_div_pd,
+        _mm256_xor_pd
+    );
 }
 
 #[cfg(target_arch = "x86_64")]

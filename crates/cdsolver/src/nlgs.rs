@@ -1722,6 +1722,42 @@ mod tests {
             .collect()
     }
 
+    /// The bits of rows and bodies after five sweeps of a walk over
+    /// `pairs` (and `quads`), check passes and plain ones in turn, with the
+    /// check passes' sums.
+    fn five_sweeps(
+        rows0: &[SolverContact],
+        bodies0: &[SolverBody],
+        pairs: &[bool],
+        quads: &[bool],
+        s: &SolveSettings,
+        backward: bool,
+    ) -> (Vec<u64>, Vec<u64>) {
+        let mut singles = Vec::new();
+        forward_singles(pairs, &mut singles);
+        let walk = Walk {
+            pairs,
+            singles: &singles,
+            quads,
+        };
+        let (mut rows, mut bodies) = (rows0.to_vec(), bodies0.to_vec());
+        let view = BodyView {
+            ptr: bodies.as_mut_ptr(),
+        };
+        let mut sums = Vec::new();
+        for sweep in 0..5 {
+            let acc = with_arrays(&mut rows, |r| {
+                if sweep % 2 == 0 {
+                    sweep_view::<true>(r, walk, view, s, backward)
+                } else {
+                    sweep_view::<false>(r, walk, view, s, backward)
+                }
+            });
+            sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
+        }
+        (bits(&rows, &bodies), sums)
+    }
+
     /// Updating two independent contacts at once gives the bits of updating
     /// them one after the other, for every variant of the sweep (check
     /// pass, over-relaxation, either cone, backward), and the convergence
@@ -1757,30 +1793,8 @@ mod tests {
                     anderson_interval: 2,
                 };
                 let run = |pairs: &[bool]| {
-                    let mut singles = Vec::new();
-                    forward_singles(pairs, &mut singles);
                     let no_quads = vec![false; pairs.len()];
-                    let walk = Walk {
-                        pairs,
-                        singles: &singles,
-                        quads: &no_quads,
-                    };
-                    let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
-                    let view = BodyView {
-                        ptr: bodies.as_mut_ptr(),
-                    };
-                    let mut sums = Vec::new();
-                    for sweep in 0..5 {
-                        let acc = with_arrays(&mut rows, |r| {
-                            if sweep % 2 == 0 {
-                                sweep_view::<true>(r, walk, view, &s, backward)
-                            } else {
-                                sweep_view::<false>(r, walk, view, &s, backward)
-                            }
-                        });
-                        sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
-                    }
-                    (bits(&rows, &bodies), sums)
+                    five_sweeps(&rows0, &bodies0, pairs, &no_quads, &s, backward)
                 };
                 let (a, b) = (run(&pairs), run(&none));
                 assert!(a == b, "seed {seed} w {relaxation} {cone:?}");
@@ -1836,29 +1850,7 @@ mod tests {
                     anderson_interval: 2,
                 };
                 let run = |pairs: &[bool], quads: &[bool]| {
-                    let mut singles = Vec::new();
-                    forward_singles(pairs, &mut singles);
-                    let walk = Walk {
-                        pairs,
-                        singles: &singles,
-                        quads,
-                    };
-                    let (mut rows, mut bodies) = (rows0.clone(), bodies0.clone());
-                    let view = BodyView {
-                        ptr: bodies.as_mut_ptr(),
-                    };
-                    let mut sums = Vec::new();
-                    for sweep in 0..5 {
-                        let acc = with_arrays(&mut rows, |r| {
-                            if sweep % 2 == 0 {
-                                sweep_view::<true>(r, walk, view, &s, false)
-                            } else {
-                                sweep_view::<false>(r, walk, view, &s, false)
-                            }
-                        });
-                        sums.extend([acc.sum_dw2, acc.max_dw2, acc.sum_wr2].map(f64::to_bits));
-                    }
-                    (bits(&rows, &bodies), sums)
+                    five_sweeps(&rows0, &bodies0, pairs, quads, &s, false)
                 };
                 let four = run(&pairs, &quads);
                 assert!(
