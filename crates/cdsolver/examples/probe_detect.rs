@@ -1,5 +1,6 @@
 //! Where the time of a collapse step goes outside the NLGS (for callgrind):
-//! `valgrind --tool=callgrind target/release/examples/probe_detect`.
+//! `valgrind --tool=callgrind target/release/examples/probe_detect`, or
+//! `probe_detect STEPS bvh|grid [full] [THREADS]`.
 use cdsolver::checkpoint;
 use cdsolver::scenario::{CollapseRun, DepositInfo, StepConfig};
 use cdsolver::World;
@@ -20,6 +21,10 @@ fn main() {
             "grid" => cdsolver::BroadPhaseKind::Grid,
             _ => cdsolver::BroadPhaseKind::Bvh,
         };
+    }
+    // A fourth argument: the `threads` parameter (default 1).
+    if let Some(t) = std::env::args().nth(4) {
+        state.params.threads = t.parse().expect("threads: an integer >= 1");
     }
     let mut c = CollapseRun::new(
         World::from_state(state),

@@ -12,6 +12,8 @@
 //! results of a run do not depend on which finder is used or when it
 //! rebuilds.
 
+use std::ops::Range;
+
 use parry2d_f64::bounding_volume::Aabb;
 use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy, BvhWorkspace};
 
@@ -207,6 +209,29 @@ impl BroadPhase {
     #[inline]
     pub fn partners(&self, i: usize) -> &[u32] {
         &self.partners[self.offsets[i] as usize..self.offsets[i + 1] as usize]
+    }
+
+    /// Part `t` of `parts` of the disks, cut where the candidate pairs
+    /// (the narrow phase's work) are near equal: contiguous ranges that
+    /// tile the disks in order.
+    pub fn rows_of_part(&self, parts: usize, t: usize) -> Range<usize> {
+        let n = self.offsets.len().saturating_sub(1);
+        if parts <= 1 {
+            return 0..n;
+        }
+        let total = self.partners.len() as u64;
+        // The first disk whose row starts at or beyond a share of the pairs.
+        let cut = |t: usize| {
+            if t == 0 {
+                0
+            } else if t == parts {
+                n
+            } else {
+                let share = (total * t as u64 / parts as u64) as u32;
+                self.offsets[..n].partition_point(|&o| o < share)
+            }
+        };
+        cut(t)..cut(t + 1)
     }
 
     /// Number of candidate pairs.

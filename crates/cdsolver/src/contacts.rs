@@ -112,10 +112,34 @@ impl ContactSet {
         self.bonded.resize(n, false);
     }
 
+    /// Appends `other`'s contacts, whose keys must all be above this set's.
+    pub fn append(&mut self, other: &ContactSet) {
+        debug_assert!(match (self.key.last(), other.key.first()) {
+            (Some(&a), Some(&b)) => a < b,
+            _ => true,
+        });
+        self.key.extend_from_slice(&other.key);
+        self.nx.extend_from_slice(&other.nx);
+        self.ny.extend_from_slice(&other.ny);
+        self.gap.extend_from_slice(&other.gap);
+        self.normal_impulse.extend_from_slice(&other.normal_impulse);
+        self.tangent_impulse
+            .extend_from_slice(&other.tangent_impulse);
+        self.cohesion_threshold
+            .extend_from_slice(&other.cohesion_threshold);
+        self.bonded.extend_from_slice(&other.bonded);
+    }
+
     /// Copies impulses and bond state from `previous` for the pairs that
     /// persist (both sets sorted by key). Returns how many persisted.
+    /// `self` may hold a key range of a step's contacts (a part of the
+    /// detection): the merge starts at its first key.
     pub fn inherit(&mut self, previous: &ContactSet, warm_start: bool) -> usize {
-        let (mut a, mut b, mut matched) = (0usize, 0usize, 0usize);
+        let Some(&first) = self.key.first() else {
+            return 0;
+        };
+        let (mut a, mut b, mut matched) =
+            (0usize, previous.key.partition_point(|&k| k < first), 0usize);
         while a < self.key.len() && b < previous.key.len() {
             let (ka, kb) = (self.key[a], previous.key[b]);
             if ka < kb {

@@ -3,15 +3,30 @@
 //! disk against every active wall. Keeps the pairs whose predicted gap is
 //! below the alert distance, in key order.
 
+use std::ops::Range;
+
 use crate::broad_phase::BroadPhase;
 use crate::contacts::{disk_key, wall_key, ContactSet};
 use crate::walls::WallSet;
 
-/// Fills `out` with this step's contacts (geometry only, no history).
+/// One thread's part of the narrow phase: its contacts and its scratch.
+#[derive(Default)]
+pub struct NarrowPart {
+    /// The contacts of the part's disks, in key order.
+    pub contacts: ContactSet,
+    /// Each disk's nearby walls (see [`detect`]).
+    pub near_walls: Vec<u64>,
+}
+
+/// Fills `out` with the contacts of the disks `disks` (geometry only, no
+/// history): those with a partner `j > i` and with walls, for `i` in the
+/// range. The parts of a step's detection cover `0..n` and are joined in
+/// order ([`crate::contacts::ContactSet::append`]): each pair is tested
+/// exactly as in one pass over all disks, so the join is the same set.
 ///
-/// `near_walls` is scratch: for each disk, a bit per wall (the first 64)
-/// that it is within the alert distance of, found in one pass per wall
-/// over the coordinate arrays before the per-disk loop.
+/// `near_walls` is scratch: for each disk of the range, a bit per wall
+/// (the first 64) that it is within the alert distance of, found in one
+/// pass per wall over the coordinate arrays before the per-disk loop.
 #[allow(clippy::too_many_arguments)]
 pub fn detect(
     x: &[f64],
@@ -21,24 +36,26 @@ pub fn detect(
     broad: &BroadPhase,
     walls: &WallSet,
     alert: f64,
+    disks: Range<usize>,
     out: &mut ContactSet,
     near_walls: &mut Vec<u64>,
 ) {
     out.clear();
-    let n = x.len();
     let listed = walls.walls.len().min(64);
+    let first = disks.start;
     near_walls.clear();
-    near_walls.resize(n, 0);
+    near_walls.resize(disks.len(), 0);
     for (w, wall) in walls.walls[..listed].iter().enumerate() {
         if !wall.active {
             continue;
         }
-        for (i, mask) in near_walls.iter_mut().enumerate() {
+        for (k, mask) in near_walls.iter_mut().enumerate() {
+            let i = first + k;
             let gap = wall.distance(x[i], y[i]) - radius[i];
             *mask |= ((gap < alert) as u64) << w;
         }
     }
-    for i in 0..n {
+    for i in disks {
         let (xi, yi, ri) = (x[i], y[i], radius[i]);
         for &j in broad.partners(i) {
             let j = j as usize;
@@ -61,7 +78,7 @@ pub fn detect(
         if fixed[i] {
             continue;
         }
-        let mut mask = near_walls[i];
+        let mut mask = near_walls[i - first];
         while mask != 0 {
             let w = mask.trailing_zeros() as usize;
             mask &= mask - 1;

@@ -12,9 +12,11 @@ use crate::bodies::BodySet;
 use crate::broad_phase::BroadPhase;
 use crate::contacts::{split_key, ContactSet};
 use crate::error::{finite, non_negative, CdError, Result};
+use crate::fork;
 use crate::integrator::{self, StepScratch};
 use crate::laws;
 use crate::narrow_phase;
+use crate::narrow_phase::NarrowPart;
 use crate::nlgs::{
     interleave, private_immovables, Nlgs, SolveSettings, SolverBody, SolverContact, PADDING,
     PADDING_SLOTS,
@@ -191,8 +193,13 @@ pub struct World {
     sorted_order: Vec<u32>,
     chunk_of_body: Vec<u32>,
     chunk_starts: Vec<usize>,
-    /// Scratch of the narrow phase: each disk's nearby walls.
-    near_walls: Vec<u64>,
+    /// The narrow phase's parts, one per thread: part 0 is swapped with
+    /// `next` for the step, the others are appended to it.
+    narrow_parts: Vec<NarrowPart>,
+    /// Scratch of the store: each contact's row in sweep order, and each
+    /// part's cohesive and broken counts.
+    row_of_key: Vec<u32>,
+    store_counts: Vec<(usize, usize)>,
     validated: bool,
     mean_diameter: f64,
     /// The most threads the parallel NLGS may use ([`World::set_max_threads`]);
@@ -257,7 +264,9 @@ impl World {
             sorted_order: Vec::new(),
             chunk_of_body: Vec::new(),
             chunk_starts: Vec::new(),
-            near_walls: Vec::new(),
+            narrow_parts: Vec::new(),
+            row_of_key: Vec::new(),
+            store_counts: Vec::new(),
             validated: true,
             mean_diameter,
             max_threads: None,
@@ -484,9 +493,10 @@ impl World {
         }
         let executing = self.executing_threads()?;
         let start = Instant::now();
+        self.keep_pool(executing);
         integrator::predict(&self.state.bodies, &self.state.params, &mut self.scratch);
         self.detect_contacts();
-        self.prepare_solver(executing);
+        self.prepare_solver();
         let solve_start = Instant::now();
         let stats = self.solve();
         let solve_seconds = solve_start.elapsed().as_secs_f64();
@@ -532,24 +542,39 @@ impl World {
         let s = &self.scratch;
         self.broad
             .update(&s.pred_x, &s.pred_y, &b.radius, &b.fixed, p.alert_distance);
-        narrow_phase::detect(
-            &s.pred_x,
-            &s.pred_y,
-            &b.radius,
-            &b.fixed,
-            &self.broad,
-            &self.state.walls,
-            p.alert_distance,
-            &mut self.next,
-            &mut self.near_walls,
-        );
-        self.next.inherit(&self.state.contacts, p.warm_start);
+        // One part per thread, each a range of disks of near-equal
+        // candidate pairs, inheriting from the whole of last step's store.
+        let pool = self.nlgs.pool.as_ref();
+        let k = fork::part_count(pool);
+        let parts = &mut self.narrow_parts;
+        parts.resize_with(k, NarrowPart::default);
+        std::mem::swap(&mut self.next, &mut parts[0].contacts);
+        let (broad, walls, previous) = (&self.broad, &self.state.walls, &self.state.contacts);
+        fork::for_each_part(pool, parts[..k].iter_mut(), |t, part| {
+            narrow_phase::detect(
+                &s.pred_x,
+                &s.pred_y,
+                &b.radius,
+                &b.fixed,
+                broad,
+                walls,
+                p.alert_distance,
+                broad.rows_of_part(k, t),
+                &mut part.contacts,
+                &mut part.near_walls,
+            );
+            part.contacts.inherit(previous, p.warm_start);
+        });
+        std::mem::swap(&mut self.next, &mut parts[0].contacts);
+        for part in &parts[1..k] {
+            self.next.append(&part.contacts);
+        }
         std::mem::swap(&mut self.next, &mut self.state.contacts);
     }
 
     /// Stage 2: the solver rows in sweep order: Delassus blocks, cohesion
     /// thresholds, velocity shifts, warm-start impulses.
-    fn prepare_solver(&mut self, executing: usize) {
+    fn prepare_solver(&mut self) {
         let threads = self.state.params.threads as usize;
         let order = self.state.params.sweep_order;
         // The banded order is the 2-thread layout, also at 1 thread.
@@ -572,9 +597,8 @@ impl World {
         self.nlgs
             .make_order(self.state.contacts.len(), first_order, &mut self.state.rng);
         if band_threads > 1 {
-            self.partition_into_bands(band_threads, interleaved, executing);
+            self.partition_into_bands(band_threads, interleaved);
         } else {
-            self.nlgs.pool = None;
             self.nlgs.band_ends.clear();
             self.nlgs.body_of_slot.clear();
             self.nlgs
@@ -617,14 +641,13 @@ impl World {
         let (cohesion, keep_distance, cohesion_range, restitution) =
             (p.cohesion, p.keep_distance, p.cohesion_range, p.restitution);
         let n = c.len();
-        self.cohesive.clear();
-        self.cohesive.resize(n, false);
-        let by_key = &mut self.rows_by_key;
-        by_key.clear();
-        by_key.reserve(n);
+        let pool = nlgs.pool.as_ref();
+        let per = n.div_ceil(fork::part_count(pool)).max(1);
         let slot_of_body = &nlgs.slot_of_body;
         let v_begin = &self.scratch.v_begin;
-        for a in 0..n {
+        let mut thresholds = std::mem::take(&mut c.cohesion_threshold);
+        let c = &*c;
+        let row_of_contact = |a: usize| {
             let (i, j, wall) = split_key(c.key[a]);
             let (i, j) = (i as usize, j as usize);
             let imi = b.inv_mass[i];
@@ -638,13 +661,11 @@ impl World {
                 cohesion_range,
                 may_form,
             );
-            self.cohesive[a] = cohesive;
             let fc = if cohesive {
                 laws::cohesion_threshold(bond_number, imi, imj, g)
             } else {
                 0.0
             };
-            c.cohesion_threshold[a] = fc;
             let (nx, ny) = (c.nx[a], c.ny[a]);
             let vi = v_begin[i];
             let vj = if wall { [0.0; 3] } else { v_begin[j] };
@@ -652,7 +673,7 @@ impl World {
             let shift_n = laws::normal_velocity_shift(c.gap[a], approach, restitution, h);
             let ch = h * fc;
             let (rn, rt) = (c.normal_impulse[a], c.tangent_impulse[a]);
-            by_key.push(SolverContact {
+            let row = SolverContact {
                 bi: slot_of_body[i],
                 bj: if wall { wall_slot } else { slot_of_body[j] },
                 nx,
@@ -662,11 +683,32 @@ impl World {
                 cohesion_impulse: ch,
                 rn_shifted: (rn + ch).max(0.0),
                 rt,
-            });
-        }
-        nlgs.rows.clear();
-        nlgs.rows
-            .extend(nlgs.order.iter().map(|&a| by_key[a as usize]));
+            };
+            (row, cohesive, fc)
+        };
+        // Every element below is overwritten: resizing only fills what grows.
+        let by_key = &mut self.rows_by_key;
+        by_key.resize(n, SolverContact::default());
+        self.cohesive.resize(n, false);
+        let parts = by_key
+            .chunks_mut(per)
+            .zip(self.cohesive.chunks_mut(per))
+            .zip(thresholds.chunks_mut(per));
+        fork::for_each_part(pool, parts, |t, ((rows, cohesive), fcs)| {
+            let first = t * per;
+            for (o, ((row, cohesive), fc)) in rows.iter_mut().zip(cohesive).zip(fcs).enumerate() {
+                (*row, *cohesive, *fc) = row_of_contact(first + o);
+            }
+        });
+        self.state.contacts.cohesion_threshold = thresholds;
+        let by_key = &self.rows_by_key;
+        nlgs.rows.resize(n, SolverContact::default());
+        let parts = nlgs.rows.chunks_mut(per).zip(nlgs.order.chunks(per));
+        fork::for_each_part(pool, parts, |_, (rows, order)| {
+            for (row, &a) in rows.iter_mut().zip(order) {
+                *row = by_key[a as usize];
+            }
+        });
         // Copies for every layout of more than one thread, swept by one
         // thread or more (a cap): the same rows and bodies either way.
         if threads > 1 {
@@ -693,15 +735,24 @@ impl World {
     /// rows), and the cache lines and prefetches at every switch are shared
     /// by two cores, which halved the speed of each thread.
     ///
-    /// `executing` threads sweep the bands (at most `k`); with one (the
-    /// banded order at 1 thread, or a cap of one) the bands are swept one
-    /// after the other in the same phase order, with no pool: the same bits.
-    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool, executing: usize) {
+    /// The pool's threads and the caller sweep the bands ([`World::keep_pool`],
+    /// at most `k`); with no pool (the banded order at 1 thread, or a cap
+    /// of one) the bands are swept one after the other in the same phase
+    /// order: the same bits.
+    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool) {
         let n_bands = 2 * k;
         self.assign_bands(n_bands);
         self.lay_out_band_slots(n_bands);
         self.order_rows_by_band(n_bands, interleave_bands);
-        let executing = executing.min(k);
+    }
+
+    /// The pool of the step's other threads: `executing - 1` of them when
+    /// the layout has bands for them (the `threads` parameter at 2 or
+    /// more), else none. Kept across steps; it sweeps the bands and runs
+    /// the parts of detection, set-up and store ([`fork`]).
+    fn keep_pool(&mut self, executing: usize) {
+        let threads = self.state.params.threads as usize;
+        let executing = executing.min(threads);
         if executing <= 1 {
             self.nlgs.pool = None;
             return;
@@ -878,25 +929,55 @@ impl World {
     /// a cohesive pair left at the tensile limit (R~_n = 0) and opening
     /// (u~_n > 0) breaks; any other cohesive pair is bonded.
     fn store_impulses_and_bonds(&mut self) -> (usize, usize) {
-        let c = &mut self.state.contacts;
-        let (mut cohesive, mut broken) = (0usize, 0usize);
-        for (k, row) in self.nlgs.rows.iter().enumerate() {
-            let a = self.nlgs.order[k] as usize;
-            c.normal_impulse[a] = row.rn_shifted - row.cohesion_impulse;
-            c.tangent_impulse[a] = row.rt;
-            if self.cohesive[a] {
-                cohesive += 1;
-                let opening = self.nlgs.final_normal_velocity(k) > 0.0;
-                let breaks = row.rn_shifted <= 0.0 && opening;
-                if breaks && c.bonded[a] {
-                    broken += 1;
-                }
-                c.bonded[a] = !breaks;
-            } else {
-                c.bonded[a] = false;
-            }
+        let nlgs = &self.nlgs;
+        let n = nlgs.rows.len();
+        // In key order (each part writes a key range of the store), from
+        // the rows in sweep order.
+        let row_of_key = &mut self.row_of_key;
+        row_of_key.resize(n, 0);
+        for (k, &a) in nlgs.order.iter().enumerate() {
+            row_of_key[a as usize] = k as u32;
         }
-        (cohesive, broken)
+        let c = &mut self.state.contacts;
+        let pool = nlgs.pool.as_ref();
+        let k = fork::part_count(pool);
+        let per = n.div_ceil(k).max(1);
+        let counts = &mut self.store_counts;
+        counts.clear();
+        counts.resize(k, (0, 0));
+        let parts = c
+            .normal_impulse
+            .chunks_mut(per)
+            .zip(c.tangent_impulse.chunks_mut(per))
+            .zip(c.bonded.chunks_mut(per))
+            .zip(counts.iter_mut());
+        let (row_of_key, cohesive) = (&*row_of_key, &self.cohesive);
+        fork::for_each_part(pool, parts, |t, (((rn, rt), bonded), count)| {
+            let first = t * per;
+            let (mut n_cohesive, mut n_broken) = (0usize, 0usize);
+            for (o, ((rn, rt), bonded)) in rn.iter_mut().zip(rt).zip(bonded).enumerate() {
+                let a = first + o;
+                let k = row_of_key[a] as usize;
+                let row = &nlgs.rows[k];
+                *rn = row.rn_shifted - row.cohesion_impulse;
+                *rt = row.rt;
+                if cohesive[a] {
+                    n_cohesive += 1;
+                    let opening = nlgs.final_normal_velocity(k) > 0.0;
+                    let breaks = row.rn_shifted <= 0.0 && opening;
+                    if breaks && *bonded {
+                        n_broken += 1;
+                    }
+                    *bonded = !breaks;
+                } else {
+                    *bonded = false;
+                }
+            }
+            *count = (n_cohesive, n_broken);
+        });
+        counts
+            .iter()
+            .fold((0, 0), |(c, b), &(ct, bt)| (c + ct, b + bt))
     }
 
     fn check_finite(&self) -> Result<()> {

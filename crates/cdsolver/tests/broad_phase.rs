@@ -221,3 +221,32 @@ fn broad_phase_kind_and_margin_change_no_bit_of_a_run() {
         );
     }
 }
+
+/// The parts of the narrow phase's work: ranges of disks that tile them in
+/// order, each with near its share of the candidate pairs.
+#[test]
+fn parts_of_the_disks_tile_them_with_near_equal_pairs() {
+    let (x, y, r, fixed) = random_packing(2000, 0.002, 0.003, 0.3, 7);
+    let mut bp = BroadPhase::new(BroadPhaseKind::Bvh, 1e-3);
+    bp.update(&x, &y, &r, &fixed, 5e-4);
+    let total = bp.pair_count();
+    let widest = (0..x.len()).map(|i| bp.partners(i).len()).max().unwrap();
+    for parts in 1..5 {
+        let mut next = 0;
+        for t in 0..parts {
+            let range = bp.rows_of_part(parts, t);
+            assert_eq!(
+                range.start, next,
+                "{parts} parts: part {t} starts elsewhere"
+            );
+            next = range.end;
+            let pairs: usize = range.map(|i| bp.partners(i).len()).sum();
+            let share = total / parts;
+            assert!(
+                pairs.abs_diff(share) <= widest + 1,
+                "{parts} parts: part {t} has {pairs} pairs, the share is {share}"
+            );
+        }
+        assert_eq!(next, x.len(), "{parts} parts do not reach the last disk");
+    }
+}

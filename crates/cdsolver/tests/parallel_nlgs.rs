@@ -91,9 +91,11 @@ fn collapse_of(
 ) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     let mut c = CollapseRun::new(world, cfg.clone(), info.clone(), 5.0, 0.04).unwrap();
     let mut reports = Vec::new();
+    let mut counts = Vec::new();
     let mut shared = 0;
     c.run(|w, r, _| {
         reports.push((r.converged, r.residual, r.iterations));
+        counts.extend([r.contacts, r.cohesive, r.bonds_broken].map(|n| n as u64));
         // No body slot is touched by two bands swept at once, and the grains
         // two threads share are all in the prefetched chunks.
         let layout = w.parallel_layout();
@@ -115,12 +117,23 @@ fn collapse_of(
     if threads > 1 {
         assert!(shared > 0, "the two threads' bands share grains");
     }
+    // The positions, the contact store (impulses, thresholds, bonds) and
+    // the per-step counts of contacts, cohesive pairs and broken bonds:
+    // each stage of a step that the threads share is in the bits.
     let b = c.world.bodies();
+    let s = c.world.contacts();
+    assert!(s.bonded_count() > 0, "a cohesive collapse keeps bonds");
     let bits =
         b.x.iter()
             .chain(&b.y)
             .chain(&b.vx)
+            .chain(&s.normal_impulse)
+            .chain(&s.tangent_impulse)
+            .chain(&s.cohesion_threshold)
             .map(|v| v.to_bits())
+            .chain(s.key.iter().copied())
+            .chain(s.bonded.iter().map(|&b| b as u64))
+            .chain(counts)
             .collect();
     (bits, reports)
 }

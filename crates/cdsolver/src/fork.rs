@@ -1,0 +1,71 @@
+//! Fork-join for the stages of a step around the NLGS (narrow phase, the
+//! solver rows, the impulses back into the store) on the parallel sweep's
+//! threads.
+//!
+//! Each stage splits its work into one contiguous part per thread, works
+//! every element exactly as the serial loop does and joins the parts in
+//! order, so the results are the same bits for any number of parts: the
+//! thread count of these stages never changes a result (tested through
+//! the thread cap in `tests/parallel_nlgs.rs`, and below).
+
+/// Runs `work(t, part)` for every part `t` of `parts`, the last on the
+/// calling thread and the others on the pool's threads (one task each),
+/// and returns when all are done. Without a pool the parts run in turn on
+/// the calling thread.
+///
+/// The parts are what each task may write (disjoint slices, a scratch of
+/// its own), so the split needs no allocation: `chunks_mut` zipped, or
+/// `iter_mut` over per-thread scratch.
+pub(crate) fn for_each_part<T, I, F>(pool: Option<&rayon::ThreadPool>, parts: I, work: F)
+where
+    T: Send,
+    I: IntoIterator<Item = T>,
+    F: Fn(usize, T) + Sync,
+{
+    let mut parts = parts.into_iter().enumerate().peekable();
+    match pool {
+        Some(pool) => {
+            let work = &work;
+            // The caller takes the last part (an in-place scope: it does not
+            // sleep while the pool works, see nlgs::solve_parallel): that is
+            // the part a join copies, then in the caller's cache.
+            pool.in_place_scope(|scope| {
+                while let Some((t, part)) = parts.next() {
+                    if parts.peek().is_none() {
+                        work(t, part);
+                    } else {
+                        scope.spawn(move |_| work(t, part));
+                    }
+                }
+            });
+        }
+        None => {
+            for (t, part) in parts {
+                work(t, part);
+            }
+        }
+    }
+}
+
+/// The parts a stage splits into: the pool's threads and the caller, or 1.
+pub(crate) fn part_count(pool: Option<&rayon::ThreadPool>) -> usize {
+    pool.map_or(1, |p| p.current_num_threads() + 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_part_runs_once_on_a_pool_and_without() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for pool in [None, Some(&pool)] {
+            let mut parts = vec![0usize; 3];
+            for_each_part(pool, parts.iter_mut(), |t, p| *p += 10 + t);
+            assert_eq!(parts, vec![10, 11, 12]);
+        }
+    }
+}
