@@ -76,15 +76,23 @@ fn main() {
     // A third number sets the check interval (0: the parameter's), a fourth
     // the threads (default: each of PROBE_THREADS), so that thread counts
     // can run in lockstep too, a fifth 0 to update rows two at a time, not
-    // four (the same bits).
-    type Setting = (u32, u32, Option<u32>, Option<u32>, bool);
+    // four, a sixth 0 to run the stages around the NLGS on one thread
+    // (both the same bits).
+    type Setting = (u32, u32, Option<u32>, Option<u32>, bool, bool);
     let settings: Vec<Setting> = std::env::var("PROBE_AA")
         .unwrap_or("0,2".into())
         .split(';')
         .map(|x| {
             let v: Vec<u32> = x.split(',').map(|y| y.parse().unwrap()).collect();
             let check = v.get(2).copied().filter(|&c| c > 0);
-            (v[0], v[1], check, v.get(3).copied(), v.get(4) != Some(&0))
+            (
+                v[0],
+                v[1],
+                check,
+                v.get(3).copied(),
+                v.get(4) != Some(&0),
+                v.get(5) != Some(&0),
+            )
         })
         .collect();
     let threads: Vec<u32> = std::env::var("PROBE_THREADS")
@@ -102,7 +110,7 @@ fn main() {
         for _ in 0..rounds {
             let mut runs: Vec<CollapseRun> = settings
                 .iter()
-                .map(|&(depth, interval, check, threads, _)| {
+                .map(|&(depth, interval, check, threads, _, _)| {
                     let mut state = ck.world.clone();
                     state.params.threads = threads.unwrap_or(t);
                     (state.params.anderson_depth, state.params.anderson_interval) =
@@ -128,6 +136,7 @@ fn main() {
                 let mut dt = vec![0.0; settings.len()];
                 for (si, run) in runs.iter_mut().enumerate() {
                     cdsolver::nlgs::set_four_row_updates(settings[si].4);
+                    cdsolver::fork::set_parted_stages(settings[si].5);
                     let t0 = Instant::now();
                     for _ in 0..chunk {
                         let (r, _) = run.step().unwrap();
@@ -140,9 +149,16 @@ fn main() {
                     ratios[si].push(dt[0] / dt[si]);
                 }
             }
-            for (si, &(depth, interval, check, threads, quads)) in settings.iter().enumerate() {
+            for (si, &(depth, interval, check, threads, quads, parted)) in
+                settings.iter().enumerate()
+            {
                 let check = check.map_or(String::new(), |c| format!(" check {c}"));
                 let check = if quads { check } else { check + " pairs only" };
+                let check = if parted {
+                    check
+                } else {
+                    check + " stages serial"
+                };
                 let t = threads.unwrap_or(t);
                 // A fingerprint of the final positions' bits (FNV-1a), to
                 // check that a change keeps the answer bit for bit.

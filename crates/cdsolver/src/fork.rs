@@ -1,12 +1,14 @@
-//! Fork-join for the stages of a step around the NLGS (narrow phase, the
-//! solver rows, the impulses back into the store) on the parallel sweep's
-//! threads.
+//! Fork-join for the stages of a step around the sweeps (the narrow phase,
+//! the solver rows, the row arrays and pair marks of the solve, the
+//! impulses back into the store) on the parallel sweep's threads.
 //!
 //! Each stage splits its work into one contiguous part per thread, works
 //! every element exactly as the serial loop does and joins the parts in
 //! order, so the results are the same bits for any number of parts: the
 //! thread count of these stages never changes a result (tested through
 //! the thread cap in `tests/parallel_nlgs.rs`, and below).
+
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Runs `work(t, part)` for every part `t` of `parts`, the last on the
 /// calling thread and the others on the pool's threads (one task each),
@@ -24,7 +26,7 @@ where
 {
     let mut parts = parts.into_iter().enumerate().peekable();
     match pool {
-        Some(pool) => {
+        Some(pool) if PARTED.load(Ordering::Relaxed) => {
             let work = &work;
             // The caller takes the last part (an in-place scope: it does not
             // sleep while the pool works, see nlgs::solve_parallel): that is
@@ -39,7 +41,7 @@ where
                 }
             });
         }
-        None => {
+        _ => {
             for (t, part) in parts {
                 work(t, part);
             }
@@ -47,9 +49,22 @@ where
     }
 }
 
-/// The parts a stage splits into: the pool's threads and the caller, or 1.
+/// The parts a stage splits into: the pool's threads and the caller, or 1
+/// (also when [`set_parted_stages`] turned the parts off).
 pub(crate) fn part_count(pool: Option<&rayon::ThreadPool>) -> usize {
-    pool.map_or(1, |p| p.current_num_threads() + 1)
+    match pool {
+        Some(p) if PARTED.load(Ordering::Relaxed) => p.current_num_threads() + 1,
+        _ => 1,
+    }
+}
+
+static PARTED: AtomicBool = AtomicBool::new(true);
+
+/// Runs the stages around the NLGS in parts on the run's threads (true,
+/// the default) or on the calling thread alone: the same bits either way,
+/// an A/B switch for measuring them (`probe_nlgs`). Process-wide.
+pub fn set_parted_stages(on: bool) {
+    PARTED.store(on, Ordering::Relaxed);
 }
 
 #[cfg(test)]

@@ -20,7 +20,7 @@ pub mod broad_phase;
 pub mod checkpoint;
 pub mod contacts;
 pub mod error;
-mod fork;
+pub mod fork;
 pub mod integrator;
 pub mod lanes;
 pub mod laws;

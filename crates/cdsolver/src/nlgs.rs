@@ -21,6 +21,7 @@ use rand::Rng;
 use rand_pcg::Pcg64;
 
 use crate::anderson::{total_dots, Anderson, Dots, MixPass, MixStep};
+use crate::fork;
 use crate::lanes::{F64x2, Lanes};
 use crate::laws::{friction_bound, max, min, solve_local};
 use crate::params::{FrictionCone, SweepOrder};
@@ -82,31 +83,63 @@ pub struct RowArrays {
 }
 
 impl RowArrays {
-    fn load(&mut self, rows: &[SolverContact]) {
+    /// Loads `rows`, in parts on the pool's threads (see [`crate::fork`]),
+    /// and checks that they name bodies below `n_bodies`.
+    fn load(&mut self, rows: &[SolverContact], n_bodies: usize, pool: Option<&rayon::ThreadPool>) {
         let n = rows.len();
-        macro_rules! each {
-            ($($field:ident),*) => { $(self.$field.clear(); self.$field.reserve(n);)* };
+        macro_rules! resize {
+            ($($field:ident),*) => { $(self.$field.resize(n, Default::default());)* };
         }
-        each!(bi, bj, nx, ny, inv_nn, shift_n, cohesion, rn, rt);
-        // One pass over the rows (nine would read them nine times).
-        for c in rows {
-            self.bi.push(c.bi);
-            self.bj.push(c.bj);
-            self.nx.push(c.nx);
-            self.ny.push(c.ny);
-            self.inv_nn.push(c.inv_w_nn);
-            self.shift_n.push(c.shift_n);
-            self.cohesion.push(c.cohesion_impulse);
-            self.rn.push(c.rn_shifted);
-            self.rt.push(c.rt);
-        }
+        // Every element is overwritten below: resizing only fills what grows.
+        resize!(bi, bj, nx, ny, inv_nn, shift_n, cohesion, rn, rt);
+        let per = n.div_ceil(fork::part_count(pool)).max(1);
+        let a = self;
+        let parts = rows
+            .chunks(per)
+            .zip(a.bi.chunks_mut(per).zip(a.bj.chunks_mut(per)))
+            .zip(a.nx.chunks_mut(per).zip(a.ny.chunks_mut(per)))
+            .zip(a.inv_nn.chunks_mut(per).zip(a.shift_n.chunks_mut(per)))
+            .zip(a.cohesion.chunks_mut(per))
+            .zip(a.rn.chunks_mut(per).zip(a.rt.chunks_mut(per)));
+        let in_range = AtomicBool::new(true);
+        fork::for_each_part(pool, parts, |_, part| {
+            let (((((rows, (bi, bj)), (nx, ny)), (inv_nn, shift_n)), cohesion), (rn, rt)) = part;
+            // One pass over the rows (nine would read them nine times).
+            let mut named = 0u32;
+            for (k, c) in rows.iter().enumerate() {
+                bi[k] = c.bi;
+                bj[k] = c.bj;
+                nx[k] = c.nx;
+                ny[k] = c.ny;
+                inv_nn[k] = c.inv_w_nn;
+                shift_n[k] = c.shift_n;
+                cohesion[k] = c.cohesion_impulse;
+                rn[k] = c.rn_shifted;
+                rt[k] = c.rt;
+                named = named.max(c.bi.max(c.bj));
+            }
+            if named as usize >= n_bodies {
+                in_range.store(false, Ordering::Relaxed);
+            }
+        });
+        assert!(
+            in_range.into_inner(),
+            "a row names a body beyond the {n_bodies} slots"
+        );
     }
 
-    fn store_impulses(&self, rows: &mut [SolverContact]) {
-        for ((c, &rn), &rt) in rows.iter_mut().zip(&self.rn).zip(&self.rt) {
-            c.rn_shifted = rn;
-            c.rt = rt;
-        }
+    /// The impulses back into `rows`, in parts like [`RowArrays::load`].
+    fn store_impulses(&self, rows: &mut [SolverContact], pool: Option<&rayon::ThreadPool>) {
+        let per = rows.len().div_ceil(fork::part_count(pool)).max(1);
+        let parts = rows
+            .chunks_mut(per)
+            .zip(self.rn.chunks(per).zip(self.rt.chunks(per)));
+        fork::for_each_part(pool, parts, |_, (rows, (rn, rt))| {
+            for ((c, &rn), &rt) in rows.iter_mut().zip(rn).zip(rt) {
+                c.rn_shifted = rn;
+                c.rt = rt;
+            }
+        });
     }
 
     fn view(&mut self) -> RowsView {
@@ -293,6 +326,12 @@ pub struct Nlgs {
     /// `shared_slots[b]`: the slots of the bodies band `b` shares with
     /// another thread, contiguous (empty for bands 0 and `2k - 1`).
     pub shared_slots: Vec<(u32, u32)>,
+    /// `pair_slots[p]`: the body slots of pair `p` of bands (bands `2p`
+    /// and `2p + 1` with the padding after them) and of its copy of the
+    /// immovable bodies ([`private_immovables`], with the padding after
+    /// it): the slots its thread combines after a mixing. Both kinds of
+    /// range tile theirs in pair order (checked by [`solve_parallel`]).
+    pub pair_slots: Vec<[(u32, u32); 2]>,
     /// The rows in the sweeps' layout (see [`RowArrays`]).
     pub arrays: RowArrays,
     /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
@@ -338,10 +377,7 @@ impl Nlgs {
 
     /// Runs the NLGS loop on the solver bodies.
     pub fn solve(&mut self, s: &SolveSettings) -> SolveStats {
-        assert!(self
-            .rows
-            .iter()
-            .all(|c| (c.bi.max(c.bj) as usize) < self.bodies.len()));
+        let pool = self.pool.as_ref();
         let vel = &mut self.bodies[..];
         let mut stats = SolveStats {
             converged: true,
@@ -350,9 +386,9 @@ impl Nlgs {
         if self.rows.is_empty() {
             return stats;
         }
-        self.arrays.load(&self.rows);
+        self.arrays.load(&self.rows, vel.len(), pool);
         let rows = self.arrays.view();
-        mark_pairs(&self.rows, &mut self.pairs);
+        mark_pairs(&self.rows, &mut self.pairs, pool);
         let n = self.rows.len();
         if s.anderson_depth > 0 {
             let (a, vel) = (&self.arrays, &*vel);
@@ -368,6 +404,7 @@ impl Nlgs {
                     let layout = BandLayout {
                         ends: &self.band_ends,
                         shared_slots: &self.shared_slots,
+                        pair_slots: &self.pair_slots,
                     };
                     let (pairs, walks) = (&self.pairs, &self.walks);
                     solve_parallel(rows, pairs, walks, vel, layout, s, anderson, pool)
@@ -377,7 +414,7 @@ impl Nlgs {
                     solve_bands_in_turn(rows, pairs, walks, vel, &self.band_ends, s, anderson)
                 }
             };
-            self.arrays.store_impulses(&mut self.rows);
+            self.arrays.store_impulses(&mut self.rows, pool);
             return stats;
         }
         stats.converged = false;
@@ -403,7 +440,7 @@ impl Nlgs {
             }
         }
         stats.iterations = iter;
-        self.arrays.store_impulses(&mut self.rows);
+        self.arrays.store_impulses(&mut self.rows, pool);
         stats
     }
 
@@ -432,6 +469,29 @@ impl Nlgs {
             }
         }
         conflicts
+    }
+
+    /// The slots the rows of each even band `2p` touch outside pair `p`'s
+    /// [`Nlgs::pair_slots`] (diagnostics and tests: must be 0 when the
+    /// layout has them, see [`solve_parallel`]'s mixing).
+    pub fn unowned_touches(&self) -> usize {
+        let owned = &self.pair_slots;
+        if owned.len() * 2 != self.band_ends.len() {
+            return 0;
+        }
+        let mut unowned = 0;
+        for (p, ranges) in owned.iter().enumerate() {
+            let b = 2 * p;
+            let lo = if b == 0 { 0 } else { self.band_ends[b - 1] };
+            for c in &self.rows[lo..self.band_ends[b]] {
+                for slot in [c.bi, c.bj] {
+                    if !ranges.iter().any(|&(lo, hi)| (lo..hi).contains(&slot)) {
+                        unowned += 1;
+                    }
+                }
+            }
+        }
+        unowned
     }
 
     /// The slots the rows of two threads both touch (the seam aside), and
@@ -882,10 +942,17 @@ fn update_quad<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 
 /// Marks the rows that may be updated together with the next one:
 /// `pairs[k]` when rows `k` and `k + 1` share no body slot.
-fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>) {
-    pairs.clear();
-    pairs.extend(rows.windows(2).map(|w| share_no_body(&w[0], &w[1])));
-    pairs.push(false);
+fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>, pool: Option<&rayon::ThreadPool>) {
+    let n = rows.len();
+    pairs.resize(n, false);
+    let per = n.div_ceil(fork::part_count(pool)).max(1);
+    fork::for_each_part(pool, pairs.chunks_mut(per), |t, part| {
+        let first = t * per;
+        for (o, pair) in part.iter_mut().enumerate() {
+            let k = first + o;
+            *pair = k + 1 < n && share_no_body(&rows[k], &rows[k + 1]);
+        }
+    });
 }
 
 /// Whether two rows name four different body slots.
@@ -1362,6 +1429,7 @@ fn sweep_rows(
 struct BandLayout<'a> {
     ends: &'a [usize],
     shared_slots: &'a [(u32, u32)],
+    pair_slots: &'a [[(u32, u32); 2]],
 }
 
 /// Asks for the cache line of `p` with the intent to write it (a hint: no
@@ -1419,6 +1487,13 @@ fn solve_parallel(
     assert!(n_bands >= 2 && n_bands.is_multiple_of(2));
     assert!(band_ends.windows(2).all(|w| w[0] <= w[1]) && band_ends[n_bands - 1] <= rows.len);
     let k = n_bands / 2;
+    let owned = layout.pair_slots;
+    assert_eq!(owned.len(), k);
+    for kind in 0..2 {
+        assert!(owned.windows(2).all(|w| w[0][kind].1 == w[1][kind].0));
+    }
+    assert!(owned[0][0].0 == 0 && owned[k - 1][0].1 == owned[0][1].0);
+    assert_eq!(owned[k - 1][1].1 as usize, bodies.len());
     let threads = pool.current_num_threads() + 1;
     assert!(threads <= k, "{threads} threads for {k} pairs of bands");
     // Thread t sweeps the pairs first_pair(t)..first_pair(t + 1).
@@ -1427,7 +1502,6 @@ fn solve_parallel(
     let band = |b: usize| band_rows(band_ends, n_rows, b);
     let seam = band(n_bands);
     let has_seam = seam.1 > seam.0;
-    let n_bodies = bodies.len();
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
@@ -1458,6 +1532,14 @@ fn solve_parallel(
             backward,
         )
     };
+    // Thread 0 begins a mixing before the last barrier of the sweep it
+    // follows: `begin` touches the mixing's own state only, and a solve
+    // that stops at that sweep starts afresh at the next solve anyway.
+    let begin_mixing = |t: usize, iter: u32| {
+        if t == 0 && s.mixes_after(iter) {
+            *mix_pass.lock().unwrap() = anderson.lock().unwrap().begin();
+        }
+    };
     let worker = |t: usize| {
         let _poison = PoisonOnPanic(&barrier);
         let mut stats = SolveStats::default();
@@ -1482,6 +1564,9 @@ fn solve_parallel(
                         *partial[parity + b].lock().unwrap() = acc;
                     }
                 }
+                if phase == 1 && !has_seam {
+                    begin_mixing(t, iter);
+                }
                 if !barrier.wait() {
                     return; // another thread panicked
                 }
@@ -1493,6 +1578,7 @@ fn solve_parallel(
                         *partial[parity + n_bands].lock().unwrap() = acc;
                     }
                 }
+                begin_mixing(t, iter);
                 if !barrier.wait() {
                     return;
                 }
@@ -1505,17 +1591,12 @@ fn solve_parallel(
                 }
             }
             if s.mixes_after(iter) {
-                // Every thread decided alike. Thread 0 begins the mixing;
-                // each thread records its bands (thread 0 the seam too),
-                // thread 0 concludes from the sums in band order, and each
-                // combines its bands and its share of the bodies: the bits
-                // of the mixing in turn, whatever threads execute it.
-                if t == 0 {
-                    *mix_pass.lock().unwrap() = anderson.lock().unwrap().begin();
-                }
-                if !barrier.wait() {
-                    return;
-                }
+                // Every thread decided alike. Thread 0 began the mixing
+                // (before the sweep's last barrier); each thread records
+                // its bands (thread 0 the seam too), thread 0 concludes
+                // from the sums in band order, and each combines its bands
+                // and its share of the bodies: the bits of the mixing in
+                // turn, whatever threads execute it.
                 let Some(pass) = *mix_pass.lock().unwrap() else {
                     continue; // mixing gave up in this solve
                 };
@@ -1541,11 +1622,17 @@ fn solve_parallel(
                     // SAFETY: as for the recording.
                     unsafe { pass.combine_rows(&step, rows.rn_ptr(), rows.rt_ptr(), band(b)) };
                 }
-                let my_bodies = (t * n_bodies / threads, (t + 1) * n_bodies / threads);
-                // SAFETY: the threads' body ranges are disjoint.
-                unsafe { pass.combine_bodies(&step, view.ptr, my_bodies) };
-                if !barrier.wait() {
-                    return;
+                // Each thread combines the slots of its own pairs of bands
+                // and of their copies of the immovable bodies, and goes on
+                // to the next sweep without a barrier: its first phase
+                // (the even bands) touches those slots only, and the odd
+                // bands and the seam, which reach other threads' slots,
+                // come after the phase's barrier.
+                let (first, last) = (first_pair(t), first_pair(t + 1) - 1);
+                for (from, to) in owned[first].iter().zip(&owned[last]) {
+                    let slots = (from.0 as usize, to.1 as usize);
+                    // SAFETY: the threads' slot ranges are disjoint.
+                    unsafe { pass.combine_bodies(&step, view.ptr, slots) };
                 }
             }
         }
@@ -1661,10 +1748,68 @@ mod tests {
     /// Runs `f` on `rows` in the sweeps' layout, then writes the impulses back.
     fn with_arrays<R>(rows: &mut [SolverContact], f: impl FnOnce(RowsView) -> R) -> R {
         let mut arrays = RowArrays::default();
-        arrays.load(rows);
+        arrays.load(rows, usize::MAX, None);
         let out = f(arrays.view());
-        arrays.store_impulses(rows);
+        arrays.store_impulses(rows, None);
         out
+    }
+
+    /// The row arrays, the pair marks and the impulses written back are the
+    /// same in parts on threads as in one pass; a row naming a body beyond
+    /// the slots is refused either way.
+    #[test]
+    fn row_arrays_and_pair_marks_in_parts_are_the_one_pass_ones() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let (rows0, bodies) = problem(3);
+        let fields = |a: &RowArrays| {
+            let ints = a.bi.iter().chain(&a.bj).map(|&i| i as u64);
+            let floats = [
+                &a.nx,
+                &a.ny,
+                &a.inv_nn,
+                &a.shift_n,
+                &a.cohesion,
+                &a.rn,
+                &a.rt,
+            ];
+            ints.chain(floats.into_iter().flatten().map(|v| v.to_bits()))
+                .collect::<Vec<u64>>()
+        };
+        let (mut one, mut parts) = (RowArrays::default(), RowArrays::default());
+        one.load(&rows0, bodies.len(), None);
+        // A longer problem first: the reload must overwrite every element.
+        parts.load(&problem(4).0.repeat(2), bodies.len(), Some(&pool));
+        parts.load(&rows0, bodies.len(), Some(&pool));
+        assert_eq!(fields(&one), fields(&parts));
+        assert_eq!(one.rn.len(), rows0.len());
+        let (mut pairs_one, mut pairs_parts) = (Vec::new(), vec![true; 1000]);
+        mark_pairs(&rows0, &mut pairs_one, None);
+        mark_pairs(&rows0, &mut pairs_parts, Some(&pool));
+        assert_eq!(pairs_one, pairs_parts);
+        assert!(!pairs_one[rows0.len() - 1], "the last row has no next row");
+        let (mut back_one, mut back_parts) = (rows0.clone(), rows0.clone());
+        for (k, (rn, rt)) in parts.rn.iter_mut().zip(&mut parts.rt).enumerate() {
+            (*rn, *rt) = (k as f64, -(k as f64));
+        }
+        one.rn.clone_from(&parts.rn);
+        one.rt.clone_from(&parts.rt);
+        one.store_impulses(&mut back_one, None);
+        parts.store_impulses(&mut back_parts, Some(&pool));
+        assert_eq!(bits(&back_one, &bodies), bits(&back_parts, &bodies));
+        assert_eq!(back_parts[7].rt, -7.0);
+        let named = rows0.iter().map(|c| c.bi.max(c.bj)).max().unwrap() as usize;
+        for pool in [None, Some(&pool)] {
+            let refused = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                RowArrays::default().load(&rows0, named, pool)
+            }));
+            assert!(
+                refused.is_err(),
+                "a row names body {named} of {named} slots"
+            );
+        }
     }
 
     /// Random contacts among a few bodies (some immovable, the last one a
@@ -1767,7 +1912,7 @@ mod tests {
         for seed in 0..4 {
             let (rows0, bodies0) = problem(seed);
             let mut pairs = Vec::new();
-            mark_pairs(&rows0, &mut pairs);
+            mark_pairs(&rows0, &mut pairs, None);
             let paired = pairs.iter().filter(|&&p| p).count();
             assert!(
                 paired > rows0.len() / 2,
@@ -1818,7 +1963,7 @@ mod tests {
         for seed in 0..4 {
             let (rows0, bodies0) = problem(seed);
             let mut pairs = Vec::new();
-            mark_pairs(&rows0, &mut pairs);
+            mark_pairs(&rows0, &mut pairs, None);
             let mut walks = Walks::default();
             walks.fill(&rows0, &pairs, std::iter::once((0, rows0.len())));
             let quads = walks.quads.clone();
@@ -1941,6 +2086,13 @@ mod tests {
                 bodies: bodies0.clone(),
                 band_ends: band_ends.clone(),
                 shared_slots: vec![(0, 0); n_bands as usize],
+                // Pair p: the bodies of bands 2p and 2p + 1; no immovable ones.
+                pair_slots: (0..n_bands / 2)
+                    .map(|p| {
+                        let end = n_bands * per_band;
+                        [(2 * p * per_band, (2 * p + 2) * per_band), (end, end)]
+                    })
+                    .collect(),
                 pool,
                 ..Default::default()
             };
@@ -2092,7 +2244,7 @@ mod tests {
         assert!(rows[band_ends[1]..band_ends[3]].iter().any(renamed));
         assert!(rows[band_ends[3]..].iter().all(|c| !renamed(c)));
         let mut pairs = Vec::new();
-        mark_pairs(&rows, &mut pairs);
+        mark_pairs(&rows, &mut pairs, None);
         let layout = BandLayout {
             ends: &band_ends,
             shared_slots: &[
@@ -2101,7 +2253,34 @@ mod tests {
                 (per_band, per_band + 20),
                 (0, 0),
             ],
+            pair_slots: &[
+                [
+                    (0, 2 * per_band),
+                    (movable, movable + n_fixed + PADDING_SLOTS as u32),
+                ],
+                [
+                    (2 * per_band, movable),
+                    (
+                        movable + n_fixed + PADDING_SLOTS as u32,
+                        bodies.len() as u32,
+                    ),
+                ],
+            ],
         };
+        // The even bands touch their pair's slots only (what lets a thread
+        // go from a mixing's combination to the next sweep unhindered);
+        // with the pairs' slots swapped, they do not.
+        let unowned = |pair_slots: &[[(u32, u32); 2]]| {
+            let nlgs = Nlgs {
+                rows: rows.clone(),
+                band_ends: band_ends.clone(),
+                pair_slots: pair_slots.to_vec(),
+                ..Default::default()
+            };
+            nlgs.unowned_touches()
+        };
+        assert_eq!(unowned(layout.pair_slots), 0);
+        assert!(unowned(&[layout.pair_slots[1], layout.pair_slots[0]]) > 0);
         let mut walks = Walks::default();
         let ranges = (0..=band_ends.len()).map(|b| band_rows(&band_ends, rows0.len(), b));
         walks.fill(&rows, &pairs, ranges);

@@ -166,6 +166,11 @@ pub struct ParallelLayout {
     /// Of those, the ones outside the chunks prefetched before each phase
     /// (0 when the layout does what it says).
     pub shared_unprefetched: usize,
+    /// Slots the rows of the even bands touch outside the slots their pair
+    /// of bands combines after a mixing ([`crate::nlgs::Nlgs::pair_slots`]):
+    /// must be 0 at `threads > 1`, as a thread goes from its combination
+    /// to the next sweep's even bands without a barrier.
+    pub unowned: usize,
 }
 
 /// A 2D world of rigid disks and walls in contact dynamics.
@@ -193,6 +198,8 @@ pub struct World {
     sorted_order: Vec<u32>,
     chunk_of_body: Vec<u32>,
     chunk_starts: Vec<usize>,
+    /// Each pair of bands' first body slot, then the first after the bands.
+    pair_starts: Vec<usize>,
     /// The narrow phase's parts, one per thread: part 0 is swapped with
     /// `next` for the step, the others are appended to it.
     narrow_parts: Vec<NarrowPart>,
@@ -264,6 +271,7 @@ impl World {
             sorted_order: Vec::new(),
             chunk_of_body: Vec::new(),
             chunk_starts: Vec::new(),
+            pair_starts: Vec::new(),
             narrow_parts: Vec::new(),
             row_of_key: Vec::new(),
             store_counts: Vec::new(),
@@ -712,12 +720,30 @@ impl World {
         // Copies for every layout of more than one thread, swept by one
         // thread or more (a cap): the same rows and bodies either way.
         if threads > 1 {
+            let n_immovable = nlgs.bodies.len() - nlgs.first_immovable;
             private_immovables(
                 &mut nlgs.rows,
                 &mut nlgs.bodies,
                 &nlgs.band_ends,
                 nlgs.first_immovable,
             );
+            // Pair p: its bands' chunks, then its copy of the immovable
+            // bodies and the padding before the next copy.
+            let (pairs, k) = (&self.pair_starts, nlgs.band_ends.len() / 2);
+            let (first, len) = (nlgs.first_immovable, nlgs.bodies.len());
+            let copy = |p: usize| {
+                let start = if p == k {
+                    len
+                } else {
+                    first + p * (n_immovable + PADDING_SLOTS)
+                };
+                start as u32
+            };
+            nlgs.pair_slots.clear();
+            nlgs.pair_slots.extend((0..k).map(|p| {
+                let bands = (pairs[p] as u32, pairs[p + 1] as u32);
+                [bands, (copy(p), copy(p + 1))]
+            }));
         }
     }
 
@@ -845,6 +871,11 @@ impl World {
                 (lo as u32, hi as u32)
             }
         }));
+        // Each pair of bands' first slot (the scatter below moves the chunk
+        // starts to their ends).
+        let pairs = &mut self.pair_starts;
+        pairs.clear();
+        pairs.extend(next.iter().step_by(4).copied());
         let slots = &mut self.nlgs.body_of_slot;
         slots.clear();
         slots.resize(next[2 * n_bands], PADDING);
@@ -1113,6 +1144,7 @@ impl World {
                     conflicts: self.nlgs.phase_conflicts(),
                     shared,
                     shared_unprefetched,
+                    unowned: self.nlgs.unowned_touches(),
                 }
             }
             None => ParallelLayout::default(),

@@ -101,6 +101,7 @@ fn collapse_of(
         let layout = w.parallel_layout();
         assert_eq!(layout.conflicts, 0);
         assert_eq!(layout.shared_unprefetched, 0, "{layout:?}");
+        assert_eq!(layout.unowned, 0, "{layout:?}");
         if threads > 1 {
             shared = shared.max(layout.shared);
         }
@@ -256,6 +257,7 @@ fn narrow_bands_sweep_a_seam_and_odd_thread_counts_converge() {
                 layout.shared_unprefetched, 0,
                 "{threads} threads: {layout:?}"
             );
+            assert_eq!(layout.unowned, 0, "{threads} threads: {layout:?}");
         }
         let b = w.bodies();
         let overlap = w.max_overlap();
