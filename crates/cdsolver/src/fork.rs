@@ -8,7 +8,7 @@
 //! thread count of these stages never changes a result (tested through
 //! the thread cap in `tests/parallel_nlgs.rs`, and below).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Runs `work(t, part)` for every part `t` of `parts`, the last on the
 /// calling thread and the others on the pool's threads (one task each),
@@ -49,13 +49,31 @@ where
     }
 }
 
-/// The parts a stage splits into: the pool's threads and the caller, or 1
-/// (also when [`set_parted_stages`] turned the parts off).
-pub(crate) fn part_count(pool: Option<&rayon::ThreadPool>) -> usize {
+/// The parts a stage of `n` elements splits into: one per thread (the
+/// pool's and the caller), fewer when a part would hold less than
+/// [`set_min_part`]'s elements (waking a thread costs more than such a
+/// part saves), 1 without a pool or when [`set_parted_stages`] turned the
+/// parts off.
+pub(crate) fn part_count(pool: Option<&rayon::ThreadPool>, n: usize) -> usize {
     match pool {
-        Some(p) if PARTED.load(Ordering::Relaxed) => p.current_num_threads() + 1,
+        Some(p) if PARTED.load(Ordering::Relaxed) => {
+            (n / MIN_PART_NOW.load(Ordering::Relaxed).max(1)).clamp(1, p.current_num_threads() + 1)
+        }
         _ => 1,
     }
+}
+
+/// The default fewest elements (disks, rows) worth a part of its own: a
+/// part is tens of microseconds at reference size, as is waking a thread.
+pub const MIN_PART: usize = 1000;
+
+static MIN_PART_NOW: AtomicUsize = AtomicUsize::new(MIN_PART);
+
+/// Sets the fewest elements worth a part (default [`MIN_PART`]; tests set
+/// 1 so that small systems run the parts too). Process-wide; the parts
+/// never change a result.
+pub fn set_min_part(n: usize) {
+    MIN_PART_NOW.store(n, Ordering::Relaxed);
 }
 
 static PARTED: AtomicBool = AtomicBool::new(true);
@@ -70,6 +88,20 @@ pub fn set_parted_stages(on: bool) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_stages_run_in_fewer_parts() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        // (The default: no unit test of this crate sets another.)
+        assert_eq!(part_count(None, 1_000_000), 1);
+        assert_eq!(part_count(Some(&pool), 0), 1);
+        assert_eq!(part_count(Some(&pool), 2 * MIN_PART - 1), 1);
+        assert_eq!(part_count(Some(&pool), 2 * MIN_PART), 2);
+        assert_eq!(part_count(Some(&pool), 1_000_000), 3);
+    }
 
     #[test]
     fn every_part_runs_once_on_a_pool_and_without() {

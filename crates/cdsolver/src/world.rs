@@ -553,7 +553,7 @@ impl World {
         // One part per thread, each a range of disks of near-equal
         // candidate pairs, inheriting from the whole of last step's store.
         let pool = self.nlgs.pool.as_ref();
-        let k = fork::part_count(pool);
+        let k = fork::part_count(pool, b.len());
         let parts = &mut self.narrow_parts;
         parts.resize_with(k, NarrowPart::default);
         std::mem::swap(&mut self.next, &mut parts[0].contacts);
@@ -650,7 +650,7 @@ impl World {
             (p.cohesion, p.keep_distance, p.cohesion_range, p.restitution);
         let n = c.len();
         let pool = nlgs.pool.as_ref();
-        let per = n.div_ceil(fork::part_count(pool)).max(1);
+        let per = n.div_ceil(fork::part_count(pool, n)).max(1);
         let slot_of_body = &nlgs.slot_of_body;
         let v_begin = &self.scratch.v_begin;
         let mut thresholds = std::mem::take(&mut c.cohesion_threshold);
@@ -971,7 +971,7 @@ impl World {
         }
         let c = &mut self.state.contacts;
         let pool = nlgs.pool.as_ref();
-        let k = fork::part_count(pool);
+        let k = fork::part_count(pool, n);
         let per = n.div_ceil(k).max(1);
         let counts = &mut self.store_counts;
         counts.clear();

@@ -44,6 +44,9 @@ fn collapse_in(
     cap: Option<u32>,
     order: SweepOrder,
 ) -> CollapseRun {
+    // The stages around the sweeps in parts even for these small systems
+    // (the same bits; the cap test below compares them).
+    cdsolver::fork::set_min_part(1);
     let (state, info) = deposit();
     let mut state = state.clone();
     state.params.sweep_order = order;

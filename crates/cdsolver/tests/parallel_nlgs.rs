@@ -89,6 +89,9 @@ fn collapse_of(
     order: SweepOrder,
     sweeping: usize,
 ) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    // The stages around the sweeps in parts even for these small systems
+    // (the parts never change a result: the cap test compares their bits).
+    cdsolver::fork::set_min_part(1);
     let mut c = CollapseRun::new(world, cfg.clone(), info.clone(), 5.0, 0.04).unwrap();
     let mut reports = Vec::new();
     let mut counts = Vec::new();
