@@ -1037,20 +1037,33 @@ impl World {
     pub fn max_overlap(&self) -> f64 {
         let b = &self.state.bodies;
         let c = &self.state.contacts;
-        let mut worst: f64 = 0.0;
-        for a in 0..c.len() {
+        let walls = &self.state.walls.walls;
+        let overlap = |a: usize| {
             let (i, j, wall) = split_key(c.key[a]);
             let (i, j) = (i as usize, j as usize);
             let gap = if wall {
-                self.state.walls.walls[j].distance(b.x[i], b.y[i]) - b.radius[i]
+                walls[j].distance(b.x[i], b.y[i]) - b.radius[i]
             } else {
                 // sqrt, not hypot (a diagnostic: no overflow to guard against, 3x cheaper).
                 let (dx, dy) = (b.x[i] - b.x[j], b.y[i] - b.y[j]);
                 (dx * dx + dy * dy).sqrt() - b.radius[i] - b.radius[j]
             };
-            worst = worst.max(-gap);
-        }
-        worst
+            -gap
+        };
+        // In parts on the run's threads: a maximum is the same in any order.
+        let n = c.len();
+        let pool = self.nlgs.pool.as_ref();
+        let mut worst = [0.0f64; 8];
+        let per = n
+            .div_ceil(fork::part_count(pool, n).min(worst.len()))
+            .max(1);
+        let parts = (0..n).step_by(per).zip(worst.iter_mut());
+        fork::for_each_part(pool, parts, |_, (first, worst)| {
+            *worst = (first..(first + per).min(n))
+                .map(overlap)
+                .fold(0.0, f64::max);
+        });
+        worst.into_iter().fold(0.0, f64::max)
     }
 
     /// Refuses a user-given configuration with overlaps beyond

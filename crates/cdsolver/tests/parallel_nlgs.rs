@@ -99,6 +99,7 @@ fn collapse_of(
     c.run(|w, r, _| {
         reports.push((r.converged, r.residual, r.iterations));
         counts.extend([r.contacts, r.cohesive, r.bonds_broken].map(|n| n as u64));
+        counts.push(r.max_overlap.to_bits());
         // No body slot is touched by two bands swept at once, and the grains
         // two threads share are all in the prefetched chunks.
         let layout = w.parallel_layout();
@@ -121,8 +122,9 @@ fn collapse_of(
     if threads > 1 {
         assert!(shared > 0, "the two threads' bands share grains");
     }
-    // The positions, the contact store (impulses, thresholds, bonds) and
-    // the per-step counts of contacts, cohesive pairs and broken bonds:
+    // The positions, the contact store (impulses, thresholds, bonds), the
+    // per-step counts of contacts, cohesive pairs and broken bonds and the
+    // largest overlap:
     // each stage of a step that the threads share is in the bits.
     let b = c.world.bodies();
     let s = c.world.contacts();
