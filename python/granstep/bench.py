@@ -837,6 +837,12 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
 # --------------------------------------------------------------------------- threads
 
 
+# Below this many grains a run's steps are too short for two threads: the
+# bands are a few grains wide and the stages around the sweeps stay on one
+# thread (parts of at least 1000 elements, cdsolver's fork.rs).
+THREADS_PAY_FROM_GRAINS = 2000
+
+
 def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     """Collapse steps at 1 and 2 threads from the same state, alternating blocks."""
     base = _load_scene(dep)
@@ -861,6 +867,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     ms = {k: 1e3 * statistics.median(v) for k, v in times.items()}
     return {
         "available": True,
+        "grains": int(dep.meta["grains"]),
         "lead_steps": lead,
         "block_steps": block,
         "rounds": rounds,
@@ -1052,6 +1059,12 @@ def format_table(res: dict[str, Any]) -> str:
             lines.append(
                 f"  threads = {r['threads']}: {r['ms_per_step']:.2f} ms/step, "
                 f"{r['mean_iterations']:.1f} it/step, speed-up {r['speedup']:.2f}"
+            )
+        grains = th.get("grains")
+        if grains is not None and grains < THREADS_PAY_FROM_GRAINS:
+            lines.append(
+                f"  ({grains} grains: too few for a second thread to pay; it does at the "
+                "reference size, see --full and docs/performance.md)"
             )
     return "\n".join(lines)
 

@@ -106,6 +106,11 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     for r in th["rows"]:
         assert r["ms_per_step"] > 0 and math.isfinite(r["speedup"])
     assert th["rows"][0]["speedup"] == 1.0
+    # The quick bench's 120 grains are too few for threads: the table says so.
+    assert th["grains"] < bench.THREADS_PAY_FROM_GRAINS
+    assert "too few for a second thread" in bench.format_table(quick_bench[1])
+    big = {**quick_bench[1], "threads": {**th, "grains": bench.THREADS_PAY_FROM_GRAINS}}
+    assert "too few for a second thread" not in bench.format_table(big)
 
 
 def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
