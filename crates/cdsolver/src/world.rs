@@ -962,16 +962,42 @@ impl World {
     fn store_impulses_and_bonds(&mut self) -> (usize, usize) {
         let nlgs = &self.nlgs;
         let n = nlgs.rows.len();
-        // In key order (each part writes a key range of the store), from
-        // the rows in sweep order.
+        let cohesive = &self.cohesive;
+        // Row k (contact a): its impulses, and whether the pair is bonded
+        // after the step, counted as cohesive / broken.
+        let settle = |k: usize, a: usize, rn: &mut f64, rt: &mut f64, bonded: &mut bool| {
+            let row = &nlgs.rows[k];
+            *rn = row.rn_shifted - row.cohesion_impulse;
+            *rt = row.rt;
+            if !cohesive[a] {
+                *bonded = false;
+                return (0, 0);
+            }
+            let opening = nlgs.final_normal_velocity(k) > 0.0;
+            let breaks = row.rn_shifted <= 0.0 && opening;
+            let broken = usize::from(breaks && *bonded);
+            *bonded = !breaks;
+            (1, broken)
+        };
+        let c = &mut self.state.contacts;
+        let pool = nlgs.pool.as_ref();
+        let k = fork::part_count(pool, n);
+        let add = |(c, b): (usize, usize), (ct, bt): (usize, usize)| (c + ct, b + bt);
+        if k == 1 {
+            // One pass in sweep order, writing the store at its rows' keys.
+            return nlgs.order.iter().enumerate().fold((0, 0), |acc, (k, &a)| {
+                let a = a as usize;
+                let (rn, rt) = (&mut c.normal_impulse[a], &mut c.tangent_impulse[a]);
+                add(acc, settle(k, a, rn, rt, &mut c.bonded[a]))
+            });
+        }
+        // In parts, each writing a key range of the store, through each
+        // contact's row.
         let row_of_key = &mut self.row_of_key;
         row_of_key.resize(n, 0);
         for (k, &a) in nlgs.order.iter().enumerate() {
             row_of_key[a as usize] = k as u32;
         }
-        let c = &mut self.state.contacts;
-        let pool = nlgs.pool.as_ref();
-        let k = fork::part_count(pool, n);
         let per = n.div_ceil(k).max(1);
         let counts = &mut self.store_counts;
         counts.clear();
@@ -982,33 +1008,16 @@ impl World {
             .zip(c.tangent_impulse.chunks_mut(per))
             .zip(c.bonded.chunks_mut(per))
             .zip(counts.iter_mut());
-        let (row_of_key, cohesive) = (&*row_of_key, &self.cohesive);
+        let row_of_key = &*row_of_key;
         fork::for_each_part(pool, parts, |t, (((rn, rt), bonded), count)| {
             let first = t * per;
-            let (mut n_cohesive, mut n_broken) = (0usize, 0usize);
-            for (o, ((rn, rt), bonded)) in rn.iter_mut().zip(rt).zip(bonded).enumerate() {
+            let keys = rn.iter_mut().zip(rt).zip(bonded).enumerate();
+            *count = keys.fold((0, 0), |acc, (o, ((rn, rt), bonded))| {
                 let a = first + o;
-                let k = row_of_key[a] as usize;
-                let row = &nlgs.rows[k];
-                *rn = row.rn_shifted - row.cohesion_impulse;
-                *rt = row.rt;
-                if cohesive[a] {
-                    n_cohesive += 1;
-                    let opening = nlgs.final_normal_velocity(k) > 0.0;
-                    let breaks = row.rn_shifted <= 0.0 && opening;
-                    if breaks && *bonded {
-                        n_broken += 1;
-                    }
-                    *bonded = !breaks;
-                } else {
-                    *bonded = false;
-                }
-            }
-            *count = (n_cohesive, n_broken);
+                add(acc, settle(row_of_key[a] as usize, a, rn, rt, bonded))
+            });
         });
-        counts
-            .iter()
-            .fold((0, 0), |(c, b), &(ct, bt)| (c + ct, b + bt))
+        counts.iter().copied().fold((0, 0), add)
     }
 
     fn check_finite(&self) -> Result<()> {
