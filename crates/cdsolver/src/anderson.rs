@@ -133,7 +133,7 @@ macro_rules! dispatch {
 }
 
 /// The sums a mixing needs from the new output: <f, f> then the
-/// <f, f_old[p]>.
+/// `<f, f_old[p]>`.
 pub type Dots = [f64; M + 1];
 
 /// One half (normal or tangential impulses) of a range of rows, as

@@ -198,7 +198,7 @@ mod imp4 {
 
     impl F64x4 {
         /// Four records of four `f64` (at `p[l]`, lane l) as four vectors of
-        /// their fields: out[f] holds field f of each record.
+        /// their fields: `out[f]` holds field `f` of each record.
         ///
         /// # Safety
         /// AVX must be available; each `p[l]` valid for reading 4 `f64`.

@@ -333,11 +333,11 @@ pub struct Nlgs {
     /// and `2p + 1` with the padding after them) and of its copy of the
     /// immovable bodies ([`private_immovables`], with the padding after
     /// it): the slots its thread combines after a mixing. Both kinds of
-    /// range tile theirs in pair order (checked by [`solve_parallel`]).
+    /// range tile theirs in pair order (checked by the parallel solve).
     pub pair_slots: Vec<[(u32, u32); 2]>,
     /// The rows in the sweeps' layout (see [`RowArrays`]).
     pub arrays: RowArrays,
-    /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see [`mark_pairs`]).
+    /// `pairs[k]`: rows `k` and `k + 1` may be updated together (see `mark_pairs`).
     pub pairs: Vec<bool>,
     /// The forward walks of the solve's ranges: the whole rows, or each
     /// band and the seam (see [`Walk`]).
@@ -476,7 +476,7 @@ impl Nlgs {
 
     /// The slots the rows of each even band `2p` touch outside pair `p`'s
     /// [`Nlgs::pair_slots`] (diagnostics and tests: must be 0 when the
-    /// layout has them, see [`solve_parallel`]'s mixing).
+    /// layout has them, see the parallel solve's mixing).
     pub fn unowned_touches(&self) -> usize {
         let owned = &self.pair_slots;
         if owned.len() * 2 != self.band_ends.len() {
