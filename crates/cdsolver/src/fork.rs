@@ -1,6 +1,7 @@
 //! Fork-join for the stages of a step around the sweeps (the narrow phase,
 //! the solver rows, the row arrays and pair marks of the solve, the
-//! impulses back into the store) on the parallel sweep's threads.
+//! impulses back into the store, the overlap diagnostic) on the parallel
+//! sweep's threads.
 //!
 //! Each stage splits its work into one contiguous part per thread, works
 //! every element exactly as the serial loop does and joins the parts in
