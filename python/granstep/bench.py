@@ -844,13 +844,15 @@ THREADS_PAY_FROM_GRAINS = 2000
 
 
 def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
-    """Collapse steps at 1 and 2 threads from the same state, alternating blocks."""
+    """Collapse steps at 1 and 2 threads from the same state, alternating blocks:
+    ms per step (medians of the blocks) and the speed-up (the median of the
+    rounds' block ratios)."""
     base = _load_scene(dep)
     if "threads" not in base.params:
         return {"available": False, "note": "this kernel has no threads parameter"}
     base.remove_wall(_right_wall(dep))
     _single_thread(base)
-    lead, block, rounds = (10, 5, 2) if quick else (100, 20, 3)
+    lead, block, rounds = (10, 5, 2) if quick else (100, 20, 5)
     base.step(lead)
     counts = (1, 2)
     times: dict[int, list[float]] = {k: [] for k in counts}
@@ -865,6 +867,13 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
                 iters[k].append(int(s.last_step["iterations"]))
             times[k].append((time.perf_counter() - t) / block)
     ms = {k: 1e3 * statistics.median(v) for k, v in times.items()}
+    # The speed-up is the median over the rounds of the two blocks' ratio
+    # (blocks a few tens of milliseconds apart), which a burst of another
+    # tenant's load distorts less than a ratio of medians.
+    speedup = {
+        k: statistics.median([a / b for a, b in zip(times[1], times[k], strict=True)])
+        for k in counts
+    }
     return {
         "available": True,
         "grains": int(dep.meta["grains"]),
@@ -877,7 +886,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
                 "threads": k,
                 "ms_per_step": ms[k],
                 "mean_iterations": statistics.fmean(iters[k]),
-                "speedup": ms[1] / ms[k],
+                "speedup": speedup[k],
             }
             for k in counts
         ],
