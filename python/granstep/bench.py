@@ -44,7 +44,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -320,7 +320,8 @@ import json, sys, time, warnings
 import numpy as np, scipy.sparse as sp
 import siconos.numerics as sn
 warnings.simplefilter("ignore")
-data = np.load(sys.argv[1])
+with np.load(sys.argv[1]) as npz:
+    data = {key: npz[key] for key in npz.files}
 m = 2 * len(data["mu"])
 W = sp.coo_matrix((data["vals"], (data["rows"], data["cols"])), shape=(m, m)).tocsc()
 W.indices = W.indices.astype(np.int64)
@@ -333,6 +334,16 @@ tol = float(data["tol"])
 
 
 def nsgs(r0, max_iter):
+    # A solve under a second is timed three times, the median kept (the same
+    # rule as granstep's side: one short timing is at the mercy of the host).
+    run = nsgs_once(r0, max_iter)
+    if run["seconds"] < 1.0:
+        times = [run["seconds"]] + [nsgs_once(r0, max_iter)["seconds"] for _ in range(2)]
+        run["seconds"] = sorted(times)[1]
+    return run
+
+
+def nsgs_once(r0, max_iter):
     opts = sn.SolverOptions(sn.SICONOS_FRICTION_2D_NSGS)
     opts.dparam[sn.SICONOS_DPARAM_TOL] = tol
     opts.iparam[sn.SICONOS_IPARAM_MAX_ITER] = int(max_iter)
@@ -351,22 +362,23 @@ def nsgs(r0, max_iter):
 
 def fewest_iterations(r0, cap=100000):
     # The smallest k whose k-th NSGS iterate has error <= tol in Siconos'
-    # own measure (doubling, then bisection; each run starts again from r0).
-    k, run = 1, nsgs(r0, 1)
+    # own measure (doubling, then bisection; each run starts again from r0);
+    # the search runs once each, the answer is timed as nsgs times.
+    k, run = 1, nsgs_once(r0, 1)
     while run["error"] > tol and k < cap:
         lo, k = k, min(2 * k, cap)
-        run = nsgs(r0, k)
+        run = nsgs_once(r0, k)
     if run["error"] > tol:
         return None
     lo = k // 2 if k > 1 else 0
     while k - lo > 1:
         mid = (lo + k) // 2
-        trial = nsgs(r0, mid)
+        trial = nsgs_once(r0, mid)
         if trial["error"] <= tol:
             k, run = mid, trial
         else:
             lo = mid
-    return run
+    return nsgs(r0, k)
 
 
 out = {}
@@ -380,7 +392,7 @@ for name, r0 in starts:
 # and of Siconos' own after k iterations.
 out["common"] = {}
 for name, r0 in starts[:2]:
-    errors = [nsgs(z, 0)["error"] for z in data[f"gs_{name}_iterates"]]
+    errors = [nsgs_once(z, 0)["error"] for z in data[f"gs_{name}_iterates"]]
     out["common"][name] = {"siconos": fewest_iterations(r0), "granstep_errors": errors}
 print(json.dumps(out))
 """
@@ -510,24 +522,36 @@ def _contact_problem(scene: Any, before: Any) -> dict[str, np.ndarray]:
     }
 
 
+#: Each timed solve of the Siconos comparison is run this many times (granstep
+#: from a fresh copy of the scene each time, Siconos when it takes under a
+#: second) and its median time kept: the results are the same each time, the
+#: clock is not, and one timing of a few milliseconds is at the mercy of the
+#: host (session 9: 6.8 ms in one bench for a solve that took 12.1 in another).
+TIMED_REPEATS = 3
+
+
 def _granstep_solve(scene: Any, warm: bool, threads: int = 1) -> dict[str, Any]:
-    s = scene.copy()
-    _single_thread(s)
-    if threads > 1 and "threads" in s.params:
-        s.set_params(threads=threads)
-    if not warm:
-        s.set_params(warm_start=False)
-    t = time.perf_counter()
-    s.step()
-    wall = time.perf_counter() - t
-    last = s.last_step
+    solves, walls = [], []
+    for _ in range(TIMED_REPEATS):
+        s = scene.copy()
+        _single_thread(s)
+        if threads > 1 and "threads" in s.params:
+            s.set_params(threads=threads)
+        if not warm:
+            s.set_params(warm_start=False)
+        t = time.perf_counter()
+        s.step()
+        walls.append(time.perf_counter() - t)
+        solves.append(s.last_step["solve_seconds"])
+    last, solve = s.last_step, float(np.median(solves))
     return {
-        "seconds": last["solve_seconds"],
-        "step_seconds": wall,
+        "seconds": solve,
+        "seconds_each": solves,
+        "step_seconds": float(np.median(walls)),
         "iterations": last["iterations"],
         "converged": last["converged"],
         "residual": last["residual"],
-        "updates_per_s": last["iterations"] * last["contacts"] / max(last["solve_seconds"], 1e-12),
+        "updates_per_s": last["iterations"] * last["contacts"] / max(solve, 1e-12),
     }
 
 
@@ -551,10 +575,7 @@ def _granstep_iterates(before: Any, warm: bool) -> tuple[list[int], np.ndarray, 
     """
     iterates, seconds = [], []
     for k in COMMON_SWEEPS:
-        s = before.copy()
-        _single_thread(s)
-        s.set_params(tolerance=1e-30, max_iterations=k, warm_start=warm)
-        s.step()
+        s = _fixed_sweeps_step(before, warm, k)
         c = s.contacts()
         z = np.empty(2 * c.height)
         z[0::2] = c["fn"].to_numpy() * s.dt
@@ -564,6 +585,29 @@ def _granstep_iterates(before: Any, warm: bool) -> tuple[list[int], np.ndarray, 
     return list(COMMON_SWEEPS), np.array(iterates), seconds
 
 
+def _fixed_sweeps_step(before: Any, warm: bool, k: int) -> Any:
+    """One step from a copy of ``before`` with exactly ``k`` sweeps, one thread."""
+    s = before.copy()
+    _single_thread(s)
+    s.set_params(tolerance=1e-30, max_iterations=k, warm_start=warm)
+    s.step()
+    return s
+
+
+def _retimer(before: Any, warm: bool) -> Callable[[int, float], float]:
+    """The median solve time of ``k`` sweeps over the first timing and
+    ``TIMED_REPEATS - 1`` more."""
+
+    def retime(k: int, first: float) -> float:
+        more = [
+            _fixed_sweeps_step(before, warm, k).last_step["solve_seconds"]
+            for _ in range(TIMED_REPEATS - 1)
+        ]
+        return float(np.median([first, *more]))
+
+    return retime
+
+
 def _common_measure(
     sic: dict[str, Any],
     sweeps: list[int],
@@ -571,6 +615,7 @@ def _common_measure(
     start: str,
     tol: float,
     check_interval: int,
+    retime: Callable[[int, float], float] | None = None,
 ) -> dict[str, Any]:
     """Both solvers' fewest iterations to reach ``tol`` in Siconos' error measure.
 
@@ -585,7 +630,8 @@ def _common_measure(
         k = next((i for i, e in enumerate(errors) if e <= tol and at(sweeps[i])), None)
         if k is None:
             return None
-        return {"iterations": sweeps[k], "seconds": seconds[k], "error": errors[k]}
+        t = seconds[k] if retime is None else retime(sweeps[k], seconds[k])
+        return {"iterations": sweeps[k], "seconds": t, "error": errors[k]}
 
     def ratio(gs: dict[str, Any] | None) -> float | None:
         return None if gs is None or si is None else si["seconds"] / max(gs["seconds"], 1e-12)
@@ -656,8 +702,10 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
             s = sic[run]
             s["updates_per_s"] = s["iterations"] * contacts / max(s["seconds"], 1e-12)
         common = {
-            "cold": _common_measure(sic, sweeps, cold_seconds, "cold", tol, check),
-            "warm": _common_measure(sic, sweeps, warm_seconds, "warm", tol, check),
+            start: _common_measure(
+                sic, sweeps, secs, start, tol, check, _retimer(before, start == "warm")
+            )
+            for start, secs in (("cold", cold_seconds), ("warm", warm_seconds))
         }
         del sic["common"]
         problems.append(
@@ -686,7 +734,9 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         "'from_granstep' is Siconos started from granstep's impulses; "
         "'common_measure': each solver's fewest iterations (granstep: at its check "
         "points, and at any sweep) whose iterate has Siconos' error <= tolerance, "
-        "and their time",
+        "and their time; every timed solve is the median of TIMED_REPEATS runs "
+        "(Siconos' when under a second)",
+        "timed_repeats": TIMED_REPEATS,
         "problems": problems,
     }
 

@@ -11,6 +11,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("granstep._core")
@@ -136,3 +137,112 @@ def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
     c = bench._common_measure(sic, sweeps, seconds, "warm", 1e-6, 10)
     assert c["granstep"] is None and c["time_ratio_any_sweep"] is None
     assert bench._format_common(c) == "not reached by granstep"
+
+
+def test_common_measure_retimes_only_the_chosen_iterates() -> None:
+    # The times of the chosen sweep counts (30 at the check points, 23 at any
+    # sweep) are replaced by what the retimer gives; no other count is retimed.
+    sweeps = list(range(1, 41))
+    errors = [1.0 / k for k in sweeps]
+    seconds = [1e-3 * k for k in sweeps]
+    sic = {
+        "common": {
+            "warm": {"granstep_errors": errors, "siconos": {"seconds": 0.5, "iterations": 33}}
+        }
+    }
+    asked: list[tuple[int, float]] = []
+
+    def retime(k: int, first: float) -> float:
+        asked.append((k, first))
+        return 2e-3 * k
+
+    c = bench._common_measure(sic, sweeps, seconds, "warm", 1.0 / 23, 10, retime)
+    assert asked == [(30, pytest.approx(0.030)), (23, pytest.approx(0.023))]
+    assert c["granstep"]["seconds"] == pytest.approx(0.060)
+    assert c["time_ratio_any_sweep"] == pytest.approx(0.5 / 0.046)
+
+
+def test_the_siconos_script_times_short_solves_as_a_median(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The subprocess's script run against a stand-in for siconos.numerics whose
+    # NSGS error after k iterations is 1/(k+1) and whose clock is scripted: the
+    # fewest iterations to tol = 1/24 are 23, searched with single runs, and
+    # each reported time is the median of three runs.
+    import sys
+    import types
+
+    calls: list[int] = []
+    clock = iter(range(1000))
+
+    class Options:
+        def __init__(self, _solver: int) -> None:
+            self.iparam = [0] * 8
+            self.dparam = [0.0] * 8
+
+    def fc2d_driver(_problem, r, _v, opts) -> int:
+        k = opts.iparam[0]
+        calls.append(k)
+        opts.iparam[1] = k
+        opts.dparam[1] = 1.0 / (k + 1)
+        return 0
+
+    # perf_counter pairs: each solve "lasts" 1, 2, 3, 1, 2, 3, ... ms.
+    ticks: list[float] = []
+
+    def perf_counter() -> float:
+        n = next(clock)
+        if n % 2 == 0:
+            ticks.append(0.0)
+            return 0.0
+        return 1e-3 * (1 + (n // 2) % 3)
+
+    sn = types.SimpleNamespace(
+        SolverOptions=Options,
+        SICONOS_FRICTION_2D_NSGS=0,
+        SICONOS_DPARAM_TOL=0,
+        SICONOS_IPARAM_MAX_ITER=0,
+        SICONOS_IPARAM_ITER_DONE=1,
+        SICONOS_DPARAM_RESIDU=1,
+        fc2d_driver=fc2d_driver,
+        SBM_from_csparse=lambda *_: (0, None),
+        NM_csc=lambda m: m,
+        NumericsMatrix=lambda m: m,
+        NM_new_SBM=lambda *_: None,
+        FrictionContactProblem=lambda *_: None,
+    )
+    siconos = types.ModuleType("siconos")
+    siconos.numerics = sn  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "siconos", siconos)
+    monkeypatch.setitem(sys.modules, "siconos.numerics", sn)
+    fake_time = types.SimpleNamespace(perf_counter=perf_counter)
+    monkeypatch.setitem(sys.modules, "time", fake_time)
+    path = tmp_path / "p.npz"
+    np.savez(
+        path,
+        vals=np.ones(2),
+        rows=np.array([0, 1]),
+        cols=np.array([0, 1]),
+        q=np.zeros(2),
+        mu=np.array([0.2]),
+        tol=1.0 / 24,
+        max_iter=50,
+        gs_cold_iterates=np.zeros((1, 2)),
+        gs_warm_iterates=np.zeros((1, 2)),
+        r_warm=np.zeros(2),
+        r_granstep=np.zeros(2),
+    )
+    monkeypatch.setattr(sys, "argv", ["-c", str(path)])
+    exec(compile(bench._SICONOS_SOLVE, "siconos_solve", "exec"), {"__name__": "__main__"})
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    # Own stopping test (max_iter 50): three timed runs of 50, median 2 ms.
+    assert out["cold"]["iterations"] == 50 and out["cold"]["seconds"] == pytest.approx(2e-3)
+    found = out["common"]["cold"]["siconos"]
+    assert found["iterations"] == 23 and found["seconds"] == pytest.approx(2e-3)
+    # The search for the common measure: 1, 2, 4, ..., 32 doubling, then
+    # bisection down to 23, each once; then 23 three times.
+    search = [1, 2, 4, 8, 16, 32, 24, 20, 22, 23]
+    start = calls.index(1)
+    assert calls[start : start + len(search)] == search
+    assert calls[start + len(search) : start + len(search) + 3] == [23, 23, 23]
+    assert bench.TIMED_REPEATS == 3
