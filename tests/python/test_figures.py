@@ -110,3 +110,28 @@ def test_make_all_figures_analyses_with_the_given_band(ensemble, tmp_path, monke
     monkeypatch.setattr(analysis, "failure", spy)
     figures.make_all_figures(ensemble[:1], tmp_path, formats=("png",), dpi=30, band=0.25)
     assert seen and set(seen) == {0.25}
+
+
+def test_make_all_figures_analyses_alike_on_any_number_of_threads(ensemble, tmp_path, monkeypatch):
+    """The runs analysed on one thread or several give the same results, in
+    the runs' order, to the figures."""
+    seen: dict[int, list] = {}
+    real = figures.fig_rate_by_bond
+
+    def spy(results):
+        seen[len(seen)] = [m.as_row() for m in results]
+        return real(results)
+
+    monkeypatch.setattr(figures, "fig_rate_by_bond", spy)
+    for jobs in (1, 3):
+        figures.make_all_figures(
+            ensemble, tmp_path / str(jobs), formats=("png",), dpi=20, jobs=jobs
+        )
+    assert len(seen) == 2 and seen[0] == seen[1]
+    assert [r["run"] for r in seen[0]] == [r.meta.get("run") for r in ensemble]
+
+
+@pytest.mark.parametrize("jobs", [0, -1, 1.5, True, "2"])
+def test_make_all_figures_rejects_a_bad_thread_count(ensemble, tmp_path, jobs):
+    with pytest.raises(ValueError, match=r"jobs: a positive integer or None, got"):
+        figures.make_all_figures(ensemble[:1], tmp_path, formats=("png",), jobs=jobs)
