@@ -76,7 +76,9 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     runs = sweep.complete_collapses(args.sweep_dir)
     if not runs:
         raise ValueError(f"sweep_dir: {args.sweep_dir} has no complete collapse run")
-    written = figures.make_all_figures(runs, args.out, r_th=args.r_th, band=args.band)
+    written = figures.make_all_figures(
+        runs, args.out, r_th=args.r_th, band=args.band, jobs=args.jobs
+    )
     print(f"{len(written)} figure files in {args.out}")
     return 0
 
@@ -195,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--r-th", type=float, default=0.2, help="threshold in units of d")
     p.add_argument("--band", type=float, default=0.10, help="relative width of the failure band")
+    p.add_argument(
+        "--jobs", type=int, default=None, help="threads analysing the runs (default: the cores)"
+    )
     p.set_defaults(func=_cmd_figures)
 
     p = sub.add_parser("sweep", help="run (or resume) a sweep of deposits and collapses")
