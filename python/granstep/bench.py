@@ -83,6 +83,9 @@ def _machine() -> dict[str, Any]:
         # The NLGS updates four contacts per register where the processor has
         # AVX: same results, other timings.
         "four_row_updates": bool(_core.four_row_updates()),
+        # What a barrier and a body shared by two band threads cost (30-520
+        # ns on a host where two threads gave 1.1-1.6x): None on one core.
+        "core_round_trip_ns": _core.core_round_trip_ns(),
     }
 
 
@@ -907,7 +910,14 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     counts = (1, 2)
     times: dict[int, list[float]] = {k: [] for k in counts}
     iters: dict[int, list[int]] = {k: [] for k in counts}
+    # The cores' distance is measured at every round: on a virtual machine
+    # it can change within seconds (30-520 ns in session 9), and with it
+    # what a second thread gives.
+    from granstep import _core
+
+    round_trips: list[float | None] = []
     for _ in range(rounds):
+        round_trips.append(_core.core_round_trip_ns(5_000))
         for k in counts:
             s = base.copy()
             s.set_params(threads=k)
@@ -931,6 +941,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
         "block_steps": block,
         "rounds": rounds,
         "nproc": os.cpu_count(),
+        "core_round_trip_ns": round_trips,
         "rows": [
             {
                 "threads": k,
@@ -1007,6 +1018,11 @@ def format_table(res: dict[str, Any]) -> str:
         f"granstep bench — {m['date']} — {m['machine']['cpu_model']}, "
         f"{m['machine']['nproc']} cores"
         + (", four-row updates (AVX)" if m["machine"].get("four_row_updates") else "")
+        + (
+            f", core-to-core round trip {m['machine']['core_round_trip_ns']:.0f} ns"
+            if m["machine"].get("core_round_trip_ns")
+            else ""
+        )
         + f" — {s['grains']} grains, "
         f"{s['settled_contacts']} contacts settled"
     )
@@ -1118,6 +1134,12 @@ def format_table(res: dict[str, Any]) -> str:
             lines.append(
                 f"  threads = {r['threads']}: {r['ms_per_step']:.2f} ms/step, "
                 f"{r['mean_iterations']:.1f} it/step, speed-up {r['speedup']:.2f}"
+            )
+        trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
+        if trips:
+            lines.append(
+                f"  core-to-core round trip {min(trips):.0f}-{max(trips):.0f} ns over the "
+                f"{len(th['core_round_trip_ns'])} rounds (a far second core pays less)"
             )
         grains = th.get("grains")
         if grains is not None and grains < THREADS_PAY_FROM_GRAINS:

@@ -33,6 +33,8 @@ def test_quick_bench_writes_every_section(quick_bench: tuple[Path, dict]) -> Non
     assert res["meta"]["quick"] is True
     assert res["meta"]["machine"]["nproc"] >= 1
     assert isinstance(res["meta"]["machine"]["four_row_updates"], bool)
+    rt = res["meta"]["machine"]["core_round_trip_ns"]
+    assert rt is None or (math.isfinite(rt) and rt > 1.0)
     assert res["setup"]["grains"] > 0 and res["setup"]["settled_contacts"] > 0
 
 
@@ -112,6 +114,12 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     assert "too few for a second thread" in bench.format_table(quick_bench[1])
     big = {**quick_bench[1], "threads": {**th, "grains": bench.THREADS_PAY_FROM_GRAINS}}
     assert "too few for a second thread" not in bench.format_table(big)
+    # The cores' round trip, one per round, and its range in the table.
+    trips = th["core_round_trip_ns"]
+    assert len(trips) == th["rounds"]
+    assert all(t is None or (math.isfinite(t) and t > 1.0) for t in trips)
+    fake = {**quick_bench[1], "threads": {**th, "core_round_trip_ns": [480.0, None, 35.2]}}
+    assert "core-to-core round trip 35-480 ns over the 3 rounds" in bench.format_table(fake)
 
 
 def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:

@@ -86,9 +86,82 @@ pub fn set_parted_stages(on: bool) {
     PARTED.store(on, Ordering::Relaxed);
 }
 
+/// The round trip of a cache line between two threads, in nanoseconds:
+/// one thread writes an atomic, the other answers, `round_trips` times;
+/// the best of three blocks. What a barrier or a body shared between two
+/// band threads costs depends on it (30-520 ns on session 9's host,
+/// changing within seconds, where two threads gave 1.1-1.6x;
+/// BENCHMARKS.md), so the benchmarks record it.
+/// `None` with fewer than two cores (the spinning threads would wait for
+/// each other's time slices) or when a block overruns a second (the
+/// machine is oversubscribed).
+pub fn core_round_trip_ns(round_trips: u32) -> Option<f64> {
+    use std::sync::atomic::AtomicU64;
+    use std::time::{Duration, Instant};
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) < 2 || round_trips == 0 {
+        return None;
+    }
+    let deadline = Duration::from_secs(1);
+    let (ball, stop) = (AtomicU64::new(0), AtomicBool::new(false));
+    let mut best = f64::INFINITY;
+    std::thread::scope(|scope| {
+        // The partner answers every odd value with the next even one.
+        scope.spawn(|| {
+            let mut seen = 0;
+            while !stop.load(Ordering::Relaxed) {
+                let v = ball.load(Ordering::Acquire);
+                if v != seen && v % 2 == 1 {
+                    seen = v + 1;
+                    ball.store(seen, Ordering::Release);
+                }
+                std::hint::spin_loop();
+            }
+        });
+        let mut v = 0u64;
+        'blocks: for _ in 0..3 {
+            let start = Instant::now();
+            for i in 0..round_trips {
+                ball.store(v + 1, Ordering::Release);
+                v += 2;
+                let mut spins = 0u32;
+                while ball.load(Ordering::Acquire) != v {
+                    std::hint::spin_loop();
+                    spins = spins.wrapping_add(1);
+                    if spins.is_multiple_of(1 << 16) && start.elapsed() > deadline {
+                        best = f64::INFINITY;
+                        break 'blocks;
+                    }
+                }
+                if i.is_multiple_of(1024) && start.elapsed() > deadline {
+                    best = f64::INFINITY;
+                    break 'blocks;
+                }
+            }
+            best = best.min(start.elapsed().as_secs_f64() * 1e9 / f64::from(round_trips));
+        }
+        stop.store(true, Ordering::Relaxed);
+    });
+    best.is_finite().then_some(best)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two cores give a finite, positive round trip (at least the time of
+    /// two stores seen across cores: well above a nanosecond); none asked
+    /// for, no answer.
+    #[test]
+    fn a_round_trip_between_two_threads_is_measured() {
+        assert_eq!(core_round_trip_ns(0), None);
+        if std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2 {
+            // On a loaded machine a block may overrun its second: no figure,
+            // never a wrong one.
+            if let Some(ns) = core_round_trip_ns(2_000) {
+                assert!(ns.is_finite() && ns > 1.0 && ns < 1e6, "{ns} ns");
+            }
+        }
+    }
 
     #[test]
     fn small_stages_run_in_fewer_parts() {

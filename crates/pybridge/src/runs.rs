@@ -193,6 +193,15 @@ fn four_row_updates() -> bool {
     cdsolver::nlgs::four_row_updates()
 }
 
+/// The round trip of a cache line between two threads here, in
+/// nanoseconds (`None` on one core or an oversubscribed machine): recorded
+/// with benchmarks, as what two band threads pay to share a body.
+#[pyfunction]
+#[pyo3(signature = (round_trips = 20_000))]
+fn core_round_trip_ns(py: Python<'_>, round_trips: u32) -> Option<f64> {
+    py.detach(|| cdsolver::fork::core_round_trip_ns(round_trips))
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_deposit, m)?)?;
     m.add_function(wrap_pyfunction!(run_collapse, m)?)?;
@@ -201,5 +210,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_config, m)?)?;
     m.add_function(wrap_pyfunction!(software, m)?)?;
     m.add_function(wrap_pyfunction!(four_row_updates, m)?)?;
+    m.add_function(wrap_pyfunction!(core_round_trip_ns, m)?)?;
     Ok(())
 }
