@@ -56,6 +56,7 @@ __all__ = [
     "displacement_field",
     "ensemble_counts",
     "failed_runs",
+    "in_run_order",
     "failure",
     "fit_line",
     "metrics_table",
@@ -850,6 +851,18 @@ def propagation_ensemble(tables: Sequence[pl.DataFrame]) -> pl.DataFrame:
         )
         .sort("k")
     )
+
+
+def in_run_order(table: pl.DataFrame) -> pl.DataFrame:
+    """A metrics table sorted by Bond number, seed and run (those present).
+
+    Means and fits over a table add its rows in their order, so two tables
+    with the same rows in another order differ in the last bits, and a fit
+    that ends at a bound can move visibly; sorted first, the figures and
+    fits of a sweep are the same however its rows were gathered.
+    """
+    keys = [c for c in ("bond", "seed", "run") if c in table.columns]
+    return table.sort(keys, maintain_order=True) if keys else table
 
 
 def failed_runs(table: pl.DataFrame) -> pl.DataFrame:

@@ -76,8 +76,15 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     runs = sweep.complete_collapses(args.sweep_dir)
     if not runs:
         raise ValueError(f"sweep_dir: {args.sweep_dir} has no complete collapse run")
+    from granstep.report import sweep_height_in_d
+
     written = figures.make_all_figures(
-        runs, args.out, r_th=args.r_th, band=args.band, jobs=args.jobs
+        runs,
+        args.out,
+        r_th=args.r_th,
+        band=args.band,
+        jobs=args.jobs,
+        H_over_d=sweep_height_in_d(args.sweep_dir),
     )
     print(f"{len(written)} figure files in {args.out}")
     return 0

@@ -772,7 +772,7 @@ def make_all_figures(
     for m, prop in analysed:
         if prop is not None:
             props.setdefault(float(m.meta["bond"]), []).append(prop)
-    table = (
+    table = analysis.in_run_order(
         metrics
         if metrics is not None
         else pl.DataFrame([m.as_row() for m in results], infer_schema_length=None)

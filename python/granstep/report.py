@@ -37,6 +37,7 @@ import polars as pl
 
 from granstep import analysis, model
 from granstep.sweep import (
+    CATALOG_FILE,
     METRICS_FILE,
     SWEEP_FILE,
     Sweep,
@@ -250,7 +251,9 @@ def reproduce(
 
     t = time.perf_counter()
     metrics_path = root / METRICS_FILE
-    metrics = pl.read_parquet(metrics_path) if metrics_path.is_file() else None
+    metrics = (
+        analysis.in_run_order(pl.read_parquet(metrics_path)) if metrics_path.is_file() else None
+    )
     summary = analysis.bond_summary(metrics) if metrics is not None else None
     H_over_d = _height_in_d(deps)
     fits = fit_models(metrics, H_over_d) if metrics is not None else None
@@ -297,6 +300,18 @@ def _height_in_d(deposits: pl.DataFrame) -> float:
     """Mean H/d over the complete deposits (45, the paper's, without any)."""
     h = _heights_in_d(deposits)
     return float(h.mean()) if h.len() else 45.0  # type: ignore[arg-type]
+
+
+def sweep_height_in_d(root: PathLike) -> float | None:
+    """The step height in d that the report of the sweep in ``root`` uses for
+    the model (the mean over its complete deposits), or None without a
+    catalog: ``granstep figures`` draws figure 13 with it, so that its figure
+    is the report's bit for bit."""
+    path = Path(root) / CATALOG_FILE
+    if not path.is_file():
+        return None
+    catalog = pl.read_parquet(path)
+    return _height_in_d(catalog.filter(pl.col("kind") == "deposit"))
 
 
 # ---------------------------------------------------------------------------

@@ -464,3 +464,42 @@ def test_run_objects_tuples_and_derived_time_scale(step):
     assert m.meta["path"] == "/runs/x"
     pair = failure((step.meta, step.frames))  # no grains: the floor counts as free
     assert pair.n_grains == step.frames["id"].n_unique()
+
+
+def test_a_metrics_table_in_run_order_makes_means_independent_of_row_order() -> None:
+    """Means over rows depend on their order in the last bits; sorted by
+    Bond number, seed and run first, any gathering of the rows gives the
+    same summary bits (the figures and the report both sort)."""
+    import random
+
+    rng = random.Random(5)
+    rows = [
+        {
+            "bond": float(b),
+            "seed": s,
+            "run": f"b{b}-s{s}",
+            "alpha_deg": rng.uniform(0, 90) * 10 ** rng.uniform(-3, 3),
+        }
+        for b in (0, 10, 20)
+        for s in range(11)
+    ]
+    table = pl.DataFrame(rows)
+
+    def summary(t: pl.DataFrame) -> list[float]:
+        return (
+            t.group_by("bond").agg(pl.col("alpha_deg").mean()).sort("bond")["alpha_deg"].to_list()
+        )
+
+    base = summary(analysis.in_run_order(table))
+    unsorted_differ = 0
+    for k in range(20):
+        order = list(range(table.height))
+        random.Random(k).shuffle(order)
+        shuffled = table[order]
+        assert summary(analysis.in_run_order(shuffled)) == base
+        unsorted_differ += summary(shuffled) != base
+    # The order does matter without the sort (else this test proves nothing).
+    assert unsorted_differ > 0
+    assert analysis.in_run_order(table.drop("bond", "seed", "run")).equals(
+        table.drop("bond", "seed", "run")
+    )

@@ -403,3 +403,11 @@ def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
     version, commit = _core.software()
     assert f"granstep {version}, commit `{commit}`" in md
     assert "[step.solver]" in md  # the full config
+    # `granstep figures` on the sweep draws the report's figures bit for bit
+    # (the same metrics order and the same step height for the model).
+    again = tmp_path / "again"
+    assert main(["figures", str(out), "--out", str(again)]) == 0
+    drawn = sorted(p.name for p in again.glob("*.png"))
+    assert drawn == [Path(p).name for p in pngs]
+    for name in drawn:
+        assert (again / name).read_bytes() == (out / "figures" / name).read_bytes(), name
