@@ -857,11 +857,12 @@ def run_sweep(
     completes. The catalog is rewritten atomically after every finished run.
     Raises SweepMismatchError if ``out`` holds another sweep.
     """
+    # Checked before anything is written; 0 is an error, not "the default".
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise ValueError(f"invalid value for `jobs`: {jobs!r} (an integer >= 1)")
     root = Path(out).resolve()
     root.mkdir(parents=True, exist_ok=True)
     n_jobs = jobs or sweep.jobs or os.cpu_count() or 1
-    if n_jobs < 1:
-        raise ValueError(f"invalid value for `jobs`: {n_jobs} (an integer >= 1)")
     oversubscribed = _oversubscription(sweep, n_jobs, scheduler)
     if oversubscribed:
         (log or (lambda m: print(m, file=sys.stderr)))(oversubscribed)

@@ -81,6 +81,13 @@ def test_missing_sweep_file_and_bad_scheduler(
     spec.write_text('seeds = [0]\nbonds = [0]\nuntil = 0.01\n[step]\nbase = "demo"\ngrains = 60\n')
     code = main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--scheduler", "http://x"])
     assert code == 2 and "--scheduler" in capsys.readouterr().err
+    # --jobs 0 (or less) is an error naming it, not the default, and writes nothing.
+    for cmd in (["sweep", str(spec)], ["reproduce", "--sweep", str(spec)]):
+        for jobs in ("0", "-2"):
+            out = tmp_path / f"o-{cmd[0]}{jobs}"
+            assert main([*cmd, "--out", str(out), "--jobs", jobs]) == 2
+            assert f"invalid value for `jobs`: {int(jobs)}" in capsys.readouterr().err
+            assert not out.exists()
 
 
 def test_deposit_collapse_resume_analyze(
