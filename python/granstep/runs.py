@@ -107,17 +107,35 @@ def _progress_bar(desc: str, until: float | None) -> Callable[[dict[str, Any]], 
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm is a dependency
         return None
-    bar = tqdm(total=until, desc=desc, unit="s", unit_scale=False, leave=False, dynamic_ncols=True)
+    # The bar is opened at the first report of the kernel: a run refused at
+    # its validation shows its error alone, not an empty bar before it.
+    bars: list[Any] = []
     state = {"t": 0.0}
 
     def update(p: dict[str, Any]) -> None:
+        if not bars:
+            bars.append(
+                tqdm(
+                    total=until,
+                    desc=desc,
+                    unit="s",
+                    unit_scale=False,
+                    leave=False,
+                    dynamic_ncols=True,
+                )
+            )
+        bar = bars[0]
         t = float(p["time"])
         if until is not None:
             bar.update(max(0.0, min(t, until) - state["t"]))
         state["t"] = t
         bar.set_postfix(t=f"{t:.4f}", contacts=p["contacts"], it=p["iterations"], refresh=False)
 
-    update.close = bar.close  # type: ignore[attr-defined]
+    def close() -> None:
+        for bar in bars:
+            bar.close()
+
+    update.close = close  # type: ignore[attr-defined]
     return update
 
 
