@@ -942,6 +942,8 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
         "rounds": rounds,
         "nproc": os.cpu_count(),
         "core_round_trip_ns": round_trips,
+        # Each round's ratio beside the round trip measured just before it.
+        "round_speedups": [a / b for a, b in zip(times[1], times[2], strict=True)],
         "rows": [
             {
                 "threads": k,

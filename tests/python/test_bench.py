@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from pathlib import Path
 
 import numpy as np
@@ -116,7 +117,8 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     assert "too few for a second thread" not in bench.format_table(big)
     # The cores' round trip, one per round, and its range in the table.
     trips = th["core_round_trip_ns"]
-    assert len(trips) == th["rounds"]
+    assert len(trips) == th["rounds"] == len(th["round_speedups"])
+    assert statistics.median(th["round_speedups"]) == pytest.approx(th["rows"][1]["speedup"])
     assert all(t is None or (math.isfinite(t) and t > 1.0) for t in trips)
     fake = {**quick_bench[1], "threads": {**th, "core_round_trip_ns": [480.0, None, 35.2]}}
     assert "core-to-core round trip 35-480 ns over the 3 rounds" in bench.format_table(fake)
