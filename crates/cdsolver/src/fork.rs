@@ -64,6 +64,13 @@ pub(crate) fn part_count(pool: Option<&rayon::ThreadPool>, n: usize) -> usize {
     }
 }
 
+/// The length of the parts of a stage of `n` elements cut into
+/// [`part_count`] parts (at least 1, the last part shorter), as
+/// `chunks(len)` takes it.
+pub(crate) fn part_len(pool: Option<&rayon::ThreadPool>, n: usize) -> usize {
+    n.div_ceil(part_count(pool, n)).max(1)
+}
+
 /// The default fewest elements (disks, rows) worth a part of its own: a
 /// part is tens of microseconds at reference size, as is waking a thread.
 pub const MIN_PART: usize = 1000;

@@ -92,7 +92,7 @@ impl RowArrays {
         }
         // Every element is overwritten below: resizing only fills what grows.
         resize!(bi, bj, nx, ny, inv_nn, shift_n, cohesion, rn, rt);
-        let per = n.div_ceil(fork::part_count(pool, n)).max(1);
+        let per = fork::part_len(pool, n);
         let a = self;
         let parts = rows
             .chunks(per)
@@ -130,10 +130,7 @@ impl RowArrays {
 
     /// The impulses back into `rows`, in parts like [`RowArrays::load`].
     fn store_impulses(&self, rows: &mut [SolverContact], pool: Option<&rayon::ThreadPool>) {
-        let per = rows
-            .len()
-            .div_ceil(fork::part_count(pool, rows.len()))
-            .max(1);
+        let per = fork::part_len(pool, rows.len());
         let parts = rows
             .chunks_mut(per)
             .zip(self.rn.chunks(per).zip(self.rt.chunks(per)));
@@ -948,7 +945,7 @@ fn update_quad<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>, pool: Option<&rayon::ThreadPool>) {
     let n = rows.len();
     pairs.resize(n, false);
-    let per = n.div_ceil(fork::part_count(pool, n)).max(1);
+    let per = fork::part_len(pool, n);
     fork::for_each_part(pool, pairs.chunks_mut(per), |t, part| {
         let first = t * per;
         for (o, pair) in part.iter_mut().enumerate() {

@@ -650,7 +650,7 @@ impl World {
             (p.cohesion, p.keep_distance, p.cohesion_range, p.restitution);
         let n = c.len();
         let pool = nlgs.pool.as_ref();
-        let per = n.div_ceil(fork::part_count(pool, n)).max(1);
+        let per = fork::part_len(pool, n);
         let slot_of_body = &nlgs.slot_of_body;
         let v_begin = &self.scratch.v_begin;
         let mut thresholds = std::mem::take(&mut c.cohesion_threshold);
