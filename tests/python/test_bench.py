@@ -256,3 +256,13 @@ def test_the_siconos_script_times_short_solves_as_a_median(
     assert calls[start : start + len(search)] == search
     assert calls[start + len(search) : start + len(search) + 3] == [23, 23, 23]
     assert bench.TIMED_REPEATS == 3
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2**40, True, 2.5, "x"])
+def test_the_round_trip_probe_names_a_bad_count(bad: object) -> None:
+    from granstep import _core
+
+    with pytest.raises(
+        ValueError, match=r"invalid value for `round_trips`: .* \(an integer from 1"
+    ):
+        _core.core_round_trip_ns(bad)  # type: ignore[arg-type]

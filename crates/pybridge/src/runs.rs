@@ -197,9 +197,28 @@ fn four_row_updates() -> bool {
 /// nanoseconds (`None` on one core or an oversubscribed machine): recorded
 /// with benchmarks, as what two band threads pay to share a body.
 #[pyfunction]
-#[pyo3(signature = (round_trips = 20_000))]
-fn core_round_trip_ns(py: Python<'_>, round_trips: u32) -> Option<f64> {
-    py.detach(|| cdsolver::fork::core_round_trip_ns(round_trips))
+#[pyo3(signature = (round_trips = None))]
+fn core_round_trip_ns(
+    py: Python<'_>,
+    round_trips: Option<&Bound<'_, PyAny>>,
+) -> PyResult<Option<f64>> {
+    let n = match round_trips {
+        None => 20_000,
+        Some(v) => v
+            .extract::<i64>()
+            .ok()
+            .filter(|_| !v.is_instance_of::<pyo3::types::PyBool>())
+            .and_then(|n| u32::try_from(n).ok())
+            .filter(|&n| n >= 1)
+            .ok_or_else(|| {
+                pyo3::exceptions::PyValueError::new_err(format!(
+                    "invalid value for `round_trips`: {} (an integer from 1 to {})",
+                    v.repr().map_or_else(|_| "?".into(), |r| r.to_string()),
+                    u32::MAX
+                ))
+            })?,
+    };
+    Ok(py.detach(|| cdsolver::fork::core_round_trip_ns(n)))
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
