@@ -336,31 +336,69 @@ problem = sn.FrictionContactProblem(2, M, q, mu)
 tol = float(data["tol"])
 
 
-def nsgs(r0, max_iter):
+def nsgs(r0, max_iter, stop=None):
     # A solve under a second is timed three times, the median kept (the same
     # rule as granstep's side: one short timing is at the mercy of the host).
-    run = nsgs_once(r0, max_iter)
+    run = nsgs_once(r0, max_iter, stop)
     if run["seconds"] < 1.0:
-        times = [run["seconds"]] + [nsgs_once(r0, max_iter)["seconds"] for _ in range(2)]
+        times = [run["seconds"]] + [nsgs_once(r0, max_iter, stop)["seconds"] for _ in range(2)]
         run["seconds"] = sorted(times)[1]
     return run
 
 
-def nsgs_once(r0, max_iter):
+def nsgs_once(r0, max_iter, stop=None):
+    return nsgs_run(r0, max_iter, stop)[1]
+
+
+def nsgs_run(r0, max_iter, stop=None):
+    # The iterate and what the run reports; `stop` replaces the tolerance.
     opts = sn.SolverOptions(sn.SICONOS_FRICTION_2D_NSGS)
-    opts.dparam[sn.SICONOS_DPARAM_TOL] = tol
+    opts.dparam[sn.SICONOS_DPARAM_TOL] = tol if stop is None else stop
     opts.iparam[sn.SICONOS_IPARAM_MAX_ITER] = int(max_iter)
     r = np.array(r0, dtype=float)
     v = np.zeros(m)
     t = time.perf_counter()
     info = sn.fc2d_driver(problem, r, v, opts)
     seconds = time.perf_counter() - t
-    return {
+    return r, {
         "info": int(info),
         "seconds": seconds,
         "iterations": int(opts.iparam[sn.SICONOS_IPARAM_ITER_DONE]),
         "error": float(opts.dparam[sn.SICONOS_DPARAM_RESIDU]),
     }
+
+
+def error_trace(r0, lowest, cap):
+    # Siconos' error after k iterations, every k up to 100 then every 10th, up
+    # to `cap` or the first within `lowest`: short runs, each continued from
+    # the last one's iterate (NSGS keeps no other state, so this is one run,
+    # bit for bit: each count found is run again from r0 and compared).
+    r, k, points = np.array(r0, dtype=float), 0, []
+    while k < cap:
+        n = 1 if k < 100 else 10
+        r, run = nsgs_run(r, n, stop=0.0)
+        k += n
+        points.append((k, run["error"]))
+        if run["error"] <= lowest:
+            break
+    return points
+
+
+def accuracy(r0, tols, cap):
+    # For each tolerance: the fewest iterations within it and their time.
+    points = error_trace(r0, min(tols), cap)
+    rows = []
+    for t in tols:
+        k = next((k for k, e in points if e <= t), None)
+        if k is None:
+            rows.append({"tol": t, "siconos": None})
+            continue
+        # Exactly k iterations (a tolerance of 0 never stops a run early):
+        # its error must be the traced one, bit for bit.
+        run = nsgs(r0, k, stop=0.0)
+        run["traced_error"] = dict(points)[k]
+        rows.append({"tol": t, "siconos": run})
+    return {"trace": points, "rows": rows}
 
 
 def fewest_iterations(r0, cap=100000):
@@ -397,6 +435,15 @@ out["common"] = {}
 for name, r0 in starts[:2]:
     errors = [nsgs_once(z, 0)["error"] for z in data[f"gs_{name}_iterates"]]
     out["common"][name] = {"siconos": fewest_iterations(r0), "granstep_errors": errors}
+# The same at other tolerances, and at the error of granstep's converged
+# solution (the accuracy its own test gives a run's step).
+solution_error = nsgs_once(data["r_granstep"], 0)["error"]
+tols = sorted({*map(float, data["accuracy_tols"]), solution_error}, reverse=True)
+out["accuracy"] = {
+    name: {"granstep_solution_error": solution_error,
+           **accuracy(r0, tols, int(data["accuracy_cap"]))}
+    for name, r0 in starts[:2]
+}
 print(json.dumps(out))
 """
 
@@ -416,6 +463,32 @@ def _format_common(c: dict[str, Any]) -> str:
             f" (at any sweep: {1e3 * any_sweep['seconds']:.2f} ms / "
             f"{any_sweep['iterations']} it, ratio {c['time_ratio_any_sweep']:.1f})"
         )
+    return text
+
+
+def _format_accuracy(start: str, acc: dict[str, Any]) -> str:
+    """The accuracy curve of one start as table lines."""
+    text = (
+        f"\n    {start}, time to each tolerance in Siconos' error (granstep's converged "
+        f"solution: {acc['granstep_solution_error']:.2e}; Siconos traced to "
+        f"{acc['siconos_traced_to']} it):"
+        f"\n      {'tol':>9} {'Siconos':>16} {'granstep':>16} {'ratio':>7}"
+        f"   at any sweep"
+    )
+    for row in acc["rows"]:
+        si, gs, gsa = row["siconos"], row["granstep"], row["granstep_any_sweep"]
+
+        def cell(run: dict[str, Any] | None) -> str:
+            if run is None:
+                return f"{'not reached':>16}"
+            return f"{run['iterations']:>5} it {1e3 * run['seconds']:>7.2f} ms"
+
+        def num(x: float | None) -> str:
+            return f"{x:>7.1f}" if x is not None else f"{'-':>7}"
+
+        text += f"\n      {row['tol']:>9.2e} {cell(si)} {cell(gs)} {num(row['time_ratio'])}"
+        if gsa is not None and (gs is None or gsa["iterations"] != gs["iterations"]):
+            text += f"   {cell(gsa).strip()}, {num(row['time_ratio_any_sweep']).strip()}"
     return text
 
 
@@ -599,35 +672,39 @@ def _fixed_sweeps_step(before: Any, warm: bool, k: int) -> Any:
 
 def _retimer(before: Any, warm: bool) -> Callable[[int, float], float]:
     """The median solve time of ``k`` sweeps over the first timing and
-    ``TIMED_REPEATS - 1`` more."""
+    ``TIMED_REPEATS - 1`` more, each count timed once (several tolerances
+    may ask for the same count: they get the same time)."""
+    timed: dict[int, float] = {}
 
     def retime(k: int, first: float) -> float:
-        more = [
-            _fixed_sweeps_step(before, warm, k).last_step["solve_seconds"]
-            for _ in range(TIMED_REPEATS - 1)
-        ]
-        return float(np.median([first, *more]))
+        if k not in timed:
+            more = [
+                _fixed_sweeps_step(before, warm, k).last_step["solve_seconds"]
+                for _ in range(TIMED_REPEATS - 1)
+            ]
+            timed[k] = float(np.median([first, *more]))
+        return timed[k]
 
     return retime
 
 
 def _common_measure(
-    sic: dict[str, Any],
+    errors: list[float],
+    si: dict[str, Any] | None,
     sweeps: list[int],
     seconds: list[float],
-    start: str,
     tol: float,
     check_interval: int,
     retime: Callable[[int, float], float] | None = None,
 ) -> dict[str, Any]:
     """Both solvers' fewest iterations to reach ``tol`` in Siconos' error measure.
 
+    ``errors`` are Siconos' errors of granstep's iterates after each of
+    ``sweeps``, ``si`` Siconos' own fewest iterations (None: not reached).
     granstep's is given twice: at its check points (where a solve can stop:
     the time a run would take if its test were Siconos'), and at any sweep
     (the same resolution as Siconos' count: the two algorithms compared).
     """
-    errors = sic["common"][start]["granstep_errors"]
-    si = sic["common"][start]["siconos"]
 
     def first(at: Any) -> dict[str, Any] | None:
         k = next((i for i, e in enumerate(errors) if e <= tol and at(sweeps[i])), None)
@@ -647,7 +724,39 @@ def _common_measure(
         "time_ratio": ratio(gs),
         "granstep_any_sweep": any_sweep,
         "time_ratio_any_sweep": ratio(any_sweep),
-        "granstep_errors": [{"sweeps": n, "error": e} for n, e in zip(sweeps, errors, strict=True)],
+    }
+
+
+#: The tolerances of the accuracy curve (Siconos' error measure), besides the
+#: error of granstep's own converged solution, which the script adds.
+ACCURACY_TOLERANCES = (1e-3, 3e-4, 1.666e-4, 1e-4, 5e-5, 2e-5, 1e-5)
+
+#: Siconos' iterations traced for the accuracy curve at most.
+ACCURACY_CAP = 2000
+
+
+def _accuracy_curve(
+    acc: dict[str, Any],
+    errors: list[float],
+    sweeps: list[int],
+    seconds: list[float],
+    check_interval: int,
+    retime: Callable[[int, float], float] | None = None,
+) -> dict[str, Any]:
+    """The common measure at each tolerance of Siconos' accuracy trace."""
+    rows = [
+        {
+            "tol": row["tol"],
+            **_common_measure(
+                errors, row["siconos"], sweeps, seconds, row["tol"], check_interval, retime
+            ),
+        }
+        for row in acc["rows"]
+    ]
+    return {
+        "granstep_solution_error": acc["granstep_solution_error"],
+        "siconos_traced_to": acc["trace"][-1][0] if acc["trace"] else 0,
+        "rows": rows,
     }
 
 
@@ -682,6 +791,8 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
             path,
             tol=tol,
             max_iter=100000,
+            accuracy_tols=np.array(ACCURACY_TOLERANCES),
+            accuracy_cap=ACCURACY_CAP,
             gs_cold_iterates=cold_iterates,
             gs_warm_iterates=warm_iterates,
             **prob,
@@ -704,13 +815,21 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         for run in ("cold", "warm", "from_granstep"):
             s = sic[run]
             s["updates_per_s"] = s["iterations"] * contacts / max(s["seconds"], 1e-12)
-        common = {
-            start: _common_measure(
-                sic, sweeps, secs, start, tol, check, _retimer(before, start == "warm")
+        common, accuracy = {}, {}
+        for start, secs in (("cold", cold_seconds), ("warm", warm_seconds)):
+            retime = _retimer(before, start == "warm")
+            errors = sic["common"][start]["granstep_errors"]
+            common[start] = _common_measure(
+                errors, sic["common"][start]["siconos"], sweeps, secs, tol, check, retime
             )
-            for start, secs in (("cold", cold_seconds), ("warm", warm_seconds))
-        }
-        del sic["common"]
+            common[start]["granstep_errors"] = [
+                {"sweeps": n, "error": e} for n, e in zip(sweeps, errors, strict=True)
+            ]
+            accuracy[start] = _accuracy_curve(
+                sic["accuracy"][start], errors, sweeps, secs, check, retime
+            )
+            accuracy[start]["siconos_trace"] = sic["accuracy"][start]["trace"]
+        del sic["common"], sic["accuracy"]
         problems.append(
             {
                 "name": name,
@@ -725,6 +844,7 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
                 "time_ratio_warm_2_threads": sic["warm"]["seconds"]
                 / max(gs_warm_2t["seconds"], 1e-12),
                 "common_measure": common,
+                "accuracy": accuracy,
             }
         )
     return {
@@ -737,8 +857,10 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
         "'from_granstep' is Siconos started from granstep's impulses; "
         "'common_measure': each solver's fewest iterations (granstep: at its check "
         "points, and at any sweep) whose iterate has Siconos' error <= tolerance, "
-        "and their time; every timed solve is the median of TIMED_REPEATS runs "
-        "(Siconos' when under a second)",
+        "and their time; 'accuracy': the same at each of ACCURACY_TOLERANCES and at "
+        "the error of granstep's converged solution (Siconos traced every iteration "
+        "to 100, then every 10th, up to ACCURACY_CAP); every timed solve is the "
+        "median of TIMED_REPEATS runs (Siconos' when under a second)",
         "timed_repeats": TIMED_REPEATS,
         "problems": problems,
     }
@@ -1074,6 +1196,11 @@ def format_table(res: dict[str, Any]) -> str:
                     f"\n    {start}, both to Siconos' error <= tol: "
                     + _format_common(p["common_measure"][start])
                     for start in ("cold", "warm")
+                )
+                + "".join(
+                    _format_accuracy(start, p["accuracy"][start])
+                    for start in ("cold", "warm")
+                    if "accuracy" in p
                 )
                 + f"\n    updates/s: siconos {si['cold']['updates_per_s']:.3g}, "
                 f"granstep {gc['updates_per_s']:.3g}; Siconos from granstep's solution: "

@@ -7,6 +7,7 @@ finite. The quick bench uses a 120-grain step: about 10 s on 2 busy cores.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import statistics
@@ -131,12 +132,8 @@ def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
     errors = [1.0 / k for k in sweeps]
     tol = 1.0 / 23
     seconds = [1e-3 * k for k in sweeps]
-    sic = {
-        "common": {
-            "warm": {"granstep_errors": errors, "siconos": {"seconds": 0.5, "iterations": 33}}
-        }
-    }
-    c = bench._common_measure(sic, sweeps, seconds, "warm", tol, 10)
+    si = {"seconds": 0.5, "iterations": 33}
+    c = bench._common_measure(errors, si, sweeps, seconds, tol, 10)
     assert c["granstep"]["iterations"] == 30
     assert c["granstep_any_sweep"]["iterations"] == 23
     assert c["time_ratio"] == pytest.approx(0.5 / 0.030)
@@ -144,7 +141,7 @@ def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
     text = bench._format_common(c)
     assert "/ 30 it" in text and "at any sweep" in text and "/ 23 it" in text
     # Never within the tolerance: no ratio.
-    c = bench._common_measure(sic, sweeps, seconds, "warm", 1e-6, 10)
+    c = bench._common_measure(errors, si, sweeps, seconds, 1e-6, 10)
     assert c["granstep"] is None and c["time_ratio_any_sweep"] is None
     assert bench._format_common(c) == "not reached by granstep"
 
@@ -155,18 +152,14 @@ def test_common_measure_retimes_only_the_chosen_iterates() -> None:
     sweeps = list(range(1, 41))
     errors = [1.0 / k for k in sweeps]
     seconds = [1e-3 * k for k in sweeps]
-    sic = {
-        "common": {
-            "warm": {"granstep_errors": errors, "siconos": {"seconds": 0.5, "iterations": 33}}
-        }
-    }
+    si = {"seconds": 0.5, "iterations": 33}
     asked: list[tuple[int, float]] = []
 
     def retime(k: int, first: float) -> float:
         asked.append((k, first))
         return 2e-3 * k
 
-    c = bench._common_measure(sic, sweeps, seconds, "warm", 1.0 / 23, 10, retime)
+    c = bench._common_measure(errors, si, sweeps, seconds, 1.0 / 23, 10, retime)
     assert asked == [(30, pytest.approx(0.030)), (23, pytest.approx(0.023))]
     assert c["granstep"]["seconds"] == pytest.approx(0.060)
     assert c["time_ratio_any_sweep"] == pytest.approx(0.5 / 0.046)
@@ -183,7 +176,7 @@ def test_the_siconos_script_times_short_solves_as_a_median(
     import types
 
     calls: list[int] = []
-    clock = iter(range(1000))
+    clock = itertools.count()
 
     class Options:
         def __init__(self, _solver: int) -> None:
@@ -191,10 +184,14 @@ def test_the_siconos_script_times_short_solves_as_a_median(
             self.dparam = [0.0] * 8
 
     def fc2d_driver(_problem, r, _v, opts) -> int:
+        # The impulses carry the iterations done so far (r[0]), so that a run
+        # continued from another's iterate goes on where it stopped.
         k = opts.iparam[0]
         calls.append(k)
+        done = int(r[0]) + k
+        r[0] = done
         opts.iparam[1] = k
-        opts.dparam[1] = 1.0 / (k + 1)
+        opts.dparam[1] = 1.0 / (done + 1)
         return 0
 
     # perf_counter pairs: each solve "lasts" 1, 2, 3, 1, 2, 3, ... ms.
@@ -241,6 +238,8 @@ def test_the_siconos_script_times_short_solves_as_a_median(
         gs_warm_iterates=np.zeros((1, 2)),
         r_warm=np.zeros(2),
         r_granstep=np.zeros(2),
+        accuracy_tols=np.array([1.0 / 24, 1.0 / 60]),
+        accuracy_cap=150,
     )
     monkeypatch.setattr(sys, "argv", ["-c", str(path)])
     exec(compile(bench._SICONOS_SOLVE, "siconos_solve", "exec"), {"__name__": "__main__"})
@@ -256,6 +255,32 @@ def test_the_siconos_script_times_short_solves_as_a_median(
     assert calls[start : start + len(search)] == search
     assert calls[start + len(search) : start + len(search) + 3] == [23, 23, 23]
     assert bench.TIMED_REPEATS == 3
+    # The accuracy curve: the error of granstep's solution (1/(0 + 1): its
+    # stand-in impulses carry no iterations) joins the tolerances; Siconos'
+    # error is traced one iteration at a time, each run continuing the last,
+    # up to the lowest tolerance (1/60 after 59), and each count found is
+    # run again from the start, three times, with its traced error.
+    acc = out["accuracy"]["cold"]
+    assert acc["granstep_solution_error"] == 1.0
+    assert [row["tol"] for row in acc["rows"]] == [1.0, 1.0 / 24, 1.0 / 60]
+    assert [k for k, _ in acc["trace"]] == list(range(1, 60))
+    assert [row["siconos"]["iterations"] for row in acc["rows"]] == [1, 23, 59]
+    for row in acc["rows"]:
+        assert row["siconos"]["error"] == row["siconos"]["traced_error"] <= row["tol"]
+        assert row["siconos"]["seconds"] == pytest.approx(2e-3)
+    # (after the one evaluation, max_iter 0, of granstep's solution)
+    trace_start = next(
+        i for i in range(1, len(calls)) if calls[i - 1] == 0 and calls[i : i + 59] == [1] * 59
+    )
+    assert calls[trace_start : trace_start + 59] == [1] * 59
+    assert calls[trace_start + 59 : trace_start + 68] == [1] * 3 + [23] * 3 + [59] * 3
+    # Past Siconos' cap a tolerance is not reached, and says so.
+    np.savez(path, **{**dict(np.load(path)), "accuracy_cap": 30})
+    exec(compile(bench._SICONOS_SOLVE, "siconos_solve", "exec"), {"__name__": "__main__"})
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rows = out["accuracy"]["warm"]["rows"]
+    assert [row["siconos"] is None for row in rows] == [False, False, True]
+    assert out["accuracy"]["warm"]["trace"][-1][0] == 30
 
 
 @pytest.mark.parametrize("bad", [0, -1, 2**40, True, 2.5, "x"])
