@@ -607,7 +607,9 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
     ``table`` is a metrics table (one row per run, columns bond, alpha_deg).
     Drawn: the small-B expansion and the full root at constant mu (mu from the
     B = 0 runs, n fitted to each), and the full root with mu = mu_0 - a B (mu_0,
-    a, n fitted); fitted values and standard errors in the legend.
+    a, n fitted); fitted values and standard errors in the legend. A fit that
+    cannot be made (too few Bond numbers below its B_c, say) is left out and
+    the legend says why; the figure is skipped only when none can.
     """
     runs = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
     summary = (
@@ -620,44 +622,48 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
     a_std = _np(summary["std"])
     weights = a_std if np.all(np.isfinite(a_std) & (a_std > 0)) else None
     const = model.fit_constant_friction(runs["alpha_deg"].to_numpy(), runs["bond"].to_numpy())
-    n_full = model.fit_n_constant_friction(b, a_mean, const.mu, weights, H_over_d, model="full")
-    n_small = model.fit_n_constant_friction(
-        b, a_mean, const.mu, weights, H_over_d, model="small_bond"
-    )
-    weak = model.fit_weakening_friction(b, a_mean, weights, H_over_d=H_over_d)
+    bb = np.linspace(0.0, float(b.max()) * 1.1, 200)
+
+    def constant_mu(kind: str) -> tuple[np.ndarray, str]:
+        fit = model.fit_n_constant_friction(b, a_mean, const.mu, weights, H_over_d, model=kind)
+        angle = model.failure_angle_small_bond if kind == "small_bond" else model.failure_angle
+        return (
+            angle(bb, const.mu, fit.n, H_over_d),
+            f"$\\mu$ = {const.mu:.3f}, n = {fit.n:.2f} ± {fit.n_stderr:.2f}",
+        )
+
+    def weakening() -> tuple[np.ndarray, str]:
+        weak = model.fit_weakening_friction(b, a_mean, weights, H_over_d=H_over_d)
+        label = (
+            f"$\\mu_0$ = {weak.mu0:.3f} ± {weak.mu0_stderr:.3f},\n"
+            f"a = {weak.a:.4f} ± {weak.a_stderr:.4f}, n = {weak.n:.2f} ± {weak.n_stderr:.2f}"
+        )
+        if weak.bonds_excluded:
+            label += "\n(excluded B: " + ", ".join(f"{k:g}" for k in weak.bonds_excluded) + ")"
+        return model.failure_angle(bb, weak.mu0 - weak.a * bb, weak.n, H_over_d), label
+
+    curves: list[tuple[str, str, str, Callable[[], tuple[np.ndarray, str]]]] = [
+        ("small-B", "--", "tab:blue", lambda: constant_mu("small_bond")),
+        ("full root", "-", "tab:blue", lambda: constant_mu("full")),
+        ("full root, $\\mu = \\mu_0 - a B$", "-", "tab:red", weakening),
+    ]
     fig = _figure(6.5, 4.6)
     ax = fig.subplots()
     ax.errorbar(
         b, a_mean, yerr=np.nan_to_num(a_std), fmt="o", color="k", capsize=3, label="measured"
     )
-    bb = np.linspace(0.0, float(b.max()) * 1.1, 200)
-    ax.plot(
-        bb,
-        model.failure_angle_small_bond(bb, const.mu, n_small.n, H_over_d),
-        "--",
-        color="tab:blue",
-        label=f"small-B, $\\mu$ = {const.mu:.3f}, n = {n_small.n:.2f} ± {n_small.n_stderr:.2f}",
-    )
-    ax.plot(
-        bb,
-        model.failure_angle(bb, const.mu, n_full.n, H_over_d),
-        "-",
-        color="tab:blue",
-        label=f"full root, $\\mu$ = {const.mu:.3f}, n = {n_full.n:.2f} ± {n_full.n_stderr:.2f}",
-    )
-    weak_label = (
-        f"full root, $\\mu = \\mu_0 - a B$: $\\mu_0$ = {weak.mu0:.3f} ± {weak.mu0_stderr:.3f},\n"
-        f"a = {weak.a:.4f} ± {weak.a_stderr:.4f}, n = {weak.n:.2f} ± {weak.n_stderr:.2f}"
-    )
-    if weak.bonds_excluded:
-        weak_label += "\n(excluded B: " + ", ".join(f"{k:g}" for k in weak.bonds_excluded) + ")"
-    ax.plot(
-        bb,
-        model.failure_angle(bb, weak.mu0 - weak.a * bb, weak.n, H_over_d),
-        "-",
-        color="tab:red",
-        label=weak_label,
-    )
+    drawn = 0
+    for name, style, colour, fit in curves:
+        try:
+            y, values = fit()
+        except ValueError as e:
+            # Not fitted: said in the legend (an invisible handle), not drawn.
+            ax.plot([], [], style, color=colour, alpha=0.4, label=f"{name}: not fitted ({e})")
+            continue
+        ax.plot(bb, y, style, color=colour, label=f"{name}, {values}")
+        drawn += 1
+    if drawn == 0:
+        raise ValueError("bond: no wedge-model fit could be made")
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
     ax.set_title(f"Mohr–Coulomb wedge model, $H$ = {H_over_d:.1f} d", fontsize=10)

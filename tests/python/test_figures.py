@@ -73,6 +73,32 @@ def test_cross_bond_figure_functions_return_figures(ensemble, results):
     assert any("mu_0" in s and "n =" in s for s in labels)
 
 
+def test_figure_13_draws_the_fits_that_can_be_made(results, monkeypatch):
+    """A wedge-model fit that fails is named in the legend, the others drawn;
+    with none, the figure is refused (and make_all_figures skips it)."""
+    from granstep import model
+
+    _, table = results
+
+    def cannot(*_args, **_kwargs):
+        raise ValueError("bond: too few points left below B_c to fit")
+
+    monkeypatch.setattr(model, "fit_weakening_friction", cannot)
+    fig = figures.fig_model(table, H_over_d=22.0)
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any("not fitted (bond: too few points left below B_c to fit)" in s for s in labels)
+    curves = [
+        line.get_label()
+        for line in ax.get_lines()
+        if line.get_label().startswith(("small-B", "full root")) and len(line.get_xdata())
+    ]
+    assert len(curves) == 2 and not any("mu_0" in c for c in curves)
+    monkeypatch.setattr(model, "fit_n_constant_friction", cannot)
+    with pytest.raises(ValueError, match="no wedge-model fit"):
+        figures.fig_model(table, H_over_d=22.0)
+
+
 def test_save_figure_writes_atomically(tmp_path, results):
     metrics, _ = results
     paths = figures.save_figure(figures.fig_rate(metrics[0]), tmp_path / "sub", "rate")

@@ -77,8 +77,10 @@ fn main() {
     // the threads (default: each of PROBE_THREADS), so that thread counts
     // can run in lockstep too, a fifth 0 to update rows two at a time, not
     // four, a sixth 0 to run the stages around the NLGS on one thread
-    // (both the same bits).
-    type Setting = (u32, u32, Option<u32>, Option<u32>, bool, bool);
+    // (both the same bits), a seventh 0 for mixings that give up at their
+    // first stall (the rule before session 10: other bits). PROBE_TOL sets
+    // the tolerance.
+    type Setting = (u32, u32, Option<u32>, Option<u32>, bool, bool, u32);
     let settings: Vec<Setting> = std::env::var("PROBE_AA")
         .unwrap_or("0,2".into())
         .split(';')
@@ -92,6 +94,7 @@ fn main() {
                 v.get(3).copied(),
                 v.get(4) != Some(&0),
                 v.get(5) != Some(&0),
+                v.get(6).copied().unwrap_or(1),
             )
         })
         .collect();
@@ -110,13 +113,16 @@ fn main() {
         for _ in 0..rounds {
             let mut runs: Vec<CollapseRun> = settings
                 .iter()
-                .map(|&(depth, interval, check, threads, _, _)| {
+                .map(|&(depth, interval, check, threads, _, _, _)| {
                     let mut state = ck.world.clone();
                     state.params.threads = threads.unwrap_or(t);
                     (state.params.anderson_depth, state.params.anderson_interval) =
                         (depth, interval);
                     if let Some(c) = check {
                         state.params.check_interval = c;
+                    }
+                    if let Ok(tol) = std::env::var("PROBE_TOL") {
+                        state.params.tolerance = tol.parse().unwrap();
                     }
                     CollapseRun::new(
                         World::from_state(state),
@@ -137,6 +143,7 @@ fn main() {
                 for (si, run) in runs.iter_mut().enumerate() {
                     cdsolver::nlgs::set_four_row_updates(settings[si].4);
                     cdsolver::fork::set_parted_stages(settings[si].5);
+                    cdsolver::anderson::set_give_up_at_first_stall(settings[si].6 == 0);
                     let t0 = Instant::now();
                     for _ in 0..chunk {
                         let (r, _) = run.step().unwrap();
@@ -149,7 +156,7 @@ fn main() {
                     ratios[si].push(dt[0] / dt[si]);
                 }
             }
-            for (si, &(depth, interval, check, threads, quads, parted)) in
+            for (si, &(depth, interval, check, threads, quads, parted, rule)) in
                 settings.iter().enumerate()
             {
                 let check = check.map_or(String::new(), |c| format!(" check {c}"));
@@ -160,6 +167,11 @@ fn main() {
                     check + " stages serial"
                 };
                 let t = threads.unwrap_or(t);
+                let check = if rule == 0 {
+                    check + " giving up at the first stall"
+                } else {
+                    check
+                };
                 // A fingerprint of the final positions' bits (FNV-1a), to
                 // check that a change keeps the answer bit for bit.
                 let b = runs[si].world.bodies();

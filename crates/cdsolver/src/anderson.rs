@@ -20,7 +20,9 @@
 //! from any R), and a solve always ends on a sweep, so what the solver
 //! returns satisfies the contact laws exactly. When the residual grows
 //! (more than twice its last norm) the history is dropped and mixing starts
-//! again: the safeguard of a nonsmooth map whose active set changed.
+//! again: the safeguard of a nonsmooth map whose active set changed. So it
+//! is when mixing stalls (see `PROGRESS`), unless it stalled before and has
+//! not progressed since: the rest of the solve is then plain sweeps.
 //!
 //! The sums over the rows are taken range by range (the whole rows in a
 //! sequential solve; each band, then the seam, in a banded one), each in
@@ -32,6 +34,7 @@
 //! number of threads executing it.
 
 use crate::nlgs::SolverBody;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Largest accepted depth (the small least-squares problem is dense).
 pub const MAX_DEPTH: u32 = 8;
@@ -43,11 +46,30 @@ const M: usize = MAX_DEPTH as usize;
 const RESTART_GROWTH: f64 = 4.0;
 
 /// A mixing that has not reduced the residual by this factor in
-/// `STALL_MIXES` mixings is stagnating (the combination keeps returning
-/// to the same point, a known failure of Anderson mixing on a nonsmooth
-/// map); the rest of the solve is then the plain NLGS, which converges.
+/// `STALL_MIXES` mixings has stalled. The first time, and whenever the
+/// residual fell by the same factor since the last stall, the history is
+/// dropped and mixing starts again from the sweeps' output: in the slow
+/// tail of a tight solve an old history steers the combination off, and a
+/// fresh one goes on converging (at a quarter of the default tolerance,
+/// 15-30 % fewer sweeps than giving up at once; BENCHMARKS.md, session 10).
+/// A stall without that progress is stagnation (the combination keeps
+/// returning to the same point, a known failure of Anderson mixing on a
+/// nonsmooth map): the rest of the solve is then the plain NLGS, which
+/// converges.
 const PROGRESS: f64 = 0.9;
 const STALL_MIXES: u32 = 10;
+
+/// Set: a stall gives up at once, as before session 10 (other bits), for
+/// the probes' comparisons of both rules in one run.
+static GIVE_UP_AT_FIRST_STALL: AtomicBool = AtomicBool::new(false);
+
+/// Makes this process's mixings give up at their first stall (`true`, the
+/// rule before session 10) or restart first (`false`, the default): for
+/// benchmarks that compare both in one run (`probe_nlgs`). The results
+/// differ.
+pub fn set_give_up_at_first_stall(on: bool) {
+    GIVE_UP_AT_FIRST_STALL.store(on, Ordering::Relaxed);
+}
 
 /// Relative Tikhonov term of the normal equations (keeps them solvable
 /// when two sweeps' changes are parallel).
@@ -77,6 +99,8 @@ pub struct Anderson {
     /// by `PROGRESS`.
     best: f64,
     since_progress: u32,
+    /// The least |f|^2 at the last stall (infinite before the first).
+    best_at_stall: f64,
     /// Mixing stagnated: the solve goes on with plain sweeps.
     pub gave_up: bool,
     /// Bodies of this solve, and whether the history is sized for it.
@@ -390,6 +414,7 @@ impl Anderson {
         self.mixes = 0;
         self.restarts = 0;
         self.best = f64::INFINITY;
+        self.best_at_stall = f64::INFINITY;
         self.since_progress = 0;
         self.gave_up = false;
     }
@@ -497,20 +522,27 @@ impl Anderson {
     /// whole output ([`total_dots`]).
     pub fn conclude(&mut self, pass: &MixPass, dots: Dots) -> MixStep {
         let (s, slots) = (self.s, self.slots());
+        let mut stalled = false;
         if dots[0] < PROGRESS * PROGRESS * self.best {
             (self.best, self.since_progress) = (dots[0], 0);
         } else {
             self.since_progress += 1;
             if self.since_progress >= STALL_MIXES {
-                // The sweeps' output stands, and the next sweeps are plain.
-                self.gave_up = true;
-                return MixStep::Stand;
+                let progressed = self.best <= PROGRESS * PROGRESS * self.best_at_stall;
+                if !progressed || GIVE_UP_AT_FIRST_STALL.load(Ordering::Relaxed) {
+                    // The sweeps' output stands, and the next sweeps are plain.
+                    self.gave_up = true;
+                    return MixStep::Stand;
+                }
+                // A fresh history from this output, as after a growth.
+                (self.best_at_stall, self.since_progress) = (self.best, 0);
+                stalled = true;
             }
         }
         let mut h = pass.h;
         let grew =
             self.count > 0 && dots[0] > RESTART_GROWTH * self.gram[self.newest * (slots + 1)];
-        if grew {
+        if grew || stalled {
             self.restarts += 1;
             h = 0;
         }
@@ -613,6 +645,50 @@ mod tests {
         }
         let mut singular = vec![1.0, 2.0, 2.0, 4.0];
         assert!(solve_dense(&mut singular, &mut [1.0, 2.0], 2).is_none());
+    }
+
+    /// The mixing's residuals |f|^2, given one by one; returns, after
+    /// each, (histories dropped, gave up).
+    fn stalls(residuals: &[f64]) -> Vec<(u32, bool)> {
+        let mut aa = Anderson::default();
+        aa.start(2, &[0.0], &[0.0], &[SolverBody::default()]);
+        residuals
+            .iter()
+            .map(|&r| {
+                if let Some(pass) = aa.begin() {
+                    // Orthogonal changes of squared norm r: a solvable history.
+                    let mut dots = [0.0; M + 1];
+                    dots[0] = r;
+                    aa.conclude(&pass, dots);
+                }
+                (aa.restarts, aa.gave_up)
+            })
+            .collect()
+    }
+
+    /// A stall (`STALL_MIXES` mixings without the residual falling by
+    /// `PROGRESS`) drops the history and mixing goes on; a second stall
+    /// with no such fall since the first gives up; with it, mixing restarts
+    /// again.
+    #[test]
+    fn a_stalled_mixing_restarts_then_gives_up_without_progress() {
+        let n = STALL_MIXES as usize;
+        // Flat from the start: restart after n + 1 mixings, give up after n more.
+        let flat = stalls(&vec![1.0; 2 * n + 2]);
+        assert_eq!(flat[n - 1], (0, false));
+        assert_eq!(flat[n], (1, false));
+        assert_eq!(flat[2 * n - 1], (1, false));
+        assert_eq!(flat[2 * n], (1, true));
+        // Once given up, the solve's mixings are over (nothing recorded).
+        assert_eq!(flat[2 * n + 1], (1, true));
+        // A fall by more than PROGRESS between two stalls: a second restart.
+        let mut falling = vec![1.0; n + 1];
+        falling.extend(vec![0.5; n + 1]);
+        falling.extend(vec![0.5; n]);
+        let fell = stalls(&falling);
+        assert_eq!(fell[n], (1, false));
+        assert_eq!(fell[2 * n + 1], (2, false));
+        assert_eq!(*fell.last().unwrap(), (2, true));
     }
 
     /// On a linear contraction g = M z + c, Anderson mixing of depth 2

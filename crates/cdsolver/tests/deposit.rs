@@ -52,33 +52,58 @@ fn thousand_grain_deposit_reaches_rest_with_small_overlaps() {
 }
 
 #[test]
-fn grains_at_rest_carry_the_deposit_weight_on_the_floor() {
-    // Vertical balance: the floor (wall and glued grains) carries the total weight.
+fn the_floor_and_walls_carry_the_weight_of_the_grains_at_rest() {
+    // Vertical momentum balance over one step after the deposit: the forces
+    // of the floor, its glued grains and the walls on the moving grains are
+    // their weight plus their change of momentum over h (to rounding: the
+    // velocities follow the impulses exactly, converged or not); at rest
+    // that change is a small part of the weight (0.1-0.4 % here). (The
+    // floor's normal forces alone were within 2 % of the weight for some
+    // seeds and 3.7 % off for others: the walls' friction and the glued
+    // grains' oblique contacts carry the rest.)
     let cfg = StepConfig {
         grains: 300,
         width: 0.1,
         ..StepConfig::paper()
     };
-    let mut dep = DepositRun::new(&cfg, 4).unwrap();
-    dep.run(|_, _, _| Ok(())).unwrap();
-    let w = &dep.world;
-    let b = w.bodies();
-    let weight: f64 = (0..b.len())
-        .filter(|&i| !b.fixed[i])
-        .map(|i| b.mass[i] * 9.81)
-        .sum();
-    let mut carried = 0.0;
-    for c in w.contact_forces() {
-        // Contacts of moving grains with the floor wall or with glued grains.
-        let onto_fixed = c.wall || b.fixed[c.j] || b.fixed[c.i];
-        if onto_fixed && !(c.wall && c.j != dep.info.floor_wall) {
-            carried += c.normal_force * c.ny.abs() + c.tangent_force * c.nx.abs() * 0.0;
+    for seed in [4, 5] {
+        let mut dep = DepositRun::new(&cfg, seed).unwrap();
+        dep.run(|_, _, _| Ok(())).unwrap();
+        let w = &mut dep.world;
+        let moving: Vec<usize> = (0..w.bodies().len())
+            .filter(|&i| !w.bodies().fixed[i])
+            .collect();
+        let momentum = |w: &cdsolver::World| -> f64 {
+            let b = w.bodies();
+            moving.iter().map(|&i| b.mass[i] * b.vy[i]).sum()
+        };
+        let weight: f64 = moving.iter().map(|&i| w.bodies().mass[i] * 9.81).sum();
+        let before = momentum(w);
+        w.step().unwrap();
+        let inertia = (momentum(w) - before) / w.params().dt;
+        let b = w.bodies();
+        let mut carried = 0.0;
+        for c in w.contact_forces() {
+            // The force on body i is n fn + t ft, t = (-ny, nx); body j gets
+            // the opposite. Only contacts with something fixed count: the
+            // others cancel in the sum.
+            let fy = c.ny * c.normal_force + c.nx * c.tangent_force;
+            let j_fixed = c.wall || b.fixed[c.j];
+            match (b.fixed[c.i], j_fixed) {
+                (false, true) => carried += fy,
+                (true, false) => carried -= fy,
+                _ => {}
+            }
         }
+        assert!(
+            (carried - weight - inertia).abs() < 1e-9 * weight,
+            "seed {seed}: carried {carried}, weight {weight}, inertia {inertia}"
+        );
+        assert!(
+            inertia.abs() < 0.02 * weight,
+            "seed {seed}: not at rest, inertia {inertia} against weight {weight}"
+        );
     }
-    assert!(
-        (carried - weight).abs() < 0.02 * weight,
-        "floor carries {carried}, weight {weight}"
-    );
 }
 
 #[test]
