@@ -35,6 +35,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from granstep._validate import is_integer
+
 G = 9.81
 DISPLACEMENTS = ("path", "net")
 REQUIRED_COLUMNS = ("t", "id", "x", "y")
@@ -511,7 +513,7 @@ def failure(
     _check_args(r_th, displacement)
     if not (math.isfinite(band) and band > 0):
         raise ValueError(f"band must be a finite number > 0, got {band!r}")
-    if isinstance(at, bool) or not isinstance(at, int) or not 0 < at <= 100:
+    if not is_integer(at) or not 0 < at <= 100:
         raise ValueError(f"at must be a percentage in (0, 100], got {at!r}")
     zs = sorted({int(v) for v in z} | set(DEFAULT_Z) | {at})
     for v in zs:
@@ -519,9 +521,7 @@ def failure(
             raise ValueError(f"z must hold percentages in (0, 100], got {tuple(z)!r}")
     if int(onset_count) < 1:
         raise ValueError(f"onset_count must be >= 1, got {onset_count!r}")
-    if min_peak is not None and (
-        isinstance(min_peak, bool) or not isinstance(min_peak, int) or min_peak < 1
-    ):
+    if min_peak is not None and not is_integer(min_peak, minimum=1):
         raise ValueError(f"min_peak must be an integer >= 1, got {min_peak!r}")
     run = as_run(frames, d, T)
     dd, TT = run.meta["d"], run.meta["T"]

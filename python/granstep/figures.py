@@ -30,6 +30,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from granstep import analysis, model
+from granstep._validate import is_integer
 from granstep.analysis import FailureMetrics, RunData
 from granstep.atomic import write_atomic
 
@@ -760,7 +761,7 @@ def make_all_figures(
     runs = [analysis.as_run(r) for r in sweep_inputs]
     if not runs:
         raise ValueError("sweep_inputs: no run given")
-    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+    if jobs is not None and not is_integer(jobs, minimum=1):
         raise ValueError(f"jobs: a positive integer or None, got {jobs!r}")
     n_jobs = min(jobs or os.cpu_count() or 1, len(runs))
 

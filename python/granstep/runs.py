@@ -10,7 +10,6 @@ written from Python and one written by the binary are the same files
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 
 import polars as pl
 
+from granstep._validate import is_integer, is_number
 from granstep.config import StepConfig
 
 __all__ = ["Run", "deposit", "collapse", "resume", "open_run"]
@@ -173,7 +173,7 @@ def deposit(
 
     if not isinstance(cfg, StepConfig):
         raise TypeError(f"cfg must be a StepConfig, not {type(cfg).__name__}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if not is_integer(seed, minimum=0):
         raise ValueError(f"invalid value for `seed`: {seed!r} (an integer >= 0)")
     return _call(
         _core.run_deposit,
@@ -219,11 +219,7 @@ def collapse(
     auto = isinstance(until, str)
     if auto and until != "auto":
         raise ValueError(f"invalid value for `until`: {until!r} (a time in seconds or 'auto')")
-    if auto and (
-        isinstance(max_time, bool)
-        or not isinstance(max_time, int | float)
-        or not (math.isfinite(max_time) and max_time > 0)
-    ):
+    if auto and not (is_number(max_time) and max_time > 0):
         raise ValueError(f"invalid value for `max_time`: {max_time!r} (a number of seconds > 0)")
     end = max_time if auto else until
     return _call(

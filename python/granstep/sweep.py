@@ -29,7 +29,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import json
-import math
 import multiprocessing as mp
 import os
 import shutil
@@ -43,6 +42,7 @@ from typing import Any
 
 import polars as pl
 
+from granstep._validate import is_integer, is_number
 from granstep.analysis import write_parquet_atomic
 from granstep.atomic import write_text_atomic
 from granstep.config import StepConfig, toml_dumps
@@ -171,14 +171,10 @@ class Sweep:
             value = getattr(self, key)
             if value is None or value == AUTO:
                 continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"invalid value for `{key}`: {value!r} (a number > 0)")
-            if not (math.isfinite(value) and value > 0):
+            if not (is_number(value) and value > 0):
                 raise ValueError(f"invalid value for `{key}`: {value!r} (a number > 0)")
             object.__setattr__(self, key, float(value))
-        if self.jobs is not None and (
-            isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1
-        ):
+        if self.jobs is not None and not is_integer(self.jobs, minimum=1):
             raise ValueError(f"invalid value for `jobs`: {self.jobs!r} (an integer >= 1)")
         if self.base not in BASES:
             raise ValueError(f"invalid value for `step.base`: {self.base!r} (one of {BASES})")
@@ -332,7 +328,7 @@ def _seeds(values: Any) -> tuple[int, ...]:
         raise ValueError(f"invalid value for `seeds`: {values!r} (a non-empty list of integers)")
     out = []
     for s in values:
-        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+        if not is_integer(s, minimum=0):
             raise ValueError(f"invalid value in `seeds`: {s!r} (an integer >= 0)")
         out.append(int(s))
     if len(set(out)) != len(out):
@@ -345,7 +341,7 @@ def _bonds(values: Any) -> tuple[float, ...]:
         raise ValueError(f"invalid value for `bonds`: {values!r} (a non-empty list of numbers)")
     out = []
     for b in values:
-        if isinstance(b, bool) or not isinstance(b, int | float) or not math.isfinite(b) or b < 0:
+        if not is_number(b) or b < 0:
             raise ValueError(f"invalid value in `bonds`: {b!r} (a finite number >= 0)")
         out.append(float(b))
     if len(set(out)) != len(out):
@@ -858,7 +854,7 @@ def run_sweep(
     Raises SweepMismatchError if ``out`` holds another sweep.
     """
     # Checked before anything is written; 0 is an error, not "the default".
-    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+    if jobs is not None and not is_integer(jobs, minimum=1):
         raise ValueError(f"invalid value for `jobs`: {jobs!r} (an integer >= 1)")
     root = Path(out).resolve()
     root.mkdir(parents=True, exist_ok=True)

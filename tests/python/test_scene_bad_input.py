@@ -380,3 +380,30 @@ def test_a_scene_survives_any_sequence_of_bad_calls(calls, letters: str) -> None
     assert np.array_equal(s.positions, before)
     s.step(3)
     assert s.step_index == 6 and np.isfinite(s.positions).all()
+
+
+@pytest.mark.parametrize(
+    ("value", "minimum", "ok"),
+    [(3, None, True), (0, 1, False), (1, 1, True), (True, None, False), (2.0, None, False)],
+)
+def test_is_integer_refuses_bools_floats_and_values_below_the_minimum(value, minimum, ok) -> None:
+    from granstep._validate import is_integer
+
+    assert is_integer(value, minimum) is ok
+
+
+@pytest.mark.parametrize(
+    ("value", "ok"),
+    [
+        (1, True),
+        (2.5, True),
+        (True, False),
+        (float("nan"), False),
+        (float("inf"), False),
+        ("1", False),
+    ],
+)
+def test_is_number_refuses_bools_non_finite_values_and_strings(value, ok) -> None:
+    from granstep._validate import is_number
+
+    assert is_number(value) is ok
