@@ -877,7 +877,9 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     """Per Bond number: instants over T, durations, alpha and fit error, with counts.
 
     Means and (sample) standard deviations are over the runs that failed
-    (:func:`failed_runs`) and skip missing values; ``n_runs`` counts all runs,
+    (:func:`failed_runs`) and skip missing values; so is ``alpha_deg_median``,
+    the robust estimate where single runs flip between two failure surfaces
+    (at high B, docs/analysis.md); ``n_runs`` counts all runs,
     ``n_failed`` those that failed and ``n_missing`` the runs with at least one
     missing value (a standing step counts as missing its failure).
     """
@@ -896,6 +898,7 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     for col in ("t0_T", "tm_T", "t80_T", "dur_m80_T", "dur_080_T", "alpha_deg"):
         kept = pl.col(col).filter(pl.col("_failed"))
         stats += [kept.mean().alias(f"{col}_mean"), kept.std().alias(f"{col}_std")]
+    stats.append(pl.col("alpha_deg").filter(pl.col("_failed")).median().alias("alpha_deg_median"))
     return (
         df.group_by("bond")
         .agg(

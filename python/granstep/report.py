@@ -437,6 +437,7 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
         "(t80−tm)/T",
         "(t80−t0)/T",
         "alpha (°)",
+        "alpha, median (°)",
         "fit error (%)",
     ]
     rows = []
@@ -452,6 +453,7 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
                 _pm(r["dur_m80_T_mean"], r["dur_m80_T_std"]),
                 _pm(r["dur_080_T_mean"], r["dur_080_T_std"]),
                 _pm(r["alpha_deg_mean"], r["alpha_deg_std"], ".1f"),
+                _num(r.get("alpha_deg_median"), ".1f"),
                 _num(r["stderr_pct_mean"], ".1f"),
             ]
         )
@@ -465,6 +467,8 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
             "0.2 % of the grains per frame (11 for the reference step, at least 3); a "
             "standing step (a few grains rolling off the face) is "
             "counted but left out of the means and the fits. Means skip missing values; "
+            "the median of alpha is the robust estimate where single runs flip between "
+            "two failure surfaces (a mean far from its median says so); "
             "fit error is the mean slope standard error of the band's line fit.",
         ),
         ("table", headers, rows),

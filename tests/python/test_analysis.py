@@ -350,6 +350,7 @@ def test_metrics_table_and_bond_summary(ensemble):
     assert summary["n_runs"].to_list() == [2, 2, 2, 2]
     b0 = table.filter(pl.col("bond") == 0)
     assert summary["alpha_deg_mean"][0] == pytest.approx(b0["alpha_deg"].mean())
+    assert summary["alpha_deg_median"][0] == pytest.approx(b0["alpha_deg"].median())
     dur = (b0["t80_T"] - b0["tm_T"]).to_numpy()
     assert summary["dur_m80_T_mean"][0] == pytest.approx(dur.mean())
     assert summary["dur_m80_T_std"][0] == pytest.approx(dur.std(ddof=1))
@@ -364,6 +365,7 @@ def test_metrics_table_and_bond_summary(ensemble):
     assert s2["n_runs"][0] == 2 and s2["n_failed"][0] == 1
     assert s2["alpha_deg_mean"][0] == pytest.approx(b0["alpha_deg"][1])
     assert s2["alpha_deg_std"][0] is None
+    assert s2["alpha_deg_median"][0] == pytest.approx(b0["alpha_deg"][1])
     assert analysis.failed_runs(standing).height == table.height - 1
     # alpha follows the model angle the ensemble was built with
     true = [r.meta["alpha_true_deg"] for r in ensemble]

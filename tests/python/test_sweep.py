@@ -394,6 +394,7 @@ def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
         "(t80−tm)/T",
         "(t80−t0)/T",
         "alpha (°)",
+        "alpha, median (°)",
         "| sweep (wall) |",
         "| figures |",
     ):
