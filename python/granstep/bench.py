@@ -50,6 +50,8 @@ from typing import Any
 
 import numpy as np
 
+from granstep.atomic import write_text_atomic
+
 __all__ = ["main", "run_benchmarks"]
 
 #: The keys of bench.json (checked by the tests).
@@ -1081,17 +1083,29 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
 # --------------------------------------------------------------------------- driver
 
 
-def run_benchmarks(out: Path, quick: bool, full: bool = False) -> dict[str, Any]:
+#: The sections of a bench, in the order they run and print.
+SECTIONS = ("pymunk", "siconos", "self", "sweep_orders", "threads")
+
+
+def run_benchmarks(
+    out: Path, quick: bool, full: bool = False, only: Sequence[str] | None = None
+) -> dict[str, Any]:
     """Runs every benchmark in this process session and writes ``out/bench.json``.
 
     ``quick``: tiny sizes (a 120-grain step), a few seconds in all, for tests.
     ``full``: also the reference 5572-grain deposit and its collapse to 2T,
     and the comparisons (pymunk, Siconos, sweep orders, threads) are made on
     the reference deposit instead of the reduced one.
+    ``only``: these of :data:`SECTIONS` alone (the deposits they need are
+    made all the same).
     Returns the results (the contents of bench.json).
     """
     import granstep
 
+    wanted = SECTIONS if only is None else tuple(only)
+    unknown = [name for name in wanted if name not in SECTIONS]
+    if unknown or not wanted:
+        raise ValueError(f"invalid value for `only`: {list(wanted)!r} (some of {SECTIONS})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     work = out / "runs"
@@ -1124,13 +1138,19 @@ def run_benchmarks(out: Path, quick: bool, full: bool = False) -> dict[str, Any]
             "settled_contacts": int(scene.contacts().height),
         },
     }
-    results["pymunk"] = bench_pymunk(compared, quick)
-    with tempfile.TemporaryDirectory(prefix="granstep-bench-") as tmp:
-        results["siconos"] = bench_siconos(compared, quick, Path(tmp))
-    results["self"] = bench_self(dep, dep_wall, quick, work, paper)
-    results["sweep_orders"] = bench_sweep_orders(compared, quick)
-    results["threads"] = bench_threads(compared, quick)
-    (out / "bench.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    results["meta"]["sections"] = list(wanted)
+    if "pymunk" in wanted:
+        results["pymunk"] = bench_pymunk(compared, quick)
+    if "siconos" in wanted:
+        with tempfile.TemporaryDirectory(prefix="granstep-bench-") as tmp:
+            results["siconos"] = bench_siconos(compared, quick, Path(tmp))
+    if "self" in wanted:
+        results["self"] = bench_self(dep, dep_wall, quick, work, paper)
+    if "sweep_orders" in wanted:
+        results["sweep_orders"] = bench_sweep_orders(compared, quick)
+    if "threads" in wanted:
+        results["threads"] = bench_threads(compared, quick)
+    write_text_atomic(out / "bench.json", json.dumps(results, indent=2, default=float) + "\n")
     return results
 
 
@@ -1150,132 +1170,140 @@ def format_table(res: dict[str, Any]) -> str:
         + f" — {s['grains']} grains, "
         f"{s['settled_contacts']} contacts settled"
     )
-    pm = res["pymunk"]
-    lines.append("\npymunk (Chipmunk2D) vs granstep, ms per step, same disks")
-    if not pm["available"]:
-        lines.append(f"  skipped: {pm['note']}")
-    else:
-        lines.append(f"  {'iterations':>12} {'granstep':>10} {'pymunk':>10} {'pymunk/gs':>10}")
-        for r in pm["fixed_iterations"]:
-            lines.append(
-                f"  {r['iterations']:>12} {r['granstep_ms']:>10.3f} {r['pymunk_ms']:>10.3f} "
-                f"{r['pymunk_over_granstep']:>10.2f}"
-            )
-        dft = pm["default"]
-        lines.append(
-            f"  {'defaults':>12} {dft['granstep_ms']:>10.3f} {dft['pymunk_ms']:>10.3f} "
-            f"{dft['pymunk_over_granstep']:>10.2f}   (granstep converged, "
-            f"{dft['granstep_mean_iterations']:.1f} it/step; pymunk 10 it)"
-        )
-        lines.append(
-            f"  largest overlap / d: granstep {dft['granstep_max_overlap_d']:.2e}, "
-            f"pymunk {dft['pymunk_max_overlap_d']:.2e}"
-        )
-    sc = res["siconos"]
-    lines.append("\nSiconos fc2d_nsgs vs granstep NLGS, one step's contact problem")
-    if not sc["available"]:
-        lines.append(f"  skipped: {sc['note']}")
-    else:
-        for p in sc["problems"]:
-            if "error" in p:
-                lines.append(f"  {p['name']}: failed: {p['error'][:300]}")
-                continue
-            si, gw, gc = p["siconos"], p["granstep_warm"], p["granstep_cold"]
-            g2, r2 = p["granstep_warm_2_threads"], p["time_ratio_warm_2_threads"]
-            lines.append(
-                f"  {p['name']} ({p['contacts']} contacts, tol {p['tolerance']:.3g}):"
-                f"\n    cold: siconos {1e3 * si['cold']['seconds']:.2f} ms / "
-                f"{si['cold']['iterations']} it, granstep {1e3 * gc['seconds']:.2f} ms / "
-                f"{gc['iterations']} it, ratio {p['time_ratio_cold']:.1f}"
-                f"\n    warm: siconos {1e3 * si['warm']['seconds']:.2f} ms / "
-                f"{si['warm']['iterations']} it, granstep {1e3 * gw['seconds']:.2f} ms / "
-                f"{gw['iterations']} it, ratio {p['time_ratio_warm']:.1f}"
-                f"\n    warm, granstep at 2 threads: "
-                f"{1e3 * g2['seconds']:.2f} ms, ratio {r2:.1f} (Siconos is serial)"
-                + "".join(
-                    f"\n    {start}, both to Siconos' error <= tol: "
-                    + _format_common(p["common_measure"][start])
-                    for start in ("cold", "warm")
-                )
-                + "".join(
-                    _format_accuracy(start, p["accuracy"][start])
-                    for start in ("cold", "warm")
-                    if "accuracy" in p
-                )
-                + f"\n    updates/s: siconos {si['cold']['updates_per_s']:.3g}, "
-                f"granstep {gc['updates_per_s']:.3g}; Siconos from granstep's solution: "
-                f"{si['from_granstep']['iterations']} it, error {si['from_granstep']['error']:.2e}"
-            )
-    lines.append("\ngranstep itself")
-    for name, r in res["self"].items():
-        if "wall_s" in r and "grains" in r:
-            lines.append(
-                f"  {name}: {r['wall_s']:.2f} s, {r['steps']} steps, "
-                f"{r['ms_per_step']:.3f} ms/step, {r['mean_iterations']:.1f} it/step"
-            )
-        elif "wall_s" in r and "steps" in r:
-            lines.append(
-                f"  {name} (B = {r['bond']}): {r['wall_s']:.2f} s, {r['steps']} steps, "
-                f"{r['ms_per_step']:.3f} ms/step, {r['mean_iterations']:.1f} it/step "
-                f"(max {r['max_iterations']})"
-            )
-        elif r.get("available"):
-            lines.append(f"  {name}: {r['wall_s']:.2f} s (rc {r['returncode']})")
+    if "pymunk" in res:
+        pm = res["pymunk"]
+        lines.append("\npymunk (Chipmunk2D) vs granstep, ms per step, same disks")
+        if not pm["available"]:
+            lines.append(f"  skipped: {pm['note']}")
         else:
-            lines.append(f"  {name}: {r.get('note')}")
-    so = res["sweep_orders"]
-    lines.append(
-        f"\nmean NLGS iterations per collapse step, plain NLGS ({so['steps']} steps after "
-        f"{so['lead_steps']}, tolerance {so['tolerance']:.4g})"
-    )
-    lines.append(f"  {'order':>18} " + " ".join(f"{'w=' + str(w):>8}" for w in RELAXATIONS))
-    for order in SWEEP_ORDERS:
-        cells = []
-        for w in RELAXATIONS:
-            r = next(r for r in so["rows"] if r["sweep_order"] == order and r["relaxation"] == w)
-            flag = "" if r["converged_fraction"] == 1.0 else "*"
-            cells.append(f"{r['mean_iterations']:>7.1f}{flag or ' '}")
-        lines.append(f"  {order:>18} " + " ".join(cells))
-    lines.append("  (* some steps hit the iteration cap)")
-    for r in so.get("anderson_rows", []):
-        flag = "" if r["converged_fraction"] == 1.0 else " *"
-        what = (
-            "plain NLGS"
-            if r["anderson_depth"] == 0
-            else f"Anderson depth {r['anderson_depth']}, every {r['anderson_interval']} sweeps"
-        )
+            lines.append(f"  {'iterations':>12} {'granstep':>10} {'pymunk':>10} {'pymunk/gs':>10}")
+            for r in pm["fixed_iterations"]:
+                lines.append(
+                    f"  {r['iterations']:>12} {r['granstep_ms']:>10.3f} {r['pymunk_ms']:>10.3f} "
+                    f"{r['pymunk_over_granstep']:>10.2f}"
+                )
+            dft = pm["default"]
+            lines.append(
+                f"  {'defaults':>12} {dft['granstep_ms']:>10.3f} {dft['pymunk_ms']:>10.3f} "
+                f"{dft['pymunk_over_granstep']:>10.2f}   (granstep converged, "
+                f"{dft['granstep_mean_iterations']:.1f} it/step; pymunk 10 it)"
+            )
+            lines.append(
+                f"  largest overlap / d: granstep {dft['granstep_max_overlap_d']:.2e}, "
+                f"pymunk {dft['pymunk_max_overlap_d']:.2e}"
+            )
+    if "siconos" in res:
+        sc = res["siconos"]
+        lines.append("\nSiconos fc2d_nsgs vs granstep NLGS, one step's contact problem")
+        if not sc["available"]:
+            lines.append(f"  skipped: {sc['note']}")
+        else:
+            for p in sc["problems"]:
+                if "error" in p:
+                    lines.append(f"  {p['name']}: failed: {p['error'][:300]}")
+                    continue
+                si, gw, gc = p["siconos"], p["granstep_warm"], p["granstep_cold"]
+                g2, r2 = p["granstep_warm_2_threads"], p["time_ratio_warm_2_threads"]
+                lines.append(
+                    f"  {p['name']} ({p['contacts']} contacts, tol {p['tolerance']:.3g}):"
+                    f"\n    cold: siconos {1e3 * si['cold']['seconds']:.2f} ms / "
+                    f"{si['cold']['iterations']} it, granstep {1e3 * gc['seconds']:.2f} ms / "
+                    f"{gc['iterations']} it, ratio {p['time_ratio_cold']:.1f}"
+                    f"\n    warm: siconos {1e3 * si['warm']['seconds']:.2f} ms / "
+                    f"{si['warm']['iterations']} it, granstep {1e3 * gw['seconds']:.2f} ms / "
+                    f"{gw['iterations']} it, ratio {p['time_ratio_warm']:.1f}"
+                    f"\n    warm, granstep at 2 threads: "
+                    f"{1e3 * g2['seconds']:.2f} ms, ratio {r2:.1f} (Siconos is serial)"
+                    + "".join(
+                        f"\n    {start}, both to Siconos' error <= tol: "
+                        + _format_common(p["common_measure"][start])
+                        for start in ("cold", "warm")
+                    )
+                    + "".join(
+                        _format_accuracy(start, p["accuracy"][start])
+                        for start in ("cold", "warm")
+                        if "accuracy" in p
+                    )
+                    + f"\n    updates/s: siconos {si['cold']['updates_per_s']:.3g}, "
+                    f"granstep {gc['updates_per_s']:.3g}; Siconos from granstep's solution: "
+                    f"{si['from_granstep']['iterations']} it, "
+                    f"error {si['from_granstep']['error']:.2e}"
+                )
+    if "self" in res:
+        lines.append("\ngranstep itself")
+        for name, r in res["self"].items():
+            if "wall_s" in r and "grains" in r:
+                lines.append(
+                    f"  {name}: {r['wall_s']:.2f} s, {r['steps']} steps, "
+                    f"{r['ms_per_step']:.3f} ms/step, {r['mean_iterations']:.1f} it/step"
+                )
+            elif "wall_s" in r and "steps" in r:
+                lines.append(
+                    f"  {name} (B = {r['bond']}): {r['wall_s']:.2f} s, {r['steps']} steps, "
+                    f"{r['ms_per_step']:.3f} ms/step, {r['mean_iterations']:.1f} it/step "
+                    f"(max {r['max_iterations']})"
+                )
+            elif r.get("available"):
+                lines.append(f"  {name}: {r['wall_s']:.2f} s (rc {r['returncode']})")
+            else:
+                lines.append(f"  {name}: {r.get('note')}")
+    if "sweep_orders" in res:
+        so = res["sweep_orders"]
         lines.append(
-            f"  {what:>34} (interleaved, w=1): {r['mean_iterations']:.1f} sweeps, "
-            f"{r['ms_per_step']:.2f} ms per step{flag}"
+            f"\nmean NLGS iterations per collapse step, plain NLGS ({so['steps']} steps after "
+            f"{so['lead_steps']}, tolerance {so['tolerance']:.4g})"
         )
-    for r in so.get("warm_start_rows", []):
-        flag = "" if r["converged_fraction"] == 1.0 else " *"
-        lines.append(
-            f"  warm start {'on ' if r['warm_start'] else 'off'} (interleaved, w=1): "
-            f"{r['mean_iterations']:.1f} iterations per step{flag}"
-        )
-    th = res.get("threads", {})
-    lines.append("\nparallel NLGS: one run, collapse steps from the same state")
-    if not th.get("available"):
-        lines.append(f"  skipped: {th.get('note')}")
-    else:
-        for r in th["rows"]:
-            lines.append(
-                f"  threads = {r['threads']}: {r['ms_per_step']:.2f} ms/step, "
-                f"{r['mean_iterations']:.1f} it/step, speed-up {r['speedup']:.2f}"
+        lines.append(f"  {'order':>18} " + " ".join(f"{'w=' + str(w):>8}" for w in RELAXATIONS))
+        for order in SWEEP_ORDERS:
+            cells = []
+            for w in RELAXATIONS:
+                r = next(
+                    r for r in so["rows"] if r["sweep_order"] == order and r["relaxation"] == w
+                )
+                flag = "" if r["converged_fraction"] == 1.0 else "*"
+                cells.append(f"{r['mean_iterations']:>7.1f}{flag or ' '}")
+            lines.append(f"  {order:>18} " + " ".join(cells))
+        lines.append("  (* some steps hit the iteration cap)")
+        for r in so.get("anderson_rows", []):
+            flag = "" if r["converged_fraction"] == 1.0 else " *"
+            what = (
+                "plain NLGS"
+                if r["anderson_depth"] == 0
+                else f"Anderson depth {r['anderson_depth']}, every {r['anderson_interval']} sweeps"
             )
-        trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
-        if trips:
             lines.append(
-                f"  core-to-core round trip {min(trips):.0f}-{max(trips):.0f} ns over the "
-                f"{len(th['core_round_trip_ns'])} rounds (a far second core pays less)"
+                f"  {what:>34} (interleaved, w=1): {r['mean_iterations']:.1f} sweeps, "
+                f"{r['ms_per_step']:.2f} ms per step{flag}"
             )
-        grains = th.get("grains")
-        if grains is not None and grains < THREADS_PAY_FROM_GRAINS:
+        for r in so.get("warm_start_rows", []):
+            flag = "" if r["converged_fraction"] == 1.0 else " *"
             lines.append(
-                f"  ({grains} grains: too few for a second thread to pay; it does at the "
-                "reference size, see --full and docs/performance.md)"
+                f"  warm start {'on ' if r['warm_start'] else 'off'} (interleaved, w=1): "
+                f"{r['mean_iterations']:.1f} iterations per step{flag}"
             )
+    if "threads" in res:
+        th = res["threads"]
+        lines.append("\nparallel NLGS: one run, collapse steps from the same state")
+        if not th.get("available"):
+            lines.append(f"  skipped: {th.get('note')}")
+        else:
+            for r in th["rows"]:
+                lines.append(
+                    f"  threads = {r['threads']}: {r['ms_per_step']:.2f} ms/step, "
+                    f"{r['mean_iterations']:.1f} it/step, speed-up {r['speedup']:.2f}"
+                )
+            trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
+            if trips:
+                lines.append(
+                    f"  core-to-core round trip {min(trips):.0f}-{max(trips):.0f} ns over the "
+                    f"{len(th['core_round_trip_ns'])} rounds (a far second core pays less)"
+                )
+            grains = th.get("grains")
+            if grains is not None and grains < THREADS_PAY_FROM_GRAINS:
+                lines.append(
+                    f"  ({grains} grains: too few for a second thread to pay; it does at the "
+                    "reference size, see --full and docs/performance.md)"
+                )
     return "\n".join(lines)
 
 
@@ -1287,8 +1315,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--full", action="store_true", help="also the 5572-grain deposit and collapse"
     )
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        choices=SECTIONS,
+        metavar="SECTION",
+        help=f"run these sections alone ({', '.join(SECTIONS)})",
+    )
     args = parser.parse_args(argv)
-    res = run_benchmarks(args.out, quick=args.quick, full=args.full)
+    res = run_benchmarks(args.out, quick=args.quick, full=args.full, only=args.only)
     print(format_table(res))
     print(f"\nwrote {args.out / 'bench.json'}")
     return 0

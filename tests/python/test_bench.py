@@ -291,3 +291,19 @@ def test_the_round_trip_probe_names_a_bad_count(bad: object) -> None:
         ValueError, match=r"invalid value for `round_trips`: .* \(an integer from 1"
     ):
         _core.core_round_trip_ns(bad)  # type: ignore[arg-type]
+
+
+def test_only_the_sections_asked_for_run_and_print(tmp_path: Path) -> None:
+    res = bench.run_benchmarks(tmp_path / "b", quick=True, only=["self"])
+    assert res["meta"]["sections"] == ["self"]
+    assert "self" in res and not {"pymunk", "siconos", "sweep_orders", "threads"} & set(res)
+    assert json.loads((tmp_path / "b" / "bench.json").read_text())["meta"]["sections"] == ["self"]
+    text = bench.format_table(res)
+    assert "granstep itself" in text and "pymunk" not in text and "Siconos" not in text
+
+
+@pytest.mark.parametrize("bad", [["nope"], []])
+def test_unknown_sections_are_refused_by_name(tmp_path: Path, bad: list[str]) -> None:
+    with pytest.raises(ValueError, match="`only`"):
+        bench.run_benchmarks(tmp_path / "b", quick=True, only=bad)
+    assert not (tmp_path / "b").exists()
