@@ -51,7 +51,7 @@ const RESTART_GROWTH: f64 = 4.0;
 /// dropped and mixing starts again from the sweeps' output: in the slow
 /// tail of a tight solve an old history steers the combination off, and a
 /// fresh one goes on converging (at a quarter of the default tolerance,
-/// 15-30 % fewer sweeps than giving up at once; BENCHMARKS.md, session 10).
+/// 14-31 % fewer sweeps than giving up at once; BENCHMARKS.md, session 10).
 /// A stall without that progress is stagnation (the combination keeps
 /// returning to the same point, a known failure of Anderson mixing on a
 /// nonsmooth map): the rest of the solve is then the plain NLGS, which
