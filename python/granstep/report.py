@@ -89,21 +89,30 @@ class Fits:
     weakening: model.WeakeningFrictionFit | None = None
     critical_bond: float | None = None
     critical_bond_stderr: float | None = None
+    #: The full root at constant mu fitted to the per-Bond medians instead
+    #: (robust where single runs flip between failure surfaces), and its B_c.
+    n_full_median: model.NFit | None = None
+    critical_bond_median: float | None = None
+    critical_bond_median_stderr: float | None = None
     errors: dict[str, str] = field(default_factory=dict)
 
 
-def _per_bond_alpha(table: pl.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Bond numbers, mean alpha and its std (None unless every std is finite and > 0)."""
-    summary = (
-        table.select("bond", "alpha_deg")
-        .drop_nulls()
-        .group_by("bond")
-        .agg(pl.col("alpha_deg").mean().alias("mean"), pl.col("alpha_deg").std().alias("std"))
-        .sort("bond")
-    )
+def _per_bond_alpha(
+    table: pl.DataFrame, statistic: str = "mean"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Bond numbers, alpha's mean and std, or (``statistic="median"``) its median
+    and robust spread 1.4826 x the median absolute deviation; the spread is None
+    unless it is finite and > 0 at every Bond number."""
+    runs = table.select("bond", "alpha_deg").drop_nulls()
+    if statistic == "mean":
+        centre, spread = pl.col("alpha_deg").mean(), pl.col("alpha_deg").std()
+    else:
+        med = pl.col("alpha_deg").median()
+        centre, spread = med, 1.4826 * (pl.col("alpha_deg") - med).abs().median()
+    summary = runs.group_by("bond").agg(centre.alias("centre"), spread.alias("spread")).sort("bond")
     b = summary["bond"].to_numpy()
-    a = summary["mean"].to_numpy()
-    s = summary["std"].fill_null(math.nan).to_numpy()
+    a = summary["centre"].to_numpy()
+    s = summary["spread"].fill_null(math.nan).to_numpy()
     return b, a, (s if np.all(np.isfinite(s) & (s > 0)) else None)
 
 
@@ -114,7 +123,10 @@ def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
     full root and small-B expansion, on the per-Bond means weighted by their std
     (:func:`model.fit_n_constant_friction`); mu_0, a, n (:func:`model.fit_weakening_friction`);
     B_c = :func:`model.critical_bond` (mu, n of the full root), its error propagated
-    from those of mu and n (taken independent).
+    from those of mu and n (taken independent). The full root and its B_c again on
+    the per-Bond medians, weighted by 1.4826 x their median absolute deviation
+    (``n_full_median``): where they disagree with the means', single runs that
+    flipped between failure surfaces decide the fit.
     """
     fits = Fits(H_over_d=H_over_d)
     table = analysis.failed_runs(table)
@@ -133,6 +145,13 @@ def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
                 setattr(fits, key, model.fit_n_constant_friction(b, a, mu, s, H_over_d, model=kind))
             except ValueError as e:
                 fits.errors[key] = str(e)
+        bm, am, sm = _per_bond_alpha(table, "median")
+        try:
+            fits.n_full_median = model.fit_n_constant_friction(
+                bm, am, mu, sm, H_over_d, model="full"
+            )
+        except ValueError as e:
+            fits.errors["n_full_median"] = str(e)
     try:
         fits.weakening = model.fit_weakening_friction(b, a, s, H_over_d=H_over_d)
     except ValueError as e:
@@ -140,6 +159,11 @@ def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
     if fits.constant is not None and fits.n_full is not None:
         fits.critical_bond, fits.critical_bond_stderr = _critical_bond_with_error(
             fits.constant.mu, fits.constant.mu_stderr, fits.n_full.n, fits.n_full.n_stderr, H_over_d
+        )
+    if fits.constant is not None and fits.n_full_median is not None:
+        f = fits.n_full_median
+        fits.critical_bond_median, fits.critical_bond_median_stderr = _critical_bond_with_error(
+            fits.constant.mu, fits.constant.mu_stderr, f.n, f.n_stderr, H_over_d
         )
     return fits
 
@@ -518,12 +542,34 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 "from mu and n above",
             ]
         )
+    fm = fits.n_full_median
+    if fm is not None:
+        rows.append(
+            [
+                "n (full root, constant mu), on the medians",
+                _n_value(fm.n, fm.n_stderr),
+                _used(fm.bonds_used, fm.bonds_excluded),
+            ]
+        )
+        if fits.critical_bond_median is not None:
+            rows.append(
+                [
+                    "B_c (mu, n on the medians)",
+                    "not defined (n at its bound)"
+                    if fm.at_bound
+                    else _pm(fits.critical_bond_median, fits.critical_bond_median_stderr, ".2f"),
+                    "from mu and n above",
+                ]
+            )
     blocks.append(
         (
             "p",
             f"H = {fits.H_over_d:.2f} d (mean over the deposits). n is fitted to the per-Bond "
             "mean alpha, weighted by its std when every Bond number has one; errors are "
-            "asymptotic standard errors.",
+            "asymptotic standard errors. The rows 'on the medians' fit the per-Bond medians "
+            "instead (weighted by 1.4826 x their median absolute deviation): where they "
+            "disagree with the means', a few runs that flipped between failure surfaces "
+            "decide the fit.",
         )
     )
     if rows:

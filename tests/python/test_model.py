@@ -216,3 +216,32 @@ def test_the_report_says_when_the_n_fit_ended_at_its_bound():
     text = str(report._fit_blocks(fits))
     assert fits.n_full is not None and fits.n_full.at_bound
     assert "at the fit's bound" in text and "not defined (n at its bound)" in text
+
+
+def test_the_fit_on_the_medians_is_not_moved_by_runs_that_flipped():
+    """11 runs per Bond number on the model's alpha(B) (n = 10) with small noise,
+    and 3 of them flipped 45 deg down at B >= 20 (another failure surface): the
+    means there are 12 deg low and their spread large, so the means' fit only
+    keeps n near 10 by weighting those points down, with a large error; the
+    medians' fit recovers n with a far smaller one."""
+    import polars as pl
+
+    from granstep import report
+
+    rng = np.random.default_rng(3)
+    mu, n_true, h = float(np.tan(np.radians(56.0))), 10.0, 46.0
+    bonds = np.repeat([0.0, 5, 10, 20, 30], 11)
+    alpha = model.failure_angle(bonds, mu, n_true, h) + rng.normal(0, 1.0, bonds.size)
+    flipped = np.zeros(bonds.size, dtype=bool)
+    for b in (20.0, 30.0):
+        flipped[np.flatnonzero(bonds == b)[:3]] = True
+    alpha = np.where(flipped, alpha - 45.0, alpha)
+    table = pl.DataFrame({"bond": bonds, "alpha_deg": alpha, "failed": True})
+    fits = report.fit_models(table, h)
+    assert fits.n_full_median is not None and fits.n_full is not None
+    assert abs(fits.n_full_median.n - n_true) < 0.1 * n_true
+    assert fits.n_full_median.n_stderr < 0.5 * fits.n_full.n_stderr
+    means = table.group_by("bond").agg(pl.col("alpha_deg").mean()).sort("bond")["alpha_deg"]
+    assert means[3] < model.failure_angle(20.0, mu, n_true, h) - 10.0
+    text = str(report._fit_blocks(fits))
+    assert "on the medians" in text and "B_c (mu, n on the medians)" in text
