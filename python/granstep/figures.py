@@ -612,6 +612,12 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
     cannot be made (too few Bond numbers below its B_c, say) is left out and
     the legend says why; the figure is skipped only when none can.
     """
+    # The report's fits (one place fits the model; the figure draws them).
+    from granstep.report import fit_models
+
+    fits = fit_models(table, H_over_d)
+    if fits.constant is None:
+        raise ValueError(fits.errors["mu"])
     runs = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
     summary = (
         runs.group_by("bond")
@@ -621,20 +627,22 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
     b = summary["bond"].to_numpy()
     a_mean = summary["mean"].to_numpy()
     a_std = _np(summary["std"])
-    weights = a_std if np.all(np.isfinite(a_std) & (a_std > 0)) else None
-    const = model.fit_constant_friction(runs["alpha_deg"].to_numpy(), runs["bond"].to_numpy())
+    mu = fits.constant.mu
     bb = np.linspace(0.0, float(b.max()) * 1.1, 200)
 
-    def constant_mu(kind: str) -> tuple[np.ndarray, str]:
-        fit = model.fit_n_constant_friction(b, a_mean, const.mu, weights, H_over_d, model=kind)
-        angle = model.failure_angle_small_bond if kind == "small_bond" else model.failure_angle
+    def constant_mu(fit: model.NFit | None, key: str) -> tuple[np.ndarray, str]:
+        if fit is None:
+            raise ValueError(fits.errors[key])
+        angle = model.failure_angle_small_bond if fit.model == "small_bond" else model.failure_angle
         return (
-            angle(bb, const.mu, fit.n, H_over_d),
-            f"$\\mu$ = {const.mu:.3f}, n = {fit.n:.2f} ± {fit.n_stderr:.2f}",
+            angle(bb, mu, fit.n, H_over_d),
+            f"$\\mu$ = {mu:.3f}, n = {fit.n:.2f} ± {fit.n_stderr:.2f}",
         )
 
     def weakening() -> tuple[np.ndarray, str]:
-        weak = model.fit_weakening_friction(b, a_mean, weights, H_over_d=H_over_d)
+        weak = fits.weakening
+        if weak is None:
+            raise ValueError(fits.errors["weakening"])
         label = (
             f"$\\mu_0$ = {weak.mu0:.3f} ± {weak.mu0_stderr:.3f},\n"
             f"a = {weak.a:.4f} ± {weak.a_stderr:.4f}, n = {weak.n:.2f} ± {weak.n_stderr:.2f}"
@@ -644,8 +652,8 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
         return model.failure_angle(bb, weak.mu0 - weak.a * bb, weak.n, H_over_d), label
 
     curves: list[tuple[str, str, str, Callable[[], tuple[np.ndarray, str]]]] = [
-        ("small-B", "--", "tab:blue", lambda: constant_mu("small_bond")),
-        ("full root", "-", "tab:blue", lambda: constant_mu("full")),
+        ("small-B", "--", "tab:blue", lambda: constant_mu(fits.n_small, "n_small")),
+        ("full root", "-", "tab:blue", lambda: constant_mu(fits.n_full, "n_full")),
         ("full root, $\\mu = \\mu_0 - a B$", "-", "tab:red", weakening),
     ]
     fig = _figure(6.5, 4.6)

@@ -98,17 +98,17 @@ class Fits:
 
 
 def _per_bond_alpha(
-    table: pl.DataFrame, statistic: str = "mean"
+    table: pl.DataFrame, median: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Bond numbers, alpha's mean and std, or (``statistic="median"``) its median
-    and robust spread 1.4826 x the median absolute deviation; the spread is None
-    unless it is finite and > 0 at every Bond number."""
+    """Bond numbers, alpha's mean and std, or (``median``) its median and robust
+    spread 1.4826 x the median absolute deviation; the spread is None unless it
+    is finite and > 0 at every Bond number."""
     runs = table.select("bond", "alpha_deg").drop_nulls()
-    if statistic == "mean":
-        centre, spread = pl.col("alpha_deg").mean(), pl.col("alpha_deg").std()
-    else:
+    if median:
         med = pl.col("alpha_deg").median()
         centre, spread = med, 1.4826 * (pl.col("alpha_deg") - med).abs().median()
+    else:
+        centre, spread = pl.col("alpha_deg").mean(), pl.col("alpha_deg").std()
     summary = runs.group_by("bond").agg(centre.alias("centre"), spread.alias("spread")).sort("bond")
     b = summary["bond"].to_numpy()
     a = summary["centre"].to_numpy()
@@ -145,7 +145,7 @@ def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
                 setattr(fits, key, model.fit_n_constant_friction(b, a, mu, s, H_over_d, model=kind))
             except ValueError as e:
                 fits.errors[key] = str(e)
-        bm, am, sm = _per_bond_alpha(table, "median")
+        bm, am, sm = _per_bond_alpha(table, median=True)
         try:
             fits.n_full_median = model.fit_n_constant_friction(
                 bm, am, mu, sm, H_over_d, model="full"
@@ -532,15 +532,13 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
             ["n (with mu = mu_0 − a B)", _n_value(w.n, w.n_stderr), used],
         ]
     if fits.critical_bond is not None:
-        bc_at_bound = fits.n_full is not None and fits.n_full.at_bound
         rows.append(
-            [
+            _bc_row(
                 "B_c (mu, n of the full root)",
-                "not defined (n at its bound)"
-                if bc_at_bound
-                else _pm(fits.critical_bond, fits.critical_bond_stderr, ".2f"),
-                "from mu and n above",
-            ]
+                fits.n_full,
+                fits.critical_bond,
+                fits.critical_bond_stderr,
+            )
         )
     fm = fits.n_full_median
     if fm is not None:
@@ -553,13 +551,12 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
         )
         if fits.critical_bond_median is not None:
             rows.append(
-                [
+                _bc_row(
                     "B_c (mu, n on the medians)",
-                    "not defined (n at its bound)"
-                    if fm.at_bound
-                    else _pm(fits.critical_bond_median, fits.critical_bond_median_stderr, ".2f"),
-                    "from mu and n above",
-                ]
+                    fm,
+                    fits.critical_bond_median,
+                    fits.critical_bond_median_stderr,
+                )
             )
     blocks.append(
         (
@@ -577,6 +574,12 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
     for key, why in fits.errors.items():
         blocks.append(("p", f"Not fitted ({key}): {why}"))
     return blocks
+
+
+def _bc_row(label: str, n_fit: model.NFit | None, bc: float, err: float | None) -> list[str]:
+    """A B_c row of the wedge table: not defined when its n ended at the bound."""
+    value = "not defined (n at its bound)" if n_fit is not None and n_fit.at_bound else None
+    return [label, value or _pm(bc, err, ".2f"), "from mu and n above"]
 
 
 def _used(used: Sequence[float], excluded: dict[float, str]) -> str:
