@@ -37,11 +37,16 @@ pub struct BroadPhase {
     offsets: Vec<u32>,
     partners: Vec<u32>,
     raw_pairs: Vec<(u32, u32)>,
+    /// Scratch of `build_rows` (the rows' write cursors, then their ends
+    /// without repeats), kept so that a rebuild allocates nothing.
+    cursors: Vec<u32>,
+    deduped: Vec<u32>,
     aabbs: Vec<Aabb>,
     workspace: BvhWorkspace,
     /// The BVH of the last rebuild, refitted to the new boxes at the next
     /// ones (same leaves, same topology) and built afresh every
-    /// `BVH_REBUILD_EVERY` rebuilds, when the disks change, or never yet.
+    /// `BVH_REBUILD_EVERY` rebuilds (in place: no allocation), and as a
+    /// new tree when the disks change or the first time.
     bvh: Option<Bvh>,
     refits: u32,
     grid: CellGrid,
@@ -134,6 +139,14 @@ impl BroadPhase {
                         tree.refit(&mut self.workspace);
                         self.refits += 1;
                     }
+                    // A fresh build of the same leaves, in place (no allocation).
+                    (Some(tree), false) if tree.leaf_count() as usize == n => {
+                        for (i, aabb) in self.aabbs.iter().enumerate() {
+                            tree.insert_or_update_partially(*aabb, i as u32, 0.0);
+                        }
+                        tree.rebuild(&mut self.workspace, BvhBuildStrategy::Binned);
+                        self.refits = 0;
+                    }
                     _ => {
                         self.bvh = Some(Bvh::from_leaves(BvhBuildStrategy::Binned, &self.aabbs));
                         self.refits = 0;
@@ -175,7 +188,9 @@ impl BroadPhase {
         }
         self.partners.clear();
         self.partners.resize(self.raw_pairs.len(), 0);
-        let mut fill: Vec<u32> = self.offsets[..n].to_vec();
+        let fill = &mut self.cursors;
+        fill.clear();
+        fill.extend_from_slice(&self.offsets[..n]);
         for &(a, b) in &self.raw_pairs {
             let k = &mut fill[a as usize];
             self.partners[*k as usize] = b;
@@ -187,7 +202,9 @@ impl BroadPhase {
         }
         // A pair may be reported twice by a finder; rows are sorted, so drop repeats.
         let mut write = 0usize;
-        let mut new_offsets = vec![0u32; n + 1];
+        let new_offsets = &mut self.deduped;
+        new_offsets.clear();
+        new_offsets.resize(n + 1, 0);
         for i in 0..n {
             let (s, e) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
             let mut last = u32::MAX;
@@ -202,7 +219,7 @@ impl BroadPhase {
             new_offsets[i + 1] = write as u32;
         }
         self.partners.truncate(write);
-        self.offsets = new_offsets;
+        std::mem::swap(&mut self.offsets, &mut self.deduped);
     }
 
     /// The candidate partners `j > i` of disk `i`, sorted.
@@ -255,6 +272,8 @@ struct CellGrid {
     cell_start: Vec<u32>,
     cell_items: Vec<u32>,
     cell_of: Vec<u32>,
+    /// The cells' write cursors (scratch, kept so that a rebuild allocates nothing).
+    cursors: Vec<u32>,
 }
 
 impl CellGrid {
@@ -305,7 +324,9 @@ impl CellGrid {
         }
         self.cell_items.clear();
         self.cell_items.resize(n, 0);
-        let mut fill: Vec<u32> = self.cell_start[..ncell].to_vec();
+        let fill = &mut self.cursors;
+        fill.clear();
+        fill.extend_from_slice(&self.cell_start[..ncell]);
         for (i, &c) in self.cell_of.iter().enumerate() {
             self.cell_items[fill[c as usize] as usize] = i as u32;
             fill[c as usize] += 1;

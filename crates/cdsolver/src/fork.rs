@@ -17,8 +17,9 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 /// the calling thread.
 ///
 /// The parts are what each task may write (disjoint slices, a scratch of
-/// its own), so the split needs no allocation: `chunks_mut` zipped, or
-/// `iter_mut` over per-thread scratch.
+/// its own), so the split itself needs no allocation: `chunks_mut` zipped,
+/// or `iter_mut` over per-thread scratch. (rayon boxes each spawned task:
+/// one small allocation per part but the caller's.)
 pub(crate) fn for_each_part<T, I, F>(pool: Option<&rayon::ThreadPool>, parts: I, work: F)
 where
     T: Send,
