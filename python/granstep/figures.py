@@ -30,6 +30,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from granstep import analysis, model
+from granstep._format import value_pm
 from granstep._validate import is_integer
 from granstep.analysis import FailureMetrics, RunData
 from granstep.atomic import write_atomic
@@ -636,7 +637,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
         angle = model.failure_angle_small_bond if fit.model == "small_bond" else model.failure_angle
         return (
             angle(bb, mu, fit.n, H_over_d),
-            f"$\\mu$ = {mu:.3f}, n = {fit.n:.2f} ± {fit.n_stderr:.2f}",
+            f"$\\mu$ = {mu:.3f}, n = {value_pm(fit.n, fit.n_stderr)}",
         )
 
     def weakening() -> tuple[np.ndarray, str]:
@@ -644,8 +645,8 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
         if weak is None:
             raise ValueError(fits.errors["weakening"])
         label = (
-            f"$\\mu_0$ = {weak.mu0:.3f} ± {weak.mu0_stderr:.3f},\n"
-            f"a = {weak.a:.4f} ± {weak.a_stderr:.4f}, n = {weak.n:.2f} ± {weak.n_stderr:.2f}"
+            f"$\\mu_0$ = {value_pm(weak.mu0, weak.mu0_stderr)},\n"
+            f"a = {value_pm(weak.a, weak.a_stderr)}, n = {value_pm(weak.n, weak.n_stderr)}"
         )
         if weak.bonds_excluded:
             label += "\n(excluded B: " + ", ".join(f"{k:g}" for k in weak.bonds_excluded) + ")"

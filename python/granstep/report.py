@@ -36,6 +36,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis, model
+from granstep._format import value_pm
 from granstep.sweep import (
     CATALOG_FILE,
     METRICS_FILE,
@@ -507,7 +508,7 @@ def _n_value(n: float, err: float) -> str:
     """A fitted n, or what its fit says when it ended at the bound."""
     if model.n_at_bound(n):
         return f"at the fit's bound {model.N_MAX:g}: alpha does not rise with B as the model needs"
-    return _pm(n, err)
+    return value_pm(n, err)
 
 
 def _fit_blocks(fits: Fits | None) -> list[Block]:
@@ -518,7 +519,7 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
     c = fits.constant
     if c is not None:
         rows.append(
-            ["mu (constant, from B = 0)", _pm(c.mu, c.mu_stderr, ".4f"), f"0 ({c.n_runs} runs)"]
+            ["mu (constant, from B = 0)", value_pm(c.mu, c.mu_stderr), f"0 ({c.n_runs} runs)"]
         )
     for label, f in (("n (full root, constant mu)", fits.n_full), ("n (small-B)", fits.n_small)):
         if f is not None:
@@ -527,8 +528,8 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
     if w is not None:
         used = _used(w.bonds_used, w.bonds_excluded)
         rows += [
-            ["mu_0 (mu = mu_0 − a B)", _pm(w.mu0, w.mu0_stderr, ".4f"), used],
-            ["a", _pm(w.a, w.a_stderr, ".5f"), used],
+            ["mu_0 (mu = mu_0 − a B)", value_pm(w.mu0, w.mu0_stderr), used],
+            ["a", value_pm(w.a, w.a_stderr), used],
             ["n (with mu = mu_0 − a B)", _n_value(w.n, w.n_stderr), used],
         ]
     if fits.critical_bond is not None:
@@ -579,7 +580,7 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
 def _bc_row(label: str, n_fit: model.NFit | None, bc: float, err: float | None) -> list[str]:
     """A B_c row of the wedge table: not defined when its n ended at the bound."""
     value = "not defined (n at its bound)" if n_fit is not None and n_fit.at_bound else None
-    return [label, value or _pm(bc, err, ".2f"), "from mu and n above"]
+    return [label, value or value_pm(bc, err), "from mu and n above"]
 
 
 def _used(used: Sequence[float], excluded: dict[float, str]) -> str:

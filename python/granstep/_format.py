@@ -1,0 +1,34 @@
+"""Numbers with their uncertainty, as papers print them.
+
+``value_pm(2.7213, 0.8431)`` is ``"2.72 ± 0.84"``: the uncertainty to two
+significant digits and the value to the same decimal place (never fewer
+than the units: ``95.39 ± 752.33`` prints as ``"95 ± 752"``, which says the
+fit did not constrain it, where ``"95.39 ± 752.33"`` claimed digits it has
+not got).
+"""
+
+from __future__ import annotations
+
+import math
+
+SIGNIFICANT = 2
+
+
+def decimals_for(err: float) -> int:
+    """Decimal places that show ``err`` to two significant digits (0 and up)."""
+    if not math.isfinite(err) or err <= 0.0:
+        raise ValueError(f"err must be finite and > 0, got {err!r}")
+    return max(0, SIGNIFICANT - 1 - math.floor(math.log10(err)))
+
+
+def value_pm(value: float | None, err: float | None, fallback: str = ".4g") -> str:
+    """``value ± err`` rounded as above; the value alone (``fallback``) when
+    ``err`` is missing, zero or not finite; "–" without a finite value."""
+    if value is None or not math.isfinite(value):
+        return "–"
+    if err is None or not math.isfinite(err) or err <= 0.0:
+        return format(value, fallback)
+    d = decimals_for(err)
+    # The rounding of err may carry it to a third digit (0.0996 -> 0.10).
+    d = decimals_for(float(f"{err:.{d}f}")) if float(f"{err:.{d}f}") > 0 else d
+    return f"{value:.{d}f} ± {err:.{d}f}"
