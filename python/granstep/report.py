@@ -37,6 +37,7 @@ import polars as pl
 
 from granstep import analysis, model
 from granstep._format import value_pm
+from granstep._validate import is_integer
 from granstep.sweep import (
     CATALOG_FILE,
     METRICS_FILE,
@@ -95,7 +96,57 @@ class Fits:
     n_full_median: model.NFit | None = None
     critical_bond_median: float | None = None
     critical_bond_median_stderr: float | None = None
+    #: mu, n (full root, constant mu) and B_c refitted on deposits drawn
+    #: with replacement (:func:`bootstrap_fits`); None unless asked for.
+    bootstrap: Bootstrap | None = None
     errors: dict[str, str] = field(default_factory=dict)
+
+
+#: Resamples of the deposits in the report's bootstrap (a few seconds).
+BOOTSTRAP_RESAMPLES = 1000
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A bootstrap distribution's median and central 95 % interval."""
+
+    median: float
+    low: float
+    high: float
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Interval | None:
+        v = np.asarray(values, dtype=float)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return None
+        low, median, high = np.percentile(v, [2.5, 50.0, 97.5])
+        return cls(float(median), float(low), float(high))
+
+
+@dataclass(frozen=True)
+class Bootstrap:
+    """The fits of mu, n and B_c again on resampled deposits.
+
+    Each resample draws as many deposits (seeds) as the study has, with
+    replacement, keeps all their runs and refits exactly as
+    :func:`fit_models` does (mu from its B = 0 runs, n at that mu on its
+    per-Bond means weighted by their std). The runs of one deposit are
+    correlated (the same grains at every Bond number), so the deposit is
+    the unit drawn. Where single runs flip between failure surfaces, this
+    spread is the honest one: the asymptotic errors of one fit assume
+    Gaussian scatter about the model.
+    """
+
+    resamples: int
+    seeds: int
+    mu: Interval | None
+    n_full: Interval | None
+    critical_bond: Interval | None
+    #: Resamples whose n ended at its bound (alpha not rising with B), and
+    #: those that could not be fitted at all.
+    n_at_bound: int
+    not_fitted: int
 
 
 def _per_bond_alpha(
@@ -117,7 +168,7 @@ def _per_bond_alpha(
     return b, a, (s if np.all(np.isfinite(s) & (s > 0)) else None)
 
 
-def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
+def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits:
     """The fits of figure 13 on a metrics table (one row per run; bond, alpha_deg).
 
     mu from the B = 0 runs (:func:`model.fit_constant_friction`); n at that mu,
@@ -127,7 +178,8 @@ def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
     from those of mu and n (taken independent). The full root and its B_c again on
     the per-Bond medians, weighted by 1.4826 x their median absolute deviation
     (``n_full_median``): where they disagree with the means', single runs that
-    flipped between failure surfaces decide the fit.
+    flipped between failure surfaces decide the fit. ``bootstrap`` > 0 adds
+    :func:`bootstrap_fits` with that many resamples.
     """
     fits = Fits(H_over_d=H_over_d)
     table = analysis.failed_runs(table)
@@ -166,7 +218,61 @@ def fit_models(table: pl.DataFrame, H_over_d: float) -> Fits:
         fits.critical_bond_median, fits.critical_bond_median_stderr = _critical_bond_with_error(
             fits.constant.mu, fits.constant.mu_stderr, f.n, f.n_stderr, H_over_d
         )
+    if bootstrap > 0:
+        fits.bootstrap = bootstrap_fits(table, H_over_d, bootstrap)
     return fits
+
+
+def bootstrap_fits(
+    table: pl.DataFrame, H_over_d: float, resamples: int = BOOTSTRAP_RESAMPLES, rng_seed: int = 0
+) -> Bootstrap | None:
+    """mu, n (full root at constant mu) and B_c on ``resamples`` resamples of
+    the deposits (see :class:`Bootstrap`); None without a ``seed`` column or
+    with fewer than two seeds. The same table and ``rng_seed`` give the same
+    result."""
+    if not is_integer(resamples, 1):
+        raise ValueError(f"resamples must be an integer >= 1, got {resamples!r}")
+    if "seed" not in table.columns:
+        return None
+    runs = analysis.failed_runs(table).select("seed", "bond", "alpha_deg").drop_nulls()
+    seeds = sorted(set(runs["seed"].to_list()))
+    if len(seeds) < 2:
+        return None
+    by_seed = {
+        k: (g["bond"].to_numpy(), g["alpha_deg"].to_numpy())
+        for k, g in ((k, runs.filter(pl.col("seed") == k)) for k in seeds)
+    }
+    rng = np.random.default_rng(rng_seed)
+    mus, ns, bcs = [], [], []
+    at_bound = not_fitted = 0
+    for _ in range(resamples):
+        drawn = rng.integers(0, len(seeds), len(seeds))
+        b = np.concatenate([by_seed[seeds[i]][0] for i in drawn])
+        a = np.concatenate([by_seed[seeds[i]][1] for i in drawn])
+        try:
+            mu = model.fit_constant_friction(a, b).mu
+            bonds = np.unique(b)
+            groups = [a[b == x] for x in bonds]
+            mean = np.array([g.mean() for g in groups])
+            std = np.array([g.std(ddof=1) if g.size > 1 else math.nan for g in groups])
+            weights = std if np.all(np.isfinite(std) & (std > 0)) else None
+            fit = model.fit_n_constant_friction(bonds, mean, mu, weights, H_over_d, model="full")
+        except ValueError:
+            not_fitted += 1
+            continue
+        mus.append(mu)
+        ns.append(fit.n)
+        at_bound += int(fit.at_bound)
+        bcs.append(float(model.critical_bond(mu, fit.n, H_over_d)))
+    return Bootstrap(
+        resamples=resamples,
+        seeds=len(seeds),
+        mu=Interval.of(mus),
+        n_full=Interval.of(ns),
+        critical_bond=Interval.of(bcs),
+        n_at_bound=at_bound,
+        not_fitted=not_fitted,
+    )
 
 
 def _critical_bond_with_error(
@@ -281,7 +387,11 @@ def reproduce(
     )
     summary = analysis.bond_summary(metrics) if metrics is not None else None
     H_over_d = _height_in_d(deps)
-    fits = fit_models(metrics, H_over_d) if metrics is not None else None
+    fits = (
+        fit_models(metrics, H_over_d, bootstrap=BOOTSTRAP_RESAMPLES)
+        if metrics is not None
+        else None
+    )
     stages["analysis: per run, in the workers (sum)"] = float(cols["analysis_s"].fill_null(0).sum())
     stages["analysis: summary and fits"] = time.perf_counter() - t
 
@@ -574,7 +684,44 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
         blocks.append(("table", ["quantity", "value ± stderr", "Bond numbers used"], rows))
     for key, why in fits.errors.items():
         blocks.append(("p", f"Not fitted ({key}): {why}"))
+    if fits.bootstrap is not None:
+        blocks += _bootstrap_blocks(fits.bootstrap)
     return blocks
+
+
+def _bootstrap_blocks(boot: Bootstrap) -> list[Block]:
+    # n at its bound reads "no rise of alpha with B": B_c, proportional to
+    # n, then has no upper end worth printing.
+    unbounded = boot.n_full is not None and model.n_at_bound(boot.n_full.high)
+
+    def interval(iv: Interval | None, high_text: str | None = None) -> str:
+        if iv is None:
+            return "–"
+        high = high_text if high_text is not None else f"{iv.high:.3g}"
+        return f"{iv.median:.3g} [{iv.low:.3g}, {high}]"
+
+    fitted = boot.resamples - boot.not_fitted
+    rows = [
+        ["mu (from B = 0)", interval(boot.mu)],
+        [
+            "n (full root, constant mu)",
+            interval(boot.n_full, f"the bound {model.N_MAX:g}" if unbounded else None),
+        ],
+        ["B_c (mu, n)", interval(boot.critical_bond, "unbounded" if unbounded else None)],
+    ]
+    return [
+        (
+            "p",
+            f"Bootstrap over the deposits: {boot.resamples} resamples of the {boot.seeds} "
+            "seeds drawn with replacement, each refitted as above (mu from its B = 0 runs, "
+            "n on its per-Bond means). Median and central 95 % interval; "
+            f"{boot.n_at_bound} of the {fitted} fitted resamples put n at its bound "
+            f"(alpha not rising with B), {boot.not_fitted} could not be fitted. Where this "
+            "interval is far wider than the table's standard errors, the fit rests on a few "
+            "deposits.",
+        ),
+        ("table", ["quantity", "median [2.5 %, 97.5 %]"], rows),
+    ]
 
 
 def _bc_row(label: str, n_fit: model.NFit | None, bc: float, err: float | None) -> list[str]:

@@ -245,3 +245,64 @@ def test_the_fit_on_the_medians_is_not_moved_by_runs_that_flipped():
     assert means[3] < model.failure_angle(20.0, mu, n_true, h) - 10.0
     text = str(report._fit_blocks(fits))
     assert "on the medians" in text and "B_c (mu, n on the medians)" in text
+
+
+def _seeded_table(n_true, flip=0, noise=0.5, bonds=(0.0, 5.0, 10.0), seeds=11):
+    """One run per seed and Bond number on the model's alpha(B) (mu = tan 56
+    deg, H = 46 d, Bond numbers below B_c), with ``flip`` seeds failing 25 deg
+    lower at B >= 10 (another failure surface)."""
+    import polars as pl
+
+    rng = np.random.default_rng(7)
+    mu, h = float(np.tan(np.radians(56.0))), 46.0
+    seed = np.repeat(np.arange(seeds), len(bonds))
+    b = np.tile(bonds, seeds)
+    alpha = model.failure_angle(b, mu, n_true, h) + rng.normal(0, noise, b.size)
+    alpha = np.where((b >= 10.0) & (seed < flip), alpha - 25.0, alpha)
+    return pl.DataFrame({"seed": seed, "bond": b, "alpha_deg": alpha, "failed": True}), h
+
+
+def test_the_bootstrap_over_deposits_brackets_the_true_n_of_clean_runs():
+    from granstep import report
+
+    table, h = _seeded_table(3.0)
+    boot = report.bootstrap_fits(table, h, resamples=200)
+    assert boot is not None and boot.seeds == 11 and boot.not_fitted == 0
+    assert boot.n_at_bound == 0
+    assert boot.n_full.low < 3.0 < boot.n_full.high
+    assert 2.0 < boot.n_full.low and boot.n_full.high < 4.5
+    fits = report.fit_models(table, h)
+    assert boot.mu.low < fits.constant.mu < boot.mu.high
+    # The same table and generator seed: the same intervals.
+    assert report.bootstrap_fits(table, h, resamples=200) == boot
+
+
+def test_the_bootstrap_widens_when_a_few_deposits_flip():
+    """Two deposits of eleven failing on another surface at B >= 10: the
+    bootstrap shows how much the fit of n rests on them (6x wider here)."""
+    from granstep import report
+
+    shape = {"noise": 2.0, "bonds": (0.0, 5.0, 10.0, 20.0)}
+    clean = report.bootstrap_fits(*_seeded_table(10.0, **shape), resamples=200)
+    flipped = report.bootstrap_fits(*_seeded_table(10.0, flip=2, **shape), resamples=200)
+    assert clean.n_full.low < 10.0 < clean.n_full.high
+    width = lambda b: b.n_full.high - b.n_full.low  # noqa: E731
+    assert width(flipped) > 3.0 * width(clean)
+
+
+def test_the_bootstrap_needs_seeds_and_reports_itself():
+    import polars as pl
+    import pytest
+
+    from granstep import report
+
+    table, h = _seeded_table(3.0)
+    assert report.bootstrap_fits(table.drop("seed"), h) is None
+    assert report.bootstrap_fits(table.filter(pl.col("seed") == 0), h) is None
+    with pytest.raises(ValueError, match="resamples"):
+        report.bootstrap_fits(table, h, resamples=0)
+    fits = report.fit_models(table, h, bootstrap=50)
+    assert fits.bootstrap is not None and fits.bootstrap.resamples == 50
+    assert report.fit_models(table, h).bootstrap is None
+    text = str(report._fit_blocks(fits))
+    assert "Bootstrap over the deposits: 50 resamples of the 11 seeds" in text
