@@ -603,7 +603,7 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
     return fig
 
 
-def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
+def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Figure:
     """Figure 13: measured alpha(B) beside the wedge model.
 
     ``table`` is a metrics table (one row per run, columns bond, alpha_deg).
@@ -612,11 +612,16 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
     a, n fitted); fitted values and standard errors in the legend. A fit that
     cannot be made (too few Bond numbers below its B_c, say) is left out and
     the legend says why; the figure is skipped only when none can.
+    ``bootstrap`` > 0 (the seeds' column needed) shades where 95 % of the full
+    root's curves fall over that many resamples of the deposits
+    (:func:`granstep.report.bootstrap_fits`); a resample past its B_c (no
+    root: the step stands) counts as above every angle, so the band then
+    reaches 90 deg.
     """
     # The report's fits (one place fits the model; the figure draws them).
     from granstep.report import fit_models
 
-    fits = fit_models(table, H_over_d)
+    fits = fit_models(table, H_over_d, bootstrap=bootstrap)
     if fits.constant is None:
         raise ValueError(fits.errors["mu"])
     runs = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
@@ -674,6 +679,28 @@ def fig_model(table: pl.DataFrame, H_over_d: float) -> Figure:
         drawn += 1
     if drawn == 0:
         raise ValueError("bond: no wedge-model fit could be made")
+    boot = fits.bootstrap
+    if boot is not None and boot.samples:
+        with np.errstate(invalid="ignore"):
+            ys = np.array([model.failure_angle(bb, m, n, H_over_d) for m, n in boot.samples])
+        # Past its B_c a resample predicts no failure: above any angle (the
+        # band then reaches 90 deg, instead of jumping down to the resamples
+        # that still have a root).
+        ys = np.where(np.isnan(ys), np.inf, ys)
+        with np.errstate(invalid="ignore"):  # inf - inf between two rootless resamples
+            low, high = np.percentile(ys, [2.5, 97.5], axis=0)
+        high = np.where(np.isnan(high), np.inf, high)
+        shown = np.isfinite(low)
+        ax.fill_between(
+            bb,
+            np.where(shown, low, np.nan),
+            np.minimum(high, 90.0),
+            where=shown,
+            color="tab:blue",
+            alpha=0.12,
+            linewidth=0,
+            label=f"full root, 95 % of {len(boot.samples)} resamples of the deposits",
+        )
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
     ax.set_title(f"Mohr–Coulomb wedge model, $H$ = {H_over_d:.1f} d", fontsize=10)
@@ -838,7 +865,11 @@ def make_all_figures(
         ]
         measured = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
         if (measured["bond"] == 0).any() and measured["bond"].n_unique() >= 3:
-            plans.append(("fig13_model", lambda: fig_model(table, H_over_d)))
+            from granstep.report import BOOTSTRAP_RESAMPLES
+
+            plans.append(
+                ("fig13_model", lambda: fig_model(table, H_over_d, bootstrap=BOOTSTRAP_RESAMPLES))
+            )
     written: list[Path] = []
     for name, draw in sorted(plans):
         try:

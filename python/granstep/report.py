@@ -147,6 +147,8 @@ class Bootstrap:
     #: those that could not be fitted at all.
     n_at_bound: int
     not_fitted: int
+    #: (mu, n) of each fitted resample, in drawing order (figure 13's band).
+    samples: tuple[tuple[float, float], ...] = ()
 
 
 def _per_bond_alpha(
@@ -260,8 +262,8 @@ def bootstrap_fits(
         except ValueError:
             not_fitted += 1
             continue
-        mus.append(mu)
-        ns.append(fit.n)
+        mus.append(float(mu))
+        ns.append(float(fit.n))
         at_bound += int(fit.at_bound)
         bcs.append(float(model.critical_bond(mu, fit.n, H_over_d)))
     return Bootstrap(
@@ -272,6 +274,7 @@ def bootstrap_fits(
         critical_bond=Interval.of(bcs),
         n_at_bound=at_bound,
         not_fitted=not_fitted,
+        samples=tuple(zip(mus, ns, strict=True)),
     )
 
 

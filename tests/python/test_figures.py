@@ -161,3 +161,34 @@ def test_make_all_figures_analyses_alike_on_any_number_of_threads(ensemble, tmp_
 def test_make_all_figures_rejects_a_bad_thread_count(ensemble, tmp_path, jobs):
     with pytest.raises(ValueError, match=r"jobs: a positive integer or None, got"):
         figures.make_all_figures(ensemble[:1], tmp_path, formats=("png",), jobs=jobs)
+
+
+def test_figure_13_shades_the_deposit_bootstrap_around_the_true_curve():
+    """On a synthetic study on the model's alpha(B) (n = 3, 11 deposits, small
+    noise), the bootstrap band contains the true curve below B_c and is narrow;
+    without ``bootstrap`` there is no band."""
+    import numpy as np
+    import polars as pl
+    from matplotlib.collections import PolyCollection
+
+    from granstep import model
+
+    rng = np.random.default_rng(7)
+    mu, n_true, h = float(np.tan(np.radians(56.0))), 3.0, 46.0
+    seed = np.repeat(np.arange(11), 3)
+    bonds = np.tile([0.0, 5.0, 10.0], 11)
+    alpha = model.failure_angle(bonds, mu, n_true, h) + rng.normal(0, 0.5, bonds.size)
+    table = pl.DataFrame({"seed": seed, "bond": bonds, "alpha_deg": alpha, "failed": True})
+
+    def bands(fig):
+        return [c for c in fig.axes[0].collections if isinstance(c, PolyCollection)]
+
+    assert bands(figures.fig_model(table, H_over_d=h)) == []
+    fig = figures.fig_model(table, H_over_d=h, bootstrap=100)
+    (band,) = bands(fig)
+    assert "95 % of 100 resamples of the deposits" in band.get_label()
+    vertices = band.get_paths()[0].vertices
+    for b in (2.0, 5.0, 8.0):
+        near = vertices[np.abs(vertices[:, 0] - b) < 0.2, 1]
+        true = float(model.failure_angle(b, mu, n_true, h))
+        assert near.min() < true < near.max() < true + 5.0
