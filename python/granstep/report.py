@@ -692,6 +692,18 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
     return blocks
 
 
+def _few_seeds(seeds: int) -> str:
+    """The caveat of a bootstrap over few deposits: its resamples can take
+    only C(2k - 1, k) distinct draws of k seeds (3 of 2, 126 of 5)."""
+    if seeds >= 6:
+        return ""
+    draws = math.comb(2 * seeds - 1, seeds)
+    return (
+        f" With {seeds} deposits a resample is one of only {draws} distinct draws: "
+        "read these intervals as a sketch, not a measure."
+    )
+
+
 def _bootstrap_blocks(boot: Bootstrap) -> list[Block]:
     # n at its bound reads "no rise of alpha with B": B_c, proportional to
     # n, then has no upper end worth printing.
@@ -721,7 +733,7 @@ def _bootstrap_blocks(boot: Bootstrap) -> list[Block]:
             f"{boot.n_at_bound} of the {fitted} fitted resamples put n at its bound "
             f"(alpha not rising with B), {boot.not_fitted} could not be fitted. Where this "
             "interval is far wider than the table's standard errors, the fit rests on a few "
-            "deposits.",
+            "deposits." + _few_seeds(boot.seeds),
         ),
         ("table", ["quantity", "median [2.5 %, 97.5 %]"], rows),
     ]

@@ -306,3 +306,6 @@ def test_the_bootstrap_needs_seeds_and_reports_itself():
     assert report.fit_models(table, h).bootstrap is None
     text = str(report._fit_blocks(fits))
     assert "Bootstrap over the deposits: 50 resamples of the 11 seeds" in text
+    assert "distinct draws" not in text
+    few = report.fit_models(table.filter(pl.col("seed") < 2), h, bootstrap=20)
+    assert "one of only 3 distinct draws" in str(report._fit_blocks(few))
