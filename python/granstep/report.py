@@ -253,6 +253,7 @@ def bootstrap_fits(
         a = np.concatenate([by_seed[seeds[i]][1] for i in drawn])
         try:
             mu = model.fit_constant_friction(a, b).mu
+            # _per_bond_alpha's means and weights, in numpy (1000 times).
             bonds = np.unique(b)
             groups = [a[b == x] for x in bonds]
             mean = np.array([g.mean() for g in groups])
