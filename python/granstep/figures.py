@@ -603,7 +603,7 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
     return fig
 
 
-def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Figure:
+def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: Any = None) -> Figure:
     """Figure 13: measured alpha(B) beside the wedge model.
 
     ``table`` is a metrics table (one row per run, columns bond, alpha_deg).
@@ -616,12 +616,14 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Figur
     root's curves fall over that many resamples of the deposits
     (:func:`granstep.report.bootstrap_fits`); a resample past its B_c (no
     root: the step stands) counts as above every angle, so the band then
-    reaches 90 deg.
+    reaches 90 deg. ``fits``: the report's fits of this table and height, if
+    already made (then drawn as they are; ``bootstrap`` is theirs).
     """
     # The report's fits (one place fits the model; the figure draws them).
     from granstep.report import fit_models
 
-    fits = fit_models(table, H_over_d, bootstrap=bootstrap)
+    if fits is None:
+        fits = fit_models(table, H_over_d, bootstrap=bootstrap)
     if fits.constant is None:
         raise ValueError(fits.errors["mu"])
     runs = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
@@ -764,6 +766,7 @@ def make_all_figures(
     dpi: int = 150,
     band: float = 0.10,
     jobs: int | None = None,
+    fits: Any = None,
 ) -> list[Path]:
     """Draw every figure the inputs allow; return the list of written files.
 
@@ -781,6 +784,9 @@ def make_all_figures(
     * ``H_over_d``: step height in d for the model (figure 13); default: the
       mean of ``meta["H"] / meta["d"]`` over the runs.
     * ``formats``, ``dpi``: passed to :func:`save_figure`.
+    * ``fits``: the :class:`granstep.report.Fits` of ``metrics`` and
+      ``H_over_d`` if already made (the report's, bootstrap included), for
+      figure 13; otherwise fitted here.
     * ``jobs``: threads analysing the runs (default: the cores, at most the
       runs). polars and numpy release the GIL in their kernels, so threads
       share the work without copying the runs (77 reference runs on 2 cores:
@@ -868,7 +874,10 @@ def make_all_figures(
             from granstep.report import BOOTSTRAP_RESAMPLES
 
             plans.append(
-                ("fig13_model", lambda: fig_model(table, H_over_d, bootstrap=BOOTSTRAP_RESAMPLES))
+                (
+                    "fig13_model",
+                    lambda: fig_model(table, H_over_d, bootstrap=BOOTSTRAP_RESAMPLES, fits=fits),
+                )
             )
     written: list[Path] = []
     for name, draw in sorted(plans):

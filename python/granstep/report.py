@@ -331,8 +331,10 @@ def _draw_figures(
     r_th: float,
     H_over_d: float,
     band: float = 0.10,
+    fits: Fits | None = None,
 ) -> tuple[list[Path], dict[str, str]]:
-    """All figures the runs allow into ``out`` (stale ``fig*`` files removed first)."""
+    """All figures the runs allow into ``out`` (stale ``fig*`` files removed first);
+    figure 13 draws ``fits`` when given."""
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("fig*.*"):
         if old.suffix in (".png", ".pdf"):
@@ -344,7 +346,7 @@ def _draw_figures(
     logger.addHandler(handler)
     try:
         written = figures.make_all_figures(
-            runs, out, metrics=metrics, r_th=r_th, H_over_d=H_over_d, band=band
+            runs, out, metrics=metrics, r_th=r_th, H_over_d=H_over_d, band=band, fits=fits
         )
     finally:
         logger.removeHandler(handler)
@@ -406,7 +408,7 @@ def reproduce(
         say("drawing figures ...")
         runs = complete_collapses(root)
         figs, skipped = _draw_figures(
-            runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d, sweep.band
+            runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d, sweep.band, fits
         )
     stages["figures"] = time.perf_counter() - t
     stages["total (wall)"] = time.perf_counter() - t_all
