@@ -183,6 +183,8 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
     flipped between failure surfaces decide the fit. ``bootstrap`` > 0 adds
     :func:`bootstrap_fits` with that many resamples.
     """
+    if not is_integer(bootstrap, 0):
+        raise ValueError(f"bootstrap must be an integer >= 0 (resamples), got {bootstrap!r}")
     fits = Fits(H_over_d=H_over_d)
     table = analysis.failed_runs(table)
     runs = table.select("bond", "alpha_deg").drop_nulls()

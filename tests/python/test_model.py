@@ -301,6 +301,9 @@ def test_the_bootstrap_needs_seeds_and_reports_itself():
     assert report.bootstrap_fits(table.filter(pl.col("seed") == 0), h) is None
     with pytest.raises(ValueError, match="resamples"):
         report.bootstrap_fits(table, h, resamples=0)
+    for bad in (-1, True, "x", 2.5):
+        with pytest.raises(ValueError, match=f"bootstrap .* got {bad!r}"):
+            report.fit_models(table, h, bootstrap=bad)
     fits = report.fit_models(table, h, bootstrap=50)
     assert fits.bootstrap is not None and fits.bootstrap.resamples == 50
     assert report.fit_models(table, h).bootstrap is None
