@@ -28,7 +28,6 @@ def value_pm(value: float | None, err: float | None, fallback: str = ".4g") -> s
         return "–"
     if err is None or not math.isfinite(err) or err <= 0.0:
         return format(value, fallback)
-    d = decimals_for(err)
-    # The rounding of err may carry it to a third digit (0.0996 -> 0.10).
-    d = decimals_for(float(f"{err:.{d}f}")) if float(f"{err:.{d}f}") > 0 else d
+    # Rounding err may carry it to a new digit (0.0996 -> 0.100): count again.
+    d = decimals_for(float(f"{err:.{decimals_for(err)}f}"))
     return f"{value:.{d}f} ± {err:.{d}f}"

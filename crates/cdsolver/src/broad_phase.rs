@@ -125,27 +125,20 @@ impl BroadPhase {
                 // Refitting keeps the pairs exact (every pair of overlapping
                 // boxes is found whatever the tree); only the traversal's
                 // speed depends on the tree's quality, hence the fresh
-                // builds from time to time.
-                let refit = self.refits < BVH_REBUILD_EVERY
-                    && self
-                        .bvh
-                        .as_ref()
-                        .is_some_and(|t| t.leaf_count() as usize == n);
-                match (&mut self.bvh, refit) {
-                    (Some(tree), true) => {
+                // builds from time to time, in place (no allocation) while
+                // the leaves are the same disks.
+                match &mut self.bvh {
+                    Some(tree) if tree.leaf_count() as usize == n => {
                         for (i, aabb) in self.aabbs.iter().enumerate() {
                             tree.insert_or_update_partially(*aabb, i as u32, 0.0);
                         }
-                        tree.refit(&mut self.workspace);
-                        self.refits += 1;
-                    }
-                    // A fresh build of the same leaves, in place (no allocation).
-                    (Some(tree), false) if tree.leaf_count() as usize == n => {
-                        for (i, aabb) in self.aabbs.iter().enumerate() {
-                            tree.insert_or_update_partially(*aabb, i as u32, 0.0);
+                        if self.refits < BVH_REBUILD_EVERY {
+                            tree.refit(&mut self.workspace);
+                            self.refits += 1;
+                        } else {
+                            tree.rebuild(&mut self.workspace, BvhBuildStrategy::Binned);
+                            self.refits = 0;
                         }
-                        tree.rebuild(&mut self.workspace, BvhBuildStrategy::Binned);
-                        self.refits = 0;
                     }
                     _ => {
                         self.bvh = Some(Bvh::from_leaves(BvhBuildStrategy::Binned, &self.aabbs));
