@@ -10,7 +10,7 @@ STAMP := $(VENV)/.deps-installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q "maturin>=1.7,<2" numpy polars pyarrow scipy matplotlib tqdm pytest hypothesis ruff pandas duckdb "dask[distributed]" pymunk meshio imageio vtk
+	$(PY) -m pip install -q --no-cache-dir "maturin>=1.7,<2" numpy polars pyarrow scipy matplotlib tqdm pytest hypothesis ruff pandas duckdb "dask[distributed]" pymunk meshio imageio vtk
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -19,9 +19,9 @@ use crate::world::WorldState;
 
 const MAGIC: &[u8; 8] = b"GSTPCKPT";
 /// Version of the checkpoint format; bumped on any change of [`WorldState`].
-/// Version 3 added the Anderson parameters; version 2 files are still read
-/// (see [`v2`]).
-pub const CHECKPOINT_VERSION: u32 = 3;
+/// Version 3 added the Anderson parameters, version 4 the clock's origin;
+/// version 2 and 3 files are still read (see [`v2`] and [`v3`]).
+pub const CHECKPOINT_VERSION: u32 = 4;
 const HEADER: usize = 8 + 4 + 8 + 4;
 
 /// What a checkpoint file holds.
@@ -49,13 +49,18 @@ pub fn encode(ckpt: &Checkpoint) -> Result<Vec<u8>> {
                 reason: e.to_string(),
             }
         })?;
+    Ok(frame(CHECKPOINT_VERSION, &payload))
+}
+
+/// The header (magic, version, length, checksum) followed by the payload.
+fn frame(version: u32, payload: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER + payload.len());
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&CHECKPOINT_VERSION.to_le_bytes());
+    out.extend_from_slice(&version.to_le_bytes());
     out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-    out.extend_from_slice(&payload);
-    Ok(out)
+    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    out.extend_from_slice(payload);
+    out
 }
 
 /// Decodes a checkpoint from bytes; `path` only names the source in errors.
@@ -73,7 +78,7 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
         return Err(err(path, "not a granstep checkpoint (bad magic)"));
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-    if version != CHECKPOINT_VERSION && version != 2 {
+    if !(2..=CHECKPOINT_VERSION).contains(&version) {
         return Err(err(
             path,
             format!(
@@ -101,6 +106,10 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
     let standard = bincode::config::standard();
     let (ckpt, used): (Checkpoint, usize) = if version == 2 {
         let (old, used): (v2::Checkpoint, usize) =
+            bincode::serde::decode_from_slice(payload, standard).map_err(undecodable)?;
+        (old.into(), used)
+    } else if version == 3 {
+        let (old, used): (v3::Checkpoint, usize) =
             bincode::serde::decode_from_slice(payload, standard).map_err(undecodable)?;
         (old.into(), used)
     } else {
@@ -151,6 +160,88 @@ pub fn save(path: &Path, ckpt: &Checkpoint) -> Result<()> {
 pub fn load(path: &Path) -> Result<Checkpoint> {
     let bytes = std::fs::read(path).map_err(|e| err(path, e.to_string()))?;
     decode(&bytes, path)
+}
+
+/// The version 3 layout (before the clock's origin), read into the current
+/// one with the clock counted from the checkpoint's time and step: the run
+/// goes on bit for bit in its bodies and contacts, and its times are the
+/// checkpoint's time plus whole steps (version 3 summed `dt`, so they may
+/// differ from what version 3 would have printed by a few units in the last
+/// place).
+pub mod v3 {
+    use serde::{Deserialize, Serialize};
+
+    use crate::bodies::BodySet;
+    use crate::contacts::ContactSet;
+    use crate::params::Parameters;
+    use crate::walls::WallSet;
+    use rand_pcg::Pcg64;
+
+    /// [`crate::world::WorldState`] as version 3 wrote it.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct WorldState {
+        pub params: Parameters,
+        pub bodies: BodySet,
+        pub walls: WallSet,
+        pub contacts: ContactSet,
+        pub time: f64,
+        pub step_index: u64,
+        pub rng: Pcg64,
+        pub bonds_frozen: bool,
+    }
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Checkpoint {
+        pub world: WorldState,
+        pub scenario: String,
+    }
+
+    impl From<Checkpoint> for super::Checkpoint {
+        fn from(c: Checkpoint) -> super::Checkpoint {
+            let w = c.world;
+            super::Checkpoint {
+                world: crate::world::WorldState {
+                    params: w.params,
+                    bodies: w.bodies,
+                    walls: w.walls,
+                    contacts: w.contacts,
+                    time: w.time,
+                    step_index: w.step_index,
+                    clock_origin: w.time,
+                    clock_origin_step: w.step_index,
+                    rng: w.rng,
+                    bonds_frozen: w.bonds_frozen,
+                },
+                scenario: c.scenario,
+            }
+        }
+    }
+
+    /// The version 3 form of a current checkpoint (tests of the reader).
+    pub fn downgrade(c: &super::Checkpoint) -> Checkpoint {
+        let w = &c.world;
+        Checkpoint {
+            world: WorldState {
+                params: w.params.clone(),
+                bodies: w.bodies.clone(),
+                walls: w.walls.clone(),
+                contacts: w.contacts.clone(),
+                time: w.time,
+                step_index: w.step_index,
+                rng: w.rng.clone(),
+                bonds_frozen: w.bonds_frozen,
+            },
+            scenario: c.scenario.clone(),
+        }
+    }
+
+    /// Encodes a version 3 file (tests of the reader).
+    pub fn encode(c: &Checkpoint) -> Vec<u8> {
+        super::frame(
+            3,
+            &bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap(),
+        )
+    }
 }
 
 /// The version 2 layout (before the Anderson parameters), read into the
@@ -250,6 +341,8 @@ pub mod v2 {
                     contacts: w.contacts,
                     time: w.time,
                     step_index: w.step_index,
+                    clock_origin: w.time,
+                    clock_origin_step: w.step_index,
                     rng: w.rng,
                     bonds_frozen: w.bonds_frozen,
                 },
@@ -279,13 +372,9 @@ pub mod v2 {
 
     /// Encodes a version 2 file (tests of the reader).
     pub fn encode(c: &Checkpoint) -> Vec<u8> {
-        let payload = bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap();
-        let mut out = Vec::new();
-        out.extend_from_slice(super::MAGIC);
-        out.extend_from_slice(&2u32.to_le_bytes());
-        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-        out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-        out.extend_from_slice(&payload);
-        out
+        super::frame(
+            2,
+            &bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap(),
+        )
     }
 }

@@ -181,7 +181,10 @@ fn prepare_dir(out: &Path) -> Result<()> {
             "a directory without a run (this one has run.json: resume it, or choose another)",
         ));
     }
-    std::fs::create_dir_all(out).map_err(|e| CdError::io(out, e))
+    std::fs::create_dir_all(out).map_err(|e| CdError::io(out, e))?;
+    // A session killed before its first run.json may have left a temp file.
+    recording::remove_stale_temps(out)?;
+    Ok(())
 }
 
 /// Deposits the step of `config` for `seed` into the run directory `out`.
@@ -364,6 +367,9 @@ fn start_run(
 /// Continues an interrupted or killed run from its checkpoint.
 pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
     let meta = recording::read_meta(out)?;
+    // The killed session's half-written files (run.json, steps.parquet,
+    // the checkpoint): never read, as their targets were never replaced.
+    recording::remove_stale_temps(out)?;
     if meta["status"] == "complete" {
         return Err(CdError::invalid(
             "run",

@@ -63,10 +63,15 @@ pub struct WorldState {
     pub walls: WallSet,
     /// Last step's contacts: the warm-start store and the bond memory.
     pub contacts: ContactSet,
-    /// Simulated time, in seconds.
+    /// Simulated time, in seconds: always [`clock_time`] of the two
+    /// fields below and `step_index` (kept for readers of the state).
     pub time: f64,
     /// Steps done.
     pub step_index: u64,
+    /// The time at which the clock was last set (0 for a new world).
+    pub clock_origin: f64,
+    /// The step index at which the clock was last set (or `dt` changed).
+    pub clock_origin_step: u64,
     /// The kernel's random stream (random sweep order).
     pub rng: Pcg64,
     /// An irreversible run has switched cohesion on: no new bond may form.
@@ -113,6 +118,12 @@ impl WorldState {
         if lengths.iter().any(|&l| l != m) {
             return Some(format!(
                 "contact arrays of unequal lengths ({m}, {lengths:?})"
+            ));
+        }
+        if !self.clock_origin.is_finite() || self.clock_origin_step > self.step_index {
+            return Some(format!(
+                "clock origin {} at step {} after step {}",
+                self.clock_origin, self.clock_origin_step, self.step_index
             ));
         }
         let walls = self.walls.len();
@@ -235,6 +246,20 @@ pub fn max_threads_from_env(value: Option<&str>) -> Result<Option<u32>> {
     }
 }
 
+/// The time `steps` steps of `dt` after `origin`.
+///
+/// Counted from the step number rather than summed step by step: a sum of
+/// `dt` drifts (0.98999999999992 after 9900 steps of 1e-4 s, frames at
+/// 0.0020000000000000005 s). When `1/dt` is a whole number N of steps per
+/// second, the elapsed time is `steps / N`, the double nearest to the
+/// decimal time, so that a frame every 10 steps of 1e-4 s reads 0.002.
+pub fn clock_time(origin: f64, steps: u64, dt: f64) -> f64 {
+    let per_second = (1.0 / dt).round();
+    let k = steps as f64;
+    let whole = per_second >= 1.0 && (per_second * dt - 1.0).abs() <= 4.0 * f64::EPSILON;
+    origin + if whole { k / per_second } else { k * dt }
+}
+
 impl World {
     /// An empty world with these parameters.
     pub fn new(params: Parameters) -> Result<Self> {
@@ -247,6 +272,8 @@ impl World {
             contacts: ContactSet::default(),
             time: 0.0,
             step_index: 0,
+            clock_origin: 0.0,
+            clock_origin_step: 0,
             rng,
             bonds_frozen: false,
         }))
@@ -325,6 +352,11 @@ impl World {
     pub fn set_params(&mut self, params: Parameters) -> Result<()> {
         params.validate()?;
         self.broad = BroadPhase::new(params.broad_phase, params.verlet_margin);
+        if params.dt != self.state.params.dt {
+            // The steps to come are of another length: count them from now.
+            self.state.clock_origin = self.state.time;
+            self.state.clock_origin_step = self.state.step_index;
+        }
         self.state.params = params;
         Ok(())
     }
@@ -359,6 +391,8 @@ impl World {
     /// Resets the clock (a collapse starts at t = 0 from a deposit).
     pub fn set_time(&mut self, time: f64) -> Result<()> {
         self.state.time = finite("time", time)?;
+        self.state.clock_origin = time;
+        self.state.clock_origin_step = self.state.step_index;
         Ok(())
     }
 
@@ -510,8 +544,12 @@ impl World {
         let solve_seconds = solve_start.elapsed().as_secs_f64();
         let (cohesive, broken) = self.store_impulses_and_bonds();
         integrator::finish(&mut self.state.bodies, &self.state.params, &self.scratch);
-        self.state.time += self.state.params.dt;
         self.state.step_index += 1;
+        self.state.time = clock_time(
+            self.state.clock_origin,
+            self.state.step_index - self.state.clock_origin_step,
+            self.state.params.dt,
+        );
         if self.state.params.cohesion == CohesionModel::Irreversible
             && self.state.params.bond_number > 0.0
         {

@@ -3,7 +3,7 @@
 
 use cdsolver::checkpoint::{self, Checkpoint};
 use cdsolver::scenario::{CollapseRun, DepositRun, StepConfig};
-use cdsolver::{CdError, SweepOrder, World};
+use cdsolver::{CdError, Parameters, SweepOrder, World};
 
 fn small_config() -> StepConfig {
     StepConfig {
@@ -110,7 +110,11 @@ fn version_2_checkpoints_are_read_and_resume_bit_for_bit() {
     let bytes = checkpoint::v2::encode(&old);
     assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
     let read = checkpoint::decode(&bytes, std::path::Path::new("v2.bin")).unwrap();
-    assert_eq!(read, current);
+    // Version 2 had no clock origin: the clock counts from the checkpoint.
+    let mut expected = current.clone();
+    expected.world.clock_origin = current.world.time;
+    expected.world.clock_origin_step = current.world.step_index;
+    assert_eq!(read, expected);
     assert_eq!(read.world.params.anderson_depth, 0);
     let (mut a, mut b) = (World::from_state(read.world), dep.world);
     for _ in 0..30 {
@@ -122,6 +126,84 @@ fn version_2_checkpoints_are_read_and_resume_bit_for_bit() {
     let mut mixed = current.clone();
     mixed.world.params.anderson_depth = 2;
     assert!(checkpoint::v2::downgrade(&mixed).is_none());
+}
+
+/// A version 3 checkpoint (before the clock origin) is read with the clock
+/// counted from its time and step, and goes on bit for bit in its bodies
+/// and contacts; its times stay within a few ulps of a run that never
+/// stopped.
+#[test]
+fn version_3_checkpoints_are_read_and_resume_bit_for_bit() {
+    let cfg = small_config();
+    let mut dep = DepositRun::new(&cfg, 4).unwrap();
+    for _ in 0..120 {
+        dep.step().unwrap();
+    }
+    let current = Checkpoint {
+        world: dep.world.state().clone(),
+        scenario: "{\"kind\": \"deposit\"}".into(),
+    };
+    let bytes = checkpoint::v3::encode(&checkpoint::v3::downgrade(&current));
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 3);
+    let read = checkpoint::decode(&bytes, std::path::Path::new("v3.bin")).unwrap();
+    assert_eq!(read.world.clock_origin, current.world.time);
+    assert_eq!(read.world.clock_origin_step, 120);
+    assert_eq!(read.world.bodies, current.world.bodies);
+    assert_eq!(read.world.params, current.world.params);
+    let (mut a, mut b) = (World::from_state(read.world), dep.world);
+    for _ in 0..30 {
+        a.step().unwrap();
+        b.step().unwrap();
+    }
+    assert_eq!(fingerprint(&a), fingerprint(&b));
+    assert!((a.time() - b.time()).abs() <= 4.0 * f64::EPSILON * b.time());
+}
+
+/// The clock counts steps: times read as their decimals (a frame every 10
+/// steps of 1e-4 s at 0.002, not 0.0020000000000000005), with no drift
+/// after many steps, from any origin and across a change of dt.
+#[test]
+fn the_clock_counts_whole_steps_without_drift() {
+    use cdsolver::world::clock_time;
+    for (k, dt, t) in [
+        (20, 1e-4, 0.002),
+        (30, 1e-4, 0.003),
+        (9900, 1e-4, 0.99),
+        (5, 2e-4, 0.001),
+        (123_456, 2.5e-5, 3.0864),
+    ] {
+        assert_eq!(clock_time(0.0, k, dt), t, "{k} steps of {dt}");
+    }
+    // A dt that is no whole fraction of a second: k * dt, one rounding.
+    assert_eq!(clock_time(0.0, 7, 3e-4 / 7.0), 7.0 * (3e-4 / 7.0));
+    assert_eq!(clock_time(0.5, 10, 1e-4), 0.501);
+    let mut params = Parameters {
+        dt: 1e-4,
+        ..Parameters::default()
+    };
+    let mut w = World::new(params.clone()).unwrap();
+    w.add_disk(0.0, 1.0, 0.01, false).unwrap();
+    let mut summed = 0.0;
+    for _ in 0..9900 {
+        summed += 1e-4;
+        w.step().unwrap();
+    }
+    assert_ne!(
+        summed, 0.99,
+        "a sum of dt drifts: the case the clock is for"
+    );
+    assert_eq!(w.time(), 0.99);
+    w.set_time(0.0).unwrap();
+    for _ in 0..30 {
+        w.step().unwrap();
+    }
+    assert_eq!(w.time(), 0.003);
+    params.dt = 2e-4;
+    w.set_params(params).unwrap();
+    for _ in 0..5 {
+        w.step().unwrap();
+    }
+    assert_eq!(w.time(), 0.004);
 }
 
 #[test]

@@ -44,7 +44,11 @@ fn deposit_and_collapse_write_complete_run_directories() {
     assert_eq!(frames.len(), 21 * 150);
     assert_eq!(*frames.frame.first().unwrap(), 0);
     assert_eq!(*frames.frame.last().unwrap(), 20);
-    assert!((frames.t.last().unwrap() - 0.02).abs() < 1e-12);
+    // The clock counts steps: frame k is at k ms to the last bit.
+    for (&k, &t) in frames.frame.iter().zip(&frames.t) {
+        assert_eq!(t, k as f64 / 1000.0, "frame {k}");
+    }
+    assert_eq!(read_meta(&run).unwrap()["end_time"], 0.02);
     let meta = read_meta(&run).unwrap();
     assert_eq!(meta["bond"], 10.0);
     assert_eq!(meta["H"].as_f64().unwrap(), h);
@@ -75,12 +79,25 @@ fn killed_and_resumed_run_equals_the_uninterrupted_one() {
     };
     assert!(runs::collapse(&dep, 20.0, 0.03, &killed, &mut opts).is_err());
     assert_eq!(read_meta(&killed).unwrap()["status"], "running");
+    // What a SIGKILL mid-write leaves: temp files of another process.
+    let other = std::process::id().wrapping_add(1);
+    let stale = [
+        format!("run.json.tmp-{other}"),
+        format!("steps.parquet.tmp-{other}"),
+        format!(".checkpoint.bin.tmp-{other}"),
+    ];
+    for name in &stale {
+        std::fs::write(killed.join(name), b"half a file").unwrap();
+    }
     let mut opts = RunOptions {
         frames_per_part: 4,
         ..RunOptions::default()
     };
     let s = runs::resume(&killed, &mut opts).unwrap();
     assert_eq!(s.status, "complete");
+    for name in &stale {
+        assert!(!killed.join(name).exists(), "{name} left behind");
+    }
     let a = read_frames(&straight).unwrap();
     let b = read_frames(&killed).unwrap();
     assert_eq!(a.frame, b.frame, "no gap, no duplicate frame");
@@ -89,6 +106,7 @@ fn killed_and_resumed_run_equals_the_uninterrupted_one() {
         (&a.y, &b.y),
         (&a.vx, &b.vx),
         (&a.omega, &b.omega),
+        (&a.t, &b.t),
     ] {
         assert!(
             u.iter().zip(v).all(|(p, q)| p.to_bits() == q.to_bits()),
