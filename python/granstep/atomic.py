@@ -9,11 +9,12 @@ readable as a plain ``open()`` would have made it (``mkstemp`` alone gives
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["umask_mode", "write_atomic", "write_text_atomic"]
+__all__ = ["remove_stale_temps", "umask_mode", "write_atomic", "write_text_atomic"]
 
 
 def umask_mode() -> int:
@@ -49,3 +50,22 @@ def write_atomic(
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` atomically."""
     return write_atomic(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def remove_stale_temps(directory: str | os.PathLike[str], names: list[str]) -> list[Path]:
+    """Remove the temporary files that writers of ``names`` killed mid-write
+    (SIGKILL, a node lost) left in ``directory``: ``mkstemp``'s
+    ``.{name}.<8 characters>`` followed by ``.tmp`` or the name's own ending.
+
+    Call it only while no other process writes there (a sweep holds its lock).
+    Returns the files removed."""
+    removed = []
+    root = Path(directory)
+    for name in names:
+        ending = re.escape(Path(name).suffix) if Path(name).suffix else r"\.tmp"
+        pattern = re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]{{8}}(\.tmp|{ending})")
+        for p in root.glob(f".{name}.*"):
+            if pattern.fullmatch(p.name) and p.is_file():
+                p.unlink(missing_ok=True)
+                removed.append(p)
+    return removed

@@ -44,7 +44,7 @@ import polars as pl
 
 from granstep._validate import is_integer, is_number
 from granstep.analysis import write_parquet_atomic
-from granstep.atomic import write_text_atomic
+from granstep.atomic import remove_stale_temps, write_text_atomic
 from granstep.config import StepConfig, toml_dumps
 
 __all__ = [
@@ -864,6 +864,8 @@ def run_sweep(
         (log or (lambda m: print(m, file=sys.stderr)))(oversubscribed)
     state = SweepState.plan(sweep, root)
     with _exclusive(root):
+        # A driver killed while it rewrote the catalog left a temp file.
+        remove_stale_temps(root, [SWEEP_FILE, CATALOG_FILE])
         claim_dir(sweep, root)
         state.write()
         executor = make_executor(n_jobs, scheduler)

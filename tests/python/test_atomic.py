@@ -49,3 +49,23 @@ def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path: Pat
         write_atomic(target, broken)
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_stale_temps_of_killed_writers_are_removed_and_nothing_else(tmp_path: Path) -> None:
+    from granstep.atomic import remove_stale_temps
+
+    stale = [".catalog.parquet.ab_9xk2q.tmp", ".catalog.parquet.zz0011yy.parquet"]
+    stale += [".sweep.toml.k3j4h5g6.tmp"]
+    kept = ["catalog.parquet", ".catalog.parquet.notes", ".catalog.parquet.ab_9xk2q.bak"]
+    kept += [".other.parquet.ab_9xk2q.tmp", ".sweep.toml.toolong123.tmp"]
+    for name in stale + kept:
+        (tmp_path / name).write_text("x")
+    removed = remove_stale_temps(tmp_path, ["catalog.parquet", "sweep.toml"])
+    assert sorted(p.name for p in removed) == sorted(stale)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(kept)
+    # What write_atomic itself leaves when killed mid-write has that form.
+    seen: list[str] = []
+    write_atomic(tmp_path / "catalog.parquet", lambda tmp: seen.append(Path(tmp).name))
+    assert len(seen) == 1
+    (tmp_path / seen[0]).write_text("half a file")
+    assert [p.name for p in remove_stale_temps(tmp_path, ["catalog.parquet"])] == seen

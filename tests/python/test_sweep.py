@@ -203,7 +203,11 @@ def test_compare_with_a_tolerance(local_sweep: Path, tmp_path: Path) -> None:
 def test_rerun_skips_complete_runs(local_sweep: Path) -> None:
     before = {p: p.stat().st_mtime_ns for p in (local_sweep / "runs").rglob("*") if p.is_file()}
     lines: list[str] = []
+    # As a driver killed while it rewrote the catalog leaves it: removed.
+    stale = local_sweep / ".catalog.parquet.q1w2e3r4.tmp"
+    stale.write_bytes(b"PAR1 half")
     run_sweep(tiny_sweep(jobs=1), local_sweep, progress=False, log=lines.append)
+    assert not stale.exists()
     after = {p: p.stat().st_mtime_ns for p in (local_sweep / "runs").rglob("*") if p.is_file()}
     assert before == after  # nothing rewritten
     assert len(lines) == 6 and all("already complete" in x for x in lines)
