@@ -267,4 +267,8 @@ fn checkpoints_of_inconsistent_states_are_refused_by_the_kernel() {
     assert!(e.contains("names no valid pair"), "{e}");
     let e = forge(&|s| s.params.dt = -1.0);
     assert!(e.contains("dt"), "{e}");
+    let e = forge(&|s| s.clock_origin_step = s.step_index + 1);
+    assert!(e.contains("clock origin"), "{e}");
+    let e = forge(&|s| s.clock_origin = f64::NAN);
+    assert!(e.contains("clock origin NaN"), "{e}");
 }
