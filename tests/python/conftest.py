@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
+import os
+
 import matplotlib
+from hypothesis import settings
 
 matplotlib.use("Agg")
+
+# The property tests draw the same examples on every run, so that `make
+# test` (and CI) passes or fails the same way twice; a random search is
+# `HYPOTHESIS_PROFILE=explore make test` (new examples each run, failures
+# kept in .hypothesis/ and replayed first: hypothesis's own default).
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore")
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 import numpy as np  # noqa: E402
 import polars as pl  # noqa: E402
