@@ -167,7 +167,7 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
 /// goes on bit for bit in its bodies and contacts, and its times are the
 /// checkpoint's time plus whole steps (version 3 summed `dt`, so they may
 /// differ from what version 3 would have printed by a few units in the last
-/// place).
+/// place). Version 2 has the same layout with its own parameters (`P`).
 pub mod v3 {
     use serde::{Deserialize, Serialize};
 
@@ -177,10 +177,10 @@ pub mod v3 {
     use crate::walls::WallSet;
     use rand_pcg::Pcg64;
 
-    /// [`crate::world::WorldState`] as version 3 wrote it.
+    /// [`crate::world::WorldState`] as versions 2 and 3 wrote it.
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct WorldState {
-        pub params: Parameters,
+    pub struct WorldState<P = Parameters> {
+        pub params: P,
         pub bodies: BodySet,
         pub walls: WallSet,
         pub contacts: ContactSet,
@@ -191,17 +191,17 @@ pub mod v3 {
     }
 
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct Checkpoint {
-        pub world: WorldState,
+    pub struct Checkpoint<P = Parameters> {
+        pub world: WorldState<P>,
         pub scenario: String,
     }
 
-    impl From<Checkpoint> for super::Checkpoint {
-        fn from(c: Checkpoint) -> super::Checkpoint {
+    impl<P: Into<Parameters>> From<Checkpoint<P>> for super::Checkpoint {
+        fn from(c: Checkpoint<P>) -> super::Checkpoint {
             let w = c.world;
             super::Checkpoint {
                 world: crate::world::WorldState {
-                    params: w.params,
+                    params: w.params.into(),
                     bodies: w.bodies,
                     walls: w.walls,
                     contacts: w.contacts,
@@ -217,18 +217,38 @@ pub mod v3 {
         }
     }
 
+    impl<P> Checkpoint<P> {
+        /// The same checkpoint with its parameters converted.
+        pub fn map_params<Q>(self, f: impl FnOnce(P) -> Q) -> Checkpoint<Q> {
+            let w = self.world;
+            Checkpoint {
+                world: WorldState {
+                    params: f(w.params),
+                    bodies: w.bodies,
+                    walls: w.walls,
+                    contacts: w.contacts,
+                    time: w.time,
+                    step_index: w.step_index,
+                    rng: w.rng,
+                    bonds_frozen: w.bonds_frozen,
+                },
+                scenario: self.scenario,
+            }
+        }
+    }
+
     /// The version 3 form of a current checkpoint (tests of the reader).
     pub fn downgrade(c: &super::Checkpoint) -> Checkpoint {
-        let w = &c.world;
+        let w = c.world.clone();
         Checkpoint {
             world: WorldState {
-                params: w.params.clone(),
-                bodies: w.bodies.clone(),
-                walls: w.walls.clone(),
-                contacts: w.contacts.clone(),
+                params: w.params,
+                bodies: w.bodies,
+                walls: w.walls,
+                contacts: w.contacts,
                 time: w.time,
                 step_index: w.step_index,
-                rng: w.rng.clone(),
+                rng: w.rng,
                 bonds_frozen: w.bonds_frozen,
             },
             scenario: c.scenario.clone(),
@@ -237,10 +257,13 @@ pub mod v3 {
 
     /// Encodes a version 3 file (tests of the reader).
     pub fn encode(c: &Checkpoint) -> Vec<u8> {
-        super::frame(
-            3,
-            &bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap(),
-        )
+        encode_as(3, c)
+    }
+
+    /// Encodes `c` under the header of format `version`.
+    pub(super) fn encode_as<P: Serialize>(version: u32, c: &Checkpoint<P>) -> Vec<u8> {
+        let payload = bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap();
+        super::frame(version, &payload)
     }
 }
 
@@ -250,11 +273,7 @@ pub mod v3 {
 pub mod v2 {
     use serde::{Deserialize, Serialize};
 
-    use crate::bodies::BodySet;
-    use crate::contacts::ContactSet;
     use crate::params::{BroadPhaseKind, CohesionModel, FrictionCone, Parameters, SweepOrder};
-    use crate::walls::WallSet;
-    use rand_pcg::Pcg64;
 
     /// [`ParametersV2`] and its conversions from one list of the fields,
     /// in version 2's order (the order bincode wrote them in).
@@ -312,69 +331,18 @@ pub mod v2 {
         threads: u32,
     }
 
-    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct WorldState {
-        pub params: ParametersV2,
-        pub bodies: BodySet,
-        pub walls: WallSet,
-        pub contacts: ContactSet,
-        pub time: f64,
-        pub step_index: u64,
-        pub rng: Pcg64,
-        pub bonds_frozen: bool,
-    }
-
-    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct Checkpoint {
-        pub world: WorldState,
-        pub scenario: String,
-    }
-
-    impl From<Checkpoint> for super::Checkpoint {
-        fn from(c: Checkpoint) -> super::Checkpoint {
-            let w = c.world;
-            super::Checkpoint {
-                world: crate::world::WorldState {
-                    params: w.params.into(),
-                    bodies: w.bodies,
-                    walls: w.walls,
-                    contacts: w.contacts,
-                    time: w.time,
-                    step_index: w.step_index,
-                    clock_origin: w.time,
-                    clock_origin_step: w.step_index,
-                    rng: w.rng,
-                    bonds_frozen: w.bonds_frozen,
-                },
-                scenario: c.scenario,
-            }
-        }
-    }
+    /// Version 3's layout with version 2's parameters.
+    pub type Checkpoint = super::v3::Checkpoint<ParametersV2>;
 
     /// The version 2 form of a current checkpoint whose parameters version
     /// 2 could hold (for the tests of the reader; None with Anderson on).
     pub fn downgrade(c: &super::Checkpoint) -> Option<Checkpoint> {
-        let (w, p) = (&c.world, &c.world.params);
-        (p.anderson_depth == 0).then(|| Checkpoint {
-            world: WorldState {
-                params: ParametersV2::of(p),
-                bodies: w.bodies.clone(),
-                walls: w.walls.clone(),
-                contacts: w.contacts.clone(),
-                time: w.time,
-                step_index: w.step_index,
-                rng: w.rng.clone(),
-                bonds_frozen: w.bonds_frozen,
-            },
-            scenario: c.scenario.clone(),
-        })
+        (c.world.params.anderson_depth == 0)
+            .then(|| super::v3::downgrade(c).map_params(|p| ParametersV2::of(&p)))
     }
 
     /// Encodes a version 2 file (tests of the reader).
     pub fn encode(c: &Checkpoint) -> Vec<u8> {
-        super::frame(
-            2,
-            &bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap(),
-        )
+        super::v3::encode_as(2, c)
     }
 }
