@@ -62,8 +62,8 @@ def remove_stale_temps(directory: str | os.PathLike[str], names: list[str]) -> l
     removed = []
     root = Path(directory)
     for name in names:
-        ending = re.escape(Path(name).suffix) if Path(name).suffix else r"\.tmp"
-        pattern = re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]{{8}}(\.tmp|{ending})")
+        endings = "|".join(re.escape(e) for e in {".tmp", Path(name).suffix} if e)
+        pattern = re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]{{8}}({endings})")
         for p in root.glob(f".{name}.*"):
             if pattern.fullmatch(p.name) and p.is_file():
                 p.unlink(missing_ok=True)
