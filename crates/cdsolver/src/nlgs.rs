@@ -84,7 +84,7 @@ pub struct RowArrays {
 
 impl RowArrays {
     /// Loads `rows`, in parts on the pool's threads (see [`crate::fork`]),
-    /// and checks that they name bodies below `n_bodies`.
+    /// and checks that each names two different bodies below `n_bodies`.
     fn load(&mut self, rows: &[SolverContact], n_bodies: usize, pool: Option<&rayon::ThreadPool>) {
         let n = rows.len();
         macro_rules! resize {
@@ -105,7 +105,7 @@ impl RowArrays {
         fork::for_each_part(pool, parts, |_, part| {
             let (((((rows, (bi, bj)), (nx, ny)), (inv_nn, shift_n)), cohesion), (rn, rt)) = part;
             // One pass over the rows (nine would read them nine times).
-            let mut named = 0u32;
+            let (mut named, mut twice) = (0u32, false);
             for (k, c) in rows.iter().enumerate() {
                 bi[k] = c.bi;
                 bj[k] = c.bj;
@@ -117,14 +117,15 @@ impl RowArrays {
                 rn[k] = c.rn_shifted;
                 rt[k] = c.rt;
                 named = named.max(c.bi.max(c.bj));
+                twice |= c.bi == c.bj;
             }
-            if named as usize >= n_bodies {
+            if named as usize >= n_bodies || twice {
                 in_range.store(false, Ordering::Relaxed);
             }
         });
         assert!(
             in_range.into_inner(),
-            "a row names a body beyond the {n_bodies} slots"
+            "a row names a body beyond the {n_bodies} slots, or one body twice"
         );
     }
 
@@ -366,16 +367,8 @@ impl Nlgs {
         }
     }
 
-    /// Applies the rows' current impulses to the velocities (the warm start):
-    /// must be done before the first sweep, or the packing creeps.
-    pub fn apply_impulses(&mut self) {
-        for c in &self.rows {
-            let rn = c.rn_shifted - c.cohesion_impulse;
-            push_impulse(c, &mut self.bodies, rn, c.rt);
-        }
-    }
-
-    /// Runs the NLGS loop on the solver bodies.
+    /// Runs the NLGS loop on the solver bodies, from the rows' impulses
+    /// (pushed to the bodies first: [`warm_start`]).
     pub fn solve(&mut self, s: &SolveSettings) -> SolveStats {
         let pool = self.pool.as_ref();
         let vel = &mut self.bodies[..];
@@ -387,18 +380,34 @@ impl Nlgs {
             return stats;
         }
         self.arrays.load(&self.rows, vel.len(), pool);
-        let rows = self.arrays.view();
-        mark_pairs(&self.rows, &mut self.pairs, pool);
+        let slots = Slots::of(&self.arrays);
+        mark_pairs(slots, &mut self.pairs, pool);
         let n = self.rows.len();
+        // The whole rows, or each band and then the seam.
+        let banded = self.band_ends.len() >= 2;
+        let ends = &self.band_ends;
+        let ranges = (0..if banded { ends.len() + 1 } else { 1 }).map(|b| {
+            if banded {
+                band_rows(ends, n, b)
+            } else {
+                (0, n)
+            }
+        });
+        self.walks.fill(slots, &self.pairs, ranges.clone());
+        let rows = self.arrays.view();
+        let view = BodyView {
+            ptr: vel.as_mut_ptr(),
+        };
+        for (b, range) in ranges.enumerate() {
+            let walk = self.walks.walk(&self.pairs, b, range);
+            warm_start(rows.range(range.0, range.1), walk, view);
+        }
         if s.anderson_depth > 0 {
             let (a, vel) = (&self.arrays, &*vel);
             self.anderson.start(s.anderson_depth, &a.rn, &a.rt, vel);
         }
         let anderson = &mut self.anderson;
         if self.band_ends.len() >= 2 {
-            let ends = &self.band_ends;
-            let ranges = (0..=ends.len()).map(|b| band_rows(ends, n, b));
-            self.walks.fill(&self.rows, &self.pairs, ranges);
             let stats = match &self.pool {
                 Some(pool) => {
                     let layout = BandLayout {
@@ -418,8 +427,6 @@ impl Nlgs {
             return stats;
         }
         stats.converged = false;
-        self.walks
-            .fill(&self.rows, &self.pairs, std::iter::once((0, n)));
         let walk = self.walks.walk(&self.pairs, 0, (0, n));
         let mut iter = 0u32;
         while iter < s.max_iterations {
@@ -652,17 +659,6 @@ fn pushed<L: Lanes>(nx: L, ny: L, dn: L, drt: L, bi: &[L; 4], bj: &[L; 4]) -> ([
             bj[2] - two_drt * bj[3],
         ],
     )
-}
-
-/// Pushes the impulse (dn, drt) in contact `c`'s frame to its two bodies
-/// (the warm start; the sweeps do the same inside [`local_update`]).
-fn push_impulse(c: &SolverContact, b: &mut [SolverBody], dn: f64, drt: f64) {
-    assert!((c.bi.max(c.bj) as usize) < b.len() && c.bi != c.bj);
-    let (i, j) = (c.bi as usize, c.bj as usize);
-    let (vi, vj) = pushed(c.nx, c.ny, dn, drt, &b[i].as_array(), &b[j].as_array());
-    for (k, v) in [(i, vi), (j, vj)] {
-        (b[k].vx, b[k].vy, b[k].rim) = (v[0], v[1], v[2]);
-    }
 }
 
 /// Loop constants, hoisted out of the settings so the hot loop keeps them in registers.
@@ -941,24 +937,56 @@ fn update_quad<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
 }
 
 /// Marks the rows that may be updated together with the next one:
-/// `pairs[k]` when rows `k` and `k + 1` share no body slot.
-fn mark_pairs(rows: &[SolverContact], pairs: &mut Vec<bool>, pool: Option<&rayon::ThreadPool>) {
-    let n = rows.len();
+/// `pairs[k]` when rows `k` and `k + 1` share no body slot. Read from the
+/// rows' slot arrays (`bi`, `bj` of [`RowArrays`]: 8 bytes a row, still in
+/// cache after the load, where a [`SolverContact`] is a cache line).
+fn mark_pairs(slots: Slots, pairs: &mut Vec<bool>, pool: Option<&rayon::ThreadPool>) {
+    let n = slots.len();
     pairs.resize(n, false);
     let per = fork::part_len(pool, n);
     fork::for_each_part(pool, pairs.chunks_mut(per), |t, part| {
         let first = t * per;
-        for (o, pair) in part.iter_mut().enumerate() {
-            let k = first + o;
-            *pair = k + 1 < n && share_no_body(&rows[k], &rows[k + 1]);
+        // Rows first.. against rows first + 1.., as slices (vectorised);
+        // the last row has no next one.
+        let end = (first + part.len()).min(n - 1);
+        let (bi, bj) = (&slots.bi[first..=end], &slots.bj[first..=end]);
+        let next = bi[1..].iter().zip(&bj[1..]);
+        for ((pair, (&ai, &aj)), (&ci, &cj)) in part.iter_mut().zip(bi.iter().zip(bj)).zip(next) {
+            *pair = (ai != ci) & (ai != cj) & (aj != ci) & (aj != cj);
+        }
+        if first + part.len() == n {
+            part[part.len() - 1] = false;
         }
     });
 }
 
-/// Whether two rows name four different body slots.
-#[inline]
-fn share_no_body(a: &SolverContact, b: &SolverContact) -> bool {
-    a.bi != b.bi && a.bi != b.bj && a.bj != b.bi && a.bj != b.bj
+/// The body slots of the rows in sweep order (`bi[k]`, `bj[k]` of row `k`).
+#[derive(Clone, Copy)]
+struct Slots<'a> {
+    bi: &'a [u32],
+    bj: &'a [u32],
+}
+
+impl<'a> Slots<'a> {
+    fn of(arrays: &'a RowArrays) -> Self {
+        assert_eq!(arrays.bi.len(), arrays.bj.len());
+        Slots {
+            bi: &arrays.bi,
+            bj: &arrays.bj,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.bi.len()
+    }
+
+    /// Whether rows `k` and `l` name four different body slots.
+    #[inline]
+    fn share_no_body(&self, k: usize, l: usize) -> bool {
+        let (a, b) = ((self.bi[k], self.bj[k]), (self.bi[l], self.bj[l]));
+        // `&`, not `&&`: no branch, so that loops over rows vectorise.
+        (a.0 != b.0) & (a.0 != b.1) & (a.1 != b.0) & (a.1 != b.1)
+    }
 }
 
 fn sweep<const CHECK: bool>(
@@ -1106,6 +1134,133 @@ fn sweep_with<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const Q
     acc
 }
 
+/// The warm start: every row's impulse (R~_n - h F_c, R_t) pushed to its
+/// two bodies, v = v_free + M^-1 H^T R, so that the first sweep starts
+/// from the last step's impulses (without it the packing creeps). The rows
+/// go in order along the walk, four or two at once where the walk updates
+/// them so (rows that share no body): the bits of pushing them one by one.
+fn warm_start(rows: RowsView, walk: Walk, view: BodyView) {
+    #[cfg(target_arch = "x86_64")]
+    if quads_available() {
+        // SAFETY: AVX is available.
+        return unsafe { warm_start_quads(rows, walk, view) };
+    }
+    warm_start_with::<false>(rows, walk, view)
+}
+
+/// [`warm_start_with`] with quads, compiled for AVX.
+///
+/// # Safety
+/// AVX must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn warm_start_quads(rows: RowsView, walk: Walk, view: BodyView) {
+    warm_start_with::<true>(rows, walk, view)
+}
+
+#[inline(always)]
+fn warm_start_with<const QUADS: bool>(rows: RowsView, walk: Walk, view: BodyView) {
+    let n = rows.len;
+    assert_eq!(n, walk.pairs.len());
+    assert_eq!(n, walk.quads.len());
+    let mut k = 0;
+    for &alone in walk.singles.iter().chain(std::iter::once(&(n as u32))) {
+        let alone = alone as usize;
+        // Upholds push_pair's contract: k + 1 < alone <= n.
+        assert!(k <= alone && alone <= n && (alone - k).is_multiple_of(2));
+        while k < alone {
+            if QUADS && k + 3 < alone && walk.quads[k] {
+                push_quad(rows, k, view);
+                k += 4;
+            } else {
+                push_pair(rows, k, view);
+                k += 2;
+            }
+        }
+        if alone < n {
+            push_row(rows, alone, view);
+        }
+        k = alone + 1;
+    }
+}
+
+/// Pushes row `k`'s impulse to its bodies.
+#[inline(always)]
+fn push_row(r: RowsView, k: usize, b: BodyView) {
+    debug_assert!(k < r.len);
+    // SAFETY: k < r.len (RowsView's contract).
+    let (i, j) = unsafe { (*r.bi.add(k), *r.bj.add(k)) };
+    let at = |p: *const f64| unsafe { *p.add(k) };
+    let dn = at(r.rn) - at(r.cohesion);
+    let (bi, bj) = (b.get(i).as_array(), b.get(j).as_array());
+    let (vi, vj) = pushed(at(r.nx), at(r.ny), dn, at(r.rt), &bi, &bj);
+    b.set(i, vi);
+    b.set(j, vj);
+}
+
+/// Pushes the impulses of rows `k` and `k + 1`, which share no body, one
+/// per lane.
+#[inline(always)]
+fn push_pair(r: RowsView, k: usize, b: BodyView) {
+    debug_assert!(k + 1 < r.len);
+    // SAFETY: as in update_pair.
+    let slot = |p: *const u32, l: usize| unsafe { *p.add(k + l) };
+    let (pia, pja, pib, pjb) = (
+        b.at(slot(r.bi, 0)),
+        b.at(slot(r.bj, 0)),
+        b.at(slot(r.bi, 1)),
+        b.at(slot(r.bj, 1)),
+    );
+    let body = |pa: *mut SolverBody, pb: *mut SolverBody| unsafe {
+        [
+            F64x2::gather(&(*pa).vx, &(*pb).vx),
+            F64x2::gather(&(*pa).vy, &(*pb).vy),
+            F64x2::gather(&(*pa).rim, &(*pb).rim),
+            F64x2::gather(&(*pa).inv_mass, &(*pb).inv_mass),
+        ]
+    };
+    let l = |p: *const f64| unsafe { F64x2::load(p.add(k)) };
+    let dn = l(r.rn) - l(r.cohesion);
+    let (bi, bj) = (body(pia, pib), body(pja, pjb));
+    let (vi, vj) = pushed(l(r.nx), l(r.ny), dn, l(r.rt), &bi, &bj);
+    unsafe {
+        for (pa, pb, v) in [(pia, pib, vi), (pja, pjb, vj)] {
+            v[0].scatter(&mut (*pa).vx, &mut (*pb).vx);
+            v[1].scatter(&mut (*pa).vy, &mut (*pb).vy);
+            v[2].scatter(&mut (*pa).rim, &mut (*pb).rim);
+        }
+    }
+}
+
+/// Pushes the impulses of rows `k..k + 4`, which share no body, one per
+/// lane (AVX; without it, as two pairs).
+#[inline(always)]
+fn push_quad(r: RowsView, k: usize, b: BodyView) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::lanes::F64x4;
+        debug_assert!(k + 3 < r.len);
+        // SAFETY: as in update_quad.
+        let slot = |p: *const u32, l: usize| unsafe { *p.add(k + l) };
+        let pi: [*mut f64; 4] = std::array::from_fn(|l| b.at(slot(r.bi, l)).cast::<f64>());
+        let pj: [*mut f64; 4] = std::array::from_fn(|l| b.at(slot(r.bj, l)).cast::<f64>());
+        unsafe {
+            let bi = F64x4::load_transposed(pi.map(|p| p.cast_const()));
+            let bj = F64x4::load_transposed(pj.map(|p| p.cast_const()));
+            let l = |p: *const f64| F64x4::load(p.add(k));
+            let dn = l(r.rn) - l(r.cohesion);
+            let (vi, vj) = pushed(l(r.nx), l(r.ny), dn, l(r.rt), &bi, &bj);
+            F64x4::store_transposed([vi[0], vi[1], vi[2], bi[3]], pi);
+            F64x4::store_transposed([vj[0], vj[1], vj[2], bj[3]], pj);
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        push_pair(r, k, b);
+        push_pair(r, k + 2, b);
+    }
+}
+
 /// How a forward sweep of a range of rows goes: `pairs` (see
 /// [`mark_pairs`]) and, from them, the rows of the range updated alone,
 /// in increasing order (positions within the range). `singles` must be
@@ -1148,36 +1303,30 @@ struct Walks {
 
 impl Walks {
     /// The walks of `ranges` of `rows` (in place: the vectors are reused).
-    fn fill(
-        &mut self,
-        rows: &[SolverContact],
-        pairs: &[bool],
-        ranges: impl Iterator<Item = (usize, usize)>,
-    ) {
-        assert_eq!(rows.len(), pairs.len());
+    fn fill(&mut self, slots: Slots, pairs: &[bool], ranges: impl Iterator<Item = (usize, usize)>) {
+        assert_eq!(slots.len(), pairs.len());
         self.singles.clear();
         self.ends.clear();
         self.quads.clear();
-        self.quads.resize(rows.len(), false);
+        self.quads.resize(slots.len(), false);
+        // quads[g]: rows g..g + 4 share no body, for every g at once
+        // (vectorised; the sweeps read it only where the walk takes two
+        // pairs in a row within a range, see sweep_with).
+        let n = slots.len();
+        if n >= 4 {
+            let free = |a, b| slots.share_no_body(a, b);
+            for (g, quad) in self.quads[..n - 3].iter_mut().enumerate() {
+                *quad = pairs[g]
+                    & pairs[g + 1]
+                    & pairs[g + 2]
+                    & free(g, g + 2)
+                    & free(g, g + 3)
+                    & free(g + 1, g + 3);
+            }
+        }
         for (lo, hi) in ranges {
-            let first = self.singles.len();
             forward_singles(&pairs[lo..hi], &mut self.singles);
             self.ends.push(self.singles.len());
-            // Between two singles the walk updates pairs k, k + 2, ...; at
-            // each, whether the pair and the next share no body (a quad).
-            let mut k = 0;
-            let ends = self.singles[first..].iter().map(|&a| a as usize);
-            for alone in ends.chain(std::iter::once(hi - lo)) {
-                while k + 3 < alone {
-                    let (g, r) = (lo + k, &rows[lo + k..lo + k + 4]);
-                    self.quads[g] = pairs[g + 1]
-                        && share_no_body(&r[0], &r[2])
-                        && share_no_body(&r[0], &r[3])
-                        && share_no_body(&r[1], &r[3]);
-                    k += 2;
-                }
-                k = alone + 1;
-            }
         }
     }
 
@@ -1746,6 +1895,13 @@ mod tests {
     }
 
     /// Runs `f` on `rows` in the sweeps' layout, then writes the impulses back.
+    /// The rows' arrays as a solve loads them (for their slots).
+    fn loaded(rows: &[SolverContact]) -> RowArrays {
+        let mut arrays = RowArrays::default();
+        arrays.load(rows, usize::MAX, None);
+        arrays
+    }
+
     fn with_arrays<R>(rows: &mut [SolverContact], f: impl FnOnce(RowsView) -> R) -> R {
         let mut arrays = RowArrays::default();
         arrays.load(rows, usize::MAX, None);
@@ -1786,8 +1942,8 @@ mod tests {
         assert_eq!(fields(&one), fields(&parts));
         assert_eq!(one.rn.len(), rows0.len());
         let (mut pairs_one, mut pairs_parts) = (Vec::new(), vec![true; 1000]);
-        mark_pairs(&rows0, &mut pairs_one, None);
-        mark_pairs(&rows0, &mut pairs_parts, Some(&pool));
+        mark_pairs(Slots::of(&loaded(&rows0)), &mut pairs_one, None);
+        mark_pairs(Slots::of(&loaded(&rows0)), &mut pairs_parts, Some(&pool));
         assert_eq!(pairs_one, pairs_parts);
         assert!(!pairs_one[rows0.len() - 1], "the last row has no next row");
         let (mut back_one, mut back_parts) = (rows0.clone(), rows0.clone());
@@ -1912,7 +2068,7 @@ mod tests {
         for seed in 0..4 {
             let (rows0, bodies0) = problem(seed);
             let mut pairs = Vec::new();
-            mark_pairs(&rows0, &mut pairs, None);
+            mark_pairs(Slots::of(&loaded(&rows0)), &mut pairs, None);
             let paired = pairs.iter().filter(|&&p| p).count();
             assert!(
                 paired > rows0.len() / 2,
@@ -1949,6 +2105,54 @@ mod tests {
         }
     }
 
+    /// The warm start along the walk (four and two rows at once) gives the
+    /// bits of pushing each row's impulse to its bodies one row after the
+    /// other, and the walk's quads are rows that share no body.
+    #[test]
+    fn warm_start_along_the_walk_is_the_row_by_row_push_bit_for_bit() {
+        let velocities = |b: &[SolverBody]| -> Vec<u64> {
+            b.iter()
+                .flat_map(|b| [b.vx, b.vy, b.rim])
+                .map(f64::to_bits)
+                .collect()
+        };
+        for seed in 0..4 {
+            let (rows0, bodies0) = problem(seed);
+            let mut expected = bodies0.clone();
+            for c in &rows0 {
+                let (i, j) = (c.bi as usize, c.bj as usize);
+                let rn = c.rn_shifted - c.cohesion_impulse;
+                let (bi, bj) = (expected[i].as_array(), expected[j].as_array());
+                let (vi, vj) = pushed(c.nx, c.ny, rn, c.rt, &bi, &bj);
+                for (k, v) in [(i, vi), (j, vj)] {
+                    (expected[k].vx, expected[k].vy, expected[k].rim) = (v[0], v[1], v[2]);
+                }
+            }
+            let mut arrays = loaded(&rows0);
+            let mut pairs = Vec::new();
+            mark_pairs(Slots::of(&arrays), &mut pairs, None);
+            let mut walks = Walks::default();
+            let whole = (0, rows0.len());
+            walks.fill(Slots::of(&arrays), &pairs, std::iter::once(whole));
+            let quads = walks.quads.iter().filter(|&&q| q).count();
+            assert!(quads > rows0.len() / 4, "{quads} quads");
+            for k in (0..rows0.len()).filter(|&k| walks.quads[k]) {
+                let mut slots: Vec<u32> =
+                    rows0[k..k + 4].iter().flat_map(|c| [c.bi, c.bj]).collect();
+                slots.sort_unstable();
+                slots.dedup();
+                assert_eq!(slots.len(), 8, "quad at {k}");
+            }
+            let mut bodies = bodies0.clone();
+            let view = BodyView {
+                ptr: bodies.as_mut_ptr(),
+            };
+            warm_start(arrays.view(), walks.walk(&pairs, 0, whole), view);
+            assert_eq!(velocities(&bodies), velocities(&expected), "seed {seed}");
+            assert_ne!(velocities(&bodies), velocities(&bodies0));
+        }
+    }
+
     /// Updating four independent contacts at once (AVX, where the machine
     /// has it) gives the bits of updating them two by two and one by one,
     /// for every variant of the sweep and the convergence sums too.
@@ -1963,9 +2167,13 @@ mod tests {
         for seed in 0..4 {
             let (rows0, bodies0) = problem(seed);
             let mut pairs = Vec::new();
-            mark_pairs(&rows0, &mut pairs, None);
+            mark_pairs(Slots::of(&loaded(&rows0)), &mut pairs, None);
             let mut walks = Walks::default();
-            walks.fill(&rows0, &pairs, std::iter::once((0, rows0.len())));
+            walks.fill(
+                Slots::of(&loaded(&rows0)),
+                &pairs,
+                std::iter::once((0, rows0.len())),
+            );
             let quads = walks.quads.clone();
             assert!(quads.iter().filter(|&&q| q).count() > rows0.len() / 4);
             // A quad's rows share no body.
@@ -2244,7 +2452,7 @@ mod tests {
         assert!(rows[band_ends[1]..band_ends[3]].iter().any(renamed));
         assert!(rows[band_ends[3]..].iter().all(|c| !renamed(c)));
         let mut pairs = Vec::new();
-        mark_pairs(&rows, &mut pairs, None);
+        mark_pairs(Slots::of(&loaded(&rows)), &mut pairs, None);
         let layout = BandLayout {
             ends: &band_ends,
             shared_slots: &[
@@ -2283,7 +2491,7 @@ mod tests {
         assert!(unowned(&[layout.pair_slots[1], layout.pair_slots[0]]) > 0);
         let mut walks = Walks::default();
         let ranges = (0..=band_ends.len()).map(|b| band_rows(&band_ends, rows0.len(), b));
-        walks.fill(&rows, &pairs, ranges);
+        walks.fill(Slots::of(&loaded(&rows)), &pairs, ranges);
         let stats = with_arrays(&mut rows, |r| {
             let mut anderson = Anderson::default();
             solve_parallel(

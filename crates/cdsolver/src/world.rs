@@ -976,7 +976,6 @@ impl World {
             anderson_depth: p.anderson_depth,
             anderson_interval: p.anderson_interval,
         };
-        self.nlgs.apply_impulses();
         let stats = self.nlgs.solve(&settings);
         let radius = &self.state.bodies.radius;
         for ((v, &slot), &r) in self
