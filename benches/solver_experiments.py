@@ -13,7 +13,10 @@ sweeps each needs to reach Siconos' error (fc2d's natural-map residual over
 - an energy step over the last sweeps' increments D: r <- r + D c with
   D'^T W D c = -D'^T u, where D' = D but for the tangential rows of the
   sliding contacts (Petrov-Galerkin: a sliding contact's equation is
-  u_n = 0, not u_t = 0); the same over Anderson's history.
+  u_n = 0, not u_t = 0); the same over Anderson's history;
+- local passes (session 13): after each sweep, a few more over the
+  contacts whose impulse changed most and their neighbours, alone and
+  with the energy step (sweeps / sweep-equivalents of work).
 
 Needs numba beside granstep's own dependencies:
 
@@ -154,8 +157,10 @@ class Problem:
         )
 
 
-def solve(pb: Problem, accelerate, max_sweeps: int = 600) -> dict[float, int]:
-    """Sweeps to each tolerance; `accelerate(g, r, history)` may replace r."""
+def solve(pb: Problem, accelerate, max_sweeps: int = 600) -> dict[float, int | str]:
+    """Sweeps to each tolerance; `accelerate(g, r, history)` may replace r
+    (and count extra work in history["work"], sweeps: shown as
+    "sweeps/work")."""
     r, found, history = pb.r_warm.copy(), {}, {}
     for g in range(1, max_sweeps + 1):
         before = r.copy()
@@ -165,7 +170,8 @@ def solve(pb: Problem, accelerate, max_sweeps: int = 600) -> dict[float, int]:
         e = pb.error(r)
         for tol in TOLS:
             if tol not in found and e <= tol:
-                found[tol] = g
+                work = history.get("work")
+                found[tol] = g if work is None else f"{g}/{g + work:.0f}"
         if len(found) == len(TOLS):
             break
         if accelerate is not None:
@@ -208,6 +214,48 @@ def increments(depth: int, every: int, petrov: bool = True):
     return step
 
 
+@nb.njit(cache=True)
+def sweep_rows(r, ip, ix, vx, diag, q, mu, rows):
+    """The same update as `sweep`, over the contacts `rows` only."""
+    for a in rows:
+        n, t = 2 * a, 2 * a + 1
+        un, ut = q[n], q[t]
+        for p in range(ip[n], ip[n + 1]):
+            un += vx[p] * r[ix[p]]
+        for p in range(ip[t], ip[t + 1]):
+            ut += vx[p] * r[ix[p]]
+        rn = max(r[n] - un / diag[n], 0.0)
+        r[n] = rn
+        r[t] = min(max(r[t] - ut / diag[t], -mu[a] * rn), mu[a] * rn)
+
+
+def local_passes(above: float, passes: int, rings: int, energy_every: int = 0):
+    """After each sweep, `passes` more over the contacts whose change exceeds
+    `above` times the mean (and those `rings` contacts away through a shared
+    body); with `energy_every`, the Petrov-Galerkin energy step over the last
+    two sweeps' increments every that many sweeps. Counts the work in sweeps
+    (a local pass over m of k contacts: m / k; an energy step: 1/4)."""
+    w = pb.W
+    touching = (abs(w[0::2, :][:, 0::2]) + abs(w[1::2, :][:, 1::2])).tocsr()
+
+    def step(g, r, h):
+        dr = h["increments"][-1]
+        change = dr[0::2] ** 2 + dr[1::2] ** 2
+        chosen = change > above * change.mean()
+        for _ in range(rings):
+            chosen = (touching @ chosen.astype(float)) > 0
+        rows = np.nonzero(chosen)[0].astype(np.int64)
+        for _ in range(passes):
+            sweep_rows(r, w.indptr, w.indices, w.data, pb.diag, pb.q, pb.mu, rows)
+        h["work"] = h.get("work", 0.0) + passes * len(rows) / len(pb.mu)
+        if energy_every and g % energy_every == 0:
+            r = pb.energy_step(r, np.array(h["increments"][-2:]).T)
+            h["work"] += 0.25
+        return r
+
+    return step
+
+
 def stress_cells(cell_diameters: float, every: int):
     def step(g, r, h):
         if g % every:
@@ -243,8 +291,14 @@ if __name__ == "__main__":
         "energy step, Petrov-Galerkin, 3 increments, every 4": increments(3, 4),
         "energy step, Petrov-Galerkin, 8 increments, every 8": increments(8, 8),
         "energy step over Anderson's (2, 4) history": anderson(2, 4, energy=True),
+        "PG energy step, 4 increments, every 3": increments(4, 3),
+        "PG energy step, last increment, every 3": increments(1, 3),
+        "local passes: 4 over > 3x mean and 2 rings": local_passes(3, 4, 2),
+        "local passes: 2 over > 10x mean and 1 ring": local_passes(10, 2, 1),
+        "local passes (4, 3x, 2 rings) + PG energy every 4": local_passes(3, 4, 2, 4),
+        "local passes (2, 10x, 1 ring) + PG energy every 4": local_passes(10, 2, 1, 4),
     }
     for name, acc in cases.items():
         found = solve(pb, acc)
-        cells = "  ".join(f"{found.get(t, '-'):>4}" for t in TOLS)
-        print(f"{name:54s} {cells}")
+        cells = "  ".join(f"{found.get(t, '-'):>7}" for t in TOLS)
+        print(f"{name:54s} {cells}", flush=True)

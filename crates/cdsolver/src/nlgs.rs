@@ -368,7 +368,7 @@ impl Nlgs {
     }
 
     /// Runs the NLGS loop on the solver bodies, from the rows' impulses
-    /// (pushed to the bodies first: [`warm_start`]).
+    /// (pushed to the bodies first, the warm start).
     pub fn solve(&mut self, s: &SolveSettings) -> SolveStats {
         let pool = self.pool.as_ref();
         let vel = &mut self.bodies[..];
