@@ -37,6 +37,7 @@ class _Params(TypedDict):
     warm_start: bool
     anderson_depth: int
     anderson_interval: int
+    energy_interval: int
     broad_phase: Literal["bvh", "grid"]
     max_initial_overlap: float
     seed: int
@@ -86,6 +87,7 @@ class Scene:
         warm_start: bool = True,
         anderson_depth: SupportsIndex = 2,
         anderson_interval: SupportsIndex = 4,
+        energy_interval: SupportsIndex = 0,
         broad_phase: Literal["bvh", "grid"] = "bvh",
         max_initial_overlap: _Real = 1e-6,
         seed: SupportsIndex = 0,

@@ -65,6 +65,7 @@ INVALID_VALUES = [
     ("check_interval", st.integers(max_value=0) | HUGE_INT),
     ("anderson_depth", st.integers(max_value=-1) | st.integers(min_value=9) | HUGE_INT),
     ("anderson_interval", st.integers(max_value=0) | HUGE_INT),
+    ("energy_interval", st.integers(max_value=-1) | st.just(1) | HUGE_INT),
     ("seed", st.integers(max_value=-1) | st.integers(min_value=2**64)),
     ("gravity", st.tuples(NON_FINITE, st.floats()) | st.lists(st.floats(), max_size=1)),
     ("cohesion", st.text(max_size=8).filter(lambda s: s not in ("bond", "range", "irreversible"))),
@@ -99,7 +100,14 @@ def test_wrong_types_for_numbers_are_type_errors_naming_the_field(name: str, val
 @FEW
 @given(
     name=st.sampled_from(
-        ["max_iterations", "check_interval", "seed", "anderson_depth", "anderson_interval"]
+        [
+            "max_iterations",
+            "check_interval",
+            "seed",
+            "anderson_depth",
+            "anderson_interval",
+            "energy_interval",
+        ]  # fmt: skip
     ),
     value=st.floats() | st.text(max_size=3) | st.booleans() | st.none(),
 )
@@ -407,3 +415,12 @@ def test_is_number_refuses_bools_non_finite_values_and_strings(value, ok) -> Non
     from granstep._validate import is_number
 
     assert is_number(value) is ok
+
+
+def test_two_accelerations_at_once_are_refused_naming_the_choice() -> None:
+    err = raises_naming("anderson_depth", lambda: Scene(energy_interval=5, anderson_depth=2))
+    assert "one acceleration at a time" in str(err)
+    scene = Scene(energy_interval=5, anderson_depth=0)
+    assert (scene.params["energy_interval"], scene.params["anderson_depth"]) == (5, 0)
+    scene.set_params(energy_interval=0, anderson_depth=2)
+    assert (scene.params["energy_interval"], scene.params["anderson_depth"]) == (0, 2)

@@ -79,12 +79,20 @@ fn main() {
     // four, a sixth 0 to run the stages around the NLGS on one thread
     // (both the same bits), a seventh 0 for mixings that give up at their
     // first stall (the rule before session 10: other bits). PROBE_TOL sets
-    // the tolerance.
-    type Setting = (u32, u32, Option<u32>, Option<u32>, bool, bool, u32);
+    // the tolerance. A depth of "e" is the energy step every `interval`
+    // sweeps instead of mixing ("e,4").
+    type Setting = (u32, u32, Option<u32>, Option<u32>, bool, bool, u32, bool);
     let settings: Vec<Setting> = std::env::var("PROBE_AA")
         .unwrap_or("0,2".into())
         .split(';')
         .map(|x| {
+            let energy = x.starts_with("e,");
+            let x = if energy { &x[1..] } else { x };
+            let x = if energy {
+                format!("0{x}")
+            } else {
+                x.to_string()
+            };
             let v: Vec<u32> = x.split(',').map(|y| y.parse().unwrap()).collect();
             let check = v.get(2).copied().filter(|&c| c > 0);
             (
@@ -95,6 +103,7 @@ fn main() {
                 v.get(4) != Some(&0),
                 v.get(5) != Some(&0),
                 v.get(6).copied().unwrap_or(1),
+                energy,
             )
         })
         .collect();
@@ -113,11 +122,12 @@ fn main() {
         for _ in 0..rounds {
             let mut runs: Vec<CollapseRun> = settings
                 .iter()
-                .map(|&(depth, interval, check, threads, _, _, _)| {
+                .map(|&(depth, interval, check, threads, _, _, _, energy)| {
                     let mut state = ck.world.clone();
                     state.params.threads = threads.unwrap_or(t);
                     (state.params.anderson_depth, state.params.anderson_interval) =
                         (depth, interval);
+                    state.params.energy_interval = if energy { interval } else { 0 };
                     if let Some(c) = check {
                         state.params.check_interval = c;
                     }
@@ -156,7 +166,7 @@ fn main() {
                     ratios[si].push(dt[0] / dt[si]);
                 }
             }
-            for (si, &(depth, interval, check, threads, quads, parted, rule)) in
+            for (si, &(depth, interval, check, threads, quads, parted, rule, energy)) in
                 settings.iter().enumerate()
             {
                 let check = check.map_or(String::new(), |c| format!(" check {c}"));
@@ -180,8 +190,13 @@ fn main() {
                 });
                 let mut r = ratios[si].clone();
                 r.sort_by(f64::total_cmp);
+                let accel = if energy {
+                    format!("energy step every {interval}")
+                } else {
+                    format!("anderson {depth},{interval}")
+                };
                 println!(
-                    "B={bond} threads {t} anderson {depth},{interval}{check}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3}), bits {bits:016x}",
+                    "B={bond} threads {t} {accel}{check}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3}), bits {bits:016x}",
                     sweeps[si] as f64 / steps as f64,
                     time[si] / steps as f64 * 1e3,
                     r[r.len() / 2],

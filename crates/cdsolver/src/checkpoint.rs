@@ -19,9 +19,10 @@ use crate::world::WorldState;
 
 const MAGIC: &[u8; 8] = b"GSTPCKPT";
 /// Version of the checkpoint format; bumped on any change of [`WorldState`].
-/// Version 3 added the Anderson parameters, version 4 the clock's origin;
-/// version 2 and 3 files are still read (see [`v2`] and [`v3`]).
-pub const CHECKPOINT_VERSION: u32 = 4;
+/// Version 3 added the Anderson parameters, version 4 the clock's origin,
+/// version 5 the energy step's parameter; version 2, 3 and 4 files are
+/// still read (see [`v2`], [`v3`] and [`v4`]).
+pub const CHECKPOINT_VERSION: u32 = 5;
 const HEADER: usize = 8 + 4 + 8 + 4;
 
 /// What a checkpoint file holds.
@@ -112,6 +113,10 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
         let (old, used): (v3::Checkpoint, usize) =
             bincode::serde::decode_from_slice(payload, standard).map_err(undecodable)?;
         (old.into(), used)
+    } else if version == 4 {
+        let (old, used): (v4::Checkpoint, usize) =
+            bincode::serde::decode_from_slice(payload, standard).map_err(undecodable)?;
+        (old.into(), used)
     } else {
         bincode::serde::decode_from_slice(payload, standard).map_err(undecodable)?
     };
@@ -177,9 +182,12 @@ pub mod v3 {
     use crate::walls::WallSet;
     use rand_pcg::Pcg64;
 
-    /// [`crate::world::WorldState`] as versions 2 and 3 wrote it.
+    use super::v4::ParametersV4;
+
+    /// [`crate::world::WorldState`] as versions 2 and 3 wrote it (version
+    /// 3's parameters are version 4's).
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct WorldState<P = Parameters> {
+    pub struct WorldState<P = ParametersV4> {
         pub params: P,
         pub bodies: BodySet,
         pub walls: WallSet,
@@ -191,7 +199,7 @@ pub mod v3 {
     }
 
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct Checkpoint<P = Parameters> {
+    pub struct Checkpoint<P = ParametersV4> {
         pub world: WorldState<P>,
         pub scenario: String,
     }
@@ -237,12 +245,14 @@ pub mod v3 {
         }
     }
 
-    /// The version 3 form of a current checkpoint (tests of the reader).
-    pub fn downgrade(c: &super::Checkpoint) -> Checkpoint {
+    /// The version 3 form of a current checkpoint whose parameters
+    /// version 3 could hold (tests of the reader; None with the energy
+    /// step on).
+    pub fn downgrade(c: &super::Checkpoint) -> Option<Checkpoint> {
         let w = c.world.clone();
-        Checkpoint {
+        Some(Checkpoint {
             world: WorldState {
-                params: w.params,
+                params: ParametersV4::of(&w.params)?,
                 bodies: w.bodies,
                 walls: w.walls,
                 contacts: w.contacts,
@@ -252,7 +262,7 @@ pub mod v3 {
                 bonds_frozen: w.bonds_frozen,
             },
             scenario: c.scenario.clone(),
-        }
+        })
     }
 
     /// Encodes a version 3 file (tests of the reader).
@@ -292,6 +302,7 @@ pub mod v2 {
                         $($field: p.$field,)*
                         anderson_depth: 0,
                         anderson_interval: Parameters::default().anderson_interval,
+                        energy_interval: 0,
                     }
                 }
             }
@@ -337,12 +348,152 @@ pub mod v2 {
     /// The version 2 form of a current checkpoint whose parameters version
     /// 2 could hold (for the tests of the reader; None with Anderson on).
     pub fn downgrade(c: &super::Checkpoint) -> Option<Checkpoint> {
+        let v3 = super::v3::downgrade(c)?;
         (c.world.params.anderson_depth == 0)
-            .then(|| super::v3::downgrade(c).map_params(|p| ParametersV2::of(&p)))
+            .then(|| v3.map_params(|_| ParametersV2::of(&c.world.params)))
     }
 
     /// Encodes a version 2 file (tests of the reader).
     pub fn encode(c: &Checkpoint) -> Vec<u8> {
         super::v3::encode_as(2, c)
+    }
+}
+
+/// The version 4 layout (before the energy step's parameter): the current
+/// state with version 4's parameters, read into the current one with the
+/// energy step off (`energy_interval = 0`), as version 4 ran.
+pub mod v4 {
+    use serde::{Deserialize, Serialize};
+
+    use crate::bodies::BodySet;
+    use crate::contacts::ContactSet;
+    use crate::params::{BroadPhaseKind, CohesionModel, FrictionCone, Parameters, SweepOrder};
+    use crate::walls::WallSet;
+    use rand_pcg::Pcg64;
+
+    /// [`ParametersV4`] and its conversions from one list of the fields,
+    /// in version 4's order (the order bincode wrote them in).
+    macro_rules! parameters_v4 {
+        ($($field:ident: $ty:ty),* $(,)?) => {
+            /// [`Parameters`] as versions 3 and 4 wrote them.
+            #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+            pub struct ParametersV4 {
+                $(pub $field: $ty,)*
+            }
+
+            /// Versions 3 and 4 had no energy step.
+            impl From<ParametersV4> for Parameters {
+                fn from(p: ParametersV4) -> Parameters {
+                    Parameters {
+                        $($field: p.$field,)*
+                        energy_interval: 0,
+                    }
+                }
+            }
+
+            impl ParametersV4 {
+                /// The fields version 4 had, None with the energy step on.
+                pub fn of(p: &Parameters) -> Option<ParametersV4> {
+                    (p.energy_interval == 0).then(|| ParametersV4 { $($field: p.$field,)* })
+                }
+            }
+        };
+    }
+
+    parameters_v4! {
+        dt: f64,
+        theta: f64,
+        gravity: [f64; 2],
+        friction: f64,
+        restitution: f64,
+        bond_number: f64,
+        cohesion: CohesionModel,
+        cone: FrictionCone,
+        keep_distance: f64,
+        cohesion_range: f64,
+        alert_distance: f64,
+        verlet_margin: f64,
+        tolerance: f64,
+        check_interval: u32,
+        max_iterations: u32,
+        sweep_order: SweepOrder,
+        relaxation: f64,
+        warm_start: bool,
+        anderson_depth: u32,
+        anderson_interval: u32,
+        broad_phase: BroadPhaseKind,
+        max_initial_overlap: f64,
+        seed: u64,
+        density: f64,
+        threads: u32,
+    }
+
+    /// [`crate::world::WorldState`] as version 4 wrote it.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct WorldState {
+        pub params: ParametersV4,
+        pub bodies: BodySet,
+        pub walls: WallSet,
+        pub contacts: ContactSet,
+        pub time: f64,
+        pub step_index: u64,
+        pub clock_origin: f64,
+        pub clock_origin_step: u64,
+        pub rng: Pcg64,
+        pub bonds_frozen: bool,
+    }
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Checkpoint {
+        pub world: WorldState,
+        pub scenario: String,
+    }
+
+    impl From<Checkpoint> for super::Checkpoint {
+        fn from(c: Checkpoint) -> super::Checkpoint {
+            let w = c.world;
+            super::Checkpoint {
+                world: crate::world::WorldState {
+                    params: w.params.into(),
+                    bodies: w.bodies,
+                    walls: w.walls,
+                    contacts: w.contacts,
+                    time: w.time,
+                    step_index: w.step_index,
+                    clock_origin: w.clock_origin,
+                    clock_origin_step: w.clock_origin_step,
+                    rng: w.rng,
+                    bonds_frozen: w.bonds_frozen,
+                },
+                scenario: c.scenario,
+            }
+        }
+    }
+
+    /// The version 4 form of a current checkpoint whose parameters version
+    /// 4 could hold (tests of the reader; None with the energy step on).
+    pub fn downgrade(c: &super::Checkpoint) -> Option<Checkpoint> {
+        let w = c.world.clone();
+        Some(Checkpoint {
+            world: WorldState {
+                params: ParametersV4::of(&w.params)?,
+                bodies: w.bodies,
+                walls: w.walls,
+                contacts: w.contacts,
+                time: w.time,
+                step_index: w.step_index,
+                clock_origin: w.clock_origin,
+                clock_origin_step: w.clock_origin_step,
+                rng: w.rng,
+                bonds_frozen: w.bonds_frozen,
+            },
+            scenario: c.scenario.clone(),
+        })
+    }
+
+    /// Encodes a version 4 file (tests of the reader).
+    pub fn encode(c: &Checkpoint) -> Vec<u8> {
+        let payload = bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap();
+        super::frame(4, &payload)
     }
 }

@@ -19,6 +19,7 @@ pub mod bodies;
 pub mod broad_phase;
 pub mod checkpoint;
 pub mod contacts;
+pub mod energy;
 pub mod error;
 pub mod fork;
 pub mod integrator;

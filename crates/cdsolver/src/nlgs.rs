@@ -21,6 +21,7 @@ use rand::Rng;
 use rand_pcg::Pcg64;
 
 use crate::anderson::{total_dots, Anderson, Dots, MixPass, MixStep};
+use crate::energy::{EnergyStep, Schedule, Slot, StepRows};
 use crate::fork;
 use crate::lanes::{F64x2, Lanes};
 use crate::laws::{friction_bound, max, min, solve_local};
@@ -194,6 +195,38 @@ unsafe impl Send for RowsView {}
 unsafe impl Sync for RowsView {}
 
 impl RowsView {
+    /// The energy step on every row and body (see [`crate::energy`]).
+    ///
+    /// SAFETY: between sweeps only, with no other thread sweeping or
+    /// touching the bodies.
+    unsafe fn energy_step(
+        self,
+        energy: &mut EnergyStep,
+        bodies: &mut [SolverBody],
+        s: &SolveSettings,
+    ) {
+        let n = self.len;
+        let whole = |p: *const f64| unsafe { std::slice::from_raw_parts(p, n) };
+        let rows = StepRows {
+            bi: unsafe { std::slice::from_raw_parts(self.bi, n) },
+            bj: unsafe { std::slice::from_raw_parts(self.bj, n) },
+            nx: whole(self.nx),
+            ny: whole(self.ny),
+            shift_n: whole(self.shift_n),
+            cohesion: whole(self.cohesion),
+        };
+        let (rn, rt) = unsafe { self.impulses_mut() };
+        energy.step(&rows, rn, rt, bodies, s.friction, s.cone);
+    }
+
+    /// Keeps the state before a sweep for the energy step.
+    ///
+    /// SAFETY: as for [`RowsView::energy_step`].
+    unsafe fn keep_for_energy(self, energy: &mut EnergyStep, slot: Slot, bodies: &[SolverBody]) {
+        let (rn, rt) = unsafe { self.impulses_mut() };
+        energy.keep(slot, rn, rt, bodies);
+    }
+
     /// The impulses R~_n and R_t of every row, for the mixing.
     ///
     /// SAFETY: between sweeps only, with no other thread sweeping, and the
@@ -263,6 +296,8 @@ pub struct SolveSettings {
     /// Anderson mixing: sweeps mixed (0: plain NLGS) and sweeps between two mixings.
     pub anderson_depth: u32,
     pub anderson_interval: u32,
+    /// The energy step every so many sweeps (0: off; see [`crate::energy`]).
+    pub energy_interval: u32,
 }
 
 impl SolveSettings {
@@ -342,6 +377,8 @@ pub struct Nlgs {
     walks: Walks,
     /// The Anderson mixing scratch (see [`crate::anderson`]).
     anderson: Anderson,
+    /// The energy step's kept states (see [`crate::energy`]).
+    energy: EnergyStep,
     /// The pool of the parallel sweep's other threads: `threads - 1`, as
     /// the calling thread sweeps bands 0 and 1 (None: sequential).
     pub pool: Option<rayon::ThreadPool>,
@@ -407,6 +444,8 @@ impl Nlgs {
             self.anderson.start(s.anderson_depth, &a.rn, &a.rt, vel);
         }
         let anderson = &mut self.anderson;
+        let energy = &mut self.energy;
+        energy.steps = 0;
         if self.band_ends.len() >= 2 {
             let stats = match &self.pool {
                 Some(pool) => {
@@ -416,11 +455,12 @@ impl Nlgs {
                         pair_slots: &self.pair_slots,
                     };
                     let (pairs, walks) = (&self.pairs, &self.walks);
-                    solve_parallel(rows, pairs, walks, vel, layout, s, anderson, pool)
+                    solve_parallel(rows, pairs, walks, vel, layout, s, anderson, energy, pool)
                 }
                 None => {
                     let (pairs, walks) = (&self.pairs, &self.walks);
-                    solve_bands_in_turn(rows, pairs, walks, vel, &self.band_ends, s, anderson)
+                    let ends = &self.band_ends;
+                    solve_bands_in_turn(rows, pairs, walks, vel, ends, s, anderson, energy)
                 }
             };
             self.arrays.store_impulses(&mut self.rows, pool);
@@ -429,16 +469,28 @@ impl Nlgs {
         stats.converged = false;
         let walk = self.walks.walk(&self.pairs, 0, (0, n));
         let mut iter = 0u32;
+        let mut schedule = Schedule::new(s.energy_interval, s.max_iterations);
         while iter < s.max_iterations {
             iter += 1;
+            if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
+                // SAFETY: between two sweeps, on this thread only.
+                unsafe { rows.keep_for_energy(energy, slot, vel) };
+            }
             let (backward, check) = pass_kind(iter, s);
             if check {
                 let acc = sweep::<true>(rows, walk, vel, s, backward);
                 if decide(&acc, self.rows.len(), s, &mut stats) {
                     break;
                 }
+                if let Some(p) = schedule.as_mut() {
+                    p.observe(stats.residual);
+                }
             } else {
                 sweep::<false>(rows, walk, vel, s, backward);
+            }
+            if schedule.is_some_and(|p| p.steps_after(iter)) {
+                // SAFETY: as above.
+                unsafe { rows.energy_step(energy, vel, s) };
             }
             if s.mixes_after(iter) {
                 // SAFETY: between two sweeps, on this thread only.
@@ -1494,6 +1546,7 @@ pub fn private_immovables(
 /// check passes' sums per band added in band order, as every thread of
 /// [`solve_parallel`] adds them. The same bits as the parallel solve on the
 /// same bands (tested).
+#[allow(clippy::too_many_arguments)]
 fn solve_bands_in_turn(
     rows: RowsView,
     pairs: &[bool],
@@ -1502,6 +1555,7 @@ fn solve_bands_in_turn(
     band_ends: &[usize],
     s: &SolveSettings,
     anderson: &mut Anderson,
+    energy: &mut EnergyStep,
 ) -> SolveStats {
     let n_bands = band_ends.len();
     assert!(n_bands >= 2 && band_ends[n_bands - 1] <= rows.len);
@@ -1511,8 +1565,13 @@ fn solve_bands_in_turn(
     let mut partial = vec![CheckAcc::default(); n_bands + 1];
     let mut stats = SolveStats::default();
     let mut iter = 0u32;
+    let mut schedule = Schedule::new(s.energy_interval, s.max_iterations);
     while iter < s.max_iterations {
         iter += 1;
+        if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
+            // SAFETY: between two sweeps, on this thread only.
+            unsafe { rows.keep_for_energy(energy, slot, bodies) };
+        }
         let (backward, check) = pass_kind(iter, s);
         let phases = (0..n_bands).step_by(2).chain((1..n_bands).step_by(2));
         for b in phases.chain(std::iter::once(n_bands)) {
@@ -1528,6 +1587,13 @@ fn solve_bands_in_turn(
             if decide(&total, rows.len, s, &mut stats) {
                 break;
             }
+            if let Some(p) = schedule.as_mut() {
+                p.observe(stats.residual);
+            }
+        }
+        if schedule.is_some_and(|p| p.steps_after(iter)) {
+            // SAFETY: between two sweeps, on this thread only.
+            unsafe { rows.energy_step(energy, bodies, s) };
         }
         if s.mixes_after(iter) {
             // SAFETY: between two sweeps, on this thread only.
@@ -1624,6 +1690,7 @@ fn solve_parallel(
     layout: BandLayout,
     s: &SolveSettings,
     anderson: &mut Anderson,
+    energy: &mut EnergyStep,
     pool: &rayon::ThreadPool,
 ) -> SolveStats {
     let band_ends = layout.ends;
@@ -1657,6 +1724,9 @@ fn solve_parallel(
     // The mixing: the state is thread 0's alone (a lock never contended);
     // the pass and step it shares, the sums of each band (the seam last).
     let anderson = Mutex::new(anderson);
+    // The energy step's states: thread 0's alone, between barriers.
+    let energy = Mutex::new(energy);
+    let n_bodies = bodies.len();
     let mix_pass: Mutex<Option<MixPass>> = Mutex::new(None);
     let mix_step = Mutex::new(MixStep::Stand);
     let band_dots: Vec<Mutex<Dots>> = (0..=n_bands).map(|_| Mutex::new(Dots::default())).collect();
@@ -1693,8 +1763,22 @@ fn solve_parallel(
         let _poison = PoisonOnPanic(&barrier);
         let mut stats = SolveStats::default();
         let mut iter = 0u32;
+        // Every thread its own schedule, fed the same totals: all decide alike.
+        let mut schedule = Schedule::new(s.energy_interval, s.max_iterations);
+        // SAFETY: the energy step's passes run on thread 0 while the
+        // others wait at a barrier: no thread sweeps meanwhile.
+        let all_bodies = || unsafe { std::slice::from_raw_parts_mut(view.ptr, n_bodies) };
         while iter < s.max_iterations {
             iter += 1;
+            if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
+                if t == 0 {
+                    let mut e = energy.lock().unwrap();
+                    unsafe { rows.keep_for_energy(&mut e, slot, all_bodies()) };
+                }
+                if !barrier.wait() {
+                    return;
+                }
+            }
             let (backward, check) = pass_kind(iter, s);
             let parity = (iter % 2) as usize * slots;
             for phase in 0..2 {
@@ -1737,6 +1821,18 @@ fn solve_parallel(
                 let total = CheckAcc::total(parts.map(|p| *p.lock().unwrap()));
                 if decide(&total, n_rows, s, &mut stats) {
                     break;
+                }
+                if let Some(p) = schedule.as_mut() {
+                    p.observe(stats.residual);
+                }
+            }
+            if schedule.is_some_and(|p| p.steps_after(iter)) {
+                if t == 0 {
+                    let mut e = energy.lock().unwrap();
+                    unsafe { rows.energy_step(&mut e, all_bodies(), s) };
+                }
+                if !barrier.wait() {
+                    return;
                 }
             }
             if s.mixes_after(iter) {
@@ -2092,6 +2188,7 @@ mod tests {
                     order: SweepOrder::Natural,
                     anderson_depth: 0,
                     anderson_interval: 2,
+                    energy_interval: 0,
                 };
                 let run = |pairs: &[bool]| {
                     let no_quads = vec![false; pairs.len()];
@@ -2201,6 +2298,7 @@ mod tests {
                     order: SweepOrder::Natural,
                     anderson_depth: 0,
                     anderson_interval: 2,
+                    energy_interval: 0,
                 };
                 let run = |pairs: &[bool], quads: &[bool]| {
                     five_sweeps(&rows0, &bodies0, pairs, quads, &s, false)
@@ -2315,6 +2413,7 @@ mod tests {
                 order: SweepOrder::Banded,
                 anderson_depth: depth,
                 anderson_interval: interval,
+                energy_interval: 0,
             };
             let stats = nlgs.solve(&s);
             let a = &nlgs.anderson;
@@ -2423,6 +2522,7 @@ mod tests {
             order: SweepOrder::Natural,
             anderson_depth: 0,
             anderson_interval: 2,
+            energy_interval: 0,
         };
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
@@ -2494,6 +2594,7 @@ mod tests {
         walks.fill(Slots::of(&loaded(&rows)), &pairs, ranges);
         let stats = with_arrays(&mut rows, |r| {
             let mut anderson = Anderson::default();
+            let mut energy = EnergyStep::default();
             solve_parallel(
                 r,
                 &pairs,
@@ -2502,6 +2603,7 @@ mod tests {
                 layout,
                 &s,
                 &mut anderson,
+                &mut energy,
                 &pool,
             )
         });

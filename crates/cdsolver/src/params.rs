@@ -119,6 +119,13 @@ pub struct Parameters {
     pub anderson_depth: u32,
     /// Sweeps between two Anderson mixings, >= 1. Default 4.
     pub anderson_interval: u32,
+    /// The energy step instead of Anderson mixing: every `energy_interval`
+    /// sweeps the impulses move along the last two sweeps' increments by
+    /// the combination that makes the contact velocities orthogonal to
+    /// them (see `energy.rs`); 0 turns it off, and otherwise it is at
+    /// least 2 and `anderson_depth` must be 0 (one acceleration at a
+    /// time). Default 0.
+    pub energy_interval: u32,
     /// Broad phase. Default `bvh`.
     pub broad_phase: BroadPhaseKind,
     /// Largest overlap accepted in a configuration given by the user, in metres. Default 1e-6.
@@ -160,6 +167,7 @@ impl Default for Parameters {
             warm_start: true,
             anderson_depth: 2,
             anderson_interval: 4,
+            energy_interval: 0,
             broad_phase: BroadPhaseKind::Bvh,
             max_initial_overlap: 1e-6,
             seed: 0,
@@ -214,6 +222,24 @@ impl Parameters {
         }
         if self.anderson_interval == 0 {
             return Err(CdError::invalid("anderson_interval", 0, "an integer >= 1"));
+        }
+        if self.energy_interval == 1 {
+            return Err(CdError::invalid(
+                "energy_interval",
+                1,
+                "0 (off) or an integer >= 2 (the step needs two sweeps' increments)",
+            ));
+        }
+        if self.energy_interval > 0 && self.anderson_depth > 0 {
+            return Err(CdError::invalid(
+                "anderson_depth",
+                self.anderson_depth,
+                format!(
+                    "0 with energy_interval = {} (one acceleration at a time: \
+                     energy_interval = 0 for Anderson mixing)",
+                    self.energy_interval
+                ),
+            ));
         }
         non_negative("max_initial_overlap", self.max_initial_overlap)?;
         positive("density", self.density)?;

@@ -975,6 +975,7 @@ impl World {
             order: p.sweep_order,
             anderson_depth: p.anderson_depth,
             anderson_interval: p.anderson_interval,
+            energy_interval: p.energy_interval,
         };
         let stats = self.nlgs.solve(&settings);
         let radius = &self.state.bodies.radius;

@@ -128,6 +128,40 @@ fn version_2_checkpoints_are_read_and_resume_bit_for_bit() {
     assert!(checkpoint::v2::downgrade(&mixed).is_none());
 }
 
+/// A version 4 checkpoint (before the energy step's parameter) is read with
+/// the energy step off, as version 4 ran, and goes on bit for bit; one with
+/// the energy step on has no version 4 form.
+#[test]
+fn version_4_checkpoints_are_read_and_resume_bit_for_bit() {
+    let cfg = small_config();
+    let mut dep = DepositRun::new(&cfg, 4).unwrap();
+    for _ in 0..120 {
+        dep.step().unwrap();
+    }
+    let mut current = Checkpoint {
+        world: dep.world.state().clone(),
+        scenario: "{\"kind\": \"deposit\"}".into(),
+    };
+    assert_eq!(current.world.params.energy_interval, 0);
+    let bytes = checkpoint::v4::encode(&checkpoint::v4::downgrade(&current).unwrap());
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 4);
+    let read = checkpoint::decode(&bytes, std::path::Path::new("v4.bin")).unwrap();
+    assert_eq!(read, current);
+    let (mut a, mut b) = (World::from_state(read.world), dep.world);
+    for _ in 0..30 {
+        a.step().unwrap();
+        b.step().unwrap();
+    }
+    assert_eq!(fingerprint(&a), fingerprint(&b));
+    (
+        current.world.params.energy_interval,
+        current.world.params.anderson_depth,
+    ) = (5, 0);
+    assert!(checkpoint::v4::downgrade(&current).is_none());
+    assert!(checkpoint::v3::downgrade(&current).is_none());
+    assert!(checkpoint::v2::downgrade(&current).is_none());
+}
+
 /// A version 3 checkpoint (before the clock origin) is read with the clock
 /// counted from its time and step, and goes on bit for bit in its bodies
 /// and contacts; its times stay within a few ulps of a run that never
@@ -143,7 +177,7 @@ fn version_3_checkpoints_are_read_and_resume_bit_for_bit() {
         world: dep.world.state().clone(),
         scenario: "{\"kind\": \"deposit\"}".into(),
     };
-    let bytes = checkpoint::v3::encode(&checkpoint::v3::downgrade(&current));
+    let bytes = checkpoint::v3::encode(&checkpoint::v3::downgrade(&current).unwrap());
     assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 3);
     let read = checkpoint::decode(&bytes, std::path::Path::new("v3.bin")).unwrap();
     assert_eq!(read.world.clock_origin, current.world.time);

@@ -47,7 +47,7 @@ const POSITIONAL: [&str; 9] = [
 ];
 
 /// Keyword-only constructor arguments.
-const KEYWORD_ONLY: [&str; 16] = [
+const KEYWORD_ONLY: [&str; 17] = [
     "cohesion",
     "cone",
     "keep_distance",
@@ -60,6 +60,7 @@ const KEYWORD_ONLY: [&str; 16] = [
     "warm_start",
     "anderson_depth",
     "anderson_interval",
+    "energy_interval",
     "broad_phase",
     "max_initial_overlap",
     "seed",
@@ -130,6 +131,7 @@ fn set_parameter(p: &mut Parameters, name: &str, value: &Bound<'_, PyAny>) -> Py
             p.anderson_depth = integer(value, name, 0, most)? as u32
         }
         "anderson_interval" => p.anderson_interval = count(1)?,
+        "energy_interval" => p.energy_interval = count(0)?,
         "broad_phase" => {
             p.broad_phase =
                 [BroadPhaseKind::Bvh, BroadPhaseKind::Grid][choice(value, name, &BROAD)?]
@@ -227,6 +229,7 @@ fn parameters_dict<'py>(py: Python<'py>, p: &Parameters) -> PyResult<Bound<'py, 
     d.set_item("warm_start", p.warm_start)?;
     d.set_item("anderson_depth", p.anderson_depth)?;
     d.set_item("anderson_interval", p.anderson_interval)?;
+    d.set_item("energy_interval", p.energy_interval)?;
     d.set_item(
         "broad_phase",
         enum_name(
@@ -325,8 +328,8 @@ impl Scene {
     /// density=0.1, theta=0.5, tolerance=1e-4, max_iterations=1000, *, cohesion="bond",
     /// cone="shifted", keep_distance=1e-6, cohesion_range=0.0, alert_distance=2.5e-4,
     /// verlet_margin=5e-4, check_interval=10, sweep_order="interleaved", relaxation=1.0,
-    /// warm_start=True, anderson_depth=2, anderson_interval=4, broad_phase="bvh",
-    /// max_initial_overlap=1e-6, seed=0)
+    /// warm_start=True, anderson_depth=2, anderson_interval=4, energy_interval=0,
+    /// broad_phase="bvh", max_initial_overlap=1e-6, seed=0)
     ///
     /// An empty scene. Units are SI (metres, seconds, kg per m^2 for the
     /// areal density); `bond` is the Bond number B, F_c = B m_ij |g|.
@@ -339,7 +342,7 @@ impl Scene {
                           keep_distance=1e-06, cohesion_range=0.0, alert_distance=0.00025, \
                           verlet_margin=0.0005, check_interval=10, sweep_order='interleaved', \
                           relaxation=1.0, warm_start=True, anderson_depth=2, \
-                          anderson_interval=4, broad_phase='bvh', \
+                          anderson_interval=4, energy_interval=0, broad_phase='bvh', \
                           max_initial_overlap=1e-06, seed=0)"
     )]
     fn new(args: &Bound<'_, PyTuple>, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {

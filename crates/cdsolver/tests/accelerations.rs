@@ -1,9 +1,9 @@
-//! Anderson mixing of the NLGS (`anderson.rs`, on by default): the mixed
-//! solve keeps the momentum balance of every grain exactly, converges to
-//! the same tolerance in fewer sweeps, stays near the plain solve's answer,
-//! and is bit-identical for a fixed thread count whatever the number of
-//! threads executing it; the plain NLGS (`anderson_depth = 0`) keeps the
-//! analytic cases too.
+//! The accelerations of the NLGS: Anderson mixing (`anderson.rs`) and the
+//! energy step (`energy.rs`, on by default). Each keeps the momentum
+//! balance of every grain exactly, converges to the same tolerance in
+//! fewer sweeps, stays near the plain solve's answer, and is bit-identical
+//! for a fixed thread count whatever the number of threads executing it;
+//! the analytic cases hold with each, and with the plain NLGS.
 
 use std::sync::OnceLock;
 
@@ -32,14 +32,31 @@ fn deposit() -> &'static (WorldState, DepositInfo) {
     })
 }
 
-/// Its collapse at Bond number 5 with the given solver settings.
+/// Its collapse at Bond number 5 with Anderson mixing (depth 0: the plain
+/// NLGS).
 fn collapse(depth: u32, interval: u32, threads: u32, cap: Option<u32>) -> CollapseRun {
     collapse_in(depth, interval, threads, cap, SweepOrder::Interleaved)
+}
+
+/// The same collapse with the energy step every `interval` sweeps.
+fn collapse_energy(interval: u32, threads: u32, cap: Option<u32>) -> CollapseRun {
+    collapse_with(0, 2, interval, threads, cap, SweepOrder::Interleaved)
 }
 
 fn collapse_in(
     depth: u32,
     interval: u32,
+    threads: u32,
+    cap: Option<u32>,
+    order: SweepOrder,
+) -> CollapseRun {
+    collapse_with(depth, interval, 0, threads, cap, order)
+}
+
+fn collapse_with(
+    depth: u32,
+    interval: u32,
+    energy_interval: u32,
     threads: u32,
     cap: Option<u32>,
     order: SweepOrder,
@@ -52,6 +69,7 @@ fn collapse_in(
     state.params.sweep_order = order;
     state.params.anderson_depth = depth;
     state.params.anderson_interval = interval;
+    state.params.energy_interval = energy_interval;
     state.params.threads = threads;
     let mut cfg = small_step();
     cfg.solver = state.params.clone();
@@ -96,9 +114,9 @@ fn worst_imbalance(w: &World, vx0: &[f64], vy0: &[f64]) -> f64 {
 }
 
 #[test]
-fn mixed_solves_balance_the_momentum_of_every_grain() {
-    for (depth, threads) in [(0, 1), (2, 1), (3, 2)] {
-        let mut c = collapse(depth, 2, threads, None);
+fn accelerated_solves_balance_the_momentum_of_every_grain() {
+    for (depth, energy, threads) in [(0, 0, 1), (2, 0, 1), (3, 0, 2), (0, 5, 1), (0, 4, 2)] {
+        let mut c = collapse_with(depth, 2, energy, threads, None, SweepOrder::Interleaved);
         let mut worst: f64 = 0.0;
         for _ in 0..40 {
             let (vx0, vy0) = (c.world.bodies().vx.clone(), c.world.bodies().vy.clone());
@@ -108,7 +126,7 @@ fn mixed_solves_balance_the_momentum_of_every_grain() {
         // Rounding only: velocities mixed like the impulses they follow.
         assert!(
             worst < 1e-9,
-            "depth {depth}, {threads} threads: imbalance {worst:e}"
+            "depth {depth}, energy {energy}, {threads} threads: imbalance {worst:e}"
         );
     }
 }
@@ -178,12 +196,14 @@ fn mixed_parallel_solves_converge_and_keep_their_bits_under_a_thread_cap() {
 }
 
 /// The analytic cases of `analytic_cases.rs` run with the default solver
-/// (Anderson mixing on); these keep the plain NLGS to the same laws.
+/// (the energy step on); these keep the plain NLGS and Anderson mixing to
+/// the same laws.
 fn plain() -> Parameters {
     Parameters {
         tolerance: 1e-10,
         max_iterations: 2000,
         anderson_depth: 0,
+        energy_interval: 0,
         ..Parameters::default()
     }
 }
@@ -218,5 +238,113 @@ fn anderson_parameters_out_of_range_are_refused_by_name() {
     ] {
         let e = World::new(p).err().expect("refused").to_string();
         assert!(e.contains(field), "{e}");
+    }
+}
+
+#[test]
+fn the_energy_step_reaches_the_tolerance_in_fewer_sweeps_near_the_plain_answer() {
+    let tol = Parameters::default().tolerance;
+    let (plain, _, plain_xy) = run(collapse(0, 2, 1, None));
+    let (mixed, _, _) = run(collapse(2, 4, 1, None));
+    let (energy, energy_bits, energy_xy) = run(collapse_energy(5, 1, None));
+    for (converged, residual, it) in &energy {
+        assert!(
+            *converged && *residual < tol,
+            "residual {residual} after {it}, {converged}"
+        );
+    }
+    let mean = |r: &[(bool, f64, u32)]| r.iter().map(|x| x.2 as f64).sum::<f64>() / r.len() as f64;
+    let (mp, mm, me) = (mean(&plain), mean(&mixed), mean(&energy));
+    eprintln!("sweeps per step: plain {mp}, Anderson (2, 4) {mm}, energy step every 5 {me}");
+    assert!(me < 0.6 * mp, "sweeps per step: energy {me}, plain {mp}");
+    assert!(me < mm, "sweeps per step: energy {me}, Anderson {mm}");
+    let (_, _, natural_xy) = run(collapse_in(0, 2, 1, None, SweepOrder::Natural));
+    let far = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    let (energy_far, order_far) = (far(&plain_xy, &energy_xy), far(&plain_xy, &natural_xy));
+    eprintln!(
+        "largest position differences: energy {energy_far:e} m, natural order {order_far:e} m"
+    );
+    assert!(
+        energy_far < 2.0 * order_far.max(1e-6 * R),
+        "largest position difference {energy_far:e} m, natural order {order_far:e} m"
+    );
+    let (_, again, _) = run(collapse_energy(5, 1, None));
+    assert_eq!(energy_bits, again, "bit-identical on a rerun");
+}
+
+#[test]
+fn energy_parallel_solves_converge_and_keep_their_bits_under_a_thread_cap() {
+    let tol = Parameters::default().tolerance;
+    let (three, bits, _) = run(collapse_energy(4, 3, None));
+    for (converged, residual, _) in &three {
+        assert!(*converged && *residual < tol, "residual {residual}");
+    }
+    for cap in [1, 2] {
+        let (_, capped, _) = run(collapse_energy(4, 3, Some(cap)));
+        assert_eq!(bits, capped, "3-thread layout swept by {cap}");
+    }
+}
+
+fn anderson() -> Parameters {
+    Parameters {
+        tolerance: 1e-10,
+        max_iterations: 2000,
+        anderson_depth: 2,
+        energy_interval: 0,
+        ..Parameters::default()
+    }
+}
+
+fn energy_step() -> Parameters {
+    Parameters {
+        tolerance: 1e-10,
+        max_iterations: 2000,
+        anderson_depth: 0,
+        energy_interval: 5,
+        ..Parameters::default()
+    }
+}
+
+#[test]
+fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_with_each_acceleration() {
+    common::assert_a_row_rolls_at_two_thirds_g_sin_a(anderson());
+    common::assert_a_row_rolls_at_two_thirds_g_sin_a(energy_step());
+}
+
+#[test]
+fn hanging_chains_hold_or_break_at_one_bond_with_each_acceleration() {
+    common::assert_hanging_chains_hold_or_break_at_one_bond(anderson(), 3);
+    common::assert_hanging_chains_hold_or_break_at_one_bond(energy_step(), 3);
+}
+
+#[test]
+fn energy_parameters_out_of_range_are_refused_by_name() {
+    for (p, field, says) in [
+        (
+            Parameters {
+                energy_interval: 1,
+                anderson_depth: 0,
+                ..Parameters::default()
+            },
+            "energy_interval",
+            "two sweeps",
+        ),
+        (
+            Parameters {
+                energy_interval: 5,
+                anderson_depth: 2,
+                ..Parameters::default()
+            },
+            "anderson_depth",
+            "one acceleration at a time",
+        ),
+    ] {
+        let e = World::new(p).err().expect("refused").to_string();
+        assert!(e.contains(field) && e.contains(says), "{e}");
     }
 }
