@@ -61,6 +61,8 @@ SWEEP_ORDERS = ("natural", "interleaved", "random", "forward_backward", "banded"
 RELAXATIONS = (0.9, 1.0, 1.2, 1.4)
 #: (anderson_depth, anderson_interval) of the sweeps table; depth 0 is the plain NLGS.
 ANDERSON = ((0, 2), (1, 2), (2, 2), (2, 4), (3, 6))
+#: energy_interval of the sweeps table's energy-step rows.
+ENERGY = (4, 5)
 
 
 # --------------------------------------------------------------------------- machine
@@ -984,15 +986,32 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
             s = base.copy()
             _single_thread(s)
             # The orders of the plain NLGS (Anderson mixing has its own rows).
-            s.set_params(sweep_order=order, relaxation=w, anderson_depth=0)
+            s.set_params(sweep_order=order, relaxation=w, anderson_depth=0, energy_interval=0)
             rows.append({"sweep_order": order, "relaxation": w, **_iterations_over(s, steps)})
     anderson_rows = []
     for depth, interval in ANDERSON:
         s = base.copy()
         _single_thread(s)
-        s.set_params(anderson_depth=depth, anderson_interval=interval)
+        s.set_params(anderson_depth=depth, anderson_interval=interval, energy_interval=0)
         anderson_rows.append(
-            {"anderson_depth": depth, "anderson_interval": interval, **_iterations_over(s, steps)}
+            {
+                "anderson_depth": depth,
+                "anderson_interval": interval,
+                "energy_interval": 0,
+                **_iterations_over(s, steps),
+            }
+        )
+    for every in ENERGY:
+        s = base.copy()
+        _single_thread(s)
+        s.set_params(anderson_depth=0, energy_interval=every)
+        anderson_rows.append(
+            {
+                "anderson_depth": 0,
+                "anderson_interval": s.params["anderson_interval"],
+                "energy_interval": every,
+                **_iterations_over(s, steps),
+            }
         )
     warm_rows = []
     for warm in (True, False):
@@ -1266,11 +1285,14 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append("  (* some steps hit the iteration cap)")
         for r in so.get("anderson_rows", []):
             flag = "" if r["converged_fraction"] == 1.0 else " *"
-            what = (
-                "plain NLGS"
-                if r["anderson_depth"] == 0
-                else f"Anderson depth {r['anderson_depth']}, every {r['anderson_interval']} sweeps"
-            )
+            if r.get("energy_interval", 0) > 0:
+                what = f"energy step every {r['energy_interval']} sweeps"
+            elif r["anderson_depth"] == 0:
+                what = "plain NLGS"
+            else:
+                what = (
+                    f"Anderson depth {r['anderson_depth']}, every {r['anderson_interval']} sweeps"
+                )
             lines.append(
                 f"  {what:>34} (interleaved, w=1): {r['mean_iterations']:.1f} sweeps, "
                 f"{r['ms_per_step']:.2f} ms per step{flag}"

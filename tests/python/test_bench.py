@@ -89,9 +89,12 @@ def test_quick_bench_self_and_sweep_orders(quick_bench: tuple[Path, dict]) -> No
     }
     assert all(r["mean_iterations"] >= 1 for r in rows)
     mixed = res["sweep_orders"]["anderson_rows"]
-    assert [(r["anderson_depth"], r["anderson_interval"]) for r in mixed] == list(bench.ANDERSON)
+    anderson = [(r["anderson_depth"], r["anderson_interval"]) for r in mixed[: len(bench.ANDERSON)]]
+    assert anderson == list(bench.ANDERSON)
+    assert [r["energy_interval"] for r in mixed] == [0] * len(bench.ANDERSON) + list(bench.ENERGY)
     assert all(r["converged_fraction"] == 1.0 and r["mean_iterations"] >= 1 for r in mixed)
     assert "Anderson depth 2, every 4 sweeps" in bench.format_table(res)
+    assert "energy step every 5 sweeps" in bench.format_table(res)
     warm = {r["warm_start"]: r for r in res["sweep_orders"]["warm_start_rows"]}
     assert set(warm) == {True, False}
     # Starting every step from zero impulses takes more sweeps than the warm start.

@@ -24,11 +24,12 @@
 //! velocity of the new impulses, as for Anderson mixing; a new impulse may
 //! leave its cone, and the next sweep projects it (a solve ends on a sweep).
 //!
-//! Against Anderson mixing (depth 2 every 4 sweeps) on 100 steps of the
-//! reference collapse: 90.7 -> 55.8 sweeps per step at B = 0, 121.7 ->
-//! 63.3 at B = 30 (BENCHMARKS.md, "Session 13"). The sums are taken in
-//! slot and row order on one thread, so the bits do not depend on the
-//! threads executing a solve.
+//! The default acceleration, every 5 sweeps. Against Anderson mixing
+//! (depth 2 every 4 sweeps, the default before) on 100 steps of the
+//! reference collapse: 90.7 -> 54.6 sweeps per step at B = 0, 121.7 ->
+//! 62.4 at B = 30 (BENCHMARKS.md, "Session 13: the energy step"). The sums
+//! are taken in slot and row order on one thread, so the bits do not
+//! depend on the threads executing a solve.
 
 use crate::nlgs::SolverBody;
 use crate::params::FrictionCone;
@@ -60,6 +61,20 @@ const STALL_CHECKS: u32 = 5;
 
 /// Relative Tikhonov term of the 2 x 2 system (two parallel increments).
 const REGULARISATION: f64 = 1e-12;
+
+/// Increments no larger than this fraction of the impulses are rounding
+/// noise (a packing at rest): their directions mean nothing, and a step
+/// along them, with coefficients of 1e15 and more, blew a deposit up.
+const NOISE: f64 = 1e-10;
+
+/// Two increments this close to parallel (det G <= this g00 g11) make the
+/// 2 x 2 system singular: the step then goes along the newer one alone.
+const PARALLEL: f64 = 1e-8;
+
+/// Largest coefficient of a step (a larger one is scaled down to it). In
+/// the slow tail of a solve the steps extrapolate the last increment by
+/// up to about 50; this only stops a runaway step.
+const MAX_COEFFICIENT: f64 = 100.0;
 
 /// What the step reads of the rows besides their impulses (sweep order).
 pub struct StepRows<'a> {
@@ -199,8 +214,12 @@ impl EnergyStep {
             }
         }
         g[1][0] = g[0][1];
+        // The largest impulse and the largest change of the last sweep.
+        let (mut largest, mut moved) = (0.0f64, 0.0f64);
         for k in 0..n {
             let dn = [rn[k] - b.rn[k], b.rn[k] - a.rn[k]];
+            largest = largest.max(rn[k].abs()).max(rt[k].abs());
+            moved = moved.max(dn[0].abs()).max((rt[k] - b.rt[k]).abs());
             h[0] += dn[0] * rows.shift_n[k];
             h[1] += dn[1] * rows.shift_n[k];
             let bound = match cone {
@@ -227,16 +246,27 @@ impl EnergyStep {
                 h[x] -= dt[x] * u;
             }
         }
+        if moved <= NOISE * largest || !moved.is_finite() {
+            return; // at rest: the increments are rounding noise
+        }
         let shift = REGULARISATION * (g[0][0] + g[1][1]);
         g[0][0] += shift;
         g[1][1] += shift;
         let det = g[0][0] * g[1][1] - g[0][1] * g[1][0];
-        let c = [
-            (g[0][1] * h[1] - g[1][1] * h[0]) / det,
-            (g[1][0] * h[0] - g[0][0] * h[1]) / det,
-        ];
+        let mut c = if det > PARALLEL * g[0][0] * g[1][1] {
+            [
+                (g[0][1] * h[1] - g[1][1] * h[0]) / det,
+                (g[1][0] * h[0] - g[0][0] * h[1]) / det,
+            ]
+        } else {
+            [-h[0] / g[0][0], 0.0]
+        };
         if !(c[0].is_finite() && c[1].is_finite()) {
-            return; // no increment (a converged state), or a singular system
+            return; // no increment at all
+        }
+        let size = c[0].abs().max(c[1].abs());
+        if size > MAX_COEFFICIENT {
+            c = c.map(|x| x * (MAX_COEFFICIENT / size));
         }
         self.steps += 1;
         for (r, (rb, ra)) in [(&mut *rn, (&b.rn, &a.rn)), (&mut *rt, (&b.rt, &a.rt))] {

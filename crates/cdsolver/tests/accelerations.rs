@@ -323,28 +323,41 @@ fn hanging_chains_hold_or_break_at_one_bond_with_each_acceleration() {
 }
 
 #[test]
-fn energy_parameters_out_of_range_are_refused_by_name() {
-    for (p, field, says) in [
-        (
-            Parameters {
-                energy_interval: 1,
-                anderson_depth: 0,
-                ..Parameters::default()
-            },
-            "energy_interval",
-            "two sweeps",
-        ),
-        (
-            Parameters {
-                energy_interval: 5,
-                anderson_depth: 2,
-                ..Parameters::default()
-            },
-            "anderson_depth",
-            "one acceleration at a time",
-        ),
-    ] {
-        let e = World::new(p).err().expect("refused").to_string();
-        assert!(e.contains(field) && e.contains(says), "{e}");
-    }
+fn an_energy_interval_of_one_is_refused_by_name() {
+    let p = Parameters {
+        energy_interval: 1,
+        anderson_depth: 0,
+        ..Parameters::default()
+    };
+    let e = World::new(p).err().expect("refused").to_string();
+    assert!(
+        e.contains("energy_interval") && e.contains("two sweeps"),
+        "{e}"
+    );
+}
+
+/// Anderson mixing takes precedence: with `anderson_depth > 0` the energy
+/// interval is not used (a solver table written before it existed names
+/// `anderson_depth` and must run as it did), and with both 0 the solve is
+/// the plain NLGS.
+#[test]
+fn anderson_mixing_takes_precedence_over_the_energy_step() {
+    let bits = |depth, energy| {
+        run(collapse_with(
+            depth,
+            4,
+            energy,
+            1,
+            None,
+            SweepOrder::Interleaved,
+        ))
+        .1
+    };
+    assert_eq!(
+        bits(2, 5),
+        bits(2, 0),
+        "Anderson with an energy interval set"
+    );
+    assert_ne!(bits(0, 5), bits(2, 0), "the energy step ran");
+    assert_ne!(bits(0, 5), bits(0, 0), "the energy step ran");
 }

@@ -97,7 +97,7 @@ fn checkpoint_round_trip_continues_bit_for_bit() {
 fn version_2_checkpoints_are_read_and_resume_bit_for_bit() {
     let mut cfg = small_config();
     // Version 2 had the plain NLGS only.
-    cfg.solver.anderson_depth = 0;
+    (cfg.solver.anderson_depth, cfg.solver.energy_interval) = (0, 0);
     let mut dep = DepositRun::new(&cfg, 3).unwrap();
     for _ in 0..120 {
         dep.step().unwrap();
@@ -133,7 +133,8 @@ fn version_2_checkpoints_are_read_and_resume_bit_for_bit() {
 /// the energy step on has no version 4 form.
 #[test]
 fn version_4_checkpoints_are_read_and_resume_bit_for_bit() {
-    let cfg = small_config();
+    let mut cfg = small_config();
+    (cfg.solver.anderson_depth, cfg.solver.energy_interval) = (2, 0);
     let mut dep = DepositRun::new(&cfg, 4).unwrap();
     for _ in 0..120 {
         dep.step().unwrap();
@@ -142,7 +143,7 @@ fn version_4_checkpoints_are_read_and_resume_bit_for_bit() {
         world: dep.world.state().clone(),
         scenario: "{\"kind\": \"deposit\"}".into(),
     };
-    assert_eq!(current.world.params.energy_interval, 0);
+    assert_eq!(Parameters::default().energy_interval, 5, "the default");
     let bytes = checkpoint::v4::encode(&checkpoint::v4::downgrade(&current).unwrap());
     assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 4);
     let read = checkpoint::decode(&bytes, std::path::Path::new("v4.bin")).unwrap();
@@ -168,7 +169,9 @@ fn version_4_checkpoints_are_read_and_resume_bit_for_bit() {
 /// stopped.
 #[test]
 fn version_3_checkpoints_are_read_and_resume_bit_for_bit() {
-    let cfg = small_config();
+    let mut cfg = small_config();
+    // Version 3 had Anderson mixing, not the energy step.
+    (cfg.solver.anderson_depth, cfg.solver.energy_interval) = (2, 0);
     let mut dep = DepositRun::new(&cfg, 4).unwrap();
     for _ in 0..120 {
         dep.step().unwrap();
