@@ -17,9 +17,12 @@
 //! with the impulses (v = v_free + M^-1 H^T R), so the velocity change of an
 //! increment is dV = M^-1 H^T D, and the products are sums over the bodies:
 //! D_a^T W D_b = dV_a^T M dV_b, D_a^T u = dV_a^T M v + D_a,n^T s, s the
-//! normal velocity shift of each contact (the sums over immovable bodies,
-//! whose velocities do not change, vanish with their dV). Only the sliding
-//! contacts' tangential terms are gathered row by row. The same
+//! normal velocity shift of each contact. Over immovable bodies (walls,
+//! glued grains) H^T D is not M dV, but their velocities are zero, so
+//! their terms of D^T H v vanish (were a wall ever to move, the step would
+//! be slightly off: still an acceleration, the sweeps and the test
+//! unchanged). Only the sliding contacts' tangential terms are gathered
+//! row by row. The same
 //! combination of the snapshots' body velocities is then exactly the
 //! velocity of the new impulses, as for Anderson mixing; a new impulse may
 //! leave its cone, and the next sweep projects it (a solve ends on a sweep).
@@ -29,7 +32,10 @@
 //! reference collapse: 90.7 -> 54.6 sweeps per step at B = 0, 121.7 ->
 //! 62.4 at B = 30 (BENCHMARKS.md, "Session 13: the energy step"). The sums
 //! are taken in slot and row order on one thread, so the bits do not
-//! depend on the threads executing a solve.
+//! depend on the threads executing a solve. Guards (see the constants):
+//! no step along rounding noise, the newer increment alone when the two
+//! are parallel, a cap on the coefficients, and no more steps in a solve
+//! that stalls.
 
 use crate::nlgs::SolverBody;
 use crate::params::FrictionCone;
