@@ -417,7 +417,9 @@ def test_is_number_refuses_bools_non_finite_values_and_strings(value, ok) -> Non
     assert is_number(value) is ok
 
 
-def test_the_energy_interval_round_trips_and_one_is_refused() -> None:
+def test_two_accelerations_at_once_are_refused_naming_the_choice() -> None:
+    err = raises_naming("anderson_depth", lambda: Scene(energy_interval=5))
+    assert "one acceleration at a time" in str(err)
     raises_naming("energy_interval", lambda: Scene(energy_interval=1, anderson_depth=0))
     scene = Scene(energy_interval=5, anderson_depth=0)
     assert (scene.params["energy_interval"], scene.params["anderson_depth"]) == (5, 0)

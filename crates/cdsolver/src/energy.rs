@@ -27,10 +27,12 @@
 //! velocity of the new impulses, as for Anderson mixing; a new impulse may
 //! leave its cone, and the next sweep projects it (a solve ends on a sweep).
 //!
-//! The default acceleration, every 5 sweeps. Against Anderson mixing
-//! (depth 2 every 4 sweeps, the default before) on 100 steps of the
-//! reference collapse: 90.7 -> 54.6 sweeps per step at B = 0, 121.7 ->
-//! 62.4 at B = 30 (BENCHMARKS.md, "Session 13: the energy step"). The sums
+//! On with `energy_interval = 5, anderson_depth = 0` (off by default).
+//! Against Anderson mixing (depth 2 every 4 sweeps, the default) on 100
+//! steps of the reference collapse: 90.7 -> 54.6 sweeps per step at B = 0,
+//! 121.7 -> 62.4 at B = 30; over the study's collapses 38 % fewer sweeps
+//! and 1.18x less time, but its deposits took 34 % more steps to come to
+//! rest (BENCHMARKS.md, "Session 13: the energy step"). The sums
 //! are taken in slot and row order on one thread, so the bits do not
 //! depend on the threads executing a solve. Guards (see the constants):
 //! no step along rounding noise, the newer increment alone when the two

@@ -113,22 +113,19 @@ pub struct Parameters {
     /// Warm-start persisting contacts with last step's impulses. Default true.
     pub warm_start: bool,
     /// Anderson acceleration of the NLGS: the number of past sweeps whose
-    /// outputs are mixed (see `anderson.rs`), 0 for none, at most 8. When
-    /// it is not 0 it takes precedence over the energy step. Default 0:
-    /// the energy step accelerates instead (1.6x fewer sweeps per collapse
-    /// step than Anderson mixing at depth 2 every 4 sweeps, its default
-    /// until session 13; BENCHMARKS.md, "Session 13").
+    /// outputs are mixed (see `anderson.rs`), 0 for none, at most 8.
+    /// Default 2 (2.5x fewer sweeps per collapse step, 1.8x faster
+    /// collapses; BENCHMARKS.md, "Anderson mixing").
     pub anderson_depth: u32,
     /// Sweeps between two Anderson mixings, >= 1. Default 4.
     pub anderson_interval: u32,
-    /// The energy step, when `anderson_depth` is 0: every
-    /// `energy_interval` sweeps the impulses move along the last two
-    /// sweeps' increments by the combination that makes the contact
-    /// velocities orthogonal to them (see `energy.rs`). 0 turns it off
-    /// (with `anderson_depth = 0`, the plain NLGS); otherwise at least 2.
-    /// Anderson mixing takes precedence: with `anderson_depth > 0` this
-    /// field is not used, so that a solver table written before it existed
-    /// (which names `anderson_depth`) runs as it did. Default 5.
+    /// The energy step instead of Anderson mixing: every `energy_interval`
+    /// sweeps the impulses move along the last two sweeps' increments by
+    /// the combination that makes the contact velocities orthogonal to
+    /// them (see `energy.rs`). 0 turns it off; otherwise at least 2, and
+    /// `anderson_depth` must be 0 (one acceleration at a time). Default 0:
+    /// it cuts a collapse's sweeps by 38 % but deposits take longer to come
+    /// to rest with it (BENCHMARKS.md, "Session 13: the energy step").
     pub energy_interval: u32,
     /// Broad phase. Default `bvh`.
     pub broad_phase: BroadPhaseKind,
@@ -169,9 +166,9 @@ impl Default for Parameters {
             sweep_order: SweepOrder::Interleaved,
             relaxation: 1.0,
             warm_start: true,
-            anderson_depth: 0,
+            anderson_depth: 2,
             anderson_interval: 4,
-            energy_interval: 5,
+            energy_interval: 0,
             broad_phase: BroadPhaseKind::Bvh,
             max_initial_overlap: 1e-6,
             seed: 0,
@@ -232,6 +229,17 @@ impl Parameters {
                 "energy_interval",
                 1,
                 "0 (off) or an integer >= 2 (the step needs two sweeps' increments)",
+            ));
+        }
+        if self.energy_interval > 0 && self.anderson_depth > 0 {
+            return Err(CdError::invalid(
+                "anderson_depth",
+                self.anderson_depth,
+                format!(
+                    "0 with energy_interval = {} (one acceleration at a time: \
+                     anderson_depth = 0 for the energy step)",
+                    self.energy_interval
+                ),
             ));
         }
         non_negative("max_initial_overlap", self.max_initial_overlap)?;

@@ -975,12 +975,7 @@ impl World {
             order: p.sweep_order,
             anderson_depth: p.anderson_depth,
             anderson_interval: p.anderson_interval,
-            // Anderson mixing takes precedence (see the parameter).
-            energy_interval: if p.anderson_depth > 0 {
-                0
-            } else {
-                p.energy_interval
-            },
+            energy_interval: p.energy_interval,
         };
         let stats = self.nlgs.solve(&settings);
         let radius = &self.state.bodies.radius;

@@ -1,5 +1,5 @@
-//! The accelerations of the NLGS: Anderson mixing (`anderson.rs`) and the
-//! energy step (`energy.rs`, on by default). Each keeps the momentum
+//! The accelerations of the NLGS: Anderson mixing (`anderson.rs`, on by
+//! default) and the energy step (`energy.rs`). Each keeps the momentum
 //! balance of every grain exactly, converges to the same tolerance in
 //! fewer sweeps, stays near the plain solve's answer, and is bit-identical
 //! for a fixed thread count whatever the number of threads executing it;
@@ -196,7 +196,7 @@ fn mixed_parallel_solves_converge_and_keep_their_bits_under_a_thread_cap() {
 }
 
 /// The analytic cases of `analytic_cases.rs` run with the default solver
-/// (the energy step on); these keep the plain NLGS and Anderson mixing to
+/// (Anderson mixing on); these keep the plain NLGS and the energy step to
 /// the same laws.
 fn plain() -> Parameters {
     Parameters {
@@ -336,28 +336,16 @@ fn an_energy_interval_of_one_is_refused_by_name() {
     );
 }
 
-/// Anderson mixing takes precedence: with `anderson_depth > 0` the energy
-/// interval is not used (a solver table written before it existed names
-/// `anderson_depth` and must run as it did), and with both 0 the solve is
-/// the plain NLGS.
 #[test]
-fn anderson_mixing_takes_precedence_over_the_energy_step() {
-    let bits = |depth, energy| {
-        run(collapse_with(
-            depth,
-            4,
-            energy,
-            1,
-            None,
-            SweepOrder::Interleaved,
-        ))
-        .1
+fn two_accelerations_at_once_are_refused_naming_the_choice() {
+    let p = Parameters {
+        energy_interval: 5,
+        anderson_depth: 2,
+        ..Parameters::default()
     };
-    assert_eq!(
-        bits(2, 5),
-        bits(2, 0),
-        "Anderson with an energy interval set"
+    let e = World::new(p).err().expect("refused").to_string();
+    assert!(
+        e.contains("anderson_depth") && e.contains("one acceleration at a time"),
+        "{e}"
     );
-    assert_ne!(bits(0, 5), bits(2, 0), "the energy step ran");
-    assert_ne!(bits(0, 5), bits(0, 0), "the energy step ran");
 }

@@ -143,7 +143,7 @@ fn version_4_checkpoints_are_read_and_resume_bit_for_bit() {
         world: dep.world.state().clone(),
         scenario: "{\"kind\": \"deposit\"}".into(),
     };
-    assert_eq!(Parameters::default().energy_interval, 5, "the default");
+    assert_eq!(Parameters::default().energy_interval, 0, "the default");
     let bytes = checkpoint::v4::encode(&checkpoint::v4::downgrade(&current).unwrap());
     assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 4);
     let read = checkpoint::decode(&bytes, std::path::Path::new("v4.bin")).unwrap();
