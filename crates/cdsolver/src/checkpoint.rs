@@ -167,6 +167,41 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
     decode(&bytes, path)
 }
 
+/// An old version's [`Parameters`]: its fields in that version's order (the
+/// order bincode wrote them in), read into the current parameters with the
+/// fields it lacked set to what that version ran, and back (`of`, the
+/// fields it had; the caller checks that the dropped ones were at those
+/// values).
+macro_rules! old_parameters {
+    (
+        $(#[$doc:meta])*
+        $name:ident lacks { $($absent:ident: $value:expr),* $(,)? }
+        $($field:ident: $ty:ty),* $(,)?
+    ) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        pub struct $name {
+            $(pub $field: $ty,)*
+        }
+
+        impl From<$name> for Parameters {
+            fn from(p: $name) -> Parameters {
+                Parameters {
+                    $($field: p.$field,)*
+                    $($absent: $value,)*
+                }
+            }
+        }
+
+        impl $name {
+            /// The fields this version had.
+            pub fn of(p: &Parameters) -> $name {
+                $name { $($field: p.$field,)* }
+            }
+        }
+    };
+}
+
 /// The version 3 layout (before the clock's origin), read into the current
 /// one with the clock counted from the checkpoint's time and step: the run
 /// goes on bit for bit in its bodies and contacts, and its times are the
@@ -252,7 +287,7 @@ pub mod v3 {
         let w = c.world.clone();
         Some(Checkpoint {
             world: WorldState {
-                params: ParametersV4::of(&w.params)?,
+                params: (w.params.energy_interval == 0).then(|| ParametersV4::of(&w.params))?,
                 bodies: w.bodies,
                 walls: w.walls,
                 contacts: w.contacts,
@@ -285,38 +320,14 @@ pub mod v2 {
 
     use crate::params::{BroadPhaseKind, CohesionModel, FrictionCone, Parameters, SweepOrder};
 
-    /// [`ParametersV2`] and its conversions from one list of the fields,
-    /// in version 2's order (the order bincode wrote them in).
-    macro_rules! parameters_v2 {
-        ($($field:ident: $ty:ty),* $(,)?) => {
-            /// [`Parameters`] as version 2 wrote them (same fields, same order).
-            #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-            pub struct ParametersV2 {
-                $(pub $field: $ty,)*
-            }
-
-            /// Version 2 ran the plain NLGS: no Anderson mixing.
-            impl From<ParametersV2> for Parameters {
-                fn from(p: ParametersV2) -> Parameters {
-                    Parameters {
-                        $($field: p.$field,)*
-                        anderson_depth: 0,
-                        anderson_interval: Parameters::default().anderson_interval,
-                        energy_interval: 0,
-                    }
-                }
-            }
-
-            impl ParametersV2 {
-                /// The fields version 2 had (the Anderson ones dropped).
-                fn of(p: &Parameters) -> ParametersV2 {
-                    ParametersV2 { $($field: p.$field,)* }
-                }
-            }
-        };
-    }
-
-    parameters_v2! {
+    old_parameters! {
+        /// [`Parameters`] as version 2 wrote them: no acceleration of the
+        /// NLGS, so it reads back as the plain NLGS it ran.
+        ParametersV2 lacks {
+            anderson_depth: 0,
+            anderson_interval: Parameters::default().anderson_interval,
+            energy_interval: 0,
+        }
         dt: f64,
         theta: f64,
         gravity: [f64; 2],
@@ -371,36 +382,11 @@ pub mod v4 {
     use crate::walls::WallSet;
     use rand_pcg::Pcg64;
 
-    /// [`ParametersV4`] and its conversions from one list of the fields,
-    /// in version 4's order (the order bincode wrote them in).
-    macro_rules! parameters_v4 {
-        ($($field:ident: $ty:ty),* $(,)?) => {
-            /// [`Parameters`] as versions 3 and 4 wrote them.
-            #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-            pub struct ParametersV4 {
-                $(pub $field: $ty,)*
-            }
-
-            /// Versions 3 and 4 had no energy step.
-            impl From<ParametersV4> for Parameters {
-                fn from(p: ParametersV4) -> Parameters {
-                    Parameters {
-                        $($field: p.$field,)*
-                        energy_interval: 0,
-                    }
-                }
-            }
-
-            impl ParametersV4 {
-                /// The fields version 4 had, None with the energy step on.
-                pub fn of(p: &Parameters) -> Option<ParametersV4> {
-                    (p.energy_interval == 0).then(|| ParametersV4 { $($field: p.$field,)* })
-                }
-            }
-        };
-    }
-
-    parameters_v4! {
+    old_parameters! {
+        /// [`Parameters`] as versions 3 and 4 wrote them: no energy step.
+        ParametersV4 lacks {
+            energy_interval: 0,
+        }
         dt: f64,
         theta: f64,
         gravity: [f64; 2],
@@ -476,7 +462,7 @@ pub mod v4 {
         let w = c.world.clone();
         Some(Checkpoint {
             world: WorldState {
-                params: ParametersV4::of(&w.params)?,
+                params: (w.params.energy_interval == 0).then(|| ParametersV4::of(&w.params))?,
                 bodies: w.bodies,
                 walls: w.walls,
                 contacts: w.contacts,
