@@ -868,6 +868,57 @@ fn update<const CHECK: bool, const RELAX: bool, const SHIFTED: bool>(
     }
 }
 
+/// The bodies of rows `k` and `k + 1` (which share none), for updates one
+/// row per lane: `side[0]` the rows' bodies i, `side[1]` their bodies j.
+#[derive(Clone, Copy)]
+struct PairBodies {
+    side: [[*mut SolverBody; 2]; 2],
+}
+
+impl PairBodies {
+    #[inline(always)]
+    fn of(r: RowsView, k: usize, b: BodyView) -> PairBodies {
+        debug_assert!(k + 1 < r.len);
+        // SAFETY: k + 1 < r.len (RowsView's contract); the slots are in
+        // bounds (checked once per solve) and the four distinct (mark_pairs).
+        let slot = |p: *const u32, l: usize| b.at(unsafe { *p.add(k + l) });
+        PairBodies {
+            side: [
+                [slot(r.bi, 0), slot(r.bi, 1)],
+                [slot(r.bj, 0), slot(r.bj, 1)],
+            ],
+        }
+    }
+
+    /// Side `s`'s vx, vy, rim and 1/m, one row per lane.
+    #[inline(always)]
+    fn gather(&self, s: usize) -> [F64x2; 4] {
+        let [pa, pb] = self.side[s];
+        // SAFETY: see `of`.
+        unsafe {
+            [
+                F64x2::gather(&(*pa).vx, &(*pb).vx),
+                F64x2::gather(&(*pa).vy, &(*pb).vy),
+                F64x2::gather(&(*pa).rim, &(*pb).rim),
+                F64x2::gather(&(*pa).inv_mass, &(*pb).inv_mass),
+            ]
+        }
+    }
+
+    /// Writes the new vx, vy, rim of bodies i and j.
+    #[inline(always)]
+    fn scatter(&self, vi: [F64x2; 3], vj: [F64x2; 3]) {
+        for ([pa, pb], v) in self.side.into_iter().zip([vi, vj]) {
+            // SAFETY: see `of`.
+            unsafe {
+                v[0].scatter(&mut (*pa).vx, &mut (*pb).vx);
+                v[1].scatter(&mut (*pa).vy, &mut (*pb).vy);
+                v[2].scatter(&mut (*pa).rim, &mut (*pb).rim);
+            }
+        }
+    }
+}
+
 /// Updates rows `k` and `k + 1`, which share no body, one per lane: the
 /// same bits as updating them one after the other (`k` first, or `k + 1`
 /// first with `REVERSED`, the order of the convergence sums), in about half
@@ -881,23 +932,7 @@ fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const 
     acc: &mut CheckAcc,
 ) {
     debug_assert!(k + 1 < r.len);
-    // SAFETY: k + 1 < r.len (RowsView's contract); the slots are in bounds
-    // (checked once per solve) and the four distinct (mark_pairs).
-    let slot = |p: *const u32, l: usize| unsafe { *p.add(k + l) };
-    let (pia, pja, pib, pjb) = (
-        b.at(slot(r.bi, 0)),
-        b.at(slot(r.bj, 0)),
-        b.at(slot(r.bi, 1)),
-        b.at(slot(r.bj, 1)),
-    );
-    let body = |pa: *mut SolverBody, pb: *mut SolverBody| unsafe {
-        [
-            F64x2::gather(&(*pa).vx, &(*pb).vx),
-            F64x2::gather(&(*pa).vy, &(*pb).vy),
-            F64x2::gather(&(*pa).rim, &(*pb).rim),
-            F64x2::gather(&(*pa).inv_mass, &(*pb).inv_mass),
-        ]
-    };
+    let bodies = PairBodies::of(r, k, b);
     let l = |p: *const f64| unsafe { F64x2::load(p.add(k)) };
     let x = UpdateIn {
         nx: l(r.nx),
@@ -907,19 +942,15 @@ fn update_pair<const CHECK: bool, const RELAX: bool, const SHIFTED: bool, const 
         cohesion: l(r.cohesion),
         rn: l(r.rn),
         rt: l(r.rt),
-        bi: body(pia, pib),
-        bj: body(pja, pjb),
+        bi: bodies.gather(0),
+        bj: bodies.gather(1),
     };
     let y = local_update::<F64x2, CHECK, RELAX, SHIFTED>(&x, s);
     unsafe {
         y.rn.store(r.rn.add(k));
         y.rt.store(r.rt.add(k));
-        for (pa, pb, v) in [(pia, pib, y.bi), (pja, pjb, y.bj)] {
-            v[0].scatter(&mut (*pa).vx, &mut (*pb).vx);
-            v[1].scatter(&mut (*pa).vy, &mut (*pb).vy);
-            v[2].scatter(&mut (*pa).rim, &mut (*pb).rim);
-        }
     }
+    bodies.scatter(y.bi, y.bj);
     if CHECK {
         let (dw2, wr2) = (y.dw2.lanes(), y.wr2.lanes());
         let (first, second) = if REVERSED { (1, 0) } else { (0, 1) };
@@ -1254,34 +1285,12 @@ fn push_row(r: RowsView, k: usize, b: BodyView) {
 /// per lane.
 #[inline(always)]
 fn push_pair(r: RowsView, k: usize, b: BodyView) {
-    debug_assert!(k + 1 < r.len);
-    // SAFETY: as in update_pair.
-    let slot = |p: *const u32, l: usize| unsafe { *p.add(k + l) };
-    let (pia, pja, pib, pjb) = (
-        b.at(slot(r.bi, 0)),
-        b.at(slot(r.bj, 0)),
-        b.at(slot(r.bi, 1)),
-        b.at(slot(r.bj, 1)),
-    );
-    let body = |pa: *mut SolverBody, pb: *mut SolverBody| unsafe {
-        [
-            F64x2::gather(&(*pa).vx, &(*pb).vx),
-            F64x2::gather(&(*pa).vy, &(*pb).vy),
-            F64x2::gather(&(*pa).rim, &(*pb).rim),
-            F64x2::gather(&(*pa).inv_mass, &(*pb).inv_mass),
-        ]
-    };
+    let bodies = PairBodies::of(r, k, b);
     let l = |p: *const f64| unsafe { F64x2::load(p.add(k)) };
     let dn = l(r.rn) - l(r.cohesion);
-    let (bi, bj) = (body(pia, pib), body(pja, pjb));
+    let (bi, bj) = (bodies.gather(0), bodies.gather(1));
     let (vi, vj) = pushed(l(r.nx), l(r.ny), dn, l(r.rt), &bi, &bj);
-    unsafe {
-        for (pa, pb, v) in [(pia, pib, vi), (pja, pjb, vj)] {
-            v[0].scatter(&mut (*pa).vx, &mut (*pb).vx);
-            v[1].scatter(&mut (*pa).vy, &mut (*pb).vy);
-            v[2].scatter(&mut (*pa).rim, &mut (*pb).rim);
-        }
-    }
+    bodies.scatter(vi, vj);
 }
 
 /// Pushes the impulses of rows `k..k + 4`, which share no body, one per
