@@ -148,23 +148,25 @@ fn run(mut c: CollapseRun) -> (Reports, Vec<u64>, Vec<f64>) {
     (reports, bits, xy)
 }
 
-#[test]
-fn mixing_reaches_the_tolerance_in_fewer_sweeps_near_the_plain_answer() {
+/// Every step converged to the default tolerance.
+fn assert_converged(reports: &Reports) {
     let tol = Parameters::default().tolerance;
-    let (plain, _, plain_xy) = run(collapse(0, 2, 1, None));
-    let (mixed, mixed_bits, mixed_xy) = run(collapse(2, 2, 1, None));
-    for (converged, residual, it) in plain.iter().chain(&mixed) {
+    for (converged, residual, it) in reports {
         assert!(
             *converged && *residual < tol,
             "residual {residual} after {it}, {converged}"
         );
     }
-    let mean = |r: &[(bool, f64, u32)]| r.iter().map(|x| x.2 as f64).sum::<f64>() / r.len() as f64;
-    let (mp, mm) = (mean(&plain), mean(&mixed));
-    assert!(mm < 0.75 * mp, "sweeps per step: mixed {mm}, plain {mp}");
-    // Each step's answer is only known to the tolerance, and a failing
-    // packing amplifies the difference: the mixed run must stay as near the
-    // plain one as another plain sweep order does.
+}
+
+fn mean_sweeps(r: &Reports) -> f64 {
+    r.iter().map(|x| x.2 as f64).sum::<f64>() / r.len() as f64
+}
+
+/// Each step's answer is only known to the tolerance, and a failing
+/// packing amplifies the difference: an accelerated run (`what`) must stay
+/// as near the plain one as another plain sweep order does.
+fn assert_near_the_plain_answer(plain_xy: &[f64], xy: &[f64], what: &str) {
     let (_, _, natural_xy) = run(collapse_in(0, 2, 1, None, SweepOrder::Natural));
     let far = |a: &[f64], b: &[f64]| {
         a.iter()
@@ -172,40 +174,57 @@ fn mixing_reaches_the_tolerance_in_fewer_sweeps_near_the_plain_answer() {
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f64::max)
     };
-    let (mixed_far, order_far) = (far(&plain_xy, &mixed_xy), far(&plain_xy, &natural_xy));
-    eprintln!("largest position differences: mixed {mixed_far:e} m, natural order {order_far:e} m");
+    let (run_far, order_far) = (far(plain_xy, xy), far(plain_xy, &natural_xy));
+    eprintln!("largest position differences: {what} {run_far:e} m, natural order {order_far:e} m");
     assert!(
-        mixed_far < 2.0 * order_far.max(1e-6 * R),
-        "largest position difference {mixed_far:e} m, natural order {order_far:e} m"
+        run_far < 2.0 * order_far.max(1e-6 * R),
+        "largest position difference {run_far:e} m, natural order {order_far:e} m"
     );
+}
+
+/// A 3-thread layout converges, and swept by 1 or 2 threads keeps its bits.
+fn assert_converged_and_capped(three_threads: impl Fn(Option<u32>) -> CollapseRun) {
+    let (three, bits, _) = run(three_threads(None));
+    assert_converged(&three);
+    for cap in [1, 2] {
+        let (_, capped, _) = run(three_threads(Some(cap)));
+        assert_eq!(bits, capped, "3-thread layout swept by {cap}");
+    }
+}
+
+#[test]
+fn mixing_reaches_the_tolerance_in_fewer_sweeps_near_the_plain_answer() {
+    let (plain, _, plain_xy) = run(collapse(0, 2, 1, None));
+    let (mixed, mixed_bits, mixed_xy) = run(collapse(2, 2, 1, None));
+    assert_converged(&plain);
+    assert_converged(&mixed);
+    let (mp, mm) = (mean_sweeps(&plain), mean_sweeps(&mixed));
+    assert!(mm < 0.75 * mp, "sweeps per step: mixed {mm}, plain {mp}");
+    assert_near_the_plain_answer(&plain_xy, &mixed_xy, "mixed");
     let (_, again, _) = run(collapse(2, 2, 1, None));
     assert_eq!(mixed_bits, again, "bit-identical on a rerun");
 }
 
 #[test]
 fn mixed_parallel_solves_converge_and_keep_their_bits_under_a_thread_cap() {
-    let tol = Parameters::default().tolerance;
-    let (three, bits, _) = run(collapse(2, 2, 3, None));
-    for (converged, residual, _) in &three {
-        assert!(*converged && *residual < tol, "residual {residual}");
-    }
-    for cap in [1, 2] {
-        let (_, capped, _) = run(collapse(2, 2, 3, Some(cap)));
-        assert_eq!(bits, capped, "3-thread layout swept by {cap}");
-    }
+    assert_converged_and_capped(|cap| collapse(2, 2, 3, cap));
 }
 
 /// The analytic cases of `analytic_cases.rs` run with the default solver
 /// (Anderson mixing on); these keep the plain NLGS and the energy step to
-/// the same laws.
-fn plain() -> Parameters {
+/// the same laws: a tight tolerance with the given accelerations.
+fn tight(anderson_depth: u32, energy_interval: u32) -> Parameters {
     Parameters {
         tolerance: 1e-10,
         max_iterations: 2000,
-        anderson_depth: 0,
-        energy_interval: 0,
+        anderson_depth,
+        energy_interval,
         ..Parameters::default()
     }
+}
+
+fn plain() -> Parameters {
+    tight(0, 0)
 }
 
 #[test]
@@ -243,83 +262,38 @@ fn anderson_parameters_out_of_range_are_refused_by_name() {
 
 #[test]
 fn the_energy_step_reaches_the_tolerance_in_fewer_sweeps_near_the_plain_answer() {
-    let tol = Parameters::default().tolerance;
     let (plain, _, plain_xy) = run(collapse(0, 2, 1, None));
     let (mixed, _, _) = run(collapse(2, 4, 1, None));
     let (energy, energy_bits, energy_xy) = run(collapse_energy(5, 1, None));
-    for (converged, residual, it) in &energy {
-        assert!(
-            *converged && *residual < tol,
-            "residual {residual} after {it}, {converged}"
-        );
-    }
-    let mean = |r: &[(bool, f64, u32)]| r.iter().map(|x| x.2 as f64).sum::<f64>() / r.len() as f64;
-    let (mp, mm, me) = (mean(&plain), mean(&mixed), mean(&energy));
+    assert_converged(&energy);
+    let (mp, mm, me) = (
+        mean_sweeps(&plain),
+        mean_sweeps(&mixed),
+        mean_sweeps(&energy),
+    );
     eprintln!("sweeps per step: plain {mp}, Anderson (2, 4) {mm}, energy step every 5 {me}");
     assert!(me < 0.6 * mp, "sweeps per step: energy {me}, plain {mp}");
     assert!(me < mm, "sweeps per step: energy {me}, Anderson {mm}");
-    let (_, _, natural_xy) = run(collapse_in(0, 2, 1, None, SweepOrder::Natural));
-    let far = |a: &[f64], b: &[f64]| {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max)
-    };
-    let (energy_far, order_far) = (far(&plain_xy, &energy_xy), far(&plain_xy, &natural_xy));
-    eprintln!(
-        "largest position differences: energy {energy_far:e} m, natural order {order_far:e} m"
-    );
-    assert!(
-        energy_far < 2.0 * order_far.max(1e-6 * R),
-        "largest position difference {energy_far:e} m, natural order {order_far:e} m"
-    );
+    assert_near_the_plain_answer(&plain_xy, &energy_xy, "energy");
     let (_, again, _) = run(collapse_energy(5, 1, None));
     assert_eq!(energy_bits, again, "bit-identical on a rerun");
 }
 
 #[test]
 fn energy_parallel_solves_converge_and_keep_their_bits_under_a_thread_cap() {
-    let tol = Parameters::default().tolerance;
-    let (three, bits, _) = run(collapse_energy(4, 3, None));
-    for (converged, residual, _) in &three {
-        assert!(*converged && *residual < tol, "residual {residual}");
-    }
-    for cap in [1, 2] {
-        let (_, capped, _) = run(collapse_energy(4, 3, Some(cap)));
-        assert_eq!(bits, capped, "3-thread layout swept by {cap}");
-    }
-}
-
-fn anderson() -> Parameters {
-    Parameters {
-        tolerance: 1e-10,
-        max_iterations: 2000,
-        anderson_depth: 2,
-        energy_interval: 0,
-        ..Parameters::default()
-    }
-}
-
-fn energy_step() -> Parameters {
-    Parameters {
-        tolerance: 1e-10,
-        max_iterations: 2000,
-        anderson_depth: 0,
-        energy_interval: 5,
-        ..Parameters::default()
-    }
+    assert_converged_and_capped(|cap| collapse_energy(4, 3, cap));
 }
 
 #[test]
 fn a_row_of_disks_on_an_incline_rolls_at_two_thirds_g_sin_a_with_each_acceleration() {
-    common::assert_a_row_rolls_at_two_thirds_g_sin_a(anderson());
-    common::assert_a_row_rolls_at_two_thirds_g_sin_a(energy_step());
+    common::assert_a_row_rolls_at_two_thirds_g_sin_a(tight(2, 0));
+    common::assert_a_row_rolls_at_two_thirds_g_sin_a(tight(0, 5));
 }
 
 #[test]
 fn hanging_chains_hold_or_break_at_one_bond_with_each_acceleration() {
-    common::assert_hanging_chains_hold_or_break_at_one_bond(anderson(), 3);
-    common::assert_hanging_chains_hold_or_break_at_one_bond(energy_step(), 3);
+    common::assert_hanging_chains_hold_or_break_at_one_bond(tight(2, 0), 3);
+    common::assert_hanging_chains_hold_or_break_at_one_bond(tight(0, 5), 3);
 }
 
 #[test]
