@@ -74,9 +74,10 @@ def export(deposit: Path, out: Path) -> None:
 
 
 @nb.njit(cache=True)
-def sweep(r, ip, ix, vx, diag, q, mu):
-    """One projected Gauss-Seidel sweep in contact order (fc2d's NSGS)."""
-    for a in range(len(mu)):
+def sweep_rows(r, ip, ix, vx, diag, q, mu, rows):
+    """One projected Gauss-Seidel pass over the contacts `rows`, in that
+    order (all of them in contact order: fc2d's NSGS sweep)."""
+    for a in rows:
         n, t = 2 * a, 2 * a + 1
         un, ut = q[n], q[t]
         for p in range(ip[n], ip[n + 1]):
@@ -98,12 +99,14 @@ class Problem:
         w.sort_indices()
         self.W, self.q, self.r_warm = w, d["q"].copy(), d["r_warm"].copy()
         self.diag = w.diagonal()
+        self.every = np.arange(len(self.mu))
         self.n = np.c_[d["nx"], d["ny"]]
         self.t = np.c_[-d["ny"], d["nx"]]
         self.cp, self.dm = d["contact_point"], float(d["mean_diameter"])
 
     def sweep(self, r: np.ndarray) -> None:
-        sweep(r, self.W.indptr, self.W.indices, self.W.data, self.diag, self.q, self.mu)
+        w = self.W
+        sweep_rows(r, w.indptr, w.indices, w.data, self.diag, self.q, self.mu, self.every)
 
     def error(self, r: np.ndarray) -> float:
         """fc2d's error: |r - P_K(r - (u + mu |u_t| e_n))| / |q|."""
@@ -212,21 +215,6 @@ def increments(depth: int, every: int, petrov: bool = True):
         return pb.energy_step(r, np.array(h["increments"][-depth:]).T, petrov)
 
     return step
-
-
-@nb.njit(cache=True)
-def sweep_rows(r, ip, ix, vx, diag, q, mu, rows):
-    """The same update as `sweep`, over the contacts `rows` only."""
-    for a in rows:
-        n, t = 2 * a, 2 * a + 1
-        un, ut = q[n], q[t]
-        for p in range(ip[n], ip[n + 1]):
-            un += vx[p] * r[ix[p]]
-        for p in range(ip[t], ip[t + 1]):
-            ut += vx[p] * r[ix[p]]
-        rn = max(r[n] - un / diag[n], 0.0)
-        r[n] = rn
-        r[t] = min(max(r[t] - ut / diag[t], -mu[a] * rn), mu[a] * rn)
 
 
 def local_passes(above: float, passes: int, rings: int, energy_every: int = 0):
