@@ -169,8 +169,6 @@ pub struct EnergyStep {
     /// The state after sweeps g - 2 and g - 1.
     older: Snapshot,
     newer: Snapshot,
-    /// Steps taken in the last solve (diagnostics).
-    pub steps: u32,
 }
 
 impl EnergyStep {
@@ -276,7 +274,6 @@ impl EnergyStep {
         if size > MAX_COEFFICIENT {
             c = c.map(|x| x * (MAX_COEFFICIENT / size));
         }
-        self.steps += 1;
         for (r, (rb, ra)) in [(&mut *rn, (&b.rn, &a.rn)), (&mut *rt, (&b.rt, &a.rt))] {
             for ((x, &xb), &xa) in r.iter_mut().zip(rb.iter()).zip(ra.iter()) {
                 *x += c[0] * (*x - xb) + c[1] * (xb - xa);

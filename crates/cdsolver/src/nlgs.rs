@@ -445,7 +445,6 @@ impl Nlgs {
         }
         let anderson = &mut self.anderson;
         let energy = &mut self.energy;
-        energy.steps = 0;
         if self.band_ends.len() >= 2 {
             let stats = match &self.pool {
                 Some(pool) => {
@@ -1363,7 +1362,8 @@ struct Walks {
 }
 
 impl Walks {
-    /// The walks of `ranges` of `rows` (in place: the vectors are reused).
+    /// The walks of `ranges` of the rows whose body slots are `slots` (in
+    /// place: the vectors are reused).
     fn fill(&mut self, slots: Slots, pairs: &[bool], ranges: impl Iterator<Item = (usize, usize)>) {
         assert_eq!(slots.len(), pairs.len());
         self.singles.clear();
