@@ -32,9 +32,12 @@
 //! steps of the reference collapse: 90.7 -> 54.6 sweeps per step at B = 0,
 //! 121.7 -> 62.4 at B = 30; over the study's collapses 38 % fewer sweeps
 //! and 1.18x less time, but its deposits took 34 % more steps to come to
-//! rest (BENCHMARKS.md, "Session 13: the energy step"). The sums
-//! are taken in slot and row order on one thread, so the bits do not
-//! depend on the threads executing a solve. Guards (see the constants):
+//! rest (BENCHMARKS.md, "Session 13: the energy step"). A sequential
+//! solve sums over the bodies, then the rows, in order. A banded solve
+//! (threads > 1) keeps, sums and moves each band's rows and each pair of
+//! bands' body slots on the thread that sweeps them, and adds the sums in
+//! one order ([`StepPass`], `BandedStep` in `nlgs.rs`), so the bits do not
+//! depend on how many threads execute it. Guards (see the constants):
 //! no step along rounding noise, the newer increment alone when the two
 //! are parallel, a cap on the coefficients, and no more steps in a solve
 //! that stalls.
@@ -51,13 +54,10 @@ struct Snapshot {
 }
 
 impl Snapshot {
-    fn take(&mut self, rn: &[f64], rt: &[f64], bodies: &[SolverBody]) {
-        for (to, from) in [(&mut self.rn, rn), (&mut self.rt, rt)] {
-            to.clear();
-            to.extend_from_slice(from);
-        }
-        self.bodies.clear();
-        self.bodies.extend_from_slice(bodies);
+    fn size(&mut self, n: usize, n_bodies: usize) {
+        self.rn.resize(n, 0.0);
+        self.rt.resize(n, 0.0);
+        self.bodies.resize(n_bodies, SolverBody::default());
     }
 }
 
@@ -172,17 +172,34 @@ pub struct EnergyStep {
 }
 
 impl EnergyStep {
-    /// Keeps the state before a sweep in `slot` (see [`Schedule::keeps_before`]).
-    pub fn keep(&mut self, slot: Slot, rn: &[f64], rt: &[f64], bodies: &[SolverBody]) {
-        match slot {
-            Slot::Older => &mut self.older,
-            Slot::Newer => &mut self.newer,
+    /// The kept states sized for a solve of `n` rows and `n_bodies` body
+    /// slots, as raw parts that threads keep, sum and update by ranges.
+    pub fn pass(&mut self, n: usize, n_bodies: usize) -> StepPass {
+        self.older.size(n, n_bodies);
+        self.newer.size(n, n_bodies);
+        let parts =
+            |s: &mut Snapshot| (s.rn.as_mut_ptr(), s.rt.as_mut_ptr(), s.bodies.as_mut_ptr());
+        StepPass {
+            n,
+            n_bodies,
+            older: parts(&mut self.older),
+            newer: parts(&mut self.newer),
         }
-        .take(rn, rt, bodies);
     }
 
-    /// The step after a sweep: `rn`, `rt` and `bodies` are the state it
-    /// left, the two kept states those of the sweeps before.
+    /// Keeps the state before a sweep in `slot` (see [`Schedule::keeps_before`]).
+    pub fn keep(&mut self, slot: Slot, rn: &[f64], rt: &[f64], bodies: &[SolverBody]) {
+        let pass = self.pass(rn.len(), bodies.len());
+        // SAFETY: the whole state, from an exclusive borrow of the kept states.
+        unsafe {
+            pass.keep_rows(slot, rn, rt, 0);
+            pass.keep_bodies(slot, bodies, 0);
+        }
+    }
+
+    /// The step after a sweep, on one thread: `rn`, `rt` and `bodies` are
+    /// the state it left, the two kept states those of the sweeps before.
+    /// The sums run over the bodies, then over the rows, in order.
     pub fn step(
         &mut self,
         rows: &StepRows,
@@ -192,15 +209,147 @@ impl EnergyStep {
         friction: f64,
         cone: FrictionCone,
     ) {
-        let (a, b) = (&self.older, &self.newer);
-        let n = rn.len();
-        assert!(rt.len() == n && a.rn.len() == n && b.rn.len() == n);
-        assert!(rows.bi.len() == n && rows.shift_n.len() == n && rows.cohesion.len() == n);
-        assert!(a.bodies.len() == bodies.len() && b.bodies.len() == bodies.len());
-        // g[x][y] = D'_x^T W D_y, h[x] = D'_x^T u; increment 0 the newer.
-        let mut g = [[0.0f64; 2]; 2];
-        let mut h = [0.0f64; 2];
-        for ((v, vb), va) in bodies.iter().zip(&b.bodies).zip(&a.bodies) {
+        let pass = self.pass(rn.len(), bodies.len());
+        let mut sums = StepSums::default();
+        // SAFETY: as in `keep`.
+        unsafe {
+            pass.body_sums(bodies, 0, &mut sums);
+            pass.row_sums(rows, rn, rt, 0, bodies, friction, cone, &mut sums);
+            if let Some(c) = sums.coefficients() {
+                pass.update_rows(c, rn, rt, 0);
+                pass.update_bodies(c, bodies, 0);
+            }
+        }
+    }
+}
+
+/// What a step is solved from, summed over a range of bodies or rows:
+/// `g[x][y] = D'_x^T W D_y` and `h[x] = D'_x^T u` (increment 0 the newer),
+/// and the largest impulse and impulse change (the noise guard).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepSums {
+    g: [[f64; 2]; 2],
+    h: [f64; 2],
+    largest: f64,
+    moved: f64,
+}
+
+impl StepSums {
+    /// The sums of disjoint ranges, added in the order given (the one
+    /// order, whichever threads summed them).
+    pub fn total(parts: impl IntoIterator<Item = StepSums>) -> StepSums {
+        parts
+            .into_iter()
+            .reduce(|a, b| StepSums {
+                g: std::array::from_fn(|x| std::array::from_fn(|y| a.g[x][y] + b.g[x][y])),
+                h: [a.h[0] + b.h[0], a.h[1] + b.h[1]],
+                largest: a.largest.max(b.largest),
+                moved: a.moved.max(b.moved),
+            })
+            .unwrap_or_default()
+    }
+
+    /// The step's coefficients c (None: no step, see the guards).
+    pub fn coefficients(mut self) -> Option<[f64; 2]> {
+        if self.moved <= NOISE * self.largest || !self.moved.is_finite() {
+            return None; // at rest: the increments are rounding noise
+        }
+        let (g, h) = (&mut self.g, self.h);
+        let shift = REGULARISATION * (g[0][0] + g[1][1]);
+        g[0][0] += shift;
+        g[1][1] += shift;
+        let det = g[0][0] * g[1][1] - g[0][1] * g[1][0];
+        let mut c = if det > PARALLEL * g[0][0] * g[1][1] {
+            [
+                (g[0][1] * h[1] - g[1][1] * h[0]) / det,
+                (g[1][0] * h[0] - g[0][0] * h[1]) / det,
+            ]
+        } else {
+            [-h[0] / g[0][0], 0.0]
+        };
+        if !(c[0].is_finite() && c[1].is_finite()) {
+            return None; // no increment at all
+        }
+        let size = c[0].abs().max(c[1].abs());
+        if size > MAX_COEFFICIENT {
+            c = c.map(|x| x * (MAX_COEFFICIENT / size));
+        }
+        Some(c)
+    }
+}
+
+/// The kept states of one solve as raw parts (see [`EnergyStep::pass`]),
+/// so that threads can keep, sum and update disjoint ranges of rows and
+/// body slots at once; valid until the next `pass`, `keep` or `step`.
+#[derive(Clone, Copy)]
+pub struct StepPass {
+    n: usize,
+    n_bodies: usize,
+    older: (*mut f64, *mut f64, *mut SolverBody),
+    newer: (*mut f64, *mut f64, *mut SolverBody),
+}
+
+unsafe impl Send for StepPass {}
+unsafe impl Sync for StepPass {}
+
+/// Elements `lo..lo + len` of the array at `p`.
+///
+/// SAFETY: `p` points to at least `lo + len` elements, and no thread
+/// writes them while the slice lives.
+unsafe fn part<'a, T>(p: *const T, lo: usize, len: usize) -> &'a [T] {
+    unsafe { std::slice::from_raw_parts(p.add(lo), len) }
+}
+
+/// As [`part`], for writing (no other thread touches the elements).
+#[allow(clippy::mut_from_ref)]
+unsafe fn part_mut<'a, T>(p: *mut T, lo: usize, len: usize) -> &'a mut [T] {
+    unsafe { std::slice::from_raw_parts_mut(p.add(lo), len) }
+}
+
+impl StepPass {
+    fn state(&self, slot: Slot) -> (*mut f64, *mut f64, *mut SolverBody) {
+        match slot {
+            Slot::Older => self.older,
+            Slot::Newer => self.newer,
+        }
+    }
+
+    /// Keeps rows `lo..lo + rn.len()` of the impulses in `slot`.
+    ///
+    /// # Safety
+    /// The rows lie within the pass's, and no other thread touches them in
+    /// the kept states meanwhile.
+    pub unsafe fn keep_rows(&self, slot: Slot, rn: &[f64], rt: &[f64], lo: usize) {
+        let m = rn.len();
+        assert!(rt.len() == m && lo + m <= self.n);
+        let (to_n, to_t, _) = self.state(slot);
+        unsafe {
+            part_mut(to_n, lo, m).copy_from_slice(rn);
+            part_mut(to_t, lo, m).copy_from_slice(rt);
+        }
+    }
+
+    /// Keeps body slots `lo..lo + bodies.len()` in `slot`.
+    ///
+    /// # Safety
+    /// As for [`StepPass::keep_rows`], for the slots.
+    pub unsafe fn keep_bodies(&self, slot: Slot, bodies: &[SolverBody], lo: usize) {
+        assert!(lo + bodies.len() <= self.n_bodies);
+        let (_, _, to) = self.state(slot);
+        unsafe { part_mut(to, lo, bodies.len()).copy_from_slice(bodies) };
+    }
+
+    /// Adds the body terms of slots `lo..lo + bodies.len()` to `sums`.
+    ///
+    /// # Safety
+    /// The slots lie within the pass's; no thread writes them in the kept
+    /// states meanwhile.
+    pub unsafe fn body_sums(&self, bodies: &[SolverBody], lo: usize, sums: &mut StepSums) {
+        let m = bodies.len();
+        assert!(lo + m <= self.n_bodies);
+        let (a, b) = unsafe { (part(self.older.2, lo, m), part(self.newer.2, lo, m)) };
+        let (g, h) = (&mut sums.g, &mut sums.h);
+        for ((v, vb), va) in bodies.iter().zip(b).zip(a) {
             if v.inv_mass == 0.0 {
                 continue;
             }
@@ -220,12 +369,47 @@ impl EnergyStep {
             }
         }
         g[1][0] = g[0][1];
-        // The largest impulse and the largest change of the last sweep.
-        let (mut largest, mut moved) = (0.0f64, 0.0f64);
+    }
+
+    /// Adds the row terms of rows `lo..lo + rn.len()` (`rows`, `rn`, `rt`
+    /// those rows) to `sums`: the normal velocity shifts, and the sliding
+    /// rows' tangential terms, which leave the test. `bodies` are all the
+    /// solve's body slots.
+    ///
+    /// # Safety
+    /// The rows lie within the pass's; no thread writes them, nor any body
+    /// slot, in the solve or in the kept states meanwhile.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn row_sums(
+        &self,
+        rows: &StepRows,
+        rn: &[f64],
+        rt: &[f64],
+        lo: usize,
+        bodies: &[SolverBody],
+        friction: f64,
+        cone: FrictionCone,
+        sums: &mut StepSums,
+    ) {
+        let n = rn.len();
+        assert!(rt.len() == n && lo + n <= self.n && bodies.len() == self.n_bodies);
+        assert!(rows.bi.len() == n && rows.bj.len() == n && rows.nx.len() == n);
+        assert!(rows.ny.len() == n && rows.shift_n.len() == n && rows.cohesion.len() == n);
+        let nb = self.n_bodies;
+        let (a_rn, a_rt, a_bodies) = unsafe {
+            let (rn, rt, bodies) = self.older;
+            (part(rn, lo, n), part(rt, lo, n), part(bodies, 0, nb))
+        };
+        let (b_rn, b_rt, b_bodies) = unsafe {
+            let (rn, rt, bodies) = self.newer;
+            (part(rn, lo, n), part(rt, lo, n), part(bodies, 0, nb))
+        };
+        let (g, h) = (&mut sums.g, &mut sums.h);
+        let (largest, moved) = (&mut sums.largest, &mut sums.moved);
         for k in 0..n {
-            let dn = [rn[k] - b.rn[k], b.rn[k] - a.rn[k]];
-            largest = largest.max(rn[k].abs()).max(rt[k].abs());
-            moved = moved.max(dn[0].abs()).max((rt[k] - b.rt[k]).abs());
+            let dn = [rn[k] - b_rn[k], b_rn[k] - a_rn[k]];
+            *largest = largest.max(rn[k].abs()).max(rt[k].abs());
+            *moved = moved.max(dn[0].abs()).max((rt[k] - b_rt[k]).abs());
             h[0] += dn[0] * rows.shift_n[k];
             h[1] += dn[1] * rows.shift_n[k];
             let bound = match cone {
@@ -242,9 +426,9 @@ impl EnergyStep {
                 let (p, q) = (&s[i], &s[j]);
                 -(p.vx - q.vx) * ny + (p.vy - q.vy) * nx - p.rim - q.rim
             };
-            let (u, ub, ua) = (ut(bodies), ut(&b.bodies), ut(&a.bodies));
+            let (u, ub, ua) = (ut(bodies), ut(b_bodies), ut(a_bodies));
             let du = [u - ub, ub - ua];
-            let dt = [rt[k] - b.rt[k], b.rt[k] - a.rt[k]];
+            let dt = [rt[k] - b_rt[k], b_rt[k] - a_rt[k]];
             for x in 0..2 {
                 for y in 0..2 {
                     g[x][y] -= dt[x] * du[y];
@@ -252,34 +436,38 @@ impl EnergyStep {
                 h[x] -= dt[x] * u;
             }
         }
-        if moved <= NOISE * largest || !moved.is_finite() {
-            return; // at rest: the increments are rounding noise
-        }
-        let shift = REGULARISATION * (g[0][0] + g[1][1]);
-        g[0][0] += shift;
-        g[1][1] += shift;
-        let det = g[0][0] * g[1][1] - g[0][1] * g[1][0];
-        let mut c = if det > PARALLEL * g[0][0] * g[1][1] {
-            [
-                (g[0][1] * h[1] - g[1][1] * h[0]) / det,
-                (g[1][0] * h[0] - g[0][0] * h[1]) / det,
-            ]
-        } else {
-            [-h[0] / g[0][0], 0.0]
+    }
+
+    /// Moves rows `lo..lo + rn.len()` by the step `c`.
+    ///
+    /// # Safety
+    /// As for [`StepPass::keep_rows`].
+    pub unsafe fn update_rows(&self, c: [f64; 2], rn: &mut [f64], rt: &mut [f64], lo: usize) {
+        let m = rn.len();
+        assert!(rt.len() == m && lo + m <= self.n);
+        let (older, newer) = unsafe {
+            (
+                [part(self.older.0, lo, m), part(self.older.1, lo, m)],
+                [part(self.newer.0, lo, m), part(self.newer.1, lo, m)],
+            )
         };
-        if !(c[0].is_finite() && c[1].is_finite()) {
-            return; // no increment at all
-        }
-        let size = c[0].abs().max(c[1].abs());
-        if size > MAX_COEFFICIENT {
-            c = c.map(|x| x * (MAX_COEFFICIENT / size));
-        }
-        for (r, (rb, ra)) in [(&mut *rn, (&b.rn, &a.rn)), (&mut *rt, (&b.rt, &a.rt))] {
-            for ((x, &xb), &xa) in r.iter_mut().zip(rb.iter()).zip(ra.iter()) {
+        for ((r, rb), ra) in [rn, rt].into_iter().zip(newer).zip(older) {
+            for ((x, &xb), &xa) in r.iter_mut().zip(rb).zip(ra) {
                 *x += c[0] * (*x - xb) + c[1] * (xb - xa);
             }
         }
-        for ((v, vb), va) in bodies.iter_mut().zip(&b.bodies).zip(&a.bodies) {
+    }
+
+    /// Moves body slots `lo..lo + bodies.len()` by the step `c`: the same
+    /// combination as the impulses, so the velocities stay theirs.
+    ///
+    /// # Safety
+    /// As for [`StepPass::keep_bodies`].
+    pub unsafe fn update_bodies(&self, c: [f64; 2], bodies: &mut [SolverBody], lo: usize) {
+        let m = bodies.len();
+        assert!(lo + m <= self.n_bodies);
+        let (a, b) = unsafe { (part(self.older.2, lo, m), part(self.newer.2, lo, m)) };
+        for ((v, vb), va) in bodies.iter_mut().zip(b).zip(a) {
             v.vx += c[0] * (v.vx - vb.vx) + c[1] * (vb.vx - va.vx);
             v.vy += c[0] * (v.vy - vb.vy) + c[1] * (vb.vy - va.vy);
             v.rim += c[0] * (v.rim - vb.rim) + c[1] * (vb.rim - va.rim);

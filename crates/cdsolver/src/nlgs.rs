@@ -21,7 +21,7 @@ use rand::Rng;
 use rand_pcg::Pcg64;
 
 use crate::anderson::{total_dots, Anderson, Dots, MixPass, MixStep};
-use crate::energy::{EnergyStep, Schedule, Slot, StepRows};
+use crate::energy::{EnergyStep, Schedule, Slot, StepPass, StepRows, StepSums};
 use crate::fork;
 use crate::lanes::{F64x2, Lanes};
 use crate::laws::{friction_bound, max, min, solve_local};
@@ -195,16 +195,11 @@ unsafe impl Send for RowsView {}
 unsafe impl Sync for RowsView {}
 
 impl RowsView {
-    /// The energy step on every row and body (see [`crate::energy`]).
+    /// The rows as the energy step reads them, and their impulses.
     ///
-    /// SAFETY: between sweeps only, with no other thread sweeping or
-    /// touching the bodies.
-    unsafe fn energy_step(
-        self,
-        energy: &mut EnergyStep,
-        bodies: &mut [SolverBody],
-        s: &SolveSettings,
-    ) {
+    /// SAFETY: between sweeps only, with no other thread touching these
+    /// rows, and the slices dropped before the next sweep.
+    unsafe fn step_rows<'a>(self) -> (StepRows<'a>, &'a mut [f64], &'a mut [f64]) {
         let n = self.len;
         let whole = |p: *const f64| unsafe { std::slice::from_raw_parts(p, n) };
         let rows = StepRows {
@@ -216,6 +211,20 @@ impl RowsView {
             cohesion: whole(self.cohesion),
         };
         let (rn, rt) = unsafe { self.impulses_mut() };
+        (rows, rn, rt)
+    }
+
+    /// The energy step on every row and body (see [`crate::energy`]).
+    ///
+    /// SAFETY: between sweeps only, with no other thread sweeping or
+    /// touching the bodies.
+    unsafe fn energy_step(
+        self,
+        energy: &mut EnergyStep,
+        bodies: &mut [SolverBody],
+        s: &SolveSettings,
+    ) {
+        let (rows, rn, rt) = unsafe { self.step_rows() };
         energy.step(&rows, rn, rt, bodies, s.friction, s.cone);
     }
 
@@ -457,9 +466,13 @@ impl Nlgs {
                     solve_parallel(rows, pairs, walks, vel, layout, s, anderson, energy, pool)
                 }
                 None => {
+                    let layout = BandLayout {
+                        ends: &self.band_ends,
+                        shared_slots: &self.shared_slots,
+                        pair_slots: &self.pair_slots,
+                    };
                     let (pairs, walks) = (&self.pairs, &self.walks);
-                    let ends = &self.band_ends;
-                    solve_bands_in_turn(rows, pairs, walks, vel, ends, s, anderson, energy)
+                    solve_bands_in_turn(rows, pairs, walks, vel, layout, s, anderson, energy)
                 }
             };
             self.arrays.store_impulses(&mut self.rows, pool);
@@ -1561,16 +1574,22 @@ fn solve_bands_in_turn(
     pairs: &[bool],
     walks: &Walks,
     bodies: &mut [SolverBody],
-    band_ends: &[usize],
+    layout: BandLayout,
     s: &SolveSettings,
     anderson: &mut Anderson,
     energy: &mut EnergyStep,
 ) -> SolveStats {
+    let band_ends = layout.ends;
     let n_bands = band_ends.len();
     assert!(n_bands >= 2 && band_ends[n_bands - 1] <= rows.len);
     let view = BodyView {
         ptr: bodies.as_mut_ptr(),
     };
+    let (n_bodies, owned) = (bodies.len(), layout.pair_slots);
+    let step = (s.energy_interval > 0)
+        .then(|| BandedStep::new(energy, rows, view, n_bodies, band_ends, owned));
+    let every_band: Vec<usize> = (0..=n_bands).collect();
+    let every_pair = 0..owned.len();
     let mut partial = vec![CheckAcc::default(); n_bands + 1];
     let mut stats = SolveStats::default();
     let mut iter = 0u32;
@@ -1578,8 +1597,9 @@ fn solve_bands_in_turn(
     while iter < s.max_iterations {
         iter += 1;
         if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
+            let step = step.as_ref().unwrap();
             // SAFETY: between two sweeps, on this thread only.
-            unsafe { rows.keep_for_energy(energy, slot, bodies) };
+            unsafe { step.keep(slot, &every_band, every_pair.clone()) };
         }
         let (backward, check) = pass_kind(iter, s);
         let phases = (0..n_bands).step_by(2).chain((1..n_bands).step_by(2));
@@ -1601,8 +1621,14 @@ fn solve_bands_in_turn(
             }
         }
         if schedule.is_some_and(|p| p.steps_after(iter)) {
+            let step = step.as_ref().unwrap();
             // SAFETY: between two sweeps, on this thread only.
-            unsafe { rows.energy_step(energy, bodies, s) };
+            unsafe {
+                step.sum(&every_band, every_pair.clone(), s);
+                if let Some(c) = step.coefficients() {
+                    step.update(c, &every_band, every_pair.clone());
+                }
+            }
         }
         if s.mixes_after(iter) {
             // SAFETY: between two sweeps, on this thread only.
@@ -1614,6 +1640,138 @@ fn solve_bands_in_turn(
     }
     stats.iterations = iter;
     stats
+}
+
+/// The energy step on the bands' partition: each band's rows (the seam
+/// last) and each pair's body slots are kept, summed and moved apart, by
+/// the thread that sweeps them or by one thread in turn, and the sums are
+/// added in one order (the slots of the bands, then those of the copies
+/// of the immovable bodies, then the rows band by band): the same bits
+/// whichever threads execute a solve.
+struct BandedStep<'a> {
+    pass: StepPass,
+    rows: RowsView,
+    view: BodyView,
+    n_bodies: usize,
+    band_ends: &'a [usize],
+    owned: &'a [[(u32, u32); 2]],
+    /// Sums of pair `p`'s slots of kind `kind` at `kind * k + p`.
+    body_sums: Vec<Mutex<StepSums>>,
+    /// Sums of band `b`'s rows at `b`, the seam's last.
+    row_sums: Vec<Mutex<StepSums>>,
+}
+
+impl<'a> BandedStep<'a> {
+    fn new(
+        energy: &mut EnergyStep,
+        rows: RowsView,
+        view: BodyView,
+        n_bodies: usize,
+        band_ends: &'a [usize],
+        owned: &'a [[(u32, u32); 2]],
+    ) -> Self {
+        assert_eq!(owned.len() * 2, band_ends.len());
+        for kind in 0..2 {
+            assert!(owned.windows(2).all(|w| w[0][kind].1 == w[1][kind].0));
+        }
+        let k = owned.len();
+        assert!(owned[0][0].0 == 0 && owned[k - 1][0].1 == owned[0][1].0);
+        assert_eq!(owned[k - 1][1].1 as usize, n_bodies);
+        let sums = |m: usize| (0..m).map(|_| Mutex::new(StepSums::default())).collect();
+        BandedStep {
+            pass: energy.pass(rows.len, n_bodies),
+            rows,
+            view,
+            n_bodies,
+            band_ends,
+            owned,
+            body_sums: sums(2 * k),
+            row_sums: sums(band_ends.len() + 1),
+        }
+    }
+
+    fn band(&self, b: usize) -> (usize, usize) {
+        band_rows(self.band_ends, self.rows.len, b)
+    }
+
+    /// The slots `lo..hi` of pair `p`'s range of `kind`.
+    fn slots(&self, p: usize, kind: usize) -> (usize, usize) {
+        let (lo, hi) = self.owned[p][kind];
+        (lo as usize, hi as usize)
+    }
+
+    /// Keeps the rows of `bands` and the slots of `pairs` in `slot`.
+    ///
+    /// SAFETY: between sweeps; no other thread touches these rows and
+    /// slots meanwhile.
+    unsafe fn keep(&self, slot: Slot, bands: &[usize], pairs: std::ops::Range<usize>) {
+        for &b in bands {
+            let (lo, hi) = self.band(b);
+            let (rn, rt) = unsafe { self.rows.range(lo, hi).impulses_mut() };
+            unsafe { self.pass.keep_rows(slot, rn, rt, lo) };
+        }
+        for p in pairs {
+            for kind in 0..2 {
+                let (lo, hi) = self.slots(p, kind);
+                let bodies =
+                    unsafe { std::slice::from_raw_parts(self.view.at(lo as u32), hi - lo) };
+                unsafe { self.pass.keep_bodies(slot, bodies, lo) };
+            }
+        }
+    }
+
+    /// Sums the rows of `bands` and the slots of `pairs`.
+    ///
+    /// SAFETY: after a sweep, with no thread writing any row or body.
+    unsafe fn sum(&self, bands: &[usize], pairs: std::ops::Range<usize>, s: &SolveSettings) {
+        let k = self.owned.len();
+        for p in pairs {
+            for kind in 0..2 {
+                let (lo, hi) = self.slots(p, kind);
+                let bodies =
+                    unsafe { std::slice::from_raw_parts(self.view.at(lo as u32), hi - lo) };
+                let mut sums = StepSums::default();
+                unsafe { self.pass.body_sums(bodies, lo, &mut sums) };
+                *self.body_sums[kind * k + p].lock().unwrap() = sums;
+            }
+        }
+        let all = unsafe { std::slice::from_raw_parts(self.view.ptr, self.n_bodies) };
+        for &b in bands {
+            let (lo, hi) = self.band(b);
+            let (rows, rn, rt) = unsafe { self.rows.range(lo, hi).step_rows() };
+            let mut sums = StepSums::default();
+            unsafe {
+                self.pass
+                    .row_sums(&rows, rn, rt, lo, all, s.friction, s.cone, &mut sums)
+            };
+            *self.row_sums[b].lock().unwrap() = sums;
+        }
+    }
+
+    /// The step from every range's sums, in the one order.
+    fn coefficients(&self) -> Option<[f64; 2]> {
+        let parts = self.body_sums.iter().chain(&self.row_sums);
+        StepSums::total(parts.map(|x| *x.lock().unwrap())).coefficients()
+    }
+
+    /// Moves the rows of `bands` and the slots of `pairs` by the step `c`.
+    ///
+    /// SAFETY: as for [`BandedStep::keep`].
+    unsafe fn update(&self, c: [f64; 2], bands: &[usize], pairs: std::ops::Range<usize>) {
+        for &b in bands {
+            let (lo, hi) = self.band(b);
+            let (rn, rt) = unsafe { self.rows.range(lo, hi).impulses_mut() };
+            unsafe { self.pass.update_rows(c, rn, rt, lo) };
+        }
+        for p in pairs {
+            for kind in 0..2 {
+                let (lo, hi) = self.slots(p, kind);
+                let bodies =
+                    unsafe { std::slice::from_raw_parts_mut(self.view.at(lo as u32), hi - lo) };
+                unsafe { self.pass.update_bodies(c, bodies, lo) };
+            }
+        }
+    }
 }
 
 /// Rows `lo..hi` of band `b`, or of the seam when `b` is the band count.
@@ -1733,9 +1891,10 @@ fn solve_parallel(
     // The mixing: the state is thread 0's alone (a lock never contended);
     // the pass and step it shares, the sums of each band (the seam last).
     let anderson = Mutex::new(anderson);
-    // The energy step's states: thread 0's alone, between barriers.
-    let energy = Mutex::new(energy);
     let n_bodies = bodies.len();
+    // The energy step: each thread keeps, sums and moves its bands and slots.
+    let energy = (s.energy_interval > 0)
+        .then(|| BandedStep::new(energy, rows, view, n_bodies, band_ends, owned));
     let mix_pass: Mutex<Option<MixPass>> = Mutex::new(None);
     let mix_step = Mutex::new(MixStep::Stand);
     let band_dots: Vec<Mutex<Dots>> = (0..=n_bands).map(|_| Mutex::new(Dots::default())).collect();
@@ -1774,19 +1933,22 @@ fn solve_parallel(
         let mut iter = 0u32;
         // Every thread its own schedule, fed the same totals: all decide alike.
         let mut schedule = Schedule::new(s.energy_interval, s.max_iterations);
-        // SAFETY: the energy step's passes run on thread 0 while the
-        // others wait at a barrier: no thread sweeps meanwhile.
-        let all_bodies = || unsafe { std::slice::from_raw_parts_mut(view.ptr, n_bodies) };
+        let my_pairs = first_pair(t)..first_pair(t + 1);
+        let my_bands: Vec<usize> = (2 * my_pairs.start..2 * my_pairs.end)
+            .chain((t == 0).then_some(n_bands))
+            .collect();
         while iter < s.max_iterations {
             iter += 1;
             if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
-                if t == 0 {
-                    let mut e = energy.lock().unwrap();
-                    unsafe { rows.keep_for_energy(&mut e, slot, all_bodies()) };
-                }
-                if !barrier.wait() {
-                    return;
-                }
+                // SAFETY: each thread keeps its own bands (thread 0 the
+                // seam too) and slots, and goes on without a barrier: its
+                // first phase touches those alone, as after a mixing.
+                unsafe {
+                    energy
+                        .as_ref()
+                        .unwrap()
+                        .keep(slot, &my_bands, my_pairs.clone())
+                };
             }
             let (backward, check) = pass_kind(iter, s);
             let parity = (iter % 2) as usize * slots;
@@ -1836,12 +1998,16 @@ fn solve_parallel(
                 }
             }
             if schedule.is_some_and(|p| p.steps_after(iter)) {
-                if t == 0 {
-                    let mut e = energy.lock().unwrap();
-                    unsafe { rows.energy_step(&mut e, all_bodies(), s) };
-                }
+                let step = energy.as_ref().unwrap();
+                // SAFETY: after the sweep's last barrier no thread writes
+                // until the next one; then each moves its own bands and
+                // slots, and goes on as after a mixing.
+                unsafe { step.sum(&my_bands, my_pairs.clone(), s) };
                 if !barrier.wait() {
                     return;
+                }
+                if let Some(c) = step.coefficients() {
+                    unsafe { step.update(c, &my_bands, my_pairs.clone()) };
                 }
             }
             if s.mixes_after(iter) {
