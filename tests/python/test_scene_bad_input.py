@@ -418,10 +418,30 @@ def test_is_number_refuses_bools_non_finite_values_and_strings(value, ok) -> Non
 
 
 def test_two_accelerations_at_once_are_refused_naming_the_choice() -> None:
-    err = raises_naming("anderson_depth", lambda: Scene(energy_interval=5))
+    err = raises_naming("anderson_depth", lambda: Scene(energy_interval=5, anderson_depth=2))
     assert "one acceleration at a time" in str(err)
     raises_naming("energy_interval", lambda: Scene(energy_interval=1, anderson_depth=0))
     scene = Scene(energy_interval=5, anderson_depth=0)
     assert (scene.params["energy_interval"], scene.params["anderson_depth"]) == (5, 0)
     scene.set_params(energy_interval=0, anderson_depth=2)
     assert (scene.params["energy_interval"], scene.params["anderson_depth"]) == (0, 2)
+    # Setting both on at once is refused, and the scene keeps its settings.
+    raises_naming("anderson_depth", lambda: scene.set_params(energy_interval=4, anderson_depth=1))
+    assert (scene.params["energy_interval"], scene.params["anderson_depth"]) == (0, 2)
+
+
+def test_the_energy_step_is_the_default_and_naming_a_depth_alone_chooses_mixing() -> None:
+    def accel(scene: Scene) -> tuple[int, int]:
+        return scene.params["anderson_depth"], scene.params["energy_interval"]
+
+    assert accel(Scene()) == (0, 5)
+    assert accel(Scene(anderson_depth=2)) == (2, 0)
+    assert accel(Scene(anderson_depth=0)) == (0, 0)  # the plain NLGS
+    assert accel(Scene(energy_interval=3)) == (0, 3)
+    scene = Scene()
+    scene.set_params(anderson_depth=3)
+    assert accel(scene) == (3, 0)
+    scene.set_params(energy_interval=6)
+    assert accel(scene) == (0, 6)
+    scene.set_params(tolerance=1e-5)
+    assert accel(scene) == (0, 6)

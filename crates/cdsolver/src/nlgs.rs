@@ -550,12 +550,19 @@ impl Nlgs {
         if owned.len() * 2 != self.band_ends.len() {
             return 0;
         }
+        // The banded order at 1 thread has one set of immovable bodies, in
+        // pair 0's range, and no thread to race with: only the bands count.
+        let one_set = owned.iter().skip(1).all(|o| o[1].0 == o[1].1);
+        let first_immovable = self.first_immovable as u32;
         let mut unowned = 0;
         for (p, ranges) in owned.iter().enumerate() {
             let b = 2 * p;
             let lo = if b == 0 { 0 } else { self.band_ends[b - 1] };
             for c in &self.rows[lo..self.band_ends[b]] {
                 for slot in [c.bi, c.bj] {
+                    if one_set && slot >= first_immovable {
+                        continue;
+                    }
                     if !ranges.iter().any(|&(lo, hi)| (lo..hi).contains(&slot)) {
                         unowned += 1;
                     }

@@ -114,8 +114,12 @@ pub struct Parameters {
     pub warm_start: bool,
     /// Anderson acceleration of the NLGS: the number of past sweeps whose
     /// outputs are mixed (see `anderson.rs`), 0 for none, at most 8.
-    /// Default 2 (2.5x fewer sweeps per collapse step, 1.8x faster
-    /// collapses; BENCHMARKS.md, "Anderson mixing").
+    /// Default 0: the energy step is the default acceleration. Naming it
+    /// without `energy_interval` chooses mixing (or, at 0, the plain NLGS)
+    /// and turns the energy step off ([`Parameters::choose_acceleration`]).
+    /// Depth 2 every 4 sweeps was the default until session 14 (2.5x
+    /// fewer sweeps per collapse step than the plain NLGS; BENCHMARKS.md,
+    /// "Anderson mixing").
     pub anderson_depth: u32,
     /// Sweeps between two Anderson mixings, >= 1. Default 4.
     pub anderson_interval: u32,
@@ -123,9 +127,10 @@ pub struct Parameters {
     /// sweeps the impulses move along the last two sweeps' increments by
     /// the combination that makes the contact velocities orthogonal to
     /// them (see `energy.rs`). 0 turns it off; otherwise at least 2, and
-    /// `anderson_depth` must be 0 (one acceleration at a time). Default 0:
-    /// it cuts a collapse's sweeps by 38 % but deposits take longer to come
-    /// to rest with it (BENCHMARKS.md, "Session 13: the energy step").
+    /// `anderson_depth` must be 0 (one acceleration at a time). Default 5:
+    /// against mixing, 38 % fewer sweeps over the study's collapses and
+    /// 1.18x less time, the deposits as many steps to rest over 23 seeds
+    /// (BENCHMARKS.md, "Session 13: the energy step" and "Session 14").
     pub energy_interval: u32,
     /// Broad phase. Default `bvh`.
     pub broad_phase: BroadPhaseKind,
@@ -166,9 +171,9 @@ impl Default for Parameters {
             sweep_order: SweepOrder::Interleaved,
             relaxation: 1.0,
             warm_start: true,
-            anderson_depth: 2,
+            anderson_depth: 0,
             anderson_interval: 4,
-            energy_interval: 0,
+            energy_interval: 5,
             broad_phase: BroadPhaseKind::Bvh,
             max_initial_overlap: 1e-6,
             seed: 0,
@@ -179,6 +184,23 @@ impl Default for Parameters {
 }
 
 impl Parameters {
+    /// One acceleration at a time, chosen by the fields a table of changes
+    /// names (`names(field)`), applied after the changes: naming
+    /// `anderson_depth` without `energy_interval` chooses Anderson mixing,
+    /// or the plain NLGS at depth 0, and turns the energy step off; naming
+    /// an `energy_interval` > 0 without `anderson_depth` turns mixing off.
+    /// Naming both takes both as given (both on is refused by
+    /// [`Parameters::validate`]). So a table written when mixing was the
+    /// default (`anderson_depth = 2`, or 0 for the plain NLGS) runs as it
+    /// did then.
+    pub fn choose_acceleration(&mut self, names: impl Fn(&str) -> bool) {
+        match (names("anderson_depth"), names("energy_interval")) {
+            (true, false) => self.energy_interval = 0,
+            (false, true) if self.energy_interval > 0 => self.anderson_depth = 0,
+            _ => {}
+        }
+    }
+
     /// Checks every field, naming the first one out of its domain.
     pub fn validate(&self) -> Result<()> {
         positive("dt", self.dt)?;
@@ -237,7 +259,7 @@ impl Parameters {
                 self.anderson_depth,
                 format!(
                     "0 with energy_interval = {} (one acceleration at a time: \
-                     anderson_depth = 0 for the energy step)",
+                     anderson_depth = 0 for the energy step, energy_interval = 0 for mixing)",
                     self.energy_interval
                 ),
             ));

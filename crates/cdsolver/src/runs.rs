@@ -254,7 +254,8 @@ pub fn collapse_with(
 
 /// Solver parameters over the deposit's: `overrides` is a JSON object of
 /// [`Parameters`] fields (`{"relaxation": 1.4, "threads": 2}`), or null.
-/// Unknown fields and bad values are refused naming the field.
+/// Unknown fields and bad values are refused naming the field; the fields
+/// named choose the acceleration ([`Parameters::choose_acceleration`]).
 pub fn override_parameters(params: &Parameters, overrides: &Value) -> Result<Parameters> {
     let Some(map) = overrides.as_object() else {
         if overrides.is_null() {
@@ -268,8 +269,9 @@ pub fn override_parameters(params: &Parameters, overrides: &Value) -> Result<Par
     for (k, v) in map {
         merged[k] = v.clone();
     }
-    let out: Parameters = serde_path_to_error::deserialize(merged)
+    let mut out: Parameters = serde_path_to_error::deserialize(merged)
         .map_err(|e| CdError::Config(format!("solver overrides: `{}`: {}", e.path(), e.inner())))?;
+    out.choose_acceleration(|k| map.contains_key(k));
     out.validate()?;
     Ok(out)
 }

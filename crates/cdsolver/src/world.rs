@@ -782,6 +782,18 @@ impl World {
                 let bands = (pairs[p] as u32, pairs[p + 1] as u32);
                 [bands, (copy(p), copy(p + 1))]
             }));
+        } else if nlgs.band_ends.len() >= 2 {
+            // The banded order at 1 thread: the bands' slots as at 2, and
+            // the one set of immovable bodies (what the energy step sums
+            // over: the bodies of the 2-thread layout but for the copies,
+            // whose sums are zeros).
+            let (pairs, k) = (&self.pair_starts, nlgs.band_ends.len() / 2);
+            let (first, len) = (nlgs.first_immovable as u32, nlgs.bodies.len() as u32);
+            nlgs.pair_slots.clear();
+            nlgs.pair_slots.extend((0..k).map(|p| {
+                let bands = (pairs[p] as u32, pairs[p + 1] as u32);
+                [bands, if p == 0 { (first, len) } else { (len, len) }]
+            }));
         }
     }
 

@@ -323,3 +323,72 @@ fn two_accelerations_at_once_are_refused_naming_the_choice() {
         "{e}"
     );
 }
+
+/// The energy step is the default; a table that names `anderson_depth`
+/// alone chooses mixing (or the plain NLGS at 0), as it did when mixing
+/// was the default, and one that names an `energy_interval` alone turns
+/// mixing off. Every way in (TOML, JSON, changes over a base, solver
+/// overrides over a deposit's parameters) reads a table alike.
+#[test]
+fn the_fields_a_table_names_choose_one_acceleration() {
+    let accel = |c: &StepConfig| (c.solver.anderson_depth, c.solver.energy_interval);
+    let d = Parameters::default();
+    assert_eq!((d.anderson_depth, d.energy_interval), (0, 5), "the default");
+    for (solver, expected) in [
+        ("", (0, 5)),
+        ("anderson_depth = 2", (2, 0)),
+        ("anderson_depth = 0", (0, 0)),
+        ("energy_interval = 4", (0, 4)),
+        ("energy_interval = 0", (0, 0)),
+        ("anderson_depth = 3\nenergy_interval = 0", (3, 0)),
+    ] {
+        let text = format!("[solver]\n{solver}\n");
+        assert_eq!(
+            accel(&StepConfig::from_toml(&text).unwrap()),
+            expected,
+            "{solver}"
+        );
+        let over = StepConfig::from_toml_over(&StepConfig::demo(), &text).unwrap();
+        assert_eq!(accel(&over), expected, "over the demo: {solver}");
+        assert_eq!(over.grains, StepConfig::demo().grains);
+        let json: Vec<String> = solver
+            .lines()
+            .map(|l| format!("\"{}", l.replace(" = ", "\": ")))
+            .collect();
+        let json = json.join(", ");
+        let json = format!("{{\"solver\": {{{json}}}}}");
+        assert_eq!(
+            accel(&StepConfig::from_json(&json).unwrap()),
+            expected,
+            "{json}"
+        );
+    }
+    // Over a deposit that ran with the energy step, and one that mixed.
+    let mixed = Parameters {
+        anderson_depth: 2,
+        energy_interval: 0,
+        ..d.clone()
+    };
+    let over = |p: &Parameters, v: serde_json::Value| {
+        let o = cdsolver::runs::override_parameters(p, &v).unwrap();
+        (o.anderson_depth, o.energy_interval)
+    };
+    assert_eq!(over(&d, serde_json::json!({"anderson_depth": 2})), (2, 0));
+    assert_eq!(over(&d, serde_json::json!({"relaxation": 1.2})), (0, 5));
+    assert_eq!(
+        over(&mixed, serde_json::json!({"energy_interval": 5})),
+        (0, 5)
+    );
+    assert_eq!(
+        over(&mixed, serde_json::json!({"energy_interval": 0})),
+        (2, 0)
+    );
+    // Naming both on is refused, naming the choice.
+    let e = StepConfig::from_toml("[solver]\nanderson_depth = 2\nenergy_interval = 5\n")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("anderson_depth") && e.contains("one acceleration at a time"),
+        "{e}"
+    );
+}

@@ -41,15 +41,18 @@ fn same_seed_gives_the_same_deposit_bit_for_bit() {
 
 #[test]
 fn checkpoint_round_trip_continues_bit_for_bit() {
-    // The Anderson scratch lives within one solve: a mixed run resumes exactly too.
-    for (order, anderson_depth) in [
-        (SweepOrder::Interleaved, 0),
-        (SweepOrder::Random, 0),
-        (SweepOrder::Interleaved, 2),
+    // The accelerations' scratch lives within one solve: a mixed run and
+    // one with the energy step (the default) resume exactly too.
+    for (order, anderson_depth, energy_interval) in [
+        (SweepOrder::Interleaved, 0, 0),
+        (SweepOrder::Random, 0, 0),
+        (SweepOrder::Interleaved, 2, 0),
+        (SweepOrder::Interleaved, 0, 5),
     ] {
         let mut cfg = small_config();
         cfg.solver.sweep_order = order;
         cfg.solver.anderson_depth = anderson_depth;
+        cfg.solver.energy_interval = energy_interval;
         let mut dep = DepositRun::new(&cfg, 2).unwrap();
         for _ in 0..150 {
             dep.step().unwrap();
@@ -143,7 +146,6 @@ fn version_4_checkpoints_are_read_and_resume_bit_for_bit() {
         world: dep.world.state().clone(),
         scenario: "{\"kind\": \"deposit\"}".into(),
     };
-    assert_eq!(Parameters::default().energy_interval, 0, "the default");
     let bytes = checkpoint::v4::encode(&checkpoint::v4::downgrade(&current).unwrap());
     assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 4);
     let read = checkpoint::decode(&bytes, std::path::Path::new("v4.bin")).unwrap();

@@ -328,11 +328,13 @@ impl Scene {
     /// density=0.1, theta=0.5, tolerance=1e-4, max_iterations=1000, *, cohesion="bond",
     /// cone="shifted", keep_distance=1e-6, cohesion_range=0.0, alert_distance=2.5e-4,
     /// verlet_margin=5e-4, check_interval=10, sweep_order="interleaved", relaxation=1.0,
-    /// warm_start=True, anderson_depth=2, anderson_interval=4, energy_interval=0,
+    /// warm_start=True, anderson_depth=0, anderson_interval=4, energy_interval=5,
     /// broad_phase="bvh", max_initial_overlap=1e-6, seed=0)
     ///
     /// An empty scene. Units are SI (metres, seconds, kg per m^2 for the
     /// areal density); `bond` is the Bond number B, F_c = B m_ij |g|.
+    /// Naming `anderson_depth` without `energy_interval` chooses Anderson
+    /// mixing (the plain NLGS at 0) and turns the default energy step off.
     #[new]
     #[pyo3(
         signature = (*args, **kwargs),
@@ -341,8 +343,8 @@ impl Scene {
                           max_iterations=1000, *, cohesion='bond', cone='shifted', \
                           keep_distance=1e-06, cohesion_range=0.0, alert_distance=0.00025, \
                           verlet_margin=0.0005, check_interval=10, sweep_order='interleaved', \
-                          relaxation=1.0, warm_start=True, anderson_depth=2, \
-                          anderson_interval=4, energy_interval=0, broad_phase='bvh', \
+                          relaxation=1.0, warm_start=True, anderson_depth=0, \
+                          anderson_interval=4, energy_interval=5, broad_phase='bvh', \
                           max_initial_overlap=1e-06, seed=0)"
     )]
     fn new(args: &Bound<'_, PyTuple>, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
@@ -360,6 +362,7 @@ impl Scene {
             seen.push(name.to_string());
         }
         apply_keywords(&mut p, kwargs, &mut seen)?;
+        p.choose_acceleration(|k| seen.iter().any(|n| n == k));
         Ok(Scene {
             world: World::new(p).or_raise()?,
             last: None,
@@ -371,7 +374,9 @@ impl Scene {
     #[pyo3(signature = (**kwargs))]
     fn set_params(&mut self, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
         let mut p = self.world.params().clone();
-        apply_keywords(&mut p, kwargs, &mut Vec::new())?;
+        let mut seen = Vec::new();
+        apply_keywords(&mut p, kwargs, &mut seen)?;
+        p.choose_acceleration(|k| seen.iter().any(|n| n == k));
         self.world.set_params(p).or_raise()
     }
 

@@ -103,15 +103,7 @@ fn load_config(path: Option<&Path>, demo: bool) -> Result<StepConfig, CdError> {
     let text = std::fs::read_to_string(path).map_err(|e| CdError::io(path, e))?;
     if demo {
         // The demo values are the defaults under the file's keys.
-        let mut merged: toml::Table = toml::to_string(&base)
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or_default();
-        let user: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| CdError::Config(format!("{}: {e}", path.display())))?;
-        merge(&mut merged, user);
-        return StepConfig::from_toml(&merged.to_string()).map_err(|e| in_file(path, e));
+        return StepConfig::from_toml_over(&base, &text).map_err(|e| in_file(path, e));
     }
     StepConfig::from_toml(&text).map_err(|e| in_file(path, e))
 }
@@ -121,18 +113,6 @@ fn in_file(path: &Path, e: CdError) -> CdError {
     match e {
         CdError::Config(m) => CdError::Config(format!("{}: {m}", path.display())),
         other => other,
-    }
-}
-
-/// Overlays `user` on `base`, table by table.
-fn merge(base: &mut toml::Table, user: toml::Table) {
-    for (k, v) in user {
-        match (base.get_mut(&k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(u)) => merge(b, u),
-            (_, v) => {
-                base.insert(k, v);
-            }
-        }
     }
 }
 

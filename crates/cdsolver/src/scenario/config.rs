@@ -72,16 +72,45 @@ impl StepConfig {
 
     /// Parses a TOML document (unknown keys and bad values are errors naming them).
     pub fn from_toml(text: &str) -> Result<Self> {
-        let cfg: StepConfig = toml::from_str(text).map_err(|e| CdError::Config(e.to_string()))?;
+        let table = parse_toml(text)?;
+        let named = solver_keys(&table);
+        Self::from_toml_table(table, &named)
+    }
+
+    /// Parses a TOML document of changes to `base`, table by table (the
+    /// `cdsolver --demo --config` form): its keys over the base's, and its
+    /// solver fields choose the acceleration as in [`StepConfig::from_toml`].
+    pub fn from_toml_over(base: &StepConfig, text: &str) -> Result<Self> {
+        let user = parse_toml(text)?;
+        let named = solver_keys(&user);
+        let mut merged =
+            parse_toml(&toml::to_string(base).expect("a StepConfig always serialises"))?;
+        merge(&mut merged, user);
+        Self::from_toml_table(merged, &named)
+    }
+
+    /// The config of `table`, whose solver table names `named` (the
+    /// acceleration: [`Parameters::choose_acceleration`]).
+    fn from_toml_table(table: toml::Table, named: &[String]) -> Result<Self> {
+        let mut cfg: StepConfig = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| CdError::Config(e.to_string()))?;
+        cfg.solver
+            .choose_acceleration(|k| named.iter().any(|n| n == k));
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Parses a JSON document (the Python layer's way in).
     pub fn from_json(text: &str) -> Result<Self> {
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| CdError::Config(e.to_string()))?;
+        let named: Vec<String> = match value.get("solver") {
+            Some(serde_json::Value::Object(t)) => t.keys().cloned().collect(),
+            _ => Vec::new(),
+        };
         // serde_path_to_error names the field of a type error ("`grains`: invalid value ...").
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let cfg: StepConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+        let mut cfg: StepConfig = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             let inner = e.into_inner();
             CdError::Config(if path == "." {
@@ -90,6 +119,8 @@ impl StepConfig {
                 format!("`{path}`: {inner}")
             })
         })?;
+        cfg.solver
+            .choose_acceleration(|k| named.iter().any(|n| n == k));
         cfg.validate()?;
         Ok(cfg)
     }
@@ -168,5 +199,30 @@ impl StepConfig {
     /// Time between two frames, in seconds.
     pub fn frame_time(&self) -> f64 {
         self.frame_interval as f64 * self.solver.dt
+    }
+}
+
+fn parse_toml(text: &str) -> Result<toml::Table> {
+    text.parse()
+        .map_err(|e: toml::de::Error| CdError::Config(e.to_string()))
+}
+
+/// The fields a document's solver table names.
+fn solver_keys(table: &toml::Table) -> Vec<String> {
+    match table.get("solver") {
+        Some(toml::Value::Table(t)) => t.keys().cloned().collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// Overlays `user` on `base`, table by table.
+fn merge(base: &mut toml::Table, user: toml::Table) {
+    for (k, v) in user {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(u)) => merge(b, u),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
     }
 }
