@@ -55,14 +55,16 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
 def remove_stale_temps(directory: str | os.PathLike[str], names: list[str]) -> list[Path]:
     """Remove the temporary files that writers of ``names`` killed mid-write
     (SIGKILL, a node lost) left in ``directory``: ``mkstemp``'s
-    ``.{name}.<8 characters>`` followed by ``.tmp`` or the name's own ending.
+    ``.{name}.<8 characters>`` followed by ``.tmp``, the name's own ending,
+    or both (a figure's ``.png.tmp``).
 
     Call it only while no other process writes there (a sweep holds its lock).
     Returns the files removed."""
     removed = []
     root = Path(directory)
     for name in names:
-        endings = "|".join(re.escape(e) for e in {".tmp", Path(name).suffix} if e)
+        own = Path(name).suffix
+        endings = "|".join(re.escape(e) for e in {".tmp", own, own + ".tmp"} if e)
         pattern = re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]{{8}}({endings})")
         for p in root.glob(f".{name}.*"):
             if pattern.fullmatch(p.name) and p.is_file():

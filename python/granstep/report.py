@@ -38,12 +38,14 @@ import polars as pl
 from granstep import analysis, model
 from granstep._format import value_pm
 from granstep._validate import is_integer
+from granstep.atomic import remove_stale_temps
 from granstep.sweep import (
     CATALOG_FILE,
     METRICS_FILE,
     SWEEP_FILE,
     Sweep,
     complete_collapses,
+    exclusive,
     run_sweep,
     write_text_atomic,
 )
@@ -343,6 +345,9 @@ def _draw_figures(
             old.unlink()
     from granstep import figures
 
+    # What a killed run's figure writers left (the sweep's lock is held).
+    remove_stale_temps(out, [f"{n}.{fmt}" for n in figures.FIGURES for fmt in ("png", "pdf")])
+
     handler = _Collect()
     logger = logging.getLogger("granstep.figures")
     logger.addHandler(handler)
@@ -403,6 +408,27 @@ def reproduce(
     stages["analysis: per run, in the workers (sum)"] = float(cols["analysis_s"].fill_null(0).sum())
     stages["analysis: summary and fits"] = time.perf_counter() - t
 
+    # The sweep's lock again, so that no other driver writes beside the
+    # figures and the report while a killed run's temporary files go.
+    with exclusive(root):
+        return _draw_and_report(
+            sweep, root, catalog, metrics, summary, fits, H_over_d, stages, t_all, say
+        )
+
+
+def _draw_and_report(
+    sweep: Sweep,
+    root: Path,
+    catalog: pl.DataFrame,
+    metrics: pl.DataFrame | None,
+    summary: Any,
+    fits: Fits | None,
+    H_over_d: float,
+    stages: dict[str, float],
+    t_all: float,
+    say: Callable[[str], None],
+) -> Reproduction:
+    """The figures and the report of a reproduction whose sweep is done."""
     t = time.perf_counter()
     figs: list[Path] = []
     skipped: dict[str, str] = {}
@@ -906,6 +932,8 @@ def render_html(blocks: Sequence[Block], root: Path) -> str:
 def write_report(rep: Reproduction) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.html`` atomically."""
     blocks = report_blocks(rep)
+    for report in (rep.report_md, rep.report_html):
+        remove_stale_temps(report.parent, [report.name])  # of a killed run
     write_text_atomic(rep.report_md, render_markdown(blocks))
     write_text_atomic(rep.report_html, render_html(blocks, rep.out))
     return rep.report_md, rep.report_html

@@ -413,8 +413,9 @@ def _differences(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -
 
 
 @contextlib.contextmanager
-def _exclusive(root: Path) -> Iterator[None]:
-    """Hold an exclusive lock on ``root`` (one sweep driver per directory)."""
+def exclusive(root: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``root`` (one sweep driver per directory; a
+    reproduction holds it too while it draws and writes the report)."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
@@ -863,7 +864,7 @@ def run_sweep(
     if oversubscribed:
         (log or (lambda m: print(m, file=sys.stderr)))(oversubscribed)
     state = SweepState.plan(sweep, root)
-    with _exclusive(root):
+    with exclusive(root):
         # A driver killed while it rewrote the catalog left a temp file.
         remove_stale_temps(root, [SWEEP_FILE, CATALOG_FILE])
         claim_dir(sweep, root)

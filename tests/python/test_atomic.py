@@ -55,12 +55,13 @@ def test_stale_temps_of_killed_writers_are_removed_and_nothing_else(tmp_path: Pa
     from granstep.atomic import remove_stale_temps
 
     stale = [".catalog.parquet.ab_9xk2q.tmp", ".catalog.parquet.zz0011yy.parquet"]
-    stale += [".sweep.toml.k3j4h5g6.tmp"]
+    stale += [".sweep.toml.k3j4h5g6.tmp", ".fig07.png.q1w2e3r4.png.tmp"]
     kept = ["catalog.parquet", ".catalog.parquet.notes", ".catalog.parquet.ab_9xk2q.bak"]
+    kept += ["fig07.png", ".fig07.png.q1w2e3r4.pdf.tmp"]
     kept += [".other.parquet.ab_9xk2q.tmp", ".sweep.toml.toolong123.tmp"]
     for name in stale + kept:
         (tmp_path / name).write_text("x")
-    removed = remove_stale_temps(tmp_path, ["catalog.parquet", "sweep.toml"])
+    removed = remove_stale_temps(tmp_path, ["catalog.parquet", "sweep.toml", "fig07.png"])
     assert sorted(p.name for p in removed) == sorted(stale)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(kept)
     # What write_atomic itself leaves when killed mid-write has that form.

@@ -416,3 +416,15 @@ def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
     assert drawn == [Path(p).name for p in pngs]
     for name in drawn:
         assert (again / name).read_bytes() == (out / "figures" / name).read_bytes(), name
+    # A killed reproduction's temporary files beside the report and the
+    # figures go at the next one (which resumes the finished sweep); other
+    # files stay.
+    fig = Path(pngs[0]).name
+    stale = [out / ".report.md.k1ll3d00.tmp", out / ".report.html.k1ll3d00.tmp"]
+    stale += [out / "figures" / f".{fig}.k1ll3d00.png.tmp"]
+    mine = out / "figures" / f".{fig}.notes"
+    for p in [*stale, mine]:
+        p.write_text("half a file")
+    assert main(["reproduce", "--sweep", str(spec), "--out", str(out), "--jobs", "2"]) == 0
+    assert not any(p.exists() for p in stale)
+    assert mine.exists() and (out / "report.md").is_file()
