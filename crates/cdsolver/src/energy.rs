@@ -85,6 +85,14 @@ const PARALLEL: f64 = 1e-8;
 /// up to about 50; this only stops a runaway step.
 const MAX_COEFFICIENT: f64 = 100.0;
 
+/// Independent partial sums of the step's passes (see [`sum_lanes`]).
+const LANES: usize = 4;
+
+/// The lanes' partial sums, added in one fixed order.
+fn sum_lanes<const F: usize>(lanes: &[[f64; F]; LANES]) -> [f64; F] {
+    std::array::from_fn(|f| (lanes[0][f] + lanes[1][f]) + (lanes[2][f] + lanes[3][f]))
+}
+
 /// What the step reads of the rows besides their impulses (sweep order).
 pub struct StepRows<'a> {
     pub bi: &'a [u32],
@@ -349,26 +357,47 @@ impl StepPass {
         let m = bodies.len();
         assert!(lo + m <= self.n_bodies);
         let (a, b) = unsafe { (part(self.older.2, lo, m), part(self.newer.2, lo, m)) };
-        let (g, h) = (&mut sums.g, &mut sums.h);
-        for ((v, vb), va) in bodies.iter().zip(b).zip(a) {
-            if v.inv_mass == 0.0 {
-                continue;
-            }
-            let m = 1.0 / v.inv_mass;
-            let d = [
-                [v.vx - vb.vx, v.vy - vb.vy, v.rim - vb.rim],
-                [vb.vx - va.vx, vb.vy - va.vy, vb.rim - va.rim],
-            ];
+        // Body k's terms go to lane k % LANES: independent chains of
+        // additions, added in lane order at the end (one order for a range,
+        // whichever thread sums it).
+        let mut lanes = [[0.0f64; 5]; LANES]; // g00, g01, g11, h0, h1
+        let body = |lane: &mut [f64; 5], k: usize| {
+            let (v, vb, va) = (&bodies[k], &b[k], &a[k]);
+            // Immovable bodies (1/m = 0) have no velocity and no terms.
+            let mass = if v.inv_mass == 0.0 {
+                0.0
+            } else {
+                1.0 / v.inv_mass
+            };
+            let d0 = [v.vx - vb.vx, v.vy - vb.vy, v.rim - vb.rim];
+            let d1 = [vb.vx - va.vx, vb.vy - va.vy, vb.rim - va.rim];
             // The rim velocity w = omega r of a disk carries I / r^2 = m / 2.
             let dot =
-                |x: &[f64; 3], y: [f64; 3]| m * (x[0] * y[0] + x[1] * y[1] + 0.5 * x[2] * y[2]);
-            for x in 0..2 {
-                for y in x..2 {
-                    g[x][y] += dot(&d[x], d[y]);
-                }
-                h[x] += dot(&d[x], [v.vx, v.vy, v.rim]);
+                |x: [f64; 3], y: [f64; 3]| mass * (x[0] * y[0] + x[1] * y[1] + 0.5 * x[2] * y[2]);
+            let vel = [v.vx, v.vy, v.rim];
+            lane[0] += dot(d0, d0);
+            lane[1] += dot(d0, d1);
+            lane[2] += dot(d1, d1);
+            lane[3] += dot(d0, vel);
+            lane[4] += dot(d1, vel);
+        };
+        // In steps of LANES, so that each lane stays in registers.
+        let whole = m - m % LANES;
+        for k0 in (0..whole).step_by(LANES) {
+            for (l, lane) in lanes.iter_mut().enumerate() {
+                body(lane, k0 + l);
             }
         }
+        for (lane, k) in lanes.iter_mut().zip(whole..m) {
+            body(lane, k);
+        }
+        let t = sum_lanes(&lanes);
+        let (g, h) = (&mut sums.g, &mut sums.h);
+        g[0][0] += t[0];
+        g[0][1] += t[1];
+        g[1][1] += t[2];
+        h[0] += t[3];
+        h[1] += t[4];
         g[1][0] = g[0][1];
     }
 
@@ -405,36 +434,65 @@ impl StepPass {
             let (rn, rt, bodies) = self.newer;
             (part(rn, lo, n), part(rt, lo, n), part(bodies, 0, nb))
         };
-        let (g, h) = (&mut sums.g, &mut sums.h);
-        let (largest, moved) = (&mut sums.largest, &mut sums.moved);
-        for k in 0..n {
+        // Every row: the shift terms and the noise guard's extremes, row k
+        // in lane k % LANES (no branch, no chain longer than n / LANES).
+        let mut lanes = [[0.0f64; 4]; LANES]; // h0, h1, largest, moved
+        let row = |lane: &mut [f64; 4], k: usize| {
             let dn = [rn[k] - b_rn[k], b_rn[k] - a_rn[k]];
-            *largest = largest.max(rn[k].abs()).max(rt[k].abs());
-            *moved = moved.max(dn[0].abs()).max((rt[k] - b_rt[k]).abs());
-            h[0] += dn[0] * rows.shift_n[k];
-            h[1] += dn[1] * rows.shift_n[k];
+            lane[0] += dn[0] * rows.shift_n[k];
+            lane[1] += dn[1] * rows.shift_n[k];
+            lane[2] = lane[2].max(rn[k].abs()).max(rt[k].abs());
+            lane[3] = lane[3].max(dn[0].abs()).max((rt[k] - b_rt[k]).abs());
+        };
+        let whole = n - n % LANES;
+        for k0 in (0..whole).step_by(LANES) {
+            for (l, lane) in lanes.iter_mut().enumerate() {
+                row(lane, k0 + l);
+            }
+        }
+        for (lane, k) in lanes.iter_mut().zip(whole..n) {
+            row(lane, k);
+        }
+        let t = sum_lanes(&lanes);
+        sums.h[0] += t[0];
+        sums.h[1] += t[1];
+        let extreme = |i: usize| lanes.iter().fold(0.0f64, |m, l| m.max(l[i]));
+        sums.largest = sums.largest.max(extreme(2));
+        sums.moved = sums.moved.max(extreme(3));
+        // The sliding rows (a few), in row order: their tangential terms
+        // leave the test.
+        let (g, h) = (&mut sums.g, &mut sums.h);
+        let sliding = |k: usize| {
             let bound = match cone {
                 FrictionCone::Shifted => friction * rn[k],
                 FrictionCone::Unshifted => friction * (rn[k] - rows.cohesion[k]).max(0.0),
             };
-            if !(rn[k] > 0.0 && rt[k].abs() >= bound * (1.0 - 1e-12)) {
-                continue;
-            }
-            // Sliding: its tangential terms leave the test.
-            let (i, j) = (rows.bi[k] as usize, rows.bj[k] as usize);
-            let (nx, ny) = (rows.nx[k], rows.ny[k]);
-            let ut = |s: &[SolverBody]| {
-                let (p, q) = (&s[i], &s[j]);
-                -(p.vx - q.vx) * ny + (p.vy - q.vy) * nx - p.rim - q.rim
-            };
-            let (u, ub, ua) = (ut(bodies), ut(b_bodies), ut(a_bodies));
-            let du = [u - ub, ub - ua];
-            let dt = [rt[k] - b_rt[k], b_rt[k] - a_rt[k]];
-            for x in 0..2 {
-                for y in 0..2 {
-                    g[x][y] -= dt[x] * du[y];
+            // `&`, not `&&`: no branch.
+            (rn[k] > 0.0) & (rt[k].abs() >= bound * (1.0 - 1e-12))
+        };
+        // Which rows of a block of 64 slide, without a branch per row (the
+        // sliding rows lie at random), then those rows one by one.
+        for first in (0..n).step_by(64) {
+            let block = first..(first + 64).min(n);
+            let mut mask = block.fold(0u64, |m, k| m | (sliding(k) as u64) << (k - first));
+            while mask != 0 {
+                let k = first + mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let (i, j) = (rows.bi[k] as usize, rows.bj[k] as usize);
+                let (nx, ny) = (rows.nx[k], rows.ny[k]);
+                let ut = |s: &[SolverBody]| {
+                    let (p, q) = (&s[i], &s[j]);
+                    -(p.vx - q.vx) * ny + (p.vy - q.vy) * nx - p.rim - q.rim
+                };
+                let (u, ub, ua) = (ut(bodies), ut(b_bodies), ut(a_bodies));
+                let du = [u - ub, ub - ua];
+                let dt = [rt[k] - b_rt[k], b_rt[k] - a_rt[k]];
+                for x in 0..2 {
+                    for y in 0..2 {
+                        g[x][y] -= dt[x] * du[y];
+                    }
+                    h[x] -= dt[x] * u;
                 }
-                h[x] -= dt[x] * u;
             }
         }
     }
