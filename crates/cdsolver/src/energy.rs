@@ -31,9 +31,10 @@
 //! since session 14. Against Anderson mixing (depth 2 every 4 sweeps, the
 //! default before) on 100 steps of the reference collapse: 90.7 -> 54.6
 //! sweeps per step at B = 0, 121.7 -> 62.4 at B = 30; over the study's
-//! collapses 38 % fewer sweeps and 1.18x less time; deposits come to rest
-//! in as many steps over 23 seeds, with 8-36 % fewer sweeps each
-//! (BENCHMARKS.md, "Session 13: the energy step" and "Session 14"). A sequential
+//! collapses 38 % fewer sweeps and 1.22x less time (its passes in
+//! lanes); deposits come to rest in as many steps over 23 seeds, with
+//! 8-36 % fewer sweeps each (BENCHMARKS.md, "Session 13: the energy
+//! step" and "Session 14"). A sequential
 //! solve sums over the bodies, then the rows, in order. A banded solve
 //! (threads > 1) keeps, sums and moves each band's rows and each pair of
 //! bands' body slots on the thread that sweeps them, and adds the sums in

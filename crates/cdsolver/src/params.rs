@@ -129,8 +129,9 @@ pub struct Parameters {
     /// them (see `energy.rs`). 0 turns it off; otherwise at least 2, and
     /// `anderson_depth` must be 0 (one acceleration at a time). Default 5:
     /// against mixing, 38 % fewer sweeps over the study's collapses and
-    /// 1.18x less time, the deposits as many steps to rest over 23 seeds
-    /// (BENCHMARKS.md, "Session 13: the energy step" and "Session 14").
+    /// 1.22x less time (session 14), the deposits as many steps to rest
+    /// over 23 seeds (BENCHMARKS.md, "Session 13: the energy step" and
+    /// "Session 14").
     pub energy_interval: u32,
     /// Broad phase. Default `bvh`.
     pub broad_phase: BroadPhaseKind,
