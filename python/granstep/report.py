@@ -411,50 +411,31 @@ def reproduce(
     # The sweep's lock again, so that no other driver writes beside the
     # figures and the report while a killed run's temporary files go.
     with exclusive(root):
-        return _draw_and_report(
-            sweep, root, catalog, metrics, summary, fits, H_over_d, stages, t_all, say
+        t = time.perf_counter()
+        figs: list[Path] = []
+        skipped: dict[str, str] = {}
+        if metrics is not None:
+            say("drawing figures ...")
+            runs = complete_collapses(root)
+            figs, skipped = _draw_figures(
+                runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d, sweep.band, fits
+            )
+        stages["figures"] = time.perf_counter() - t
+        stages["total (wall)"] = time.perf_counter() - t_all
+        rep = Reproduction(
+            out=root,
+            sweep=sweep,
+            catalog=catalog,
+            metrics=metrics,
+            summary=summary,
+            fits=fits,
+            figures=figs,
+            skipped_figures=skipped,
+            stages=stages,
+            report_md=root / "report.md",
+            report_html=root / "report.html",
         )
-
-
-def _draw_and_report(
-    sweep: Sweep,
-    root: Path,
-    catalog: pl.DataFrame,
-    metrics: pl.DataFrame | None,
-    summary: Any,
-    fits: Fits | None,
-    H_over_d: float,
-    stages: dict[str, float],
-    t_all: float,
-    say: Callable[[str], None],
-) -> Reproduction:
-    """The figures and the report of a reproduction whose sweep is done."""
-    t = time.perf_counter()
-    figs: list[Path] = []
-    skipped: dict[str, str] = {}
-    if metrics is not None:
-        say("drawing figures ...")
-        runs = complete_collapses(root)
-        figs, skipped = _draw_figures(
-            runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d, sweep.band, fits
-        )
-    stages["figures"] = time.perf_counter() - t
-    stages["total (wall)"] = time.perf_counter() - t_all
-
-    rep = Reproduction(
-        out=root,
-        sweep=sweep,
-        catalog=catalog,
-        metrics=metrics,
-        summary=summary,
-        fits=fits,
-        figures=figs,
-        skipped_figures=skipped,
-        stages=stages,
-        report_md=root / "report.md",
-        report_html=root / "report.html",
-    )
-    write_report(rep)
+        write_report(rep)
     say(f"report: {rep.report_md} and {rep.report_html}")
     return rep
 

@@ -89,6 +89,25 @@ const MAX_COEFFICIENT: f64 = 100.0;
 /// Independent partial sums of the step's passes (see [`sum_lanes`]).
 const LANES: usize = 4;
 
+/// Item k of `0..n` into lane k % LANES, in steps of LANES so that each
+/// lane stays in registers.
+#[inline(always)]
+fn in_lanes<const F: usize>(
+    n: usize,
+    lanes: &mut [[f64; F]; LANES],
+    mut item: impl FnMut(&mut [f64; F], usize),
+) {
+    let whole = n - n % LANES;
+    for k0 in (0..whole).step_by(LANES) {
+        for (l, lane) in lanes.iter_mut().enumerate() {
+            item(lane, k0 + l);
+        }
+    }
+    for (lane, k) in lanes.iter_mut().zip(whole..n) {
+        item(lane, k);
+    }
+}
+
 /// The lanes' partial sums, added in one fixed order.
 fn sum_lanes<const F: usize>(lanes: &[[f64; F]; LANES]) -> [f64; F] {
     std::array::from_fn(|f| (lanes[0][f] + lanes[1][f]) + (lanes[2][f] + lanes[3][f]))
@@ -382,16 +401,7 @@ impl StepPass {
             lane[3] += dot(d0, vel);
             lane[4] += dot(d1, vel);
         };
-        // In steps of LANES, so that each lane stays in registers.
-        let whole = m - m % LANES;
-        for k0 in (0..whole).step_by(LANES) {
-            for (l, lane) in lanes.iter_mut().enumerate() {
-                body(lane, k0 + l);
-            }
-        }
-        for (lane, k) in lanes.iter_mut().zip(whole..m) {
-            body(lane, k);
-        }
+        in_lanes(m, &mut lanes, body);
         let t = sum_lanes(&lanes);
         let (g, h) = (&mut sums.g, &mut sums.h);
         g[0][0] += t[0];
@@ -445,23 +455,15 @@ impl StepPass {
             lane[2] = lane[2].max(rn[k].abs()).max(rt[k].abs());
             lane[3] = lane[3].max(dn[0].abs()).max((rt[k] - b_rt[k]).abs());
         };
-        let whole = n - n % LANES;
-        for k0 in (0..whole).step_by(LANES) {
-            for (l, lane) in lanes.iter_mut().enumerate() {
-                row(lane, k0 + l);
-            }
-        }
-        for (lane, k) in lanes.iter_mut().zip(whole..n) {
-            row(lane, k);
-        }
+        in_lanes(n, &mut lanes, row);
         let t = sum_lanes(&lanes);
         sums.h[0] += t[0];
         sums.h[1] += t[1];
         let extreme = |i: usize| lanes.iter().fold(0.0f64, |m, l| m.max(l[i]));
         sums.largest = sums.largest.max(extreme(2));
         sums.moved = sums.moved.max(extreme(3));
-        // The sliding rows (a few), in row order: their tangential terms
-        // leave the test.
+        // The sliding rows, in row order: their tangential terms leave the
+        // test.
         let (g, h) = (&mut sums.g, &mut sums.h);
         let sliding = |k: usize| {
             let bound = match cone {

@@ -1595,8 +1595,10 @@ fn solve_bands_in_turn(
     let (n_bodies, owned) = (bodies.len(), layout.pair_slots);
     let step = (s.energy_interval > 0)
         .then(|| BandedStep::new(energy, rows, view, n_bodies, band_ends, owned));
-    let every_band: Vec<usize> = (0..=n_bands).collect();
-    let every_pair = 0..owned.len();
+    let everything = Share {
+        pairs: 0..owned.len(),
+        seam: true,
+    };
     let mut partial = vec![CheckAcc::default(); n_bands + 1];
     let mut stats = SolveStats::default();
     let mut iter = 0u32;
@@ -1606,7 +1608,7 @@ fn solve_bands_in_turn(
         if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
             let step = step.as_ref().unwrap();
             // SAFETY: between two sweeps, on this thread only.
-            unsafe { step.keep(slot, &every_band, every_pair.clone()) };
+            unsafe { step.keep(slot, &everything) };
         }
         let (backward, check) = pass_kind(iter, s);
         let phases = (0..n_bands).step_by(2).chain((1..n_bands).step_by(2));
@@ -1631,9 +1633,9 @@ fn solve_bands_in_turn(
             let step = step.as_ref().unwrap();
             // SAFETY: between two sweeps, on this thread only.
             unsafe {
-                step.sum(&every_band, every_pair.clone(), s);
+                step.sum(&everything, s);
                 if let Some(c) = step.coefficients() {
-                    step.update(c, &every_band, every_pair.clone());
+                    step.update(c, &everything);
                 }
             }
         }
@@ -1697,54 +1699,65 @@ impl<'a> BandedStep<'a> {
         }
     }
 
-    fn band(&self, b: usize) -> (usize, usize) {
-        band_rows(self.band_ends, self.rows.len, b)
+    /// Band `b`'s rows (the seam's at the band count) of `share`, with `b`.
+    fn bands<'s>(&'s self, share: &'s Share) -> impl Iterator<Item = (usize, (usize, usize))> + 's {
+        let seam = share.seam.then_some(self.band_ends.len());
+        (2 * share.pairs.start..2 * share.pairs.end)
+            .chain(seam)
+            .map(|b| (b, band_rows(self.band_ends, self.rows.len, b)))
     }
 
-    /// The slots `lo..hi` of pair `p`'s range of `kind`.
-    fn slots(&self, p: usize, kind: usize) -> (usize, usize) {
-        let (lo, hi) = self.owned[p][kind];
-        (lo as usize, hi as usize)
+    /// The body slot ranges of `share`'s pairs, each with its place in
+    /// `body_sums` (pair `p`'s range of kind `kind` at `kind * k + p`).
+    fn slot_ranges<'s>(
+        &'s self,
+        share: &'s Share,
+    ) -> impl Iterator<Item = (usize, (usize, usize))> + 's {
+        let k = self.owned.len();
+        share.pairs.clone().flat_map(move |p| {
+            (0..2).map(move |kind| {
+                let (lo, hi) = self.owned[p][kind];
+                (kind * k + p, (lo as usize, hi as usize))
+            })
+        })
     }
 
-    /// Keeps the rows of `bands` and the slots of `pairs` in `slot`.
+    /// Body slots `lo..hi`.
+    ///
+    /// SAFETY: no other thread touches them while the slice lives.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn slots_mut<'s>(&self, (lo, hi): (usize, usize)) -> &'s mut [SolverBody] {
+        unsafe { std::slice::from_raw_parts_mut(self.view.at(lo as u32), hi - lo) }
+    }
+
+    /// Keeps `share`'s rows and slots in `slot`.
     ///
     /// SAFETY: between sweeps; no other thread touches these rows and
     /// slots meanwhile.
-    unsafe fn keep(&self, slot: Slot, bands: &[usize], pairs: std::ops::Range<usize>) {
-        for &b in bands {
-            let (lo, hi) = self.band(b);
+    unsafe fn keep(&self, slot: Slot, share: &Share) {
+        for (_, (lo, hi)) in self.bands(share) {
             let (rn, rt) = unsafe { self.rows.range(lo, hi).impulses_mut() };
             unsafe { self.pass.keep_rows(slot, rn, rt, lo) };
         }
-        for p in pairs {
-            for kind in 0..2 {
-                let (lo, hi) = self.slots(p, kind);
-                let bodies =
-                    unsafe { std::slice::from_raw_parts(self.view.at(lo as u32), hi - lo) };
-                unsafe { self.pass.keep_bodies(slot, bodies, lo) };
-            }
+        for (_, range) in self.slot_ranges(share) {
+            unsafe { self.pass.keep_bodies(slot, self.slots_mut(range), range.0) };
         }
     }
 
-    /// Sums the rows of `bands` and the slots of `pairs`.
+    /// Sums `share`'s rows and slots.
     ///
     /// SAFETY: after a sweep, with no thread writing any row or body.
-    unsafe fn sum(&self, bands: &[usize], pairs: std::ops::Range<usize>, s: &SolveSettings) {
-        let k = self.owned.len();
-        for p in pairs {
-            for kind in 0..2 {
-                let (lo, hi) = self.slots(p, kind);
-                let bodies =
-                    unsafe { std::slice::from_raw_parts(self.view.at(lo as u32), hi - lo) };
-                let mut sums = StepSums::default();
-                unsafe { self.pass.body_sums(bodies, lo, &mut sums) };
-                *self.body_sums[kind * k + p].lock().unwrap() = sums;
-            }
+    unsafe fn sum(&self, share: &Share, s: &SolveSettings) {
+        for (at, range) in self.slot_ranges(share) {
+            let mut sums = StepSums::default();
+            unsafe {
+                self.pass
+                    .body_sums(self.slots_mut(range), range.0, &mut sums)
+            };
+            *self.body_sums[at].lock().unwrap() = sums;
         }
         let all = unsafe { std::slice::from_raw_parts(self.view.ptr, self.n_bodies) };
-        for &b in bands {
-            let (lo, hi) = self.band(b);
+        for (b, (lo, hi)) in self.bands(share) {
             let (rows, rn, rt) = unsafe { self.rows.range(lo, hi).step_rows() };
             let mut sums = StepSums::default();
             unsafe {
@@ -1761,24 +1774,26 @@ impl<'a> BandedStep<'a> {
         StepSums::total(parts.map(|x| *x.lock().unwrap())).coefficients()
     }
 
-    /// Moves the rows of `bands` and the slots of `pairs` by the step `c`.
+    /// Moves `share`'s rows and slots by the step `c`.
     ///
     /// SAFETY: as for [`BandedStep::keep`].
-    unsafe fn update(&self, c: [f64; 2], bands: &[usize], pairs: std::ops::Range<usize>) {
-        for &b in bands {
-            let (lo, hi) = self.band(b);
+    unsafe fn update(&self, c: [f64; 2], share: &Share) {
+        for (_, (lo, hi)) in self.bands(share) {
             let (rn, rt) = unsafe { self.rows.range(lo, hi).impulses_mut() };
             unsafe { self.pass.update_rows(c, rn, rt, lo) };
         }
-        for p in pairs {
-            for kind in 0..2 {
-                let (lo, hi) = self.slots(p, kind);
-                let bodies =
-                    unsafe { std::slice::from_raw_parts_mut(self.view.at(lo as u32), hi - lo) };
-                unsafe { self.pass.update_bodies(c, bodies, lo) };
-            }
+        for (_, range) in self.slot_ranges(share) {
+            unsafe { self.pass.update_bodies(c, self.slots_mut(range), range.0) };
         }
     }
+}
+
+/// What one thread of a banded solve keeps, sums and moves in an energy
+/// step: the rows of its pairs of bands (and the seam's, for thread 0)
+/// and the body slots of those pairs.
+struct Share {
+    pairs: std::ops::Range<usize>,
+    seam: bool,
 }
 
 /// Rows `lo..hi` of band `b`, or of the seam when `b` is the band count.
@@ -1940,22 +1955,17 @@ fn solve_parallel(
         let mut iter = 0u32;
         // Every thread its own schedule, fed the same totals: all decide alike.
         let mut schedule = Schedule::new(s.energy_interval, s.max_iterations);
-        let my_pairs = first_pair(t)..first_pair(t + 1);
-        let my_bands: Vec<usize> = (2 * my_pairs.start..2 * my_pairs.end)
-            .chain((t == 0).then_some(n_bands))
-            .collect();
+        let mine = Share {
+            pairs: first_pair(t)..first_pair(t + 1),
+            seam: t == 0,
+        };
         while iter < s.max_iterations {
             iter += 1;
             if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
                 // SAFETY: each thread keeps its own bands (thread 0 the
                 // seam too) and slots, and goes on without a barrier: its
                 // first phase touches those alone, as after a mixing.
-                unsafe {
-                    energy
-                        .as_ref()
-                        .unwrap()
-                        .keep(slot, &my_bands, my_pairs.clone())
-                };
+                unsafe { energy.as_ref().unwrap().keep(slot, &mine) };
             }
             let (backward, check) = pass_kind(iter, s);
             let parity = (iter % 2) as usize * slots;
@@ -2009,12 +2019,12 @@ fn solve_parallel(
                 // SAFETY: after the sweep's last barrier no thread writes
                 // until the next one; then each moves its own bands and
                 // slots, and goes on as after a mixing.
-                unsafe { step.sum(&my_bands, my_pairs.clone(), s) };
+                unsafe { step.sum(&mine, s) };
                 if !barrier.wait() {
                     return;
                 }
                 if let Some(c) = step.coefficients() {
-                    unsafe { step.update(c, &my_bands, my_pairs.clone()) };
+                    unsafe { step.update(c, &mine) };
                 }
             }
             if s.mixes_after(iter) {

@@ -239,25 +239,23 @@ fn hanging_chains_hold_or_break_at_one_bond_without_mixing() {
 
 #[test]
 fn anderson_parameters_out_of_range_are_refused_by_name() {
-    for (p, field) in [
-        (
-            Parameters {
-                anderson_depth: 9,
-                ..Parameters::default()
-            },
-            "anderson_depth",
-        ),
-        (
-            Parameters {
-                anderson_interval: 0,
-                ..Parameters::default()
-            },
-            "anderson_interval",
-        ),
-    ] {
-        let e = World::new(p).err().expect("refused").to_string();
-        assert!(e.contains(field), "{e}");
-    }
+    // With the energy step off: the default's energy step would have the
+    // depth refused for another reason (one acceleration at a time).
+    let mixing = |depth, interval| Parameters {
+        anderson_depth: depth,
+        anderson_interval: interval,
+        energy_interval: 0,
+        ..Parameters::default()
+    };
+    let e = refusal(mixing(9, 4));
+    assert!(e.contains("anderson_depth") && e.contains("[0, 8]"), "{e}");
+    let e = refusal(mixing(2, 0));
+    assert!(e.contains("anderson_interval"), "{e}");
+}
+
+/// The error of a world made with `p`, which must be refused.
+fn refusal(p: Parameters) -> String {
+    World::new(p).err().expect("refused").to_string()
 }
 
 #[test]
@@ -298,12 +296,11 @@ fn hanging_chains_hold_or_break_at_one_bond_with_each_acceleration() {
 
 #[test]
 fn an_energy_interval_of_one_is_refused_by_name() {
-    let p = Parameters {
+    let e = refusal(Parameters {
         energy_interval: 1,
         anderson_depth: 0,
         ..Parameters::default()
-    };
-    let e = World::new(p).err().expect("refused").to_string();
+    });
     assert!(
         e.contains("energy_interval") && e.contains("two sweeps"),
         "{e}"
@@ -312,12 +309,11 @@ fn an_energy_interval_of_one_is_refused_by_name() {
 
 #[test]
 fn two_accelerations_at_once_are_refused_naming_the_choice() {
-    let p = Parameters {
+    let e = refusal(Parameters {
         energy_interval: 5,
         anderson_depth: 2,
         ..Parameters::default()
-    };
-    let e = World::new(p).err().expect("refused").to_string();
+    });
     assert!(
         e.contains("anderson_depth") && e.contains("one acceleration at a time"),
         "{e}"
