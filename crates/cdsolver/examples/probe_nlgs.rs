@@ -80,12 +80,16 @@ fn main() {
     // (both the same bits), a seventh 0 for mixings that give up at their
     // first stall (the rule before session 10: other bits). PROBE_TOL sets
     // the tolerance. A depth of "e" is the energy step every `interval`
-    // sweeps instead of mixing ("e,4").
+    // sweeps instead of mixing ("e,4"); a leading "b" sweeps in the banded
+    // order (the 2-thread layout) at any thread count ("be,5,0,1"), so that
+    // 1 and 2 threads compare on one sweep order. Each line gives the time
+    // of the NLGS and of the rest of the step (detection, set-up, store).
     type Setting = (u32, u32, Option<u32>, Option<u32>, bool, bool, u32, bool);
     let settings: Vec<Setting> = std::env::var("PROBE_AA")
         .unwrap_or("0,2".into())
         .split(';')
         .map(|x| {
+            let x = x.trim_start_matches('b');
             let energy = x.starts_with("e,");
             let x = if energy { &x[1..] } else { x };
             let x = if energy {
@@ -107,6 +111,11 @@ fn main() {
             )
         })
         .collect();
+    let banded: Vec<bool> = std::env::var("PROBE_AA")
+        .unwrap_or("0,2".into())
+        .split(';')
+        .map(|x| x.starts_with('b'))
+        .collect();
     let threads: Vec<u32> = std::env::var("PROBE_THREADS")
         .unwrap_or("1,2".into())
         .split(',')
@@ -122,31 +131,40 @@ fn main() {
         for _ in 0..rounds {
             let mut runs: Vec<CollapseRun> = settings
                 .iter()
-                .map(|&(depth, interval, check, threads, _, _, _, energy)| {
-                    let mut state = ck.world.clone();
-                    state.params.threads = threads.unwrap_or(t);
-                    (state.params.anderson_depth, state.params.anderson_interval) =
-                        (depth, interval);
-                    state.params.energy_interval = if energy { interval } else { 0 };
-                    if let Some(c) = check {
-                        state.params.check_interval = c;
-                    }
-                    if let Ok(tol) = std::env::var("PROBE_TOL") {
-                        state.params.tolerance = tol.parse().unwrap();
-                    }
-                    CollapseRun::new(
-                        World::from_state(state),
-                        cfg.clone(),
-                        info.clone(),
-                        bond,
-                        1.0,
-                    )
-                    .unwrap()
-                })
+                .enumerate()
+                .map(
+                    |(si, &(depth, interval, check, threads, _, _, _, energy))| {
+                        let mut state = ck.world.clone();
+                        if banded[si] {
+                            state.params.sweep_order = cdsolver::SweepOrder::Banded;
+                        }
+                        state.params.threads = threads.unwrap_or(t);
+                        (state.params.anderson_depth, state.params.anderson_interval) =
+                            (depth, interval);
+                        state.params.energy_interval = if energy { interval } else { 0 };
+                        if let Some(c) = check {
+                            state.params.check_interval = c;
+                        }
+                        if let Ok(tol) = std::env::var("PROBE_TOL") {
+                            state.params.tolerance = tol.parse().unwrap();
+                        }
+                        CollapseRun::new(
+                            World::from_state(state),
+                            cfg.clone(),
+                            info.clone(),
+                            bond,
+                            1.0,
+                        )
+                        .unwrap()
+                    },
+                )
                 .collect();
             let chunk = 5;
             let mut time = vec![0.0; settings.len()];
             let mut sweeps = vec![0u64; settings.len()];
+            // The NLGS's share of each setting's time, and detection's.
+            let mut solve = vec![0.0; settings.len()];
+            let mut detect = vec![0.0; settings.len()];
             let mut ratios = vec![Vec::new(); settings.len()];
             for _ in 0..steps / chunk {
                 let mut dt = vec![0.0; settings.len()];
@@ -158,6 +176,8 @@ fn main() {
                     for _ in 0..chunk {
                         let (r, _) = run.step().unwrap();
                         sweeps[si] += r.iterations as u64;
+                        solve[si] += r.solve_seconds;
+                        detect[si] += r.detect_seconds;
                     }
                     dt[si] = t0.elapsed().as_secs_f64();
                     time[si] += dt[si];
@@ -196,9 +216,11 @@ fn main() {
                     format!("anderson {depth},{interval}")
                 };
                 println!(
-                    "B={bond} threads {t} {accel}{check}: {:.1} sweeps/step, {:.2} ms/step, speed-up over the first: median {:.3} (quartiles {:.3}-{:.3}), bits {bits:016x}",
+                    "B={bond} threads {t} {accel}{check}: {:.1} sweeps/step, {:.2} ms/step (solve {:.2}, detection {:.2}), speed-up over the first: median {:.3} (quartiles {:.3}-{:.3}), bits {bits:016x}",
                     sweeps[si] as f64 / steps as f64,
                     time[si] / steps as f64 * 1e3,
+                    solve[si] / steps as f64 * 1e3,
+                    detect[si] / steps as f64 * 1e3,
                     r[r.len() / 2],
                     r[r.len() / 4],
                     r[3 * r.len() / 4]
