@@ -1309,11 +1309,17 @@ def format_table(res: dict[str, Any]) -> str:
         if not th.get("available"):
             lines.append(f"  skipped: {th.get('note')}")
         else:
+            rounds = th.get("round_speedups") or []
             for r in th["rows"]:
-                lines.append(
+                line = (
                     f"  threads = {r['threads']}: {r['ms_per_step']:.2f} ms/step, "
                     f"{r['mean_iterations']:.1f} it/step, speed-up {r['speedup']:.2f}"
                 )
+                # The rounds' spread: on a shared host the speed of a core
+                # changes within seconds, and the median hides by how much.
+                if r["threads"] == 2 and len(rounds) > 1:
+                    line += f" (rounds {min(rounds):.2f}-{max(rounds):.2f})"
+                lines.append(line)
             trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
             if trips:
                 lines.append(

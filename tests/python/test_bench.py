@@ -126,6 +126,9 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     assert all(t is None or (math.isfinite(t) and t > 1.0) for t in trips)
     fake = {**quick_bench[1], "threads": {**th, "core_round_trip_ns": [480.0, None, 35.2]}}
     assert "core-to-core round trip 35-480 ns over the 3 rounds" in bench.format_table(fake)
+    # The spread of the rounds' ratios beside their median.
+    spread = {**quick_bench[1], "threads": {**th, "round_speedups": [1.31, 1.72, 1.5]}}
+    assert "(rounds 1.31-1.72)" in bench.format_table(spread)
 
 
 def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
