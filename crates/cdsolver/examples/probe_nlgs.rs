@@ -78,13 +78,25 @@ fn main() {
     // can run in lockstep too, a fifth 0 to update rows two at a time, not
     // four, a sixth 0 to run the stages around the NLGS on one thread
     // (both the same bits), a seventh 0 for mixings that give up at their
-    // first stall (the rule before session 10: other bits). PROBE_TOL sets
+    // first stall (the rule before session 10: other bits), an eighth 0 for
+    // parallel sweeps that meet at a barrier after each phase (the schedule
+    // before session 15: the same bits). PROBE_TOL sets
     // the tolerance. A depth of "e" is the energy step every `interval`
     // sweeps instead of mixing ("e,4"); a leading "b" sweeps in the banded
     // order (the 2-thread layout) at any thread count ("be,5,0,1"), so that
     // 1 and 2 threads compare on one sweep order. Each line gives the time
     // of the NLGS and of the rest of the step (detection, set-up, store).
-    type Setting = (u32, u32, Option<u32>, Option<u32>, bool, bool, u32, bool);
+    type Setting = (
+        u32,
+        u32,
+        Option<u32>,
+        Option<u32>,
+        bool,
+        bool,
+        u32,
+        bool,
+        bool,
+    );
     let settings: Vec<Setting> = std::env::var("PROBE_AA")
         .unwrap_or("0,2".into())
         .split(';')
@@ -108,6 +120,7 @@ fn main() {
                 v.get(5) != Some(&0),
                 v.get(6).copied().unwrap_or(1),
                 energy,
+                v.get(7) != Some(&0),
             )
         })
         .collect();
@@ -133,7 +146,7 @@ fn main() {
                 .iter()
                 .enumerate()
                 .map(
-                    |(si, &(depth, interval, check, threads, _, _, _, energy))| {
+                    |(si, &(depth, interval, check, threads, _, _, _, energy, _))| {
                         let mut state = ck.world.clone();
                         if banded[si] {
                             state.params.sweep_order = cdsolver::SweepOrder::Banded;
@@ -172,6 +185,7 @@ fn main() {
                     cdsolver::nlgs::set_four_row_updates(settings[si].4);
                     cdsolver::fork::set_parted_stages(settings[si].5);
                     cdsolver::anderson::set_give_up_at_first_stall(settings[si].6 == 0);
+                    cdsolver::nlgs::set_two_barriers_per_sweep(!settings[si].8);
                     let t0 = Instant::now();
                     for _ in 0..chunk {
                         let (r, _) = run.step().unwrap();
@@ -186,7 +200,7 @@ fn main() {
                     ratios[si].push(dt[0] / dt[si]);
                 }
             }
-            for (si, &(depth, interval, check, threads, quads, parted, rule, energy)) in
+            for (si, &(depth, interval, check, threads, quads, parted, rule, energy, pipelined)) in
                 settings.iter().enumerate()
             {
                 let check = check.map_or(String::new(), |c| format!(" check {c}"));
@@ -197,6 +211,11 @@ fn main() {
                     check + " stages serial"
                 };
                 let t = threads.unwrap_or(t);
+                let check = if pipelined {
+                    check
+                } else {
+                    check + " two barriers per sweep"
+                };
                 let check = if rule == 0 {
                     check + " giving up at the first stall"
                 } else {

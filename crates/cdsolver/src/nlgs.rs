@@ -14,7 +14,7 @@
 //! register each, and the hot loop streams memory; body velocities are packed per body with a
 //! zero-velocity sentinel body for walls, so the loop has no branch.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 
 use rand::Rng;
@@ -1156,6 +1156,16 @@ pub fn set_four_row_updates(on: bool) {
     NO_QUADS.store(!on, Ordering::Relaxed);
 }
 
+static TWO_BARRIERS: AtomicBool = AtomicBool::new(false);
+
+/// Makes the parallel sweeps of this process meet at a barrier after each
+/// phase (true), as before session 15, instead of waiting for their
+/// neighbours alone ([`Pipeline`]): for benchmarks that compare both in
+/// one run (`probe_nlgs`). Results are the same bits either way.
+pub fn set_two_barriers_per_sweep(on: bool) {
+    TWO_BARRIERS.store(on, Ordering::Relaxed);
+}
+
 /// [`sweep_with`] with quads, compiled for AVX.
 ///
 /// # Safety
@@ -1522,6 +1532,108 @@ impl SpinBarrier {
     fn poison(&self) {
         self.poisoned.store(true, Ordering::SeqCst);
         self.release();
+    }
+}
+
+/// How far each band thread of a parallel solve has come: the last sweep
+/// whose even bands, and whose odd bands, it has finished. A thread's odd
+/// bands reach the bodies of the next thread's first band, and its first
+/// band the bodies the previous thread's odd bands reach; so before its
+/// odd bands a thread waits for the next thread's even bands of the same
+/// sweep, and before its even bands for the previous thread's odd bands of
+/// the sweep before, and for nothing else. Every body then sees its rows in
+/// the order of the two-phase sweep (the same bits), but a thread late in
+/// one band delays only its neighbour, and only when that neighbour gets
+/// there: one thread's odd bands overlap the other's even bands, where two
+/// barriers per sweep made both wait for the slower twice.
+///
+/// Waits spin, then sleep (as at [`SpinBarrier`]); a thread that panics
+/// poisons the pipeline (see [`PoisonPipelineOnPanic`]) and every wait
+/// returns false.
+struct Pipeline {
+    done: Vec<[Progress; 2]>,
+    poisoned: AtomicBool,
+    sleepers: AtomicUsize,
+    lock: Mutex<()>,
+    wake: Condvar,
+}
+
+/// One counter on a cache line of its own (the threads write their own).
+#[repr(align(128))]
+struct Progress(AtomicU32);
+
+/// Poisons its pipeline if dropped while its thread unwinds from a panic.
+struct PoisonPipelineOnPanic<'a>(&'a Pipeline);
+
+impl Drop for PoisonPipelineOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.poison();
+        }
+    }
+}
+
+/// The phases of a sweep, as indices of [`Pipeline`]'s counters.
+const EVEN: usize = 0;
+const ODD: usize = 1;
+
+impl Pipeline {
+    fn new(threads: usize) -> Self {
+        Pipeline {
+            done: (0..threads)
+                .map(|_| [Progress(AtomicU32::new(0)), Progress(AtomicU32::new(0))])
+                .collect(),
+            poisoned: AtomicBool::new(false),
+            sleepers: AtomicUsize::new(0),
+            lock: Mutex::new(()),
+            wake: Condvar::new(),
+        }
+    }
+
+    /// Thread `t` has finished the bands of `phase` of sweep `iter`.
+    fn advance(&self, t: usize, phase: usize, iter: u32) {
+        // SeqCst with the sleepers' count: a thread about to sleep either
+        // sees the new count or is seen and woken.
+        self.done[t][phase].0.store(iter, Ordering::SeqCst);
+        if self.sleepers.load(Ordering::SeqCst) > 0 {
+            let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.wake.notify_all();
+        }
+    }
+
+    /// Waits until thread `t` has finished the bands of `phase` of sweep
+    /// `iter`. Returns false if the pipeline was poisoned: the caller must
+    /// stop.
+    #[must_use]
+    fn wait(&self, t: usize, phase: usize, iter: u32) -> bool {
+        let count = &self.done[t][phase].0;
+        let start = std::time::Instant::now();
+        let mut spins = 0u32;
+        while count.load(Ordering::Acquire) < iter {
+            if self.poisoned.load(Ordering::Relaxed) {
+                return false;
+            }
+            spins += 1;
+            if !spins.is_multiple_of(64) || start.elapsed() < SPIN_LIMIT {
+                std::hint::spin_loop();
+                continue;
+            }
+            let mut guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.sleepers.fetch_add(1, Ordering::SeqCst);
+            while count.load(Ordering::SeqCst) < iter && !self.poisoned.load(Ordering::SeqCst) {
+                guard = self.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
+            }
+            self.sleepers.fetch_sub(1, Ordering::SeqCst);
+            break;
+        }
+        !self.poisoned.load(Ordering::SeqCst)
+    }
+
+    /// Lets every waiting thread through, now and at every later wait.
+    fn poison(&self) {
+        self.poisoned.store(true, Ordering::SeqCst);
+        let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+        self.wake.notify_all();
     }
 }
 
@@ -1921,6 +2033,9 @@ fn solve_parallel(
     let mix_step = Mutex::new(MixStep::Stand);
     let band_dots: Vec<Mutex<Dots>> = (0..=n_bands).map(|_| Mutex::new(Dots::default())).collect();
     let barrier = SpinBarrier::new(threads);
+    let pipeline = Pipeline::new(threads);
+    // Read once: every thread of the solve must meet at the same barriers.
+    let two_barriers = TWO_BARRIERS.load(Ordering::Relaxed);
     // [parity][band], the seam last.
     let slots = n_bands + 1;
     let partial: Vec<Mutex<CheckAcc>> = (0..2 * slots)
@@ -1951,6 +2066,7 @@ fn solve_parallel(
     };
     let worker = |t: usize| {
         let _poison = PoisonOnPanic(&barrier);
+        let _poison_pipeline = PoisonPipelineOnPanic(&pipeline);
         let mut stats = SolveStats::default();
         let mut iter = 0u32;
         // Every thread its own schedule, fed the same totals: all decide alike.
@@ -1961,20 +2077,42 @@ fn solve_parallel(
         };
         while iter < s.max_iterations {
             iter += 1;
+            // The previous thread's odd bands of the last sweep reach this
+            // thread's first band (and its slots, which a keep reads).
+            if t > 0 && !pipeline.wait(t - 1, ODD, iter - 1) {
+                return; // another thread panicked
+            }
             if let Some(slot) = schedule.as_ref().and_then(|p| p.keeps_before(iter)) {
                 // SAFETY: each thread keeps its own bands (thread 0 the
                 // seam too) and slots, and goes on without a barrier: its
-                // first phase touches those alone, as after a mixing.
+                // even bands touch those alone, as after a mixing, and the
+                // previous thread's odd bands are done (above).
                 unsafe { energy.as_ref().unwrap().keep(slot, &mine) };
             }
             let (backward, check) = pass_kind(iter, s);
             let parity = (iter % 2) as usize * slots;
-            for phase in 0..2 {
+            // All threads meet after this sweep when they must read each
+            // other's sums or rows (a check, a step, a mixing, the seam);
+            // otherwise each goes on as its neighbours allow.
+            let meet = two_barriers
+                || check
+                || has_seam
+                || schedule.is_some_and(|p| p.steps_after(iter))
+                || s.mixes_after(iter);
+            for phase in [EVEN, ODD] {
+                // This thread's odd bands reach the next thread's first band.
+                if phase == ODD && two_barriers {
+                    if !barrier.wait() {
+                        return;
+                    }
+                } else if phase == ODD && t + 1 < threads && !pipeline.wait(t + 1, EVEN, iter) {
+                    return;
+                }
                 for pair in first_pair(t)..first_pair(t + 1) {
                     let b = 2 * pair + phase;
                     let (lo, hi) = layout.shared_slots[b];
                     // The shared bodies were written by another thread in
-                    // the last phase: fetched for writing all at once, their
+                    // its last bands: fetched for writing all at once, their
                     // misses overlap, instead of stalling the updates one by
                     // one.
                     for slot in lo..hi {
@@ -1985,7 +2123,10 @@ fn solve_parallel(
                         *partial[parity + b].lock().unwrap() = acc;
                     }
                 }
-                if phase == 1 && !has_seam {
+                pipeline.advance(t, phase, iter);
+            }
+            if meet {
+                if !has_seam {
                     begin_mixing(t, iter);
                 }
                 if !barrier.wait() {
@@ -2012,6 +2153,12 @@ fn solve_parallel(
                 }
                 if let Some(p) = schedule.as_mut() {
                     p.observe(stats.residual);
+                }
+                // Every thread has read the sums before any writes the next
+                // check's: between two meetings a thread may run sweeps
+                // ahead of a far one (a neighbour at most one).
+                if !barrier.wait() {
+                    return;
                 }
             }
             if schedule.is_some_and(|p| p.steps_after(iter)) {
@@ -2180,6 +2327,73 @@ mod tests {
             }
         });
         assert_eq!(barrier.sleepers.load(Ordering::SeqCst), 0);
+    }
+
+    /// A wait in the pipeline returns only once the awaited thread has
+    /// finished that phase of that sweep, whether the waiter spins or
+    /// sleeps (a late neighbour makes it sleep).
+    #[test]
+    fn pipeline_holds_a_thread_until_its_neighbour_has_done_the_phase() {
+        let pipeline = Pipeline::new(2);
+        let finished = [AtomicU32::new(0), AtomicU32::new(0)];
+        let sweeps = 300;
+        std::thread::scope(|scope| {
+            let (pipeline, finished) = (&pipeline, &finished);
+            scope.spawn(move || {
+                for iter in 1..=sweeps {
+                    if iter % 7 == 0 {
+                        // Late: the other thread spins past the limit and sleeps.
+                        std::thread::sleep(std::time::Duration::from_micros(200));
+                    }
+                    for phase in [EVEN, ODD] {
+                        finished[phase].store(iter, Ordering::SeqCst);
+                        pipeline.advance(0, phase, iter);
+                    }
+                }
+            });
+            scope.spawn(move || {
+                for iter in 1..=sweeps {
+                    for phase in [EVEN, ODD] {
+                        assert!(pipeline.wait(0, phase, iter));
+                        let seen = finished[phase].load(Ordering::SeqCst);
+                        assert!(seen >= iter, "phase {phase} of sweep {iter}: {seen}");
+                    }
+                }
+            });
+        });
+        assert_eq!(pipeline.sleepers.load(Ordering::SeqCst), 0);
+    }
+
+    /// A thread that panics in the pipeline lets its neighbour, waiting
+    /// for it (asleep by then), through with false, so that the solve ends
+    /// with the panic instead of hanging.
+    #[test]
+    fn a_panicking_thread_releases_its_neighbour_in_the_pipeline() {
+        let (done, finished) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let pipeline = Pipeline::new(2);
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                std::thread::scope(|scope| {
+                    let pipeline = &pipeline;
+                    scope.spawn(move || {
+                        let _poison = PoisonPipelineOnPanic(pipeline);
+                        pipeline.advance(0, EVEN, 1);
+                        std::thread::sleep(std::time::Duration::from_millis(2));
+                        panic!("injected");
+                    });
+                    scope.spawn(move || {
+                        assert!(pipeline.wait(0, EVEN, 1));
+                        // Never advanced: released by the poison.
+                        assert!(!pipeline.wait(0, ODD, 1));
+                    });
+                })
+            }));
+            done.send(outcome.is_err()).unwrap();
+        });
+        let panicked = finished
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("the other thread still waits in the pipeline");
+        assert!(panicked, "the panic reaches the caller");
     }
 
     /// Runs `f` on `rows` in the sweeps' layout, then writes the impulses back.

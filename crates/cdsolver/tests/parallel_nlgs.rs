@@ -65,6 +65,16 @@ fn collapse_of_one_deposit_capped(
     order: SweepOrder,
     cap: Option<u32>,
 ) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
+    collapse_of_one_deposit_tuned(threads, order, cap, |_| {})
+}
+
+/// The same, with the solver's parameters changed by `tune` first.
+fn collapse_of_one_deposit_tuned(
+    threads: u32,
+    order: SweepOrder,
+    cap: Option<u32>,
+    tune: impl Fn(&mut Parameters),
+) -> (Vec<u64>, Vec<(bool, f64, u32)>) {
     static DEPOSIT: OnceLock<(WorldState, DepositInfo)> = OnceLock::new();
     let (state, info) = DEPOSIT.get_or_init(|| {
         let mut dep = DepositRun::new(&small_step(1, SweepOrder::Interleaved), 9).unwrap();
@@ -74,6 +84,7 @@ fn collapse_of_one_deposit_capped(
     let mut state = state.clone();
     state.params.threads = threads;
     state.params.sweep_order = order;
+    tune(&mut state.params);
     let cfg = small_step(threads, order);
     let mut world = World::from_state(state);
     world.set_max_threads(cap).unwrap();
@@ -180,6 +191,50 @@ fn the_banded_order_gives_the_same_bits_at_one_and_two_threads() {
     // At 2 threads the default order is the banded one.
     assert!(run(2, SweepOrder::Interleaved).0 == two);
     assert!(run(1, SweepOrder::Interleaved).0 != one);
+}
+
+/// Between two meetings of all threads a band thread may run sweeps
+/// ahead of a far one: with four threads, a check every 2 sweeps and no
+/// step or mixing in between, the check sums of one check must all be read
+/// before any thread writes the next one's. Four threads on this machine's
+/// cores (some of them descheduled at times, the far ones lagging) give
+/// the bits of the same layout swept in turn.
+#[test]
+fn close_checks_with_four_threads_keep_the_bits_of_the_bands_in_turn() {
+    let tune = |p: &mut Parameters| {
+        p.check_interval = 2;
+        p.energy_interval = 0;
+        p.anderson_depth = 0;
+    };
+    let run = move |cap| collapse_of_one_deposit_tuned(4, SweepOrder::Interleaved, cap, tune);
+    // Threads that decided differently would wait for each other for ever:
+    // a watchdog turns that into a failure.
+    let (done, finished) = std::sync::mpsc::channel();
+    std::thread::spawn(move || done.send((run(None), run(Some(1)))).unwrap());
+    let ((four, reports), (in_turn, turn_reports)) = finished
+        .recv_timeout(std::time::Duration::from_secs(240))
+        .expect("the band threads wait for each other for ever");
+    assert!(
+        four == in_turn,
+        "4 threads against the bands in turn: other bits"
+    );
+    assert_eq!(reports, turn_reports);
+}
+
+/// The parallel sweeps wait for their neighbours alone between the
+/// meetings that a check, a step or a mixing needs; meeting at a barrier
+/// after every phase instead (the A/B switch of `probe_nlgs`) gives the
+/// same bits, at 2 threads and at 3 (a pipeline of three).
+#[test]
+fn waiting_for_neighbours_alone_gives_the_bits_of_two_barriers_per_sweep() {
+    for threads in [2, 3] {
+        let (pipelined, reports) = collapse_of_one_deposit(threads, SweepOrder::Banded);
+        cdsolver::nlgs::set_two_barriers_per_sweep(true);
+        let (two_barriers, barrier_reports) = collapse_of_one_deposit(threads, SweepOrder::Banded);
+        cdsolver::nlgs::set_two_barriers_per_sweep(false);
+        assert!(pipelined == two_barriers, "{threads} threads: other bits");
+        assert_eq!(reports, barrier_reports);
+    }
 }
 
 /// The `threads` parameter sets the partition (and so the bits); a cap
