@@ -1160,7 +1160,7 @@ static TWO_BARRIERS: AtomicBool = AtomicBool::new(false);
 
 /// Makes the parallel sweeps of this process meet at a barrier after each
 /// phase (true), as before session 15, instead of waiting for their
-/// neighbours alone ([`Pipeline`]): for benchmarks that compare both in
+/// neighbours alone (`Pipeline`): for benchmarks that compare both in
 /// one run (`probe_nlgs`). Results are the same bits either way.
 pub fn set_two_barriers_per_sweep(on: bool) {
     TWO_BARRIERS.store(on, Ordering::Relaxed);
