@@ -4,7 +4,8 @@
 //!
 //! At two threads and more, rayon boxes each task it is given (`Scope::spawn`,
 //! about eight small allocations a step at reference size) and the parallel
-//! solve its per-band sums (two): not counted here.
+//! solve its per-band sums (two) and its threads' progress counters (one):
+//! not counted here.
 
 use cdsolver::scenario::{CollapseRun, DepositRun, StepConfig};
 use cdsolver::{BroadPhaseKind, World};
