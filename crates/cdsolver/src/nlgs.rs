@@ -1441,6 +1441,57 @@ impl Walks {
 const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(SPIN_US);
 const SPIN_US: u64 = 10;
 
+/// Threads waiting for a condition that another thread makes true: they
+/// spin [`SPIN_LIMIT`], then sleep until woken (the waits of
+/// [`SpinBarrier`] and [`Pipeline`]).
+struct Parking {
+    sleepers: AtomicUsize,
+    lock: Mutex<()>,
+    wake: Condvar,
+}
+
+impl Parking {
+    fn new() -> Self {
+        Parking {
+            sleepers: AtomicUsize::new(0),
+            lock: Mutex::new(()),
+            wake: Condvar::new(),
+        }
+    }
+
+    /// Returns once `ready()` holds. `ready` reads with SeqCst what the
+    /// thread making it true stores with SeqCst before [`Parking::wake`]:
+    /// a thread about to sleep then either sees the store or is seen in
+    /// the sleepers' count and woken.
+    fn wait_until(&self, ready: impl Fn() -> bool) {
+        let start = std::time::Instant::now();
+        let mut spins = 0u32;
+        while !ready() {
+            spins += 1;
+            if !spins.is_multiple_of(64) || start.elapsed() < SPIN_LIMIT {
+                std::hint::spin_loop();
+                continue;
+            }
+            let mut guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.sleepers.fetch_add(1, Ordering::SeqCst);
+            while !ready() {
+                guard = self.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
+            }
+            self.sleepers.fetch_sub(1, Ordering::SeqCst);
+            break;
+        }
+    }
+
+    /// Wakes the sleepers, if any: after the store that makes their
+    /// condition true.
+    fn wake(&self) {
+        if self.sleepers.load(Ordering::SeqCst) > 0 {
+            let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.wake.notify_all();
+        }
+    }
+}
+
 /// A spinning barrier: sweeps last tens of microseconds, less than waking a
 /// sleeping thread costs, so the band threads wait by spinning. A thread
 /// that spins long (the machine is oversubscribed: its partner is not
@@ -1455,10 +1506,8 @@ struct SpinBarrier {
     n: usize,
     count: AtomicUsize,
     generation: AtomicUsize,
-    sleepers: AtomicUsize,
     poisoned: AtomicBool,
-    lock: Mutex<()>,
-    wake: Condvar,
+    parking: Parking,
 }
 
 /// Poisons its barrier if dropped while its thread unwinds from a panic.
@@ -1478,10 +1527,8 @@ impl SpinBarrier {
             n,
             count: AtomicUsize::new(0),
             generation: AtomicUsize::new(0),
-            sleepers: AtomicUsize::new(0),
             poisoned: AtomicBool::new(false),
-            lock: Mutex::new(()),
-            wake: Condvar::new(),
+            parking: Parking::new(),
         }
     }
 
@@ -1498,34 +1545,15 @@ impl SpinBarrier {
             self.release();
             return !self.poisoned.load(Ordering::SeqCst);
         }
-        let start = std::time::Instant::now();
-        let mut spins = 0u32;
-        while self.generation.load(Ordering::Acquire) == g {
-            spins += 1;
-            if !spins.is_multiple_of(64) || start.elapsed() < SPIN_LIMIT {
-                std::hint::spin_loop();
-                continue;
-            }
-            let mut guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
-            self.sleepers.fetch_add(1, Ordering::SeqCst);
-            while self.generation.load(Ordering::SeqCst) == g {
-                guard = self.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
-            }
-            self.sleepers.fetch_sub(1, Ordering::SeqCst);
-            break;
-        }
+        self.parking
+            .wait_until(|| self.generation.load(Ordering::SeqCst) != g);
         !self.poisoned.load(Ordering::SeqCst)
     }
 
     /// Opens the barrier: a new generation, and the sleepers woken.
     fn release(&self) {
-        // SeqCst with the sleepers' count: a thread about to sleep
-        // either sees the new generation or is seen and woken.
         self.generation.fetch_add(1, Ordering::SeqCst);
-        if self.sleepers.load(Ordering::SeqCst) > 0 {
-            let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
-            self.wake.notify_all();
-        }
+        self.parking.wake();
     }
 
     /// Lets every waiting thread through, now and at every later wait.
@@ -1547,15 +1575,13 @@ impl SpinBarrier {
 /// there: one thread's odd bands overlap the other's even bands, where two
 /// barriers per sweep made both wait for the slower twice.
 ///
-/// Waits spin, then sleep (as at [`SpinBarrier`]); a thread that panics
+/// Waits spin, then sleep ([`Parking`]); a thread that panics
 /// poisons the pipeline (see [`PoisonPipelineOnPanic`]) and every wait
 /// returns false.
 struct Pipeline {
     done: Vec<[Progress; 2]>,
     poisoned: AtomicBool,
-    sleepers: AtomicUsize,
-    lock: Mutex<()>,
-    wake: Condvar,
+    parking: Parking,
 }
 
 /// One counter on a cache line of its own (the threads write their own).
@@ -1584,21 +1610,14 @@ impl Pipeline {
                 .map(|_| [Progress(AtomicU32::new(0)), Progress(AtomicU32::new(0))])
                 .collect(),
             poisoned: AtomicBool::new(false),
-            sleepers: AtomicUsize::new(0),
-            lock: Mutex::new(()),
-            wake: Condvar::new(),
+            parking: Parking::new(),
         }
     }
 
     /// Thread `t` has finished the bands of `phase` of sweep `iter`.
     fn advance(&self, t: usize, phase: usize, iter: u32) {
-        // SeqCst with the sleepers' count: a thread about to sleep either
-        // sees the new count or is seen and woken.
         self.done[t][phase].0.store(iter, Ordering::SeqCst);
-        if self.sleepers.load(Ordering::SeqCst) > 0 {
-            let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
-            self.wake.notify_all();
-        }
+        self.parking.wake();
     }
 
     /// Waits until thread `t` has finished the bands of `phase` of sweep
@@ -1607,33 +1626,16 @@ impl Pipeline {
     #[must_use]
     fn wait(&self, t: usize, phase: usize, iter: u32) -> bool {
         let count = &self.done[t][phase].0;
-        let start = std::time::Instant::now();
-        let mut spins = 0u32;
-        while count.load(Ordering::Acquire) < iter {
-            if self.poisoned.load(Ordering::Relaxed) {
-                return false;
-            }
-            spins += 1;
-            if !spins.is_multiple_of(64) || start.elapsed() < SPIN_LIMIT {
-                std::hint::spin_loop();
-                continue;
-            }
-            let mut guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
-            self.sleepers.fetch_add(1, Ordering::SeqCst);
-            while count.load(Ordering::SeqCst) < iter && !self.poisoned.load(Ordering::SeqCst) {
-                guard = self.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
-            }
-            self.sleepers.fetch_sub(1, Ordering::SeqCst);
-            break;
-        }
+        self.parking.wait_until(|| {
+            count.load(Ordering::SeqCst) >= iter || self.poisoned.load(Ordering::SeqCst)
+        });
         !self.poisoned.load(Ordering::SeqCst)
     }
 
     /// Lets every waiting thread through, now and at every later wait.
     fn poison(&self) {
         self.poisoned.store(true, Ordering::SeqCst);
-        let _guard = self.lock.lock().unwrap_or_else(|e| e.into_inner());
-        self.wake.notify_all();
+        self.parking.wake();
     }
 }
 
@@ -2326,7 +2328,7 @@ mod tests {
                 });
             }
         });
-        assert_eq!(barrier.sleepers.load(Ordering::SeqCst), 0);
+        assert_eq!(barrier.parking.sleepers.load(Ordering::SeqCst), 0);
     }
 
     /// A wait in the pipeline returns only once the awaited thread has
@@ -2361,7 +2363,7 @@ mod tests {
                 }
             });
         });
-        assert_eq!(pipeline.sleepers.load(Ordering::SeqCst), 0);
+        assert_eq!(pipeline.parking.sleepers.load(Ordering::SeqCst), 0);
     }
 
     /// A thread that panics in the pipeline lets its neighbour, waiting
