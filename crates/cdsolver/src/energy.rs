@@ -38,7 +38,7 @@
 //! solve sums over the bodies, then the rows, in order. A banded solve
 //! (threads > 1) keeps, sums and moves each band's rows and each pair of
 //! bands' body slots on the thread that sweeps them, and adds the sums in
-//! one order ([`StepPass`], `BandedStep` in `nlgs.rs`), so the bits do not
+//! one order ([`StepPass`], `BandedStep` in `nlgs/parallel.rs`), so the bits do not
 //! depend on how many threads execute it. Guards (see the constants):
 //! no step along rounding noise, the newer increment alone when the two
 //! are parallel, a cap on the coefficients, and no more steps in a solve
