@@ -42,6 +42,7 @@ lint:
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p cdsolver
+	RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p cdsolver --document-private-items
 	$(VENV)/bin/ruff check python tests
 	$(VENV)/bin/ruff format --check python tests
 

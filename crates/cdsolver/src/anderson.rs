@@ -228,7 +228,7 @@ pub fn total_dots(ranges: impl IntoIterator<Item = Dots>) -> Dots {
         .unwrap_or([0.0; M + 1])
 }
 
-/// out[i] <- out[i] - sum_p gamma_p (out[i] - g_old[p][i]), also into z.
+/// `out[i] <- out[i] - sum_p gamma_p (out[i] - g_old[p][i])`, also into z.
 fn combine<const H: usize>(out: &mut [f64], z: &mut [f64], g_old: [&[f64]; H], gamma: [f64; H]) {
     let n = out.len();
     assert!(z.len() == n && g_old.iter().all(|g| g.len() == n));
@@ -572,7 +572,7 @@ impl Anderson {
         }
     }
 
-    /// gamma minimising |f_s - sum_p gamma_p (f_s - f_older[p])|, from the
+    /// gamma minimising `|f_s - sum_p gamma_p (f_s - f_older[p])|`, from the
     /// Gram matrix of the f's (None if the system is degenerate).
     fn least_squares(&self, s: usize, older: &[usize]) -> Option<[f64; M]> {
         let (h, slots) = (older.len(), self.slots());

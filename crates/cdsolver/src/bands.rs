@@ -1,8 +1,13 @@
-//! Helpers of the band partition of the parallel NLGS
-//! (`World::partition_into_bands`): the grains sorted by x, the band that
-//! sweeps a contact, and the counting sort that orders grains and rows band
-//! by band. They run at every step at `threads > 1`, so they are written to
-//! cost little: last step's order reused, counters kept in registers.
+//! The band partition of the parallel NLGS ([`BandPartition`]): the
+//! grains sorted by x into bands, the solver's body slots band by band,
+//! the band that sweeps a contact, and the counting sort that orders the
+//! rows band by band. It runs at every step at `threads > 1`, so it is
+//! written to cost little: last step's order reused, counters kept in
+//! registers.
+
+use crate::bodies::BodySet;
+use crate::contacts::split_key;
+use crate::nlgs::{interleave, Nlgs, PADDING, PADDING_SLOTS};
 
 /// The band of an immovable body (in every band) and of a wall.
 pub(crate) const NO_BAND: u32 = u32::MAX;
@@ -108,6 +113,190 @@ pub(crate) fn scatter_by_runs(
             cursor[key as usize] = at + run;
         }
         k += run;
+    }
+}
+
+/// The band partition of the parallel NLGS, made at every step at
+/// `threads > 1` (and for the banded order at 1 thread), with its scratch
+/// kept across steps so that a step allocates nothing.
+#[derive(Default)]
+pub(crate) struct BandPartition {
+    /// The movable grains' (x, id), sorted by x then id at the last step:
+    /// a cache that makes this step's sort a short insertion sort (the
+    /// grains move little between steps). The sorted order is a function
+    /// of this step's positions alone, so the cache never changes a result.
+    keys: Vec<(f64, u32)>,
+    /// Each grain's band, each contact's owner band in key order and in
+    /// sweep order, the sweep order sorted by owner, each grain's chunk of
+    /// slots and the chunks' starts.
+    band_of_body: Vec<u32>,
+    owner_of_key: Vec<u32>,
+    owner_of_row: Vec<u32>,
+    sorted_order: Vec<u32>,
+    chunk_of_body: Vec<u32>,
+    chunk_starts: Vec<usize>,
+    /// Each pair of bands' first body slot, then the first after the bands.
+    pub(crate) pair_starts: Vec<usize>,
+}
+
+impl BandPartition {
+    /// For the parallel NLGS on `k` threads: splits the movable grains into
+    /// `2k` vertical bands of equal counts (by x), and reorders the sweep
+    /// band by band: band `b` takes the contacts within it and those
+    /// between it and band `b + 1`, then come the rest (the seam, empty
+    /// unless bands are narrower than a grain). Immovable bodies and walls
+    /// belong to every band: each thread gets its own copy of them
+    /// ([`private_immovables`](crate::nlgs::private_immovables)).
+    ///
+    /// The solver bodies are laid out band by band, padding between
+    /// bands, immovable bodies last: with all grains in their id order the
+    /// bands' bodies would alternate in memory (ids follow the deposit's
+    /// rows), and the cache lines and prefetches at every switch are shared
+    /// by two cores, which halved the speed of each thread.
+    ///
+    /// The pool's threads and the caller sweep the bands (`World::keep_pool`,
+    /// at most `k`); with no pool (the banded order at 1 thread, or a cap
+    /// of one) the bands are swept one after the other in the same phase
+    /// order: the same bits.
+    pub(crate) fn partition(
+        &mut self,
+        k: usize,
+        interleave_bands: bool,
+        bodies: &BodySet,
+        contact_keys: &[u64],
+        nlgs: &mut Nlgs,
+    ) {
+        let n_bands = 2 * k;
+        self.assign_bands(n_bands, bodies);
+        self.lay_out_band_slots(n_bands, contact_keys, nlgs);
+        self.order_rows_by_band(n_bands, interleave_bands, nlgs);
+    }
+
+    /// `band_of_body`: the movable grains in `n_bands` bands of equal
+    /// counts by x ([`NO_BAND`] for the immovable bodies): band `b` holds
+    /// the grains of ranks `b * per..(b + 1) * per` in the total order
+    /// (x, then id).
+    fn assign_bands(&mut self, n_bands: usize, b: &BodySet) {
+        sort_movable_by_x(&mut self.keys, &b.x, &b.inv_mass);
+        let keys = &self.keys;
+        let per = keys.len().div_ceil(n_bands).max(1);
+        let band = &mut self.band_of_body;
+        band.clear();
+        band.resize(b.len(), NO_BAND);
+        for (rank, &(_, i)) in keys.iter().enumerate() {
+            band[i as usize] = (rank / per) as u32;
+        }
+    }
+
+    /// The solver's body slots, band by band, then the immovable bodies
+    /// (`body_of_slot`, `first_immovable`), and the slots each band shares
+    /// with another thread (`shared_slots`).
+    ///
+    /// The grains a thread shares with the next one (band 2t + 2's grains
+    /// in contact with band 2t + 1's) get a chunk of their own before their
+    /// band's other grains: among them, band 2t + 2 swept at 7.0-7.2 ms per
+    /// collapse step against 6.5 with the chunk (a temporary probe; the
+    /// likely cause, the prefetcher of the core writing them taking their
+    /// neighbours' lines, is not proven). Chunk 2b holds band b's shared
+    /// grains, chunk 2b + 1 the others, each in id order (the order of the
+    /// contact keys, so that the sweep walks the bodies forward), each
+    /// followed by padding.
+    fn lay_out_band_slots(&mut self, n_bands: usize, contact_keys: &[u64], nlgs: &mut Nlgs) {
+        let band = &self.band_of_body;
+        let chunk = &mut self.chunk_of_body;
+        chunk.clear();
+        chunk.extend(
+            band.iter()
+                .map(|&b| if b == NO_BAND { NO_BAND } else { 2 * b + 1 }),
+        );
+        // Each contact's owner band, in key order (for order_rows_by_band),
+        // in the same pass.
+        let owner = &mut self.owner_of_key;
+        owner.clear();
+        owner.extend(contact_keys.iter().map(|&key| {
+            let (i, j, wall) = split_key(key);
+            let (bi, bj) = (
+                band[i as usize],
+                if wall { NO_BAND } else { band[j as usize] },
+            );
+            if bi != NO_BAND && bj != NO_BAND && bi / 2 != bj / 2 {
+                let shared = if bi > bj { i } else { j };
+                chunk[shared as usize] &= !1;
+            }
+            owner_band(bi, bj, n_bands)
+        }));
+        // Chunk starts: the counts, then their prefix sums with padding.
+        let next = &mut self.chunk_starts;
+        next.clear();
+        next.resize(2 * n_bands + 1, 0);
+        count_by_runs(chunk, &mut next[1..]);
+        for c in 1..next.len() {
+            next[c] += next[c - 1] + PADDING_SLOTS;
+        }
+        // Band 2t + 2's shared grains are prefetched by both threads
+        // touching them: by band 2t + 1 and by band 2t + 2 itself.
+        let shared = &mut nlgs.shared_slots;
+        shared.clear();
+        shared.extend((0..n_bands).map(|b| {
+            let owner = if b % 2 == 1 { b + 1 } else { b };
+            if owner == 0 || owner >= n_bands {
+                (0, 0)
+            } else {
+                let (lo, hi) = (next[2 * owner], next[2 * owner + 1] - PADDING_SLOTS);
+                (lo as u32, hi as u32)
+            }
+        }));
+        // Each pair of bands' first slot (the scatter below moves the chunk
+        // starts to their ends).
+        let pairs = &mut self.pair_starts;
+        pairs.clear();
+        pairs.extend(next.iter().step_by(4).copied());
+        let slots = &mut nlgs.body_of_slot;
+        slots.clear();
+        slots.resize(next[2 * n_bands], PADDING);
+        scatter_by_runs(chunk, next, slots, |i| i as u32);
+        nlgs.first_immovable = slots.len();
+        slots.extend((0..band.len() as u32).filter(|&i| band[i as usize] == NO_BAND));
+    }
+
+    /// The sweep order band by band (`order`, `band_ends`): each row goes
+    /// to its owner band (the seam is band `n_bands`) by a stable counting
+    /// sort; with `interleave_bands` each band (and the seam) is then
+    /// interleaved like a sequential sweep. The sequential sweep's
+    /// interleaved order filtered by band took 5 % more sweeps (251.8
+    /// against 239.4 per collapse step), each slower.
+    fn order_rows_by_band(&mut self, n_bands: usize, interleave_bands: bool, nlgs: &mut Nlgs) {
+        let by_key = &self.owner_of_key;
+        let owner = &mut self.owner_of_row;
+        owner.clear();
+        owner.extend(nlgs.order.iter().map(|&a| by_key[a as usize]));
+        let ends = &mut nlgs.band_ends;
+        ends.clear();
+        ends.resize(n_bands + 1, 0);
+        count_by_runs(owner, ends);
+        // Counts to starts; filling forward moves each start to its band's
+        // end and keeps the sweep order within a band.
+        let mut start = 0;
+        for e in ends.iter_mut() {
+            (start, *e) = (start + *e, start);
+        }
+        let sorted = &mut self.sorted_order;
+        sorted.clear();
+        sorted.resize(owner.len(), 0);
+        let order = &nlgs.order;
+        scatter_by_runs(owner, ends, sorted, |k| order[k]);
+        if interleave_bands {
+            let order = &mut nlgs.order;
+            order.clear();
+            let mut lo = 0;
+            for &hi in ends.iter() {
+                interleave(hi - lo, |idx| sorted[lo + idx], order);
+                lo = hi;
+            }
+        } else {
+            std::mem::swap(&mut nlgs.order, sorted);
+        }
+        ends.truncate(n_bands);
     }
 }
 

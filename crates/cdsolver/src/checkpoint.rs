@@ -167,7 +167,7 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
     decode(&bytes, path)
 }
 
-/// An old version's [`Parameters`]: its fields in that version's order (the
+/// An old version's [`Parameters`](crate::Parameters): its fields in that version's order (the
 /// order bincode wrote them in), read into the current parameters with the
 /// fields it lacked set to what that version ran, and back (`of`, the
 /// fields it had; the caller checks that the dropped ones were at those

@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
-use crate::bands::{count_by_runs, owner_band, scatter_by_runs, sort_movable_by_x, NO_BAND};
+use crate::bands::BandPartition;
 use crate::bodies::BodySet;
 use crate::broad_phase::BroadPhase;
 use crate::contacts::{split_key, ContactSet};
@@ -18,8 +18,7 @@ use crate::laws;
 use crate::narrow_phase;
 use crate::narrow_phase::NarrowPart;
 use crate::nlgs::{
-    interleave, private_immovables, Nlgs, SolveSettings, SolverBody, SolverContact, PADDING,
-    PADDING_SLOTS,
+    private_immovables, Nlgs, SolveSettings, SolverBody, SolverContact, PADDING, PADDING_SLOTS,
 };
 use crate::params::{CohesionModel, Parameters, SweepOrder};
 use crate::walls::WallSet;
@@ -194,23 +193,8 @@ pub struct World {
     /// The solver rows in key order, before the permutation to sweep order.
     rows_by_key: Vec<SolverContact>,
     nlgs: Nlgs,
-    /// The band partition's (x, id) of the movable grains, sorted by x then
-    /// id at the last step: a cache that makes this step's sort a short
-    /// insertion sort (the grains move little between steps). The sorted
-    /// order is a function of this step's positions alone, so the cache
-    /// never changes a result.
-    band_keys: Vec<(f64, u32)>,
-    /// Scratch of the band partition: each grain's band, each contact's
-    /// owner band in key order and in sweep order, the sweep order sorted
-    /// by owner.
-    band_of_body: Vec<u32>,
-    owner_of_key: Vec<u32>,
-    owner_of_row: Vec<u32>,
-    sorted_order: Vec<u32>,
-    chunk_of_body: Vec<u32>,
-    chunk_starts: Vec<usize>,
-    /// Each pair of bands' first body slot, then the first after the bands.
-    pair_starts: Vec<usize>,
+    /// The bands of the parallel NLGS (see [`BandPartition::partition`]).
+    bands: BandPartition,
     /// The narrow phase's parts, one per thread: part 0 is swapped with
     /// `next` for the step, the others are appended to it.
     narrow_parts: Vec<NarrowPart>,
@@ -291,14 +275,7 @@ impl World {
             cohesive: Vec::new(),
             rows_by_key: Vec::new(),
             nlgs: Nlgs::default(),
-            band_keys: Vec::new(),
-            band_of_body: Vec::new(),
-            owner_of_key: Vec::new(),
-            owner_of_row: Vec::new(),
-            sorted_order: Vec::new(),
-            chunk_of_body: Vec::new(),
-            chunk_starts: Vec::new(),
-            pair_starts: Vec::new(),
+            bands: BandPartition::default(),
             narrow_parts: Vec::new(),
             row_of_key: Vec::new(),
             store_counts: Vec::new(),
@@ -630,7 +607,7 @@ impl World {
             threads
         };
         // With bands, each band's rows are interleaved on their own (from
-        // key order, see partition_into_bands).
+        // key order, see BandPartition::partition).
         let interleaved = matches!(
             order,
             SweepOrder::Interleaved | SweepOrder::ForwardBackward | SweepOrder::Banded
@@ -643,7 +620,9 @@ impl World {
         self.nlgs
             .make_order(self.state.contacts.len(), first_order, &mut self.state.rng);
         if band_threads > 1 {
-            self.partition_into_bands(band_threads, interleaved);
+            let (bodies, keys) = (&self.state.bodies, &self.state.contacts.key);
+            self.bands
+                .partition(band_threads, interleaved, bodies, keys, &mut self.nlgs);
         } else {
             self.nlgs.band_ends.clear();
             self.nlgs.body_of_slot.clear();
@@ -767,7 +746,7 @@ impl World {
             );
             // Pair p: its bands' chunks, then its copy of the immovable
             // bodies and the padding before the next copy.
-            let (pairs, k) = (&self.pair_starts, nlgs.band_ends.len() / 2);
+            let (pairs, k) = (&self.bands.pair_starts, nlgs.band_ends.len() / 2);
             let (first, len) = (nlgs.first_immovable, nlgs.bodies.len());
             let copy = |p: usize| {
                 let start = if p == k {
@@ -787,7 +766,7 @@ impl World {
             // the one set of immovable bodies (what the energy step sums
             // over: the bodies of the 2-thread layout but for the copies,
             // whose sums are zeros).
-            let (pairs, k) = (&self.pair_starts, nlgs.band_ends.len() / 2);
+            let (pairs, k) = (&self.bands.pair_starts, nlgs.band_ends.len() / 2);
             let (first, len) = (nlgs.first_immovable as u32, nlgs.bodies.len() as u32);
             nlgs.pair_slots.clear();
             nlgs.pair_slots.extend((0..k).map(|p| {
@@ -795,31 +774,6 @@ impl World {
                 [bands, if p == 0 { (first, len) } else { (len, len) }]
             }));
         }
-    }
-
-    /// For the parallel NLGS on `k` threads: splits the movable grains into
-    /// `2k` vertical bands of equal counts (by x), and reorders the sweep
-    /// band by band: band `b` takes the contacts within it and those
-    /// between it and band `b + 1`, then come the rest (the seam, empty
-    /// unless bands are narrower than a grain). Immovable bodies and walls
-    /// belong to every band: each thread gets its own copy of them
-    /// ([`private_immovables`]).
-    ///
-    /// The solver bodies are laid out band by band, padding between
-    /// bands, immovable bodies last: with all grains in their id order the
-    /// bands' bodies would alternate in memory (ids follow the deposit's
-    /// rows), and the cache lines and prefetches at every switch are shared
-    /// by two cores, which halved the speed of each thread.
-    ///
-    /// The pool's threads and the caller sweep the bands ([`World::keep_pool`],
-    /// at most `k`); with no pool (the banded order at 1 thread, or a cap
-    /// of one) the bands are swept one after the other in the same phase
-    /// order: the same bits.
-    fn partition_into_bands(&mut self, k: usize, interleave_bands: bool) {
-        let n_bands = 2 * k;
-        self.assign_bands(n_bands);
-        self.lay_out_band_slots(n_bands);
-        self.order_rows_by_band(n_bands, interleave_bands);
     }
 
     /// The pool of the step's other threads: `executing - 1` of them when
@@ -844,134 +798,6 @@ impl World {
                 .build()
                 .ok();
         }
-    }
-
-    /// `band_of_body`: the movable grains in `n_bands` bands of equal
-    /// counts by x ([`NO_BAND`] for the immovable bodies): band `b` holds
-    /// the grains of ranks `b * per..(b + 1) * per` in the total order
-    /// (x, then id).
-    fn assign_bands(&mut self, n_bands: usize) {
-        let b = &self.state.bodies;
-        sort_movable_by_x(&mut self.band_keys, &b.x, &b.inv_mass);
-        let keys = &self.band_keys;
-        let per = keys.len().div_ceil(n_bands).max(1);
-        let band = &mut self.band_of_body;
-        band.clear();
-        band.resize(b.len(), NO_BAND);
-        for (rank, &(_, i)) in keys.iter().enumerate() {
-            band[i as usize] = (rank / per) as u32;
-        }
-    }
-
-    /// The solver's body slots, band by band, then the immovable bodies
-    /// (`body_of_slot`, `first_immovable`), and the slots each band shares
-    /// with another thread (`shared_slots`).
-    ///
-    /// The grains a thread shares with the next one (band 2t + 2's grains
-    /// in contact with band 2t + 1's) get a chunk of their own before their
-    /// band's other grains: among them, band 2t + 2 swept at 7.0-7.2 ms per
-    /// collapse step against 6.5 with the chunk (a temporary probe; the
-    /// likely cause, the prefetcher of the core writing them taking their
-    /// neighbours' lines, is not proven). Chunk 2b holds band b's shared
-    /// grains, chunk 2b + 1 the others, each in id order (the order of the
-    /// contact keys, so that the sweep walks the bodies forward), each
-    /// followed by padding.
-    fn lay_out_band_slots(&mut self, n_bands: usize) {
-        let band = &self.band_of_body;
-        let chunk = &mut self.chunk_of_body;
-        chunk.clear();
-        chunk.extend(
-            band.iter()
-                .map(|&b| if b == NO_BAND { NO_BAND } else { 2 * b + 1 }),
-        );
-        // Each contact's owner band, in key order (for order_rows_by_band),
-        // in the same pass.
-        let owner = &mut self.owner_of_key;
-        owner.clear();
-        owner.extend(self.state.contacts.key.iter().map(|&key| {
-            let (i, j, wall) = split_key(key);
-            let (bi, bj) = (
-                band[i as usize],
-                if wall { NO_BAND } else { band[j as usize] },
-            );
-            if bi != NO_BAND && bj != NO_BAND && bi / 2 != bj / 2 {
-                let shared = if bi > bj { i } else { j };
-                chunk[shared as usize] &= !1;
-            }
-            owner_band(bi, bj, n_bands)
-        }));
-        // Chunk starts: the counts, then their prefix sums with padding.
-        let next = &mut self.chunk_starts;
-        next.clear();
-        next.resize(2 * n_bands + 1, 0);
-        count_by_runs(chunk, &mut next[1..]);
-        for c in 1..next.len() {
-            next[c] += next[c - 1] + PADDING_SLOTS;
-        }
-        // Band 2t + 2's shared grains are prefetched by both threads
-        // touching them: by band 2t + 1 and by band 2t + 2 itself.
-        let shared = &mut self.nlgs.shared_slots;
-        shared.clear();
-        shared.extend((0..n_bands).map(|b| {
-            let owner = if b % 2 == 1 { b + 1 } else { b };
-            if owner == 0 || owner >= n_bands {
-                (0, 0)
-            } else {
-                let (lo, hi) = (next[2 * owner], next[2 * owner + 1] - PADDING_SLOTS);
-                (lo as u32, hi as u32)
-            }
-        }));
-        // Each pair of bands' first slot (the scatter below moves the chunk
-        // starts to their ends).
-        let pairs = &mut self.pair_starts;
-        pairs.clear();
-        pairs.extend(next.iter().step_by(4).copied());
-        let slots = &mut self.nlgs.body_of_slot;
-        slots.clear();
-        slots.resize(next[2 * n_bands], PADDING);
-        scatter_by_runs(chunk, next, slots, |i| i as u32);
-        self.nlgs.first_immovable = slots.len();
-        slots.extend((0..band.len() as u32).filter(|&i| band[i as usize] == NO_BAND));
-    }
-
-    /// The sweep order band by band (`order`, `band_ends`): each row goes
-    /// to its owner band (the seam is band `n_bands`) by a stable counting
-    /// sort; with `interleave_bands` each band (and the seam) is then
-    /// interleaved like a sequential sweep. The sequential sweep's
-    /// interleaved order filtered by band took 5 % more sweeps (251.8
-    /// against 239.4 per collapse step), each slower.
-    fn order_rows_by_band(&mut self, n_bands: usize, interleave_bands: bool) {
-        let by_key = &self.owner_of_key;
-        let owner = &mut self.owner_of_row;
-        owner.clear();
-        owner.extend(self.nlgs.order.iter().map(|&a| by_key[a as usize]));
-        let ends = &mut self.nlgs.band_ends;
-        ends.clear();
-        ends.resize(n_bands + 1, 0);
-        count_by_runs(owner, ends);
-        // Counts to starts; filling forward moves each start to its band's
-        // end and keeps the sweep order within a band.
-        let mut start = 0;
-        for e in ends.iter_mut() {
-            (start, *e) = (start + *e, start);
-        }
-        let sorted = &mut self.sorted_order;
-        sorted.clear();
-        sorted.resize(owner.len(), 0);
-        let order = &self.nlgs.order;
-        scatter_by_runs(owner, ends, sorted, |k| order[k]);
-        if interleave_bands {
-            let order = &mut self.nlgs.order;
-            order.clear();
-            let mut lo = 0;
-            for &hi in ends.iter() {
-                interleave(hi - lo, |idx| sorted[lo + idx], order);
-                lo = hi;
-            }
-        } else {
-            std::mem::swap(&mut self.nlgs.order, sorted);
-        }
-        ends.truncate(n_bands);
     }
 
     /// Stage 3: warm start, then the NLGS loop.
