@@ -1042,7 +1042,13 @@ THREADS_PAY_FROM_GRAINS = 2000
 def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     """Collapse steps at 1 and 2 threads from the same state, alternating blocks:
     ms per step (medians of the blocks) and the speed-up (the median of the
-    rounds' block ratios)."""
+    rounds' block ratios).
+
+    Between them, one thread on the banded order: the 2-thread arithmetic
+    swept band after band, the same bits as 2 threads (checked on each
+    round's final positions). Two threads over it is the threading alone;
+    over the default order, what a user gets (the bands take a few more
+    sweeps)."""
     base = _load_scene(dep)
     if "threads" not in base.params:
         return {"available": False, "note": "this kernel has no threads parameter"}
@@ -1050,33 +1056,40 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     _single_thread(base)
     lead, block, rounds = (10, 5, 2) if quick else (100, 20, 5)
     base.step(lead)
-    counts = (1, 2)
-    times: dict[int, list[float]] = {k: [] for k in counts}
-    iters: dict[int, list[int]] = {k: [] for k in counts}
+    # (threads, sweep order): None keeps the run's own order.
+    runs: tuple[tuple[int, str | None], ...] = ((1, None), (1, "banded"), (2, None))
+    times: dict[int, list[float]] = {i: [] for i in range(len(runs))}
+    iters: dict[int, list[int]] = {i: [] for i in range(len(runs))}
     # The cores' distance is measured at every round: on a virtual machine
     # it can change within seconds (30-520 ns in session 9), and with it
     # what a second thread gives.
     from granstep import _core
 
     round_trips: list[float | None] = []
+    same_bits: list[bool] = []
     for _ in range(rounds):
         round_trips.append(_core.core_round_trip_ns(5_000))
-        for k in counts:
+        finals = []
+        for i, (k, order) in enumerate(runs):
             s = base.copy()
             s.set_params(threads=k)
+            if order is not None:
+                s.set_params(sweep_order=order)
             t = time.perf_counter()
             for _ in range(block):
                 s.step()
-                iters[k].append(int(s.last_step["iterations"]))
-            times[k].append((time.perf_counter() - t) / block)
-    ms = {k: 1e3 * statistics.median(v) for k, v in times.items()}
-    # The speed-up is the median over the rounds of the two blocks' ratio
-    # (blocks a few tens of milliseconds apart), which a burst of another
-    # tenant's load distorts less than a ratio of medians.
-    speedup = {
-        k: statistics.median([a / b for a, b in zip(times[1], times[k], strict=True)])
-        for k in counts
-    }
+                iters[i].append(int(s.last_step["iterations"]))
+            times[i].append((time.perf_counter() - t) / block)
+            finals.append(s.positions.copy())
+        same_bits.append(bool(np.array_equal(finals[1], finals[2])))
+    ms = {i: 1e3 * statistics.median(v) for i, v in times.items()}
+
+    # The speed-ups are medians over the rounds of two blocks' ratio (blocks
+    # a few tens of milliseconds apart), which a burst of another tenant's
+    # load distorts less than a ratio of medians.
+    def over(a: int, b: int) -> list[float]:
+        return [x / y for x, y in zip(times[a], times[b], strict=True)]
+
     return {
         "available": True,
         "grains": int(dep.meta["grains"]),
@@ -1085,16 +1098,21 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
         "rounds": rounds,
         "nproc": os.cpu_count(),
         "core_round_trip_ns": round_trips,
-        # Each round's ratio beside the round trip measured just before it.
-        "round_speedups": [a / b for a, b in zip(times[1], times[2], strict=True)],
+        # Each round's ratio (2 threads over 1) beside the round trip
+        # measured just before it.
+        "round_speedups": over(0, 2),
+        # 2 threads over 1 on the banded order: the threading alone.
+        "speedup_same_arithmetic": statistics.median(over(1, 2)),
+        "same_bits": all(same_bits),
         "rows": [
             {
                 "threads": k,
-                "ms_per_step": ms[k],
-                "mean_iterations": statistics.fmean(iters[k]),
-                "speedup": speedup[k],
+                "sweep_order": order or str(base.params.get("sweep_order", "")),
+                "ms_per_step": ms[i],
+                "mean_iterations": statistics.fmean(iters[i]),
+                "speedup": statistics.median(over(0, i)),
             }
-            for k in counts
+            for i, (k, order) in enumerate(runs)
         ],
     }
 
@@ -1311,15 +1329,25 @@ def format_table(res: dict[str, Any]) -> str:
         else:
             rounds = th.get("round_speedups") or []
             for r in th["rows"]:
+                banded = r["threads"] == 1 and r.get("sweep_order") == "banded"
+                what = f"threads = {r['threads']}" + (", banded order" if banded else "")
                 line = (
-                    f"  threads = {r['threads']}: {r['ms_per_step']:.2f} ms/step, "
+                    f"  {what}: {r['ms_per_step']:.2f} ms/step, "
                     f"{r['mean_iterations']:.1f} it/step, speed-up {r['speedup']:.2f}"
                 )
+                if banded:
+                    line += " (the 2-thread arithmetic on one thread)"
                 # The rounds' spread: on a shared host the speed of a core
                 # changes within seconds, and the median hides by how much.
                 if r["threads"] == 2 and len(rounds) > 1:
                     line += f" (rounds {min(rounds):.2f}-{max(rounds):.2f})"
                 lines.append(line)
+            if "speedup_same_arithmetic" in th:
+                bits = "the same bits" if th.get("same_bits") else "NOT the same bits"
+                lines.append(
+                    f"  threads = 2 over 1 on the banded order: {th['speedup_same_arithmetic']:.2f}"
+                    f" ({bits})"
+                )
             trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
             if trips:
                 lines.append(

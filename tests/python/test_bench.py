@@ -110,10 +110,21 @@ def test_quick_bench_prints_a_table(quick_bench: tuple[Path, dict]) -> None:
 def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     th = quick_bench[1]["threads"]
     assert th["available"], th
-    assert [r["threads"] for r in th["rows"]] == [1, 2]
+    assert [r["threads"] for r in th["rows"]] == [1, 1, 2]
+    assert [r["sweep_order"] for r in th["rows"]] == ["interleaved", "banded", "interleaved"]
     for r in th["rows"]:
         assert r["ms_per_step"] > 0 and math.isfinite(r["speedup"])
     assert th["rows"][0]["speedup"] == 1.0
+    # One thread on the banded order is two threads' arithmetic: the same
+    # bits and the same sweeps; the table names it and the ratio over it.
+    assert th["same_bits"] is True
+    assert th["rows"][1]["mean_iterations"] == th["rows"][2]["mean_iterations"]
+    assert math.isfinite(th["speedup_same_arithmetic"]) and th["speedup_same_arithmetic"] > 0
+    text = bench.format_table(quick_bench[1])
+    assert "threads = 1, banded order:" in text
+    assert "threads = 2 over 1 on the banded order:" in text and "(the same bits)" in text
+    differ = {**quick_bench[1], "threads": {**th, "same_bits": False}}
+    assert "NOT the same bits" in bench.format_table(differ)
     # The quick bench's 120 grains are too few for threads: the table says so.
     assert th["grains"] < bench.THREADS_PAY_FROM_GRAINS
     assert "too few for a second thread" in bench.format_table(quick_bench[1])
@@ -122,7 +133,7 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     # The cores' round trip, one per round, and its range in the table.
     trips = th["core_round_trip_ns"]
     assert len(trips) == th["rounds"] == len(th["round_speedups"])
-    assert statistics.median(th["round_speedups"]) == pytest.approx(th["rows"][1]["speedup"])
+    assert statistics.median(th["round_speedups"]) == pytest.approx(th["rows"][2]["speedup"])
     assert all(t is None or (math.isfinite(t) and t > 1.0) for t in trips)
     fake = {**quick_bench[1], "threads": {**th, "core_round_trip_ns": [480.0, None, 35.2]}}
     assert "core-to-core round trip 35-480 ns over the 3 rounds" in bench.format_table(fake)
