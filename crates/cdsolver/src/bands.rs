@@ -183,8 +183,11 @@ impl BandPartition {
         let band = &mut self.band_of_body;
         band.clear();
         band.resize(b.len(), NO_BAND);
-        for (rank, &(_, i)) in keys.iter().enumerate() {
-            band[i as usize] = (rank / per) as u32;
+        // Band b: ranks b * per.. (by chunks: no division per grain).
+        for (b, chunk) in keys.chunks(per).enumerate() {
+            for &(_, i) in chunk {
+                band[i as usize] = b as u32;
+            }
         }
     }
 
@@ -266,10 +269,18 @@ impl BandPartition {
     /// interleaved order filtered by band took 5 % more sweeps (251.8
     /// against 239.4 per collapse step), each slower.
     fn order_rows_by_band(&mut self, n_bands: usize, interleave_bands: bool, nlgs: &mut Nlgs) {
-        let by_key = &self.owner_of_key;
-        let owner = &mut self.owner_of_row;
-        owner.clear();
-        owner.extend(nlgs.order.iter().map(|&a| by_key[a as usize]));
+        // Rows in key order (the first order of every layout but the
+        // random one) own what their contacts own: no gather.
+        let key_order = nlgs.order.iter().enumerate().all(|(k, &a)| a as usize == k);
+        let owner = if key_order {
+            &self.owner_of_key
+        } else {
+            let by_key = &self.owner_of_key;
+            let owner = &mut self.owner_of_row;
+            owner.clear();
+            owner.extend(nlgs.order.iter().map(|&a| by_key[a as usize]));
+            &self.owner_of_row
+        };
         let ends = &mut nlgs.band_ends;
         ends.clear();
         ends.resize(n_bands + 1, 0);

@@ -193,6 +193,22 @@ fn the_banded_order_gives_the_same_bits_at_one_and_two_threads() {
     assert!(run(1, SweepOrder::Interleaved).0 != one);
 }
 
+/// The random order at 2 threads: the rows start in a shuffled order, not
+/// in key order, and the band partition gathers each row's band through
+/// it. The layout holds at every step (checked in `collapse_of`), every
+/// step converges, the bits repeat, and one thread sweeping the 2-thread
+/// layout gives them too.
+#[test]
+fn the_random_order_at_two_threads_keeps_its_layout_and_its_bits() {
+    let (two, reports) = collapse_of_one_deposit(2, SweepOrder::Random);
+    assert!(reports.iter().all(|r| r.0), "every step converges");
+    let (again, _) = collapse_of_one_deposit(2, SweepOrder::Random);
+    assert!(two == again, "random at 2 threads: not bit-identical");
+    let (capped, _) = collapse_of_one_deposit_capped(2, SweepOrder::Random, Some(1));
+    assert!(two == capped, "random at 2 threads, swept by one: other bits");
+    assert!(collapse_of_one_deposit(2, SweepOrder::Interleaved).0 != two);
+}
+
 /// Between two meetings of all threads a band thread may run sweeps
 /// ahead of a far one: with four threads, a check every 2 sweeps and no
 /// step or mixing in between, the check sums of one check must all be read
