@@ -205,7 +205,10 @@ fn the_random_order_at_two_threads_keeps_its_layout_and_its_bits() {
     let (again, _) = collapse_of_one_deposit(2, SweepOrder::Random);
     assert!(two == again, "random at 2 threads: not bit-identical");
     let (capped, _) = collapse_of_one_deposit_capped(2, SweepOrder::Random, Some(1));
-    assert!(two == capped, "random at 2 threads, swept by one: other bits");
+    assert!(
+        two == capped,
+        "random at 2 threads, swept by one: other bits"
+    );
     assert!(collapse_of_one_deposit(2, SweepOrder::Interleaved).0 != two);
 }
 
