@@ -5,6 +5,9 @@
 
 use super::*;
 
+/// The schedule of the parallel sweeps of this process: a barrier after
+/// each phase (true) or the pipeline (false, the default); see
+/// [`set_two_barriers_per_sweep`].
 pub(super) static TWO_BARRIERS: AtomicBool = AtomicBool::new(false);
 
 /// Makes the parallel sweeps of this process meet at a barrier after each

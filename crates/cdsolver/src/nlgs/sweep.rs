@@ -4,6 +4,9 @@
 
 use super::*;
 
+/// One sweep over `rows` along `walk` on the bodies `vel` (the sequential
+/// solve's), backward on the backward sweeps of the forward-backward
+/// order; a check pass (`CHECK`) returns its convergence sums.
 pub(super) fn sweep<const CHECK: bool>(
     rows: RowsView,
     walk: Walk,
@@ -51,6 +54,7 @@ pub(super) fn quads_available() -> bool {
     std::arch::is_x86_feature_detected!("avx") && !NO_QUADS.load(Ordering::Relaxed)
 }
 
+/// Four-row updates turned off in this process ([`set_four_row_updates`]).
 pub(super) static NO_QUADS: AtomicBool = AtomicBool::new(false);
 
 /// Whether this process's sweeps update four rows at once (the processor
