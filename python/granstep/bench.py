@@ -1060,6 +1060,10 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     runs: tuple[tuple[int, str | None], ...] = ((1, None), (1, "banded"), (2, None))
     times: dict[int, list[float]] = {i: [] for i in range(len(runs))}
     iters: dict[int, list[int]] = {i: [] for i in range(len(runs))}
+    # Each step's NLGS and the rest (detection, set-up, store), as the
+    # kernel times them: what scales with threads and what does not.
+    solve: dict[int, list[float]] = {i: [] for i in range(len(runs))}
+    rest: dict[int, list[float]] = {i: [] for i in range(len(runs))}
     # The cores' distance is measured at every round: on a virtual machine
     # it can change within seconds (30-520 ns in session 9), and with it
     # what a second thread gives.
@@ -1079,6 +1083,8 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
             for _ in range(block):
                 s.step()
                 iters[i].append(int(s.last_step["iterations"]))
+                solve[i].append(float(s.last_step["solve_seconds"]))
+                rest[i].append(float(s.last_step["detect_seconds"]))
             times[i].append((time.perf_counter() - t) / block)
             finals.append(s.positions.copy())
         same_bits.append(bool(np.array_equal(finals[1], finals[2])))
@@ -1109,6 +1115,9 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
                 "threads": k,
                 "sweep_order": order or str(base.params.get("sweep_order", "")),
                 "ms_per_step": ms[i],
+                # Medians over the steps: the NLGS, and the rest of a step.
+                "nlgs_ms": 1e3 * statistics.median(solve[i]),
+                "rest_ms": 1e3 * statistics.median(rest[i]),
                 "mean_iterations": statistics.fmean(iters[i]),
                 "speedup": statistics.median(over(0, i)),
             }
@@ -1347,6 +1356,21 @@ def format_table(res: dict[str, Any]) -> str:
                 lines.append(
                     f"  threads = 2 over 1 on the banded order: {th['speedup_same_arithmetic']:.2f}"
                     f" ({bits})"
+                )
+            # Where the threading gains: the NLGS and the rest of a step
+            # (detection, set-up, store), banded at 1 thread against 2.
+            one = next((r for r in th["rows"] if r.get("sweep_order") == "banded"), None)
+            two = next((r for r in th["rows"] if r["threads"] == 2), None)
+            if one and two and "nlgs_ms" in one and "nlgs_ms" in two:
+
+                def ratio(a: float, b: float) -> str:
+                    return f"{a / b:.2f}x" if b > 0 else "-"
+
+                lines.append(
+                    f"  of a step, 1 thread (banded) / 2: the NLGS {one['nlgs_ms']:.2f} / "
+                    f"{two['nlgs_ms']:.2f} ms ({ratio(one['nlgs_ms'], two['nlgs_ms'])}), the rest "
+                    f"{one['rest_ms']:.2f} / {two['rest_ms']:.2f} ms "
+                    f"({ratio(one['rest_ms'], two['rest_ms'])})"
                 )
             trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
             if trips:

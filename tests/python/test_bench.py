@@ -125,6 +125,27 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     assert "threads = 2 over 1 on the banded order:" in text and "(the same bits)" in text
     differ = {**quick_bench[1], "threads": {**th, "same_bits": False}}
     assert "NOT the same bits" in bench.format_table(differ)
+    # Each row splits a step into the NLGS and the rest (medians over the
+    # steps, each below the step's median wall time plus noise); the table
+    # sets the banded 1-thread row beside the 2-thread one.
+    for r in th["rows"]:
+        assert 0 < r["nlgs_ms"] and 0 < r["rest_ms"]
+        assert r["nlgs_ms"] + r["rest_ms"] < 3 * r["ms_per_step"]
+    split = {
+        **quick_bench[1],
+        "threads": {
+            **th,
+            "rows": [
+                th["rows"][0],
+                {**th["rows"][1], "nlgs_ms": 6.0, "rest_ms": 1.0},
+                {**th["rows"][2], "nlgs_ms": 3.0, "rest_ms": 0.8},
+            ],
+        },
+    }
+    assert (
+        "of a step, 1 thread (banded) / 2: the NLGS 6.00 / 3.00 ms (2.00x), "
+        "the rest 1.00 / 0.80 ms (1.25x)" in bench.format_table(split)
+    )
     # The quick bench's 120 grains are too few for threads: the table says so.
     assert th["grains"] < bench.THREADS_PAY_FROM_GRAINS
     assert "too few for a second thread" in bench.format_table(quick_bench[1])
