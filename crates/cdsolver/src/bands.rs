@@ -162,6 +162,7 @@ impl BandPartition {
         &mut self,
         k: usize,
         interleave_bands: bool,
+        rows_in_key_order: bool,
         bodies: &BodySet,
         contact_keys: &[u64],
         nlgs: &mut Nlgs,
@@ -169,7 +170,7 @@ impl BandPartition {
         let n_bands = 2 * k;
         self.assign_bands(n_bands, bodies);
         self.lay_out_band_slots(n_bands, contact_keys, nlgs);
-        self.order_rows_by_band(n_bands, interleave_bands, nlgs);
+        self.order_rows_by_band(n_bands, interleave_bands, rows_in_key_order, nlgs);
     }
 
     /// `band_of_body`: the movable grains in `n_bands` bands of equal
@@ -268,11 +269,20 @@ impl BandPartition {
     /// interleaved like a sequential sweep. The sequential sweep's
     /// interleaved order filtered by band took 5 % more sweeps (251.8
     /// against 239.4 per collapse step), each slower.
-    fn order_rows_by_band(&mut self, n_bands: usize, interleave_bands: bool, nlgs: &mut Nlgs) {
+    fn order_rows_by_band(
+        &mut self,
+        n_bands: usize,
+        interleave_bands: bool,
+        rows_in_key_order: bool,
+        nlgs: &mut Nlgs,
+    ) {
         // Rows in key order (the first order of every layout but the
         // random one) own what their contacts own: no gather.
-        let key_order = nlgs.order.iter().enumerate().all(|(k, &a)| a as usize == k);
-        let owner = if key_order {
+        debug_assert_eq!(
+            rows_in_key_order,
+            nlgs.order.iter().enumerate().all(|(k, &a)| a as usize == k)
+        );
+        let owner = if rows_in_key_order {
             &self.owner_of_key
         } else {
             let by_key = &self.owner_of_key;

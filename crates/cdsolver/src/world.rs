@@ -619,10 +619,18 @@ impl World {
         };
         self.nlgs
             .make_order(self.state.contacts.len(), first_order, &mut self.state.rng);
+        // The orders make_order leaves as the key order, 0..n.
+        let in_key_order = matches!(first_order, SweepOrder::Natural | SweepOrder::Banded);
         if band_threads > 1 {
             let (bodies, keys) = (&self.state.bodies, &self.state.contacts.key);
-            self.bands
-                .partition(band_threads, interleaved, bodies, keys, &mut self.nlgs);
+            self.bands.partition(
+                band_threads,
+                interleaved,
+                in_key_order,
+                bodies,
+                keys,
+                &mut self.nlgs,
+            );
         } else {
             self.nlgs.band_ends.clear();
             self.nlgs.body_of_slot.clear();
