@@ -45,6 +45,14 @@ DEFAULT_Z = (50, 80, 90)
 #: frame, and at least 3 grains.
 MIN_PEAK_FRACTION = 0.002
 MIN_PEAK_FLOOR = 3
+#: A failure band is line-like when the SPEC's y-on-x line and the band's
+#: principal axis (orthogonal fit) agree within this many degrees: along a
+#: line the two differ by the thickness's attenuation alone (0.5-9 deg in
+#: the reference study), where the grains at t_80 form a block (at high B a
+#: cohesive slab moving as one) they differ by 24-90 deg, the y-on-x fit
+#: reading 0-45 deg where the block stands steep (docs/analysis.md,
+#: "Line-like bands").
+LINE_AGREEMENT_DEG = 15.0
 
 __all__ = [
     "FailureMetrics",
@@ -59,8 +67,10 @@ __all__ = [
     "ensemble_counts",
     "failed_runs",
     "in_run_order",
+    "line_like_runs",
     "failure",
     "fit_line",
+    "LINE_AGREEMENT_DEG",
     "metrics_table",
     "open_run_dir",
     "propagation",
@@ -275,6 +285,14 @@ class LineFit:
     intercept_stderr: float
     n: int
     ssr: float
+    #: The principal axis of the points (total least squares, orthogonal
+    #: distances): its angle with the horizontal in [0, 90] degrees. It does
+    #: not depend on which coordinate is "x", so it stays meaningful for a
+    #: short steep band where y on x is ill-conditioned (docs/analysis.md).
+    alpha_orthogonal_deg: float = math.nan
+    #: sqrt(l1 / l2), the principal standard deviations' ratio: how much
+    #: longer than wide the points lie (1: a round cloud, no line at all).
+    elongation: float = math.nan
 
     @property
     def alpha_deg(self) -> float:
@@ -304,6 +322,7 @@ def fit_line(x: np.ndarray, y: np.ndarray) -> LineFit:
     intercept = float(ybar - slope * xbar)
     ssr = float(np.sum((ya - (slope * xa + intercept)) ** 2))
     s2 = ssr / (n - 2)
+    alpha_orthogonal, elongation = _principal_axis(xa - xbar, ya - ybar)
     return LineFit(
         slope=slope,
         intercept=intercept,
@@ -311,7 +330,21 @@ def fit_line(x: np.ndarray, y: np.ndarray) -> LineFit:
         intercept_stderr=math.sqrt(s2 * (1.0 / n + xbar * xbar / sxx)),
         n=n,
         ssr=ssr,
+        alpha_orthogonal_deg=alpha_orthogonal,
+        elongation=elongation,
     )
+
+
+def _principal_axis(dx: np.ndarray, dy: np.ndarray) -> tuple[float, float]:
+    """The major axis of centred points: its angle with the horizontal in
+    [0, 90] degrees, and sqrt(l1 / l2) (inf for collinear points)."""
+    sxx, syy, sxy = float(dx @ dx), float(dy @ dy), float(dx @ dy)
+    # The major axis is at 0.5 atan2(2 sxy, sxx - syy), in (-90, 90] degrees.
+    angle = abs(math.degrees(0.5 * math.atan2(2.0 * sxy, sxx - syy)))
+    mean, half_gap = 0.5 * (sxx + syy), math.hypot(0.5 * (sxx - syy), sxy)
+    minor = max(mean - half_gap, 0.0)
+    elongation = math.sqrt((mean + half_gap) / minor) if minor > 0 else math.inf
+    return angle, elongation
 
 
 # ---------------------------------------------------------------------------
@@ -352,6 +385,9 @@ class FailureMetrics:
     band_at: int = 80
     #: A run fails when its peak rate N_m reaches this many grains per frame.
     min_peak: int = 3
+    #: The band's principal axis angle and elongation (:class:`LineFit`).
+    alpha_orthogonal_deg: float | None = None
+    band_elongation: float | None = None
 
     @property
     def failed(self) -> bool:
@@ -359,6 +395,14 @@ class FailureMetrics:
         frame. A standing step (a few surface grains rolling off) has instants
         and even a band, but they describe no failure."""
         return self.n_peak >= self.min_peak
+
+    @property
+    def band_is_line(self) -> bool | None:
+        """Whether the failure band is line-like (:data:`LINE_AGREEMENT_DEG`);
+        None without a fit."""
+        if self.alpha_deg is None or self.alpha_orthogonal_deg is None:
+            return None
+        return bool(abs(self.alpha_orthogonal_deg - self.alpha_deg) <= LINE_AGREEMENT_DEG)
 
     def _over_T(self, t: float | None) -> float | None:
         return None if t is None else t / self.T
@@ -440,6 +484,9 @@ class FailureMetrics:
             intercept=self.intercept,
             slope_stderr=self.slope_stderr,
             slope_stderr_pct=self.slope_stderr_pct,
+            alpha_orthogonal_deg=self.alpha_orthogonal_deg,
+            band_elongation=self.band_elongation,
+            band_line=self.band_is_line,
             missing=self.missing_text,
         )
         return row
@@ -635,6 +682,8 @@ def failure(
         meta={k: v for k, v in run.meta.items() if _is_scalar_meta(v)},
         band_at=at,
         min_peak=int(min_peak),
+        alpha_orthogonal_deg=None if fit is None else fit.alpha_orthogonal_deg,
+        band_elongation=None if fit is None else fit.elongation,
     )
 
 
@@ -873,6 +922,15 @@ def failed_runs(table: pl.DataFrame) -> pl.DataFrame:
     return table.filter(pl.col("failed").fill_null(False))
 
 
+def line_like_runs(table: pl.DataFrame) -> pl.DataFrame:
+    """The failed runs whose failure band is line-like (:data:`LINE_AGREEMENT_DEG`);
+    an empty table for a metrics table made before ``band_line`` existed."""
+    table = failed_runs(table)
+    if "band_line" not in table.columns:
+        return table.clear()
+    return table.filter(pl.col("band_line").fill_null(False))
+
+
 def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     """Per Bond number: instants over T, durations, alpha and fit error, with counts.
 
@@ -882,6 +940,9 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     (at high B, docs/analysis.md); ``n_runs`` counts all runs,
     ``n_failed`` those that failed and ``n_missing`` the runs with at least one
     missing value (a standing step counts as missing its failure).
+    ``alpha_line_deg_mean`` / ``_std`` / ``_median`` and ``n_line`` are over the
+    failed runs whose band is line-like (:func:`line_like_runs`; null and 0 for
+    a table made before that column existed).
     """
     need = ["bond", "t0_T", "tm_T", "t80_T", "alpha_deg", "slope_stderr_pct", "missing"]
     absent = [c for c in need if c not in table.columns]
@@ -893,12 +954,22 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
         (pl.col("failed").fill_null(False) if "failed" in table.columns else pl.lit(True)).alias(
             "_failed"
         ),
+        (pl.col("band_line").fill_null(False) if "band_line" in table.columns else pl.lit(False))
+        .cast(pl.Boolean)
+        .alias("_line"),
     )
     stats = []
     for col in ("t0_T", "tm_T", "t80_T", "dur_m80_T", "dur_080_T", "alpha_deg"):
         kept = pl.col(col).filter(pl.col("_failed"))
         stats += [kept.mean().alias(f"{col}_mean"), kept.std().alias(f"{col}_std")]
     stats.append(pl.col("alpha_deg").filter(pl.col("_failed")).median().alias("alpha_deg_median"))
+    line = pl.col("alpha_deg").filter(pl.col("_failed") & pl.col("_line"))
+    stats += [
+        line.mean().alias("alpha_line_deg_mean"),
+        line.std().alias("alpha_line_deg_std"),
+        line.median().alias("alpha_line_deg_median"),
+        line.is_not_null().sum().cast(pl.Int64).alias("n_line"),
+    ]
     return (
         df.group_by("bond")
         .agg(

@@ -98,6 +98,11 @@ class Fits:
     n_full_median: model.NFit | None = None
     critical_bond_median: float | None = None
     critical_bond_median_stderr: float | None = None
+    #: The full root at constant mu fitted to the per-Bond means of the
+    #: line-like bands alone (:func:`analysis.line_like_runs`), and its B_c.
+    n_full_line: model.NFit | None = None
+    critical_bond_line: float | None = None
+    critical_bond_line_stderr: float | None = None
     #: mu, n (full root, constant mu) and B_c refitted on deposits drawn
     #: with replacement (:func:`bootstrap_fits`); None unless asked for.
     bootstrap: Bootstrap | None = None
@@ -211,6 +216,15 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
             )
         except ValueError as e:
             fits.errors["n_full_median"] = str(e)
+        lines = analysis.line_like_runs(table)
+        if lines.height:
+            bl, al, sl = _per_bond_alpha(lines)
+            try:
+                fits.n_full_line = model.fit_n_constant_friction(
+                    bl, al, mu, sl, H_over_d, model="full"
+                )
+            except ValueError as e:
+                fits.errors["n_full_line"] = str(e)
     try:
         fits.weakening = model.fit_weakening_friction(b, a, s, H_over_d=H_over_d)
     except ValueError as e:
@@ -222,6 +236,11 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
     if fits.constant is not None and fits.n_full_median is not None:
         f = fits.n_full_median
         fits.critical_bond_median, fits.critical_bond_median_stderr = _critical_bond_with_error(
+            fits.constant.mu, fits.constant.mu_stderr, f.n, f.n_stderr, H_over_d
+        )
+    if fits.constant is not None and fits.n_full_line is not None:
+        f = fits.n_full_line
+        fits.critical_bond_line, fits.critical_bond_line_stderr = _critical_bond_with_error(
             fits.constant.mu, fits.constant.mu_stderr, f.n, f.n_stderr, H_over_d
         )
     if bootstrap > 0:
@@ -588,6 +607,7 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
         "(t80−t0)/T",
         "alpha (°)",
         "alpha, median (°)",
+        "alpha, line-like bands (°)",
         "fit error (%)",
     ]
     rows = []
@@ -604,6 +624,7 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
                 _pm(r["dur_080_T_mean"], r["dur_080_T_std"]),
                 _pm(r["alpha_deg_mean"], r["alpha_deg_std"], ".1f"),
                 _num(r.get("alpha_deg_median"), ".1f"),
+                _line_alpha(r),
                 _num(r["stderr_pct_mean"], ".1f"),
             ]
         )
@@ -619,7 +640,14 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
             "counted but left out of the means and the fits. Means skip missing values; "
             "the median of alpha is the robust estimate where single runs flip between "
             "two failure surfaces (a mean far from its median says so); "
-            "fit error is the mean slope standard error of the band's line fit.",
+            "fit error is the mean slope standard error of the band's line fit. "
+            "'Line-like bands' keeps the runs whose line fit and the band's principal axis "
+            f"(an orthogonal fit) agree within {analysis.LINE_AGREEMENT_DEG:g}°, with their "
+            "count: in the others the grains at t80 form a block (a cohesive slab moving "
+            "as one), whose y-on-x fit reads a low angle where the block stands steep; "
+            "metrics.parquet gives each run's alpha_deg, "
+            "alpha_orthogonal_deg (the band's principal axis) and band_elongation "
+            "(docs/analysis.md).",
         ),
         ("table", headers, rows),
     ]
@@ -627,6 +655,14 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
         lines = "\n".join(f"{r['run']}: {r['missing']}" for r in missing.iter_rows(named=True))
         blocks.append(("details", f"missing values ({missing.height} runs)", lines))
     return blocks
+
+
+def _line_alpha(r: dict[str, object]) -> str:
+    """alpha over the line-like bands, mean ± std (count), or - without any."""
+    n = r.get("n_line") or 0
+    if not n:
+        return "–"
+    return f"{_pm(r['alpha_line_deg_mean'], r['alpha_line_deg_std'], '.1f')} ({n})"
 
 
 def _n_value(n: float, err: float) -> str:
@@ -684,6 +720,24 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                     fits.critical_bond_median_stderr,
                 )
             )
+    fl = fits.n_full_line
+    if fl is not None:
+        rows.append(
+            [
+                "n (full root, constant mu), on the line-like bands",
+                _n_value(fl.n, fl.n_stderr),
+                _used(fl.bonds_used, fl.bonds_excluded),
+            ]
+        )
+        if fits.critical_bond_line is not None:
+            rows.append(
+                _bc_row(
+                    "B_c (mu, n on the line-like bands)",
+                    fl,
+                    fits.critical_bond_line,
+                    fits.critical_bond_line_stderr,
+                )
+            )
     blocks.append(
         (
             "p",
@@ -692,7 +746,8 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
             "asymptotic standard errors. The rows 'on the medians' fit the per-Bond medians "
             "instead (weighted by 1.4826 x their median absolute deviation): where they "
             "disagree with the means', a few runs that flipped between failure surfaces "
-            "decide the fit.",
+            "decide the fit. The rows 'on the line-like bands' fit the means of the runs "
+            "whose band is line-like (the section above).",
         )
     )
     if rows:

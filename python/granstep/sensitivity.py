@@ -93,6 +93,7 @@ def run_rows(
                         alpha_deg=fit.alpha_deg,
                         slope=fit.slope,
                         slope_stderr_pct=fit.slope_stderr_pct,
+                        alpha_orthogonal_deg=fit.alpha_orthogonal_deg,
                     )
                 rows.append(row)
         del m

@@ -66,6 +66,73 @@ def test_synthetic_step_fit_recovers_plane_angle_within_half_degree(alpha, seed)
     assert m.band.height >= 10
 
 
+def test_synthetic_band_is_line_like_and_its_principal_axis_is_the_plane(step):
+    m = failure(step)
+    assert m.band_is_line is True
+    assert m.band_elongation > 3.0
+    # The plane's grains are not noisy in x, so both fits find its angle.
+    assert m.alpha_orthogonal_deg == pytest.approx(step.meta["alpha_deg"], abs=1.0)
+    row = m.as_row()
+    assert row["band_line"] is True and row["alpha_orthogonal_deg"] == m.alpha_orthogonal_deg
+    # The criterion is the two fits' agreement, to LINE_AGREEMENT_DEG.
+    from dataclasses import replace
+
+    tol = analysis.LINE_AGREEMENT_DEG
+    assert replace(m, alpha_deg=40.0, alpha_orthogonal_deg=40.0 + tol).band_is_line is True
+    assert replace(m, alpha_deg=40.0, alpha_orthogonal_deg=40.1 + tol).band_is_line is False
+    assert replace(m, alpha_deg=None, alpha_orthogonal_deg=None).band_is_line is None
+
+
+@pytest.mark.parametrize("angle", [10.0, 55.0, 80.0, 89.9, 100.0, 135.0])
+def test_principal_axis_of_a_strip_at_any_angle(angle):
+    """A strip of points 40 widths long at ``angle``: its principal axis is the
+    strip (to a degree, from the width's scatter) at any orientation, where the
+    y-on-x fit of a near-vertical strip reads a small angle."""
+    rng = np.random.default_rng(1)
+    u, w = rng.uniform(-1.0, 1.0, 400), rng.normal(0.0, 0.05, 400)
+    th = math.radians(angle)
+    x, y = u * math.cos(th) - w * math.sin(th), u * math.sin(th) + w * math.cos(th)
+    f = fit_line(x, y)
+    expected = angle if angle <= 90 else 180.0 - angle
+    assert f.alpha_orthogonal_deg == pytest.approx(expected, abs=1.0)
+    # uniform on [-1, 1]: std 1/sqrt(3) along, 0.05 across
+    assert f.elongation == pytest.approx((1 / math.sqrt(3)) / 0.05, rel=0.15)
+    if angle == 89.9:
+        assert f.alpha_deg < 45.0  # what the SPEC's y-on-x fit reads of a vertical strip
+
+
+def test_points_on_a_line_have_an_infinite_elongation_and_a_round_cloud_about_one():
+    x = np.array([0.0, 1.0, 2.0, 3.0])
+    f = fit_line(x, 2.0 * x + 1.0)
+    assert f.elongation == math.inf
+    assert f.alpha_orthogonal_deg == pytest.approx(math.degrees(math.atan(2.0)))
+    rng = np.random.default_rng(2)
+    g = fit_line(rng.normal(size=4000), rng.normal(size=4000))
+    assert g.elongation == pytest.approx(1.0, abs=0.1)
+
+
+def test_a_block_band_is_not_line_like_and_summaries_keep_it_apart(ensemble):
+    """A run whose band is not line-like is left out of the line-like alpha,
+    and only of it."""
+    table = analysis.metrics_table(ensemble)
+    assert table["band_line"].to_list() == [True] * table.height
+    first = table.filter(pl.col("bond") == 0)["run"][0]
+    blocky = table.with_columns(band_line=pl.col("run") != first)
+    s = analysis.bond_summary(blocky)
+    b0 = blocky.filter(pl.col("bond") == 0)
+    kept = b0.filter(pl.col("band_line"))["alpha_deg"]
+    assert s["n_line"].to_list() == [1, 2, 2, 2]
+    assert s["alpha_line_deg_mean"][0] == pytest.approx(kept[0])
+    assert s["alpha_deg_mean"][0] == pytest.approx(b0["alpha_deg"].mean())
+    assert analysis.line_like_runs(blocky).height == table.height - 1
+    # a table from before the column: no line-like runs, null line-like alpha
+    old = table.drop("band_line", "band_elongation", "alpha_orthogonal_deg")
+    s_old = analysis.bond_summary(old)
+    assert s_old["n_line"].to_list() == [0, 0, 0, 0]
+    assert s_old["alpha_line_deg_mean"].null_count() == 4
+    assert analysis.line_like_runs(old).height == 0
+
+
 def test_band_at_t80_lies_on_the_failure_plane(step):
     m = failure(step)
     R, alpha = step.meta["R"], math.radians(step.meta["alpha_deg"])

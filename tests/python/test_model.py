@@ -247,6 +247,35 @@ def test_the_fit_on_the_medians_is_not_moved_by_runs_that_flipped():
     assert "on the medians" in text and "B_c (mu, n on the medians)" in text
 
 
+def test_line_like_fit_leaves_the_blocks_out():
+    """3 runs per Bond number at B >= 20 whose band is a block (not line-like)
+    read 40 deg low: the line-like fit, on the others alone, recovers n and
+    says which Bond numbers it used; the means' fit is pulled off."""
+    import polars as pl
+
+    from granstep import report
+
+    rng = np.random.default_rng(4)
+    mu, n_true, h = float(np.tan(np.radians(56.0))), 10.0, 46.0
+    bonds = np.repeat([0.0, 5, 10, 20, 30], 11)
+    alpha = model.failure_angle(bonds, mu, n_true, h) + rng.normal(0, 1.0, bonds.size)
+    block = np.zeros(bonds.size, dtype=bool)
+    for b in (20.0, 30.0):
+        block[np.flatnonzero(bonds == b)[:3]] = True
+    alpha = np.where(block, alpha - 40.0, alpha)
+    table = pl.DataFrame({"bond": bonds, "alpha_deg": alpha, "failed": True, "band_line": ~block})
+    fits = report.fit_models(table, h)
+    assert fits.n_full_line is not None and fits.n_full is not None
+    assert abs(fits.n_full_line.n - n_true) < 0.1 * n_true
+    assert abs(fits.n_full_line.n - n_true) < abs(fits.n_full.n - n_true)
+    assert fits.critical_bond_line is not None
+    text = str(report._fit_blocks(fits))
+    assert "on the line-like bands" in text and "B_c (mu, n on the line-like bands)" in text
+    # without the column (an older table) there is no such fit, and no error
+    older = report.fit_models(table.drop("band_line"), h)
+    assert older.n_full_line is None and "n_full_line" not in older.errors
+
+
 def _seeded_table(n_true, flip=0, noise=0.5, bonds=(0.0, 5.0, 10.0), seeds=11):
     """One run per seed and Bond number on the model's alpha(B) (mu = tan 56
     deg, H = 46 d, Bond numbers below B_c), with ``flip`` seeds failing 25 deg

@@ -399,6 +399,7 @@ def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
         "(t80−t0)/T",
         "alpha (°)",
         "alpha, median (°)",
+        "alpha, line-like bands (°)",
         "| sweep (wall) |",
         "| figures |",
     ):
