@@ -37,12 +37,15 @@ from granstep.atomic import write_atomic
 
 log = logging.getLogger(__name__)
 
-INSTANT_STYLE = {
-    "t0": ("tab:blue", ":"),
-    "tm": ("tab:red", "-"),
-    "t50": ("tab:orange", "--"),
-    "t80": ("tab:green", "--"),
-    "t90": ("tab:purple", "--"),
+# Colour, dashes and width of each instant's line. Two instants can fall on
+# the same frame (t_50 = t_80 in a fast failure): each has its own dashes and
+# a later one is drawn narrower on top, so both stay visible.
+INSTANT_STYLE: dict[str, tuple[str, Any, float]] = {
+    "t0": ("tab:blue", ":", 1.8),
+    "tm": ("tab:red", "-", 1.6),
+    "t50": ("tab:orange", "--", 1.4),
+    "t80": ("tab:green", "-.", 1.2),
+    "t90": ("tab:purple", (0, (1, 1.5, 1, 1.5, 5, 1.5)), 1.0),
 }
 INSTANT_LABEL = {
     "t0": "$t_0$",
@@ -52,6 +55,8 @@ INSTANT_LABEL = {
     "t90": "$t_{90}$",
 }
 LABEL_T = "$t\\,/\\,T$"
+#: The mean speed's colour in figure 4: none of the instants' colours.
+SPEED_COLOR = "tab:brown"
 
 __all__ = [
     "FIGURES",
@@ -154,8 +159,8 @@ def _mark_instants(ax: Axes, metrics: FailureMetrics) -> None:
     for name, t in _instants(metrics).items():
         if t is None:
             continue
-        color, style = INSTANT_STYLE[name]
-        ax.axvline(t, color=color, ls=style, lw=1.0, label=f"{INSTANT_LABEL[name]} = {t:.3f} T")
+        color, style, width = INSTANT_STYLE[name]
+        ax.axvline(t, color=color, ls=style, lw=width, label=f"{INSTANT_LABEL[name]} = {t:.3f} T")
 
 
 def _bond_label(bond: Any) -> str:
@@ -320,12 +325,12 @@ def fig_rate_and_speed(metrics: FailureMetrics) -> Figure:
     ax2.plot(
         v["t_T"].to_numpy(),
         v["V_over_sqrt_gd"].to_numpy(),
-        color="tab:red",
+        color=SPEED_COLOR,
         lw=1.2,
         label="$V / \\sqrt{g d}$",
     )
-    ax2.set_ylabel("$V\\,/\\,\\sqrt{g d}$ (mean grain speed)", color="tab:red")
-    ax2.tick_params(axis="y", colors="tab:red")
+    ax2.set_ylabel("$V\\,/\\,\\sqrt{g d}$ (mean grain speed)", color=SPEED_COLOR)
+    ax2.tick_params(axis="y", colors=SPEED_COLOR)
     _mark_instants(ax, metrics)
     window = _time_window(metrics)
     if window is not None:

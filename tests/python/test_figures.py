@@ -192,3 +192,30 @@ def test_figure_13_shades_the_deposit_bootstrap_around_the_true_curve():
         near = vertices[np.abs(vertices[:, 0] - b) < 0.2, 1]
         true = float(model.failure_angle(b, mu, n_true, h))
         assert near.min() < true < near.max() < true + 5.0
+
+
+def test_instant_lines_stay_apart_when_two_instants_coincide(results):
+    """Figures 3 and 4 give each instant its own colour and dashes (t_50 = t_80
+    in a fast failure: the first line shows beside the second), and the speed
+    curve of figure 4 a colour no instant line has."""
+    from dataclasses import replace
+
+    metrics, _ = results
+    m = metrics[0]
+    same = replace(m, tz={**m.tz, 80: m.tz[50]})
+    styles = [(c, str(s)) for c, s, _ in figures.INSTANT_STYLE.values()]
+    assert len({c for c, _ in styles}) == len({s for _, s in styles}) == len(styles)
+    for fig in (figures.fig_rate(same), figures.fig_rate_and_speed(same)):
+        lines = {
+            line.get_label()[:9]: line
+            for line in fig.axes[0].get_lines()
+            if line.get_label().startswith("$t_")
+        }
+        t50, t80 = lines["$t_{50}$ "], lines["$t_{80}$ "]
+        assert t50.get_xdata()[0] == t80.get_xdata()[0]
+        assert t50.get_linestyle() != t80.get_linestyle()
+        assert t50.get_color() != t80.get_color()
+        assert t50.get_linewidth() > t80.get_linewidth()  # the later one on top, narrower
+    (speed,) = fig.axes[1].get_lines()
+    instant_colours = {line.get_color() for line in lines.values()}
+    assert speed.get_color() == figures.SPEED_COLOR and speed.get_color() not in instant_colours
