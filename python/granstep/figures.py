@@ -167,6 +167,20 @@ def _bond_label(bond: Any) -> str:
     return "B = ?" if bond is None else f"B = {float(bond):g}"
 
 
+def _run_label(meta: dict[str, Any]) -> str:
+    """Which run a single-run figure shows: 'B = 0, seed 0'."""
+    seed = meta.get("seed")
+    return _bond_label(meta.get("bond")) + ("" if seed is None else f", seed {seed}")
+
+
+def _seeds_label(seeds: Sequence[Any]) -> str:
+    """'seed 0' or 'seeds 0, 1': the runs of a one-run-each figure."""
+    known = sorted({int(s) for s in seeds if s is not None})
+    if not known:
+        return "seed ?"
+    return ("seed " if len(known) == 1 else "seeds ") + ", ".join(str(s) for s in known)
+
+
 def _time_window(metrics: FailureMetrics, margin: float = 0.5) -> tuple[float, float] | None:
     """A t/T window around the failure, from t0 to past t90, or None."""
     t0, t_end = metrics.t0_T, metrics.t90_T or metrics.t80_T
@@ -247,7 +261,9 @@ def fig_snapshots(
     if coll is not None:
         cb = fig.colorbar(coll, ax=list(axes), shrink=0.8, extend="both")
         cb.set_label(f"$\\Delta r_i\\,/\\,d$ ({displacement})")
-    fig.suptitle(f"Cumulative displacement, $r_{{th}}$ = {r_th:g} d", fontsize=10)
+    fig.suptitle(
+        f"Cumulative displacement, $r_{{th}}$ = {r_th:g} d ({_run_label(run.meta)})", fontsize=10
+    )
     return fig
 
 
@@ -256,9 +272,14 @@ def fig_threshold_counts(
     r_th: Sequence[float] = (0.05, 0.2, 0.5),
     counts: analysis.ThresholdCounts | None = None,
 ) -> Figure:
-    """Figure 2: N_th(t) for several thresholds, ensemble mean with std bars."""
+    """Figure 2: N_th(t) for several thresholds, ensemble mean with std bars.
+
+    The title names the Bond number(s) and the number of runs averaged."""
     tc = counts if counts is not None else analysis.threshold_counts(runs, r_th=r_th)
     ens = tc.ensemble
+    n = tc.per_run["run"].n_unique()
+    bonds = ", ".join(_bond_label(b) for b in tc.per_run["bond"].unique().sort().to_list())
+    which = f"{bonds}, {n} run{'' if n == 1 else 's'}"
     fig = _figure(6.0, 4.0)
     ax = fig.subplots()
     for r in ens["r_th"].unique().sort().to_list():
@@ -279,7 +300,7 @@ def fig_threshold_counts(
         )
     ax.set_xlabel(LABEL_T)
     ax.set_ylabel("$N_{th}$ (grains)")
-    ax.set_title("Grains past the displacement threshold (mean $\\pm$ std)", fontsize=10)
+    ax.set_title(f"Grains past the displacement threshold (mean $\\pm$ std), {which}", fontsize=10)
     ax.legend(fontsize=8)
     return fig
 
@@ -296,7 +317,8 @@ def fig_rate(metrics: FailureMetrics) -> Figure:
     ax.set_xlabel(LABEL_T)
     ax.set_ylabel("$\\Delta N_{th}$ (grains per frame)")
     ax.set_title(
-        f"Rate of grains passing $r_{{th}}$ = {metrics.r_th:g} d, $N_m$ = {metrics.n_peak}",
+        f"Rate of grains passing $r_{{th}}$ = {metrics.r_th:g} d, $N_m$ = {metrics.n_peak}"
+        f" ({_run_label(metrics.meta)})",
         fontsize=10,
     )
     ax.legend(fontsize=8)
@@ -338,7 +360,7 @@ def fig_rate_and_speed(metrics: FailureMetrics) -> Figure:
     lines = ax.get_legend_handles_labels()
     lines2 = ax2.get_legend_handles_labels()
     ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper right")
-    ax.set_title("Passing rate and mean speed", fontsize=10)
+    ax.set_title(f"Passing rate and mean speed ({_run_label(metrics.meta)})", fontsize=10)
     return fig
 
 
@@ -377,7 +399,7 @@ def fig_band(metrics: FailureMetrics) -> Figure:
     title = f"Failure band at $t_{{80}}$: {metrics.band.height} grains"
     if metrics.t80_T is not None:
         title += f", $t_{{80}}/T$ = {metrics.t80_T:.3f}"
-    ax.set_title(title, fontsize=10)
+    ax.set_title(f"{title} ({_run_label(metrics.meta)})", fontsize=10)
     if metrics.slope is not None:
         ax.legend(fontsize=9)
     else:
@@ -416,7 +438,10 @@ def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
             loc="left",
         )
     axes[-1].set_xlabel("$x\\,/\\,d$")
-    fig.suptitle(f"Band grains, $\\Delta r_i \\in$ [{lo:g}, {hi:.3g}] d", fontsize=10)
+    fig.suptitle(
+        f"Band grains, $\\Delta r_i \\in$ [{lo:g}, {hi:.3g}] d ({_run_label(run.meta)})",
+        fontsize=10,
+    )
     return fig
 
 
@@ -450,6 +475,7 @@ def fig_band_centre(run: Any, metrics: FailureMetrics, prop: pl.DataFrame | None
     ax2.set_xlabel("$(t - t_m)\\,/\\,T$")
     ax2.set_ylabel("displacement of the centre / $d$")
     ax2.legend(fontsize=8)
+    fig.suptitle(f"Propagation of the failure ({_run_label(metrics.meta)})", fontsize=10)
     return fig
 
 
@@ -475,7 +501,7 @@ def _bond_colors(bonds: Sequence[float]) -> list[Any]:
 
 
 def fig_rate_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
-    """Figure 8: dN_th(t) for several Bond numbers, one run each."""
+    """Figure 8: dN_th(t) for several Bond numbers, one run each (the seed in the title)."""
     runs = _by_bond(metrics_list)
     fig = _figure(6.5, 4.2)
     ax = fig.subplots()
@@ -483,7 +509,8 @@ def fig_rate_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
         _plot_rate(ax, m, color=color, lw=1.1, label=_bond_label(bond))
     ax.set_xlabel(LABEL_T)
     ax.set_ylabel("$\\Delta N_{th}$ (grains per frame)")
-    ax.set_title("Passing rate across Bond numbers (one run each)", fontsize=10)
+    seeds = _seeds_label([m.meta.get("seed") for m in runs.values()])
+    ax.set_title(f"Passing rate across Bond numbers (one run each, {seeds})", fontsize=10)
     ax.legend(fontsize=8)
     return fig
 
@@ -573,7 +600,8 @@ def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
 
 
 def fig_bands_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
-    """Figure 11: failure bands at t80 and fitted lines for several Bond numbers."""
+    """Figure 11: failure bands at t80 and fitted lines for several Bond numbers,
+    one run each (the seed in the title)."""
     runs = _by_bond(metrics_list)
     fig = _figure(6.5, 5.0)
     ax = fig.subplots()
@@ -583,7 +611,10 @@ def fig_bands_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
     ax.set_ylabel("$y\\,/\\,H$")
     ax.set_xlim(0, 1.05)
     ax.set_ylim(0, 1.05)
-    ax.set_title("Failure bands at $t_{80}$ across Bond numbers", fontsize=10)
+    seeds = _seeds_label([m.meta.get("seed") for m in runs.values()])
+    ax.set_title(
+        f"Failure bands at $t_{{80}}$ across Bond numbers (one run each, {seeds})", fontsize=10
+    )
     ax.legend(fontsize=8, loc="lower left")
     return fig
 

@@ -219,3 +219,33 @@ def test_instant_lines_stay_apart_when_two_instants_coincide(results):
     (speed,) = fig.axes[1].get_lines()
     instant_colours = {line.get_color() for line in lines.values()}
     assert speed.get_color() == figures.SPEED_COLOR and speed.get_color() not in instant_colours
+
+
+def test_figures_name_the_runs_they_show(ensemble, results):
+    """Single-run figures name B and the seed; figure 2 B and the number of
+    runs; figures 8 and 11 (one run each) the seed."""
+    metrics, _ = results
+    run, m = ensemble[3], metrics[3]
+    assert (run.meta["bond"], run.meta["seed"]) == (10, 1)
+
+    def titles(fig):
+        return " ".join(
+            [fig.get_suptitle()]
+            + [ax.get_title() for ax in fig.axes]
+            + [ax.get_title("left") for ax in fig.axes]
+        )
+
+    for fig in (
+        figures.fig_snapshots(run, m),
+        figures.fig_rate(m),
+        figures.fig_rate_and_speed(m),
+        figures.fig_band(m),
+        figures.fig_band_snapshots(run, m),
+        figures.fig_band_centre(run, m),
+    ):
+        assert "B = 10, seed 1" in titles(fig)
+    assert "B = 0, 2 runs" in titles(figures.fig_threshold_counts(ensemble[:2]))
+    assert "B = 0, 1 run" in titles(figures.fig_threshold_counts(ensemble[:1]))
+    for fig in (figures.fig_rate_by_bond(metrics), figures.fig_bands_by_bond(metrics)):
+        assert "one run each, seed 0" in titles(fig)
+    assert "one run each, seeds 0, 1" in titles(figures.fig_rate_by_bond(metrics[1:]))
