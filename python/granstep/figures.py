@@ -279,7 +279,7 @@ def fig_threshold_counts(
     ens = tc.ensemble
     n = tc.per_run["run"].n_unique()
     bonds = ", ".join(_bond_label(b) for b in tc.per_run["bond"].unique().sort().to_list())
-    which = f"{bonds}, {n} run{'' if n == 1 else 's'}"
+    which = f"{bonds}, {_n_runs(n)}"
     fig = _figure(6.0, 4.0)
     ax = fig.subplots()
     for r in ens["r_th"].unique().sort().to_list():
@@ -556,12 +556,19 @@ def fig_instants_vs_bond(summary: pl.DataFrame) -> Figure:
     return fig
 
 
+def _n_runs(n: int) -> str:
+    return f"{n} run" if n == 1 else f"{n} runs"
+
+
 def _np(series: pl.Series, fill: float = math.nan) -> np.ndarray:
     return series.cast(pl.Float64).fill_null(fill).fill_nan(fill).to_numpy()
 
 
 def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
     """Figure 10: X_g - X_g(tm) against (t - tm)/T for several Bond numbers.
+
+    :func:`make_all_figures` averages the runs that failed only
+    (:func:`analysis.failed_runs`, as the report's tables).
 
     ``prop_by_bond`` maps B to a :func:`analysis.propagation_ensemble` table (or a
     single-run :func:`analysis.propagation` table).
@@ -580,7 +587,7 @@ def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
                 marker="o",
                 ms=3,
                 capsize=2,
-                label=f"{_bond_label(bond)} ({int(tab['n_runs'].max())} runs)",
+                label=f"{_bond_label(bond)} ({_n_runs(int(tab['n_runs'].max()))})",
             )
         else:
             ax.plot(
@@ -832,7 +839,8 @@ def make_all_figures(
     # What is drawn
     Figures 1, 3-7 from the first run of the smallest Bond number; figure 2
     from all runs at that Bond number; figures 8, 10, 11 when at least two Bond
-    numbers are present; 9 and 12 with any metrics; 13 when B = 0 runs and at
+    numbers are present (10 averages the failed runs only, as the report's
+    tables do); 9 and 12 with any metrics; 13 when B = 0 runs and at
     least three Bond numbers with a measured alpha exist. A figure whose data are
     missing (e.g. no t80) is skipped, with the reason logged.
     """
@@ -853,15 +861,17 @@ def make_all_figures(
     else:
         analysed = [analyse(run) for run in runs]
     results: list[FailureMetrics] = [m for m, _ in analysed]
+    rows = pl.DataFrame([m.as_row() for m in results], infer_schema_length=None)
+    # Figure 10 averages the runs the report's tables average, the failed ones
+    # (a standing run has a t_m and a t_90 too, but no failure to follow),
+    # picked by the tables' own rule; these rows are the sweep's, made by the
+    # same analysis.failure call with the same r_th and band.
+    failed = set(analysis.failed_runs(rows.with_row_index("i"))["i"].to_list())
     props: dict[float, list[pl.DataFrame]] = {}
-    for m, prop in analysed:
-        if prop is not None:
+    for i, (m, prop) in enumerate(analysed):
+        if prop is not None and i in failed:
             props.setdefault(float(m.meta["bond"]), []).append(prop)
-    table = analysis.in_run_order(
-        metrics
-        if metrics is not None
-        else pl.DataFrame([m.as_row() for m in results], infer_schema_length=None)
-    )
+    table = analysis.in_run_order(metrics if metrics is not None else rows)
     summary = analysis.bond_summary(table) if "bond" in table.columns else None
     bonds = (
         sorted({float(b) for b in table["bond"].drop_nulls().to_list()})

@@ -249,3 +249,47 @@ def test_figures_name_the_runs_they_show(ensemble, results):
     for fig in (figures.fig_rate_by_bond(metrics), figures.fig_bands_by_bond(metrics)):
         assert "one run each, seed 0" in titles(fig)
     assert "one run each, seeds 0, 1" in titles(figures.fig_rate_by_bond(metrics[1:]))
+
+
+def _standing(run):
+    """``run`` with all grains frozen but a dozen passing the threshold one per
+    frame: a standing step (peak rate 1 grain per frame) that still has a t_m
+    and a t_90, hence a propagation table."""
+    import polars as pl
+
+    m = analysis.failure(run)
+    movers = m.passing.sort("t_pass").unique("t_pass", keep="first", maintain_order=True)
+    moving = pl.col("id").is_in(movers.head(12)["id"].to_list())
+    frames = run.frames.with_columns(
+        pl.when(moving).then(pl.col(c)).otherwise(pl.col(c).first().over("id")).alias(c)
+        for c in ("x", "y")
+    )
+    return analysis.RunData(frames, dict(run.meta), run.grains)
+
+
+def test_figure_10_averages_the_failed_runs_only(ensemble, tmp_path, monkeypatch):
+    """A standing run (failed = False) enters neither the B curve of figure 10
+    nor its run count, as it enters no table of the report."""
+    standing = _standing(ensemble[3])
+    s = analysis.failure(standing)
+    assert not s.failed and s.tm is not None and s.t90 is not None
+    assert analysis.propagation(standing, s).height > 0
+    seen = {}
+    real = figures.fig_propagation_by_bond
+
+    def spy(prop_by_bond):
+        seen.update(prop_by_bond)
+        return real(prop_by_bond)
+
+    monkeypatch.setattr(figures, "fig_propagation_by_bond", spy)
+    runs = [ensemble[0], ensemble[1], ensemble[2], standing]
+    paths = figures.make_all_figures(runs, tmp_path, formats=("png",), dpi=20, jobs=1)
+    assert "fig10_propagation_by_bond" in {p.stem for p in paths}
+    assert int(seen[0.0]["n_runs"].max()) == 2
+    assert int(seen[10.0]["n_runs"].max()) == 1
+    expected = analysis.propagation_ensemble(
+        [analysis.propagation(ensemble[2], analysis.failure(ensemble[2]))]
+    )
+    assert seen[10.0]["dX_g_d_mean"].to_list() == pytest.approx(expected["dX_g_d_mean"].to_list())
+    labels = [t.get_text() for t in real(seen).axes[0].get_legend().get_texts()]
+    assert labels == ["B = 0 (2 runs)", "B = 10 (1 run)"]
