@@ -516,43 +516,47 @@ def fig_rate_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
 
 
 def fig_instants_vs_bond(summary: pl.DataFrame) -> Figure:
-    """Figure 9: t0, tm, t80 against B; durations t80 - tm and t80 - t0 against B."""
+    """Figure 9: t0, tm, t80 against B; durations t80 - tm and t80 - t0 against B.
+
+    Means over the failed runs with std bars, clipped at 0 (instants and
+    durations are >= 0); a point from one run (no std) is drawn open, no bar.
+    """
     fig = _figure(9.0, 3.8)
     ax1, ax2 = fig.subplots(1, 2)
     b = summary["bond"].to_numpy()
-    for col, label, mk in (
-        ("t0_T", "$t_0$", "o"),
-        ("tm_T", "$t_m$", "s"),
-        ("t80_T", "$t_{80}$", "^"),
-    ):
-        ax1.errorbar(
-            b,
-            _np(summary[f"{col}_mean"]),
-            yerr=_np(summary[f"{col}_std"], 0.0),
-            marker=mk,
-            capsize=3,
-            label=label,
-        )
-    ax1.set_xlabel("Bond number $B$")
-    ax1.set_ylabel(LABEL_T)
-    ax1.set_title("Instants", fontsize=10)
-    ax1.legend(fontsize=8)
-    for col, label, mk in (
-        ("dur_m80_T", "$t_{80} - t_m$", "o"),
-        ("dur_080_T", "$t_{80} - t_0$", "s"),
-    ):
-        ax2.errorbar(
-            b,
-            _np(summary[f"{col}_mean"]),
-            yerr=_np(summary[f"{col}_std"], 0.0),
-            marker=mk,
-            capsize=3,
-            label=label,
-        )
-    ax2.set_xlabel("Bond number $B$")
-    ax2.set_ylabel("duration / $T$")
-    ax2.set_title("Durations", fontsize=10)
-    ax2.legend(fontsize=8)
+    panels = (
+        (
+            ax1,
+            LABEL_T,
+            "Instants",
+            (("t0_T", "$t_0$", "o"), ("tm_T", "$t_m$", "s"), ("t80_T", "$t_{80}$", "^")),
+        ),
+        (
+            ax2,
+            "duration / $T$",
+            "Durations",
+            (("dur_m80_T", "$t_{80} - t_m$", "o"), ("dur_080_T", "$t_{80} - t_0$", "s")),
+        ),
+    )
+    for ax, ylabel, title, series in panels:
+        single = False
+        for col, label, mk in series:
+            single |= _mean_std(
+                ax,
+                b,
+                _np(summary[f"{col}_mean"]),
+                _np(summary[f"{col}_std"]),
+                lo=0.0,
+                marker=mk,
+                capsize=3,
+                label=label,
+            )
+        if single:
+            _one_run_entry(ax)
+        ax.set_xlabel("Bond number $B$")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title, fontsize=10)
+        ax.legend(fontsize=8)
     return fig
 
 
@@ -562,6 +566,49 @@ def _n_runs(n: int) -> str:
 
 def _np(series: pl.Series, fill: float = math.nan) -> np.ndarray:
     return series.cast(pl.Float64).fill_null(fill).fill_nan(fill).to_numpy()
+
+
+#: The legend entry of the points that have no bar (a single run, no std).
+ONE_RUN = "one run, no bar"
+
+
+def _mean_std(
+    ax: Axes,
+    x: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
+    lo: float | None = None,
+    hi: float | None = None,
+    **kwargs: Any,
+) -> bool:
+    """Means with std bars clipped to [lo, hi], the range the quantity lives in
+    (alpha in [0, 90] deg: 30.6 +- 38.2 deg is drawn from 0); a point without a
+    std (one run) is drawn open, with no bar. Returns whether there was one."""
+    x, mean, std = (np.asarray(v, dtype=float) for v in (x, mean, std))
+    low = np.maximum(mean - std, -np.inf if lo is None else lo)
+    high = np.minimum(mean + std, np.inf if hi is None else hi)
+    # NaN where there is no std: errorbar then draws neither bar nor caps.
+    yerr = np.vstack([mean - low, high - mean])
+    bars = ax.errorbar(x, mean, yerr=yerr, **kwargs)
+    single = np.isfinite(mean) & ~np.isfinite(std)
+    if single.any():
+        line = bars.lines[0]
+        ax.plot(
+            x[single],
+            mean[single],
+            ls="none",
+            marker=line.get_marker(),
+            ms=line.get_markersize(),
+            mec=line.get_color(),
+            mfc="white",
+            zorder=line.get_zorder() + 0.1,
+        )
+    return bool(single.any())
+
+
+def _one_run_entry(ax: Axes) -> None:
+    """A legend entry for the open points of :func:`_mean_std`."""
+    ax.plot([], [], "o", ls="none", mec="0.3", mfc="white", label=ONE_RUN)
 
 
 def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
@@ -627,18 +674,27 @@ def fig_bands_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
 
 
 def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
-    """Figure 12: alpha against B with standard-deviation bars."""
+    """Figure 12: alpha against B with standard-deviation bars.
+
+    The bars are clipped to [0, 90] deg, where alpha = atan|a| lies (so they
+    can be asymmetric); a point from one run (no std) is drawn open, no bar.
+    """
     fig = _figure(6.0, 4.0)
     ax = fig.subplots()
-    ax.errorbar(
+    single = _mean_std(
+        ax,
         summary["bond"].to_numpy(),
         _np(summary["alpha_deg_mean"]),
-        yerr=_np(summary["alpha_deg_std"], 0.0),
+        _np(summary["alpha_deg_std"]),
+        lo=0.0,
+        hi=90.0,
         marker="o",
         color="k",
         capsize=3,
-        label="measured (mean $\\pm$ std)",
+        label="measured (mean $\\pm$ std, within [0, 90]°)",
     )
+    if single:
+        _one_run_entry(ax)
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
     ax.set_title("Failure angle across cohesion", fontsize=10)
@@ -709,9 +765,11 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
     ]
     fig = _figure(6.5, 4.6)
     ax = fig.subplots()
-    ax.errorbar(
-        b, a_mean, yerr=np.nan_to_num(a_std), fmt="o", color="k", capsize=3, label="measured"
+    single = _mean_std(
+        ax, b, a_mean, a_std, lo=0.0, hi=90.0, fmt="o", color="k", capsize=3, label="measured"
     )
+    if single:
+        _one_run_entry(ax)
     drawn = 0
     for name, style, colour, fit in curves:
         try:

@@ -293,3 +293,79 @@ def test_figure_10_averages_the_failed_runs_only(ensemble, tmp_path, monkeypatch
     assert seen[10.0]["dX_g_d_mean"].to_list() == pytest.approx(expected["dX_g_d_mean"].to_list())
     labels = [t.get_text() for t in real(seen).axes[0].get_legend().get_texts()]
     assert labels == ["B = 0 (2 runs)", "B = 10 (1 run)"]
+
+
+def _open_points(ax):
+    """(x, y) of the points drawn open (white face): the one-run points."""
+    from matplotlib.colors import to_rgba
+
+    return [
+        (float(x), float(y))
+        for line in ax.get_lines()
+        if line.get_label() != figures.ONE_RUN
+        and to_rgba(line.get_markerfacecolor()) == (1.0, 1.0, 1.0, 1.0)
+        for x, y in zip(line.get_xdata(), line.get_ydata(), strict=True)
+    ]
+
+
+def _bars(ax):
+    """(x, low, high) of the error bars drawn."""
+    from matplotlib.collections import LineCollection
+
+    return [
+        (float(seg[0, 0]), float(seg[:, 1].min()), float(seg[:, 1].max()))
+        for coll in ax.collections
+        if isinstance(coll, LineCollection)
+        for seg in coll.get_segments()
+        if len(seg)
+    ]
+
+
+def _legend_texts(ax):
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def test_figure_12_clips_the_bars_to_the_range_of_alpha_and_marks_single_runs():
+    """alpha = atan|a| lies in [0, 90] deg: a bar 30.6 +- 38.2 is drawn from 0,
+    88 +- 5 up to 90; a Bond number with one run is an open point, no bar."""
+    import polars as pl
+
+    summary = pl.DataFrame(
+        {
+            "bond": [0.0, 5.0, 10.0, 20.0],
+            "alpha_deg_mean": [55.0, 30.6, 88.0, 47.7],
+            "alpha_deg_std": [1.0, 38.2, 5.0, None],
+        }
+    )
+    ax = figures.fig_alpha_vs_bond(summary).axes[0]
+    bars = {x: (lo, hi) for x, lo, hi in _bars(ax)}
+    assert set(bars) == {0.0, 5.0, 10.0}  # none at B = 20
+    assert bars[0.0] == pytest.approx((54.0, 56.0))
+    assert bars[5.0] == pytest.approx((0.0, 68.8))
+    assert bars[10.0] == pytest.approx((83.0, 90.0))
+    assert _open_points(ax) == [(20.0, 47.7)]
+    assert figures.ONE_RUN in _legend_texts(ax)
+    # with a std everywhere: no open point, no legend entry for them
+    full = summary.with_columns(pl.col("alpha_deg_std").fill_null(2.0))
+    ax = figures.fig_alpha_vs_bond(full).axes[0]
+    assert _open_points(ax) == [] and figures.ONE_RUN not in _legend_texts(ax)
+
+
+def test_figures_9_and_13_mark_the_points_of_a_single_run(results):
+    """Where one run is all a Bond number has (no std), figures 9 and 13 draw
+    it open, without a bar, and say so in the legend."""
+    import polars as pl
+
+    _, table = results
+    one = table.filter(~((pl.col("bond") == 30) & (pl.col("seed") == 1)))
+    fig9 = figures.fig_instants_vs_bond(analysis.bond_summary(one))
+    for ax in fig9.axes:
+        assert {x for x, _ in _open_points(ax)} == {30.0}
+        assert 30.0 not in {x for x, _, _ in _bars(ax)}
+        assert figures.ONE_RUN in _legend_texts(ax)
+        assert min(lo for _, lo, _ in _bars(ax)) >= 0.0
+    ax = figures.fig_model(one, H_over_d=22.0).axes[0]
+    assert [x for x, _ in _open_points(ax)] == [30.0]
+    assert figures.ONE_RUN in _legend_texts(ax)
+    ax = figures.fig_model(table, H_over_d=22.0).axes[0]
+    assert _open_points(ax) == [] and figures.ONE_RUN not in _legend_texts(ax)
