@@ -702,15 +702,26 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
     return fig
 
 
+def _n_text(fit: model.NFit | model.WeakeningFrictionFit) -> str:
+    """n and its error, or, where the fit put n at its bound (the report's
+    test), that: its error there means nothing."""
+    if fit.at_bound:
+        return f"n at its bound {model.N_MAX:g}: $\\alpha$ does not rise with B"
+    return f"n = {value_pm(fit.n, fit.n_stderr)}"
+
+
 def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: Any = None) -> Figure:
     """Figure 13: measured alpha(B) beside the wedge model.
 
     ``table`` is a metrics table (one row per run, columns bond, alpha_deg).
     Drawn: the small-B expansion and the full root at constant mu (mu from the
     B = 0 runs, n fitted to each), and the full root with mu = mu_0 - a B (mu_0,
-    a, n fitted); fitted values and standard errors in the legend. A fit that
-    cannot be made (too few Bond numbers below its B_c, say) is left out and
-    the legend says why; the figure is skipped only when none can.
+    a, n fitted); fitted values and standard errors in the legend (below the
+    axes, where it hides no point; an n at its bound said so, without an
+    error). The bars are clipped to [0, 90] deg; a Bond number with one run is
+    an open point without a bar. A fit that cannot be made (too few Bond
+    numbers below its B_c, say) is left out and the legend says why; the
+    figure is skipped only when none can.
     ``bootstrap`` > 0 (the seeds' column needed) shades where 95 % of the full
     root's curves fall over that many resamples of the deposits
     (:func:`granstep.report.bootstrap_fits`); a resample past its B_c (no
@@ -741,10 +752,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
         if fit is None:
             raise ValueError(fits.errors[key])
         angle = model.failure_angle_small_bond if fit.model == "small_bond" else model.failure_angle
-        return (
-            angle(bb, mu, fit.n, H_over_d),
-            f"$\\mu$ = {mu:.3f}, n = {value_pm(fit.n, fit.n_stderr)}",
-        )
+        return angle(bb, mu, fit.n, H_over_d), f"$\\mu$ = {mu:.3f}, {_n_text(fit)}"
 
     def weakening() -> tuple[np.ndarray, str]:
         weak = fits.weakening
@@ -752,7 +760,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
             raise ValueError(fits.errors["weakening"])
         label = (
             f"$\\mu_0$ = {value_pm(weak.mu0, weak.mu0_stderr)},\n"
-            f"a = {value_pm(weak.a, weak.a_stderr)}, n = {value_pm(weak.n, weak.n_stderr)}"
+            f"a = {value_pm(weak.a, weak.a_stderr)}, {_n_text(weak)}"
         )
         if weak.bonds_excluded:
             label += "\n(excluded B: " + ", ".join(f"{k:g}" for k in weak.bonds_excluded) + ")"
@@ -763,7 +771,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
         ("full root", "-", "tab:blue", lambda: constant_mu(fits.n_full, "n_full")),
         ("full root, $\\mu = \\mu_0 - a B$", "-", "tab:red", weakening),
     ]
-    fig = _figure(6.5, 4.6)
+    fig = _figure(6.5, 6.2)  # the legend below the axes
     ax = fig.subplots()
     single = _mean_std(
         ax, b, a_mean, a_std, lo=0.0, hi=90.0, fmt="o", color="k", capsize=3, label="measured"
@@ -807,7 +815,18 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
     ax.set_title(f"Mohr–Coulomb wedge model, $H$ = {H_over_d:.1f} d", fontsize=10)
-    ax.legend(fontsize=7.5, loc="upper left")
+    # Below the axes: inside, wherever it went, it could hide measured points.
+    # The measured points first, then the model.
+    handles, labels = ax.get_legend_handles_labels()
+    first = {"measured": 0, ONE_RUN: 1}
+    order = sorted(range(len(labels)), key=lambda i: first.get(labels[i], 2))
+    ax.legend(
+        [handles[i] for i in order],
+        [labels[i] for i in order],
+        fontsize=7.5,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.12),
+    )
     return fig
 
 

@@ -369,3 +369,39 @@ def test_figures_9_and_13_mark_the_points_of_a_single_run(results):
     assert figures.ONE_RUN in _legend_texts(ax)
     ax = figures.fig_model(table, H_over_d=22.0).axes[0]
     assert _open_points(ax) == [] and figures.ONE_RUN not in _legend_texts(ax)
+
+
+def test_figure_13_legend_sits_outside_the_axes(results):
+    """The legend is below the axes, inside the figure: it cannot cover a
+    measured point (at loc="upper left" it did)."""
+    _, table = results
+    fig = figures.fig_model(table, H_over_d=22.0)
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    legend_box = ax.get_legend().get_window_extent()
+    assert not legend_box.overlaps(ax.get_window_extent())
+    assert legend_box.y1 < ax.get_window_extent().y0
+    assert fig.bbox.contains(legend_box.x0, legend_box.y0)
+    assert fig.bbox.contains(legend_box.x1, legend_box.y1)
+
+
+def test_figure_13_says_when_n_is_at_its_bound(results, monkeypatch):
+    """A fit whose n ended at its bound (the report's test, model.n_at_bound)
+    says so, with no error, where it printed 'n = 10000 ± 11377324'."""
+    from dataclasses import replace
+
+    from granstep import model
+
+    _, table = results
+    real = model.fit_n_constant_friction
+
+    def stuck(*args, **kwargs):
+        return replace(real(*args, **kwargs), n=model.N_MAX, n_stderr=11377324.0)
+
+    monkeypatch.setattr(model, "fit_n_constant_friction", stuck)
+    labels = _legend_texts(figures.fig_model(table, H_over_d=22.0).axes[0])
+    at_bound = [s for s in labels if s.startswith(("small-B", "full root, $\\mu$ ="))]
+    assert len(at_bound) == 2
+    for s in at_bound:
+        assert f"n at its bound {model.N_MAX:g}" in s and "±" not in s and "11377324" not in s
+    assert any("mu_0" in s and "n = " in s and "±" in s for s in labels)  # not at its bound
