@@ -387,21 +387,36 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
         )
 
 
-def fig_band(metrics: FailureMetrics) -> Figure:
-    """Figure 5: the failure band at t80 in (x/R, y/H) with its fitted line and alpha."""
-    fig = _figure(6.0, 4.5)
+def _band_figure(metrics_list: Sequence[FailureMetrics], extra: float = 0.0) -> tuple[Figure, Axes]:
+    """A Figure and axes for (x/R, y/H) on [0, 1.05]^2 where angles are true:
+    a unit of y/H is drawn H/R times as long as a unit of x/R (aspect H/R, the
+    mean over the runs drawn), else a 55 deg line looks like 75 deg. The
+    figure's height follows the axes' (plus ``extra`` inches)."""
+    aspects = [_band_xy(m)[3] / _band_xy(m)[2] for m in metrics_list]
+    aspect = float(np.mean(aspects)) if aspects else 1.0
+    width = 7.0
+    fig = _figure(width, min(max(aspect * (width - 0.9) + 1.0 + extra, 2.6), 8.0))
     ax = fig.subplots()
-    _draw_band(ax, metrics)
-    ax.set_xlabel("$x\\,/\\,R$")
-    ax.set_ylabel("$y\\,/\\,H$")
     ax.set_xlim(0, 1.05)
     ax.set_ylim(0, 1.05)
+    ax.set_aspect(aspect)
+    ax.set_xlabel("$x\\,/\\,R$")
+    ax.set_ylabel("$y\\,/\\,H$")
+    return fig, ax
+
+
+def fig_band(metrics: FailureMetrics) -> Figure:
+    """Figure 5: the failure band at t80 in (x/R, y/H) with its fitted line and
+    alpha, at the aspect H/R where its angle is true."""
+    fig, ax = _band_figure([metrics])
+    _draw_band(ax, metrics)
     title = f"Failure band at $t_{{80}}$: {metrics.band.height} grains"
     if metrics.t80_T is not None:
         title += f", $t_{{80}}/T$ = {metrics.t80_T:.3f}"
     ax.set_title(f"{title} ({_run_label(metrics.meta)})", fontsize=10)
     if metrics.slope is not None:
-        ax.legend(fontsize=9)
+        # Upper left: the band runs down from the free face at x = R.
+        ax.legend(fontsize=9, loc="upper left")
     else:
         ax.text(0.5, 0.5, metrics.missing.get("fit", "no fit"), ha="center", transform=ax.transAxes)
     return fig
@@ -655,16 +670,11 @@ def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
 
 def fig_bands_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
     """Figure 11: failure bands at t80 and fitted lines for several Bond numbers,
-    one run each (the seed in the title)."""
+    one run each (the seed in the title), at the aspect H/R where angles are true."""
     runs = _by_bond(metrics_list)
-    fig = _figure(6.5, 5.0)
-    ax = fig.subplots()
+    fig, ax = _band_figure(list(runs.values()))
     for (bond, m), color in zip(runs.items(), _bond_colors(list(runs)), strict=True):
         _draw_band(ax, m, color=color, label=f"{_bond_label(bond)}: ")
-    ax.set_xlabel("$x\\,/\\,R$")
-    ax.set_ylabel("$y\\,/\\,H$")
-    ax.set_xlim(0, 1.05)
-    ax.set_ylim(0, 1.05)
     seeds = _seeds_label([m.meta.get("seed") for m in runs.values()])
     ax.set_title(
         f"Failure bands at $t_{{80}}$ across Bond numbers (one run each, {seeds})", fontsize=10

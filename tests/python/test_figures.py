@@ -405,3 +405,23 @@ def test_figure_13_says_when_n_is_at_its_bound(results, monkeypatch):
     for s in at_bound:
         assert f"n at its bound {model.N_MAX:g}" in s and "±" not in s and "11377324" not in s
     assert any("mu_0" in s and "n = " in s and "±" in s for s in labels)  # not at its bound
+
+
+def test_band_figures_draw_true_angles(results):
+    """Figures 5 and 11 plot (x/R, y/H) at the aspect H/R, where a fitted line
+    shows its angle alpha (at aspect 1 a 55 deg line looked like 75 deg)."""
+    import math
+
+    metrics, _ = results
+    m = metrics[0]
+    aspect = m.meta["H"] / m.meta["R"]
+    assert aspect != pytest.approx(1.0, abs=0.1)
+    for fig in (figures.fig_band(m), figures.fig_bands_by_bond(metrics)):
+        ax = fig.axes[0]
+        assert ax.get_aspect() == pytest.approx(aspect)
+        # the fitted line's angle on the page is alpha
+        fig.canvas.draw()
+        line = next(ln for ln in ax.get_lines() if "alpha" in ln.get_label())
+        (x0, y0), (x1, y1) = ax.transData.transform(line.get_xydata())
+        drawn = math.degrees(math.atan(abs((y1 - y0) / (x1 - x0))))
+        assert drawn == pytest.approx(m.alpha_deg, abs=0.2)  # the B = 0 line of figure 11
