@@ -139,9 +139,37 @@ def _disks(
     return coll
 
 
-def _frame_axes(ax: Axes, x: np.ndarray, y: np.ndarray, pad: float = 1.0) -> None:
-    ax.set_xlim(float(np.min(x)) - pad, float(np.max(x)) + pad)
-    ax.set_ylim(min(float(np.min(y)) - pad, -pad), float(np.max(y)) + pad)
+def _frame_limits(
+    x: np.ndarray, y: np.ndarray, pad: float = 1.0
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """x and y limits around the grains (in d), the floor y = 0 included."""
+    return (
+        (float(np.min(x)) - pad, float(np.max(x)) + pad),
+        (min(float(np.min(y)) - pad, -pad), float(np.max(y)) + pad),
+    )
+
+
+def _snapshot_axes(
+    field: pl.DataFrame, d: float, n_rows: int, side: float = 0.0
+) -> tuple[Figure, np.ndarray, tuple[float, float], tuple[float, float]]:
+    """A column of ``n_rows`` snapshot axes sized to the grains' extent: the
+    rows are drawn at equal aspect, so a figure taller than the packing needs
+    only narrows them, leaving empty margins beside. ``side``: inches taken
+    at the right (a colour bar)."""
+    xlim, ylim = _frame_limits(field["x"].to_numpy() / d, field["y"].to_numpy() / d)
+    width = 7.0
+    axes_width = width - 0.8 - side  # the y label and ticks, the colour bar
+    # + the row's title; at most 3.6 in (a tall, narrow packing: margins then,
+    # which the tight save crops)
+    row = min(axes_width * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0]), 3.6) + 0.35
+    fig = _figure(width, n_rows * row + 0.8)  # + the x label and the title
+    axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
+    return fig, axes, xlim, ylim
+
+
+def _frame_axes(ax: Axes, xlim: tuple[float, float], ylim: tuple[float, float]) -> None:
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
     ax.set_aspect("equal")
 
 
@@ -225,8 +253,7 @@ def fig_snapshots(
         times_T = wanted
     field = analysis.displacement_field(run, [t * T for t in times_T], displacement=displacement)
     times = field["t"].unique().sort().to_list()
-    fig = _figure(7.0, 1.9 * len(times) + 0.6)
-    axes = fig.subplots(len(times), 1, sharex=True, squeeze=False)[:, 0]
+    fig, axes, xlim, ylim = _snapshot_axes(field, d, len(times), side=1.0)
     norm = Normalize(vmin=r_th, vmax=1.4 * r_th, clip=True)
     coll = None
     for ax, t in zip(axes, times, strict=True):
@@ -254,7 +281,7 @@ def fig_snapshots(
                 facecolors="0.45",
                 edgecolors="none",
             )
-        _frame_axes(ax, x, y)
+        _frame_axes(ax, xlim, ylim)
         ax.set_ylabel("$y\\,/\\,d$")
         ax.set_title(f"$t/T$ = {t / T:.3f}", fontsize=9, loc="left")
     axes[-1].set_xlabel("$x\\,/\\,d$")
@@ -435,8 +462,7 @@ def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
         raise ValueError("metrics: tm, t50 and t80 are all missing, nothing to draw")
     field = analysis.displacement_field(run, times, displacement=metrics.displacement)
     lo, hi = metrics.r_th, metrics.r_th * (1 + metrics.band_width)
-    fig = _figure(7.0, 1.9 * len(times) + 0.4)
-    axes = fig.subplots(len(times), 1, sharex=True, squeeze=False)[:, 0]
+    fig, axes, xlim, ylim = _snapshot_axes(field, d, len(times))
     for ax, name, t in zip(axes, names, times, strict=True):
         snap = field.filter(pl.col("t") == t)
         ids = snap["id"].to_numpy()
@@ -445,7 +471,7 @@ def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
         in_band = (dr >= lo) & (dr <= hi)
         colors = np.where(in_band[:, None], [0.15, 0.15, 0.15, 1.0], [1.0, 1.0, 1.0, 1.0])
         _disks(ax, x, y, _radii(run, ids) / d, facecolors=colors, edgecolors="0.6", linewidths=0.2)
-        _frame_axes(ax, x, y)
+        _frame_axes(ax, xlim, ylim)
         ax.set_ylabel("$y\\,/\\,d$")
         ax.set_title(
             f"{INSTANT_LABEL[name]}: $t/T$ = {t / metrics.T:.3f}, {int(in_band.sum())} band grains",
@@ -879,7 +905,9 @@ def save_figure(
         written.append(
             write_atomic(
                 target,
-                lambda tmp, fmt=fmt: fig.savefig(tmp, format=fmt, dpi=dpi),
+                # tight: no empty margin where an equal-aspect axes is narrower
+                # than its room
+                lambda tmp, fmt=fmt: fig.savefig(tmp, format=fmt, dpi=dpi, bbox_inches="tight"),
                 suffix=f".{fmt}.tmp",
             )
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
@@ -425,3 +426,30 @@ def test_band_figures_draw_true_angles(results):
         (x0, y0), (x1, y1) = ax.transData.transform(line.get_xydata())
         drawn = math.degrees(math.atan(abs((y1 - y0) / (x1 - x0))))
         assert drawn == pytest.approx(m.alpha_deg, abs=0.2)  # the B = 0 line of figure 11
+
+
+def _blank_margins(path):
+    """The fractions of the image width left blank (white) at left and right."""
+    from matplotlib.image import imread
+
+    img = imread(path)
+    inked = np.where((img[..., :3] < 0.95).any(axis=(0, 2)))[0]
+    return inked[0] / img.shape[1], 1 - (inked[-1] + 1) / img.shape[1]
+
+
+def test_snapshot_figures_leave_no_empty_margin(ensemble, results, tmp_path):
+    """Figures 1 and 6 (rows at equal aspect) fill their width: the left margin
+    was a third of the image wide."""
+    metrics, _ = results
+    run, m = ensemble[0], metrics[0]
+    for name, fig in (
+        ("fig01", figures.fig_snapshots(run, m)),
+        ("fig06", figures.fig_band_snapshots(run, m)),
+    ):
+        (png,) = figures.save_figure(fig, tmp_path, name, formats=("png",), dpi=40)
+        left, right = _blank_margins(png)
+        assert left < 0.05 and right < 0.05, (name, left, right)
+        # and nothing clipped: the y label is inside the image
+        fig.canvas.draw()
+        label = fig.axes[0].yaxis.label.get_window_extent()
+        assert label.x0 >= 0
