@@ -640,7 +640,7 @@ def _mean_std(
             ls="none",
             marker=line.get_marker(),
             ms=line.get_markersize(),
-            mec=line.get_color(),
+            color=line.get_color(),  # its own, not the next of the colour cycle
             mfc="white",
             zorder=line.get_zorder() + 0.1,
         )
@@ -649,7 +649,7 @@ def _mean_std(
 
 def _one_run_entry(ax: Axes) -> None:
     """A legend entry for the open points of :func:`_mean_std`."""
-    ax.plot([], [], "o", ls="none", mec="0.3", mfc="white", label=ONE_RUN)
+    ax.plot([], [], "o", ls="none", color="0.3", mfc="white", label=ONE_RUN)
 
 
 def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:

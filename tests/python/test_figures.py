@@ -453,3 +453,18 @@ def test_snapshot_figures_leave_no_empty_margin(ensemble, results, tmp_path):
         fig.canvas.draw()
         label = fig.axes[0].yaxis.label.get_window_extent()
         assert label.x0 >= 0
+
+
+def test_open_points_keep_the_colour_cycle(results):
+    """The one-run points take their series' colour, not the next of the
+    cycle: figure 9's series have the colours they have without them."""
+    import polars as pl
+
+    _, table = results
+    one = table.filter(~((pl.col("bond") == 30) & (pl.col("seed") == 1)))
+
+    def colours(summary):
+        ax = figures.fig_instants_vs_bond(summary).axes[0]
+        return [c.lines[0].get_color() for c in ax.containers]
+
+    assert colours(analysis.bond_summary(one)) == colours(analysis.bond_summary(table))
