@@ -37,12 +37,15 @@ from granstep.atomic import write_atomic
 
 log = logging.getLogger(__name__)
 
-INSTANT_STYLE = {
-    "t0": ("tab:blue", ":"),
-    "tm": ("tab:red", "-"),
-    "t50": ("tab:orange", "--"),
-    "t80": ("tab:green", "--"),
-    "t90": ("tab:purple", "--"),
+# Colour, dashes and width of each instant's line. Two instants can fall on
+# the same frame (t_50 = t_80 in a fast failure): each has its own dashes and
+# a later one is drawn narrower on top, so both stay visible.
+INSTANT_STYLE: dict[str, tuple[str, Any, float]] = {
+    "t0": ("tab:blue", ":", 1.8),
+    "tm": ("tab:red", "-", 1.6),
+    "t50": ("tab:orange", "--", 1.4),
+    "t80": ("tab:green", "-.", 1.2),
+    "t90": ("tab:purple", (0, (1, 1.5, 1, 1.5, 5, 1.5)), 1.0),
 }
 INSTANT_LABEL = {
     "t0": "$t_0$",
@@ -52,6 +55,8 @@ INSTANT_LABEL = {
     "t90": "$t_{90}$",
 }
 LABEL_T = "$t\\,/\\,T$"
+#: The mean speed's colour in figure 4: none of the instants' colours.
+SPEED_COLOR = "tab:brown"
 
 __all__ = [
     "FIGURES",
@@ -134,9 +139,37 @@ def _disks(
     return coll
 
 
-def _frame_axes(ax: Axes, x: np.ndarray, y: np.ndarray, pad: float = 1.0) -> None:
-    ax.set_xlim(float(np.min(x)) - pad, float(np.max(x)) + pad)
-    ax.set_ylim(min(float(np.min(y)) - pad, -pad), float(np.max(y)) + pad)
+def _frame_limits(
+    x: np.ndarray, y: np.ndarray, pad: float = 1.0
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """x and y limits around the grains (in d), the floor y = 0 included."""
+    return (
+        (float(np.min(x)) - pad, float(np.max(x)) + pad),
+        (min(float(np.min(y)) - pad, -pad), float(np.max(y)) + pad),
+    )
+
+
+def _snapshot_axes(
+    field: pl.DataFrame, d: float, n_rows: int, side: float = 0.0
+) -> tuple[Figure, np.ndarray, tuple[float, float], tuple[float, float]]:
+    """A column of ``n_rows`` snapshot axes sized to the grains' extent: the
+    rows are drawn at equal aspect, so a figure taller than the packing needs
+    only narrows them, leaving empty margins beside. ``side``: inches taken
+    at the right (a colour bar)."""
+    xlim, ylim = _frame_limits(field["x"].to_numpy() / d, field["y"].to_numpy() / d)
+    width = 7.0
+    axes_width = width - 0.8 - side  # the y label and ticks, the colour bar
+    # + the row's title; at most 3.6 in (a tall, narrow packing: margins then,
+    # which the tight save crops)
+    row = min(axes_width * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0]), 3.6) + 0.35
+    fig = _figure(width, n_rows * row + 0.8)  # + the x label and the title
+    axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
+    return fig, axes, xlim, ylim
+
+
+def _frame_axes(ax: Axes, xlim: tuple[float, float], ylim: tuple[float, float]) -> None:
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
     ax.set_aspect("equal")
 
 
@@ -154,12 +187,26 @@ def _mark_instants(ax: Axes, metrics: FailureMetrics) -> None:
     for name, t in _instants(metrics).items():
         if t is None:
             continue
-        color, style = INSTANT_STYLE[name]
-        ax.axvline(t, color=color, ls=style, lw=1.0, label=f"{INSTANT_LABEL[name]} = {t:.3f} T")
+        color, style, width = INSTANT_STYLE[name]
+        ax.axvline(t, color=color, ls=style, lw=width, label=f"{INSTANT_LABEL[name]} = {t:.3f} T")
 
 
 def _bond_label(bond: Any) -> str:
     return "B = ?" if bond is None else f"B = {float(bond):g}"
+
+
+def _run_label(meta: dict[str, Any]) -> str:
+    """Which run a single-run figure shows: 'B = 0, seed 0'."""
+    seed = meta.get("seed")
+    return _bond_label(meta.get("bond")) + ("" if seed is None else f", seed {seed}")
+
+
+def _seeds_label(seeds: Sequence[Any]) -> str:
+    """'seed 0' or 'seeds 0, 1': the runs of a one-run-each figure."""
+    known = sorted({int(s) for s in seeds if s is not None})
+    if not known:
+        return "seed ?"
+    return ("seed " if len(known) == 1 else "seeds ") + ", ".join(str(s) for s in known)
 
 
 def _time_window(metrics: FailureMetrics, margin: float = 0.5) -> tuple[float, float] | None:
@@ -206,8 +253,7 @@ def fig_snapshots(
         times_T = wanted
     field = analysis.displacement_field(run, [t * T for t in times_T], displacement=displacement)
     times = field["t"].unique().sort().to_list()
-    fig = _figure(7.0, 1.9 * len(times) + 0.6)
-    axes = fig.subplots(len(times), 1, sharex=True, squeeze=False)[:, 0]
+    fig, axes, xlim, ylim = _snapshot_axes(field, d, len(times), side=1.0)
     norm = Normalize(vmin=r_th, vmax=1.4 * r_th, clip=True)
     coll = None
     for ax, t in zip(axes, times, strict=True):
@@ -235,14 +281,16 @@ def fig_snapshots(
                 facecolors="0.45",
                 edgecolors="none",
             )
-        _frame_axes(ax, x, y)
+        _frame_axes(ax, xlim, ylim)
         ax.set_ylabel("$y\\,/\\,d$")
         ax.set_title(f"$t/T$ = {t / T:.3f}", fontsize=9, loc="left")
     axes[-1].set_xlabel("$x\\,/\\,d$")
     if coll is not None:
         cb = fig.colorbar(coll, ax=list(axes), shrink=0.8, extend="both")
         cb.set_label(f"$\\Delta r_i\\,/\\,d$ ({displacement})")
-    fig.suptitle(f"Cumulative displacement, $r_{{th}}$ = {r_th:g} d", fontsize=10)
+    fig.suptitle(
+        f"Cumulative displacement, $r_{{th}}$ = {r_th:g} d ({_run_label(run.meta)})", fontsize=10
+    )
     return fig
 
 
@@ -251,9 +299,14 @@ def fig_threshold_counts(
     r_th: Sequence[float] = (0.05, 0.2, 0.5),
     counts: analysis.ThresholdCounts | None = None,
 ) -> Figure:
-    """Figure 2: N_th(t) for several thresholds, ensemble mean with std bars."""
+    """Figure 2: N_th(t) for several thresholds, ensemble mean with std bars.
+
+    The title names the Bond number(s) and the number of runs averaged."""
     tc = counts if counts is not None else analysis.threshold_counts(runs, r_th=r_th)
     ens = tc.ensemble
+    n = tc.per_run["run"].n_unique()
+    bonds = ", ".join(_bond_label(b) for b in tc.per_run["bond"].unique().sort().to_list())
+    which = f"{bonds}, {_n_runs(n)}"
     fig = _figure(6.0, 4.0)
     ax = fig.subplots()
     for r in ens["r_th"].unique().sort().to_list():
@@ -274,7 +327,7 @@ def fig_threshold_counts(
         )
     ax.set_xlabel(LABEL_T)
     ax.set_ylabel("$N_{th}$ (grains)")
-    ax.set_title("Grains past the displacement threshold (mean $\\pm$ std)", fontsize=10)
+    ax.set_title(f"Grains past the displacement threshold (mean $\\pm$ std), {which}", fontsize=10)
     ax.legend(fontsize=8)
     return fig
 
@@ -291,7 +344,8 @@ def fig_rate(metrics: FailureMetrics) -> Figure:
     ax.set_xlabel(LABEL_T)
     ax.set_ylabel("$\\Delta N_{th}$ (grains per frame)")
     ax.set_title(
-        f"Rate of grains passing $r_{{th}}$ = {metrics.r_th:g} d, $N_m$ = {metrics.n_peak}",
+        f"Rate of grains passing $r_{{th}}$ = {metrics.r_th:g} d, $N_m$ = {metrics.n_peak}"
+        f" ({_run_label(metrics.meta)})",
         fontsize=10,
     )
     ax.legend(fontsize=8)
@@ -320,12 +374,12 @@ def fig_rate_and_speed(metrics: FailureMetrics) -> Figure:
     ax2.plot(
         v["t_T"].to_numpy(),
         v["V_over_sqrt_gd"].to_numpy(),
-        color="tab:red",
+        color=SPEED_COLOR,
         lw=1.2,
         label="$V / \\sqrt{g d}$",
     )
-    ax2.set_ylabel("$V\\,/\\,\\sqrt{g d}$ (mean grain speed)", color="tab:red")
-    ax2.tick_params(axis="y", colors="tab:red")
+    ax2.set_ylabel("$V\\,/\\,\\sqrt{g d}$ (mean grain speed)", color=SPEED_COLOR)
+    ax2.tick_params(axis="y", colors=SPEED_COLOR)
     _mark_instants(ax, metrics)
     window = _time_window(metrics)
     if window is not None:
@@ -333,7 +387,7 @@ def fig_rate_and_speed(metrics: FailureMetrics) -> Figure:
     lines = ax.get_legend_handles_labels()
     lines2 = ax2.get_legend_handles_labels()
     ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper right")
-    ax.set_title("Passing rate and mean speed", fontsize=10)
+    ax.set_title(f"Passing rate and mean speed ({_run_label(metrics.meta)})", fontsize=10)
     return fig
 
 
@@ -360,21 +414,36 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
         )
 
 
-def fig_band(metrics: FailureMetrics) -> Figure:
-    """Figure 5: the failure band at t80 in (x/R, y/H) with its fitted line and alpha."""
-    fig = _figure(6.0, 4.5)
+def _band_figure(metrics_list: Sequence[FailureMetrics], extra: float = 0.0) -> tuple[Figure, Axes]:
+    """A Figure and axes for (x/R, y/H) on [0, 1.05]^2 where angles are true:
+    a unit of y/H is drawn H/R times as long as a unit of x/R (aspect H/R, the
+    mean over the runs drawn), else a 55 deg line looks like 75 deg. The
+    figure's height follows the axes' (plus ``extra`` inches)."""
+    aspects = [_band_xy(m)[3] / _band_xy(m)[2] for m in metrics_list]
+    aspect = float(np.mean(aspects)) if aspects else 1.0
+    width = 7.0
+    fig = _figure(width, min(max(aspect * (width - 0.9) + 1.0 + extra, 2.6), 8.0))
     ax = fig.subplots()
-    _draw_band(ax, metrics)
-    ax.set_xlabel("$x\\,/\\,R$")
-    ax.set_ylabel("$y\\,/\\,H$")
     ax.set_xlim(0, 1.05)
     ax.set_ylim(0, 1.05)
+    ax.set_aspect(aspect)
+    ax.set_xlabel("$x\\,/\\,R$")
+    ax.set_ylabel("$y\\,/\\,H$")
+    return fig, ax
+
+
+def fig_band(metrics: FailureMetrics) -> Figure:
+    """Figure 5: the failure band at t80 in (x/R, y/H) with its fitted line and
+    alpha, at the aspect H/R where its angle is true."""
+    fig, ax = _band_figure([metrics])
+    _draw_band(ax, metrics)
     title = f"Failure band at $t_{{80}}$: {metrics.band.height} grains"
     if metrics.t80_T is not None:
         title += f", $t_{{80}}/T$ = {metrics.t80_T:.3f}"
-    ax.set_title(title, fontsize=10)
+    ax.set_title(f"{title} ({_run_label(metrics.meta)})", fontsize=10)
     if metrics.slope is not None:
-        ax.legend(fontsize=9)
+        # Upper left: the band runs down from the free face at x = R.
+        ax.legend(fontsize=9, loc="upper left")
     else:
         ax.text(0.5, 0.5, metrics.missing.get("fit", "no fit"), ha="center", transform=ax.transAxes)
     return fig
@@ -393,8 +462,7 @@ def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
         raise ValueError("metrics: tm, t50 and t80 are all missing, nothing to draw")
     field = analysis.displacement_field(run, times, displacement=metrics.displacement)
     lo, hi = metrics.r_th, metrics.r_th * (1 + metrics.band_width)
-    fig = _figure(7.0, 1.9 * len(times) + 0.4)
-    axes = fig.subplots(len(times), 1, sharex=True, squeeze=False)[:, 0]
+    fig, axes, xlim, ylim = _snapshot_axes(field, d, len(times))
     for ax, name, t in zip(axes, names, times, strict=True):
         snap = field.filter(pl.col("t") == t)
         ids = snap["id"].to_numpy()
@@ -403,7 +471,7 @@ def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
         in_band = (dr >= lo) & (dr <= hi)
         colors = np.where(in_band[:, None], [0.15, 0.15, 0.15, 1.0], [1.0, 1.0, 1.0, 1.0])
         _disks(ax, x, y, _radii(run, ids) / d, facecolors=colors, edgecolors="0.6", linewidths=0.2)
-        _frame_axes(ax, x, y)
+        _frame_axes(ax, xlim, ylim)
         ax.set_ylabel("$y\\,/\\,d$")
         ax.set_title(
             f"{INSTANT_LABEL[name]}: $t/T$ = {t / metrics.T:.3f}, {int(in_band.sum())} band grains",
@@ -411,7 +479,10 @@ def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
             loc="left",
         )
     axes[-1].set_xlabel("$x\\,/\\,d$")
-    fig.suptitle(f"Band grains, $\\Delta r_i \\in$ [{lo:g}, {hi:.3g}] d", fontsize=10)
+    fig.suptitle(
+        f"Band grains, $\\Delta r_i \\in$ [{lo:g}, {hi:.3g}] d ({_run_label(run.meta)})",
+        fontsize=10,
+    )
     return fig
 
 
@@ -445,6 +516,7 @@ def fig_band_centre(run: Any, metrics: FailureMetrics, prop: pl.DataFrame | None
     ax2.set_xlabel("$(t - t_m)\\,/\\,T$")
     ax2.set_ylabel("displacement of the centre / $d$")
     ax2.legend(fontsize=8)
+    fig.suptitle(f"Propagation of the failure ({_run_label(metrics.meta)})", fontsize=10)
     return fig
 
 
@@ -470,7 +542,7 @@ def _bond_colors(bonds: Sequence[float]) -> list[Any]:
 
 
 def fig_rate_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
-    """Figure 8: dN_th(t) for several Bond numbers, one run each."""
+    """Figure 8: dN_th(t) for several Bond numbers, one run each (the seed in the title)."""
     runs = _by_bond(metrics_list)
     fig = _figure(6.5, 4.2)
     ax = fig.subplots()
@@ -478,58 +550,113 @@ def fig_rate_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
         _plot_rate(ax, m, color=color, lw=1.1, label=_bond_label(bond))
     ax.set_xlabel(LABEL_T)
     ax.set_ylabel("$\\Delta N_{th}$ (grains per frame)")
-    ax.set_title("Passing rate across Bond numbers (one run each)", fontsize=10)
+    seeds = _seeds_label([m.meta.get("seed") for m in runs.values()])
+    ax.set_title(f"Passing rate across Bond numbers (one run each, {seeds})", fontsize=10)
     ax.legend(fontsize=8)
     return fig
 
 
 def fig_instants_vs_bond(summary: pl.DataFrame) -> Figure:
-    """Figure 9: t0, tm, t80 against B; durations t80 - tm and t80 - t0 against B."""
+    """Figure 9: t0, tm, t80 against B; durations t80 - tm and t80 - t0 against B.
+
+    Means over the failed runs with std bars, clipped at 0 (instants and
+    durations are >= 0); a point from one run (no std) is drawn open, no bar.
+    """
     fig = _figure(9.0, 3.8)
     ax1, ax2 = fig.subplots(1, 2)
     b = summary["bond"].to_numpy()
-    for col, label, mk in (
-        ("t0_T", "$t_0$", "o"),
-        ("tm_T", "$t_m$", "s"),
-        ("t80_T", "$t_{80}$", "^"),
-    ):
-        ax1.errorbar(
-            b,
-            _np(summary[f"{col}_mean"]),
-            yerr=_np(summary[f"{col}_std"], 0.0),
-            marker=mk,
-            capsize=3,
-            label=label,
-        )
-    ax1.set_xlabel("Bond number $B$")
-    ax1.set_ylabel(LABEL_T)
-    ax1.set_title("Instants", fontsize=10)
-    ax1.legend(fontsize=8)
-    for col, label, mk in (
-        ("dur_m80_T", "$t_{80} - t_m$", "o"),
-        ("dur_080_T", "$t_{80} - t_0$", "s"),
-    ):
-        ax2.errorbar(
-            b,
-            _np(summary[f"{col}_mean"]),
-            yerr=_np(summary[f"{col}_std"], 0.0),
-            marker=mk,
-            capsize=3,
-            label=label,
-        )
-    ax2.set_xlabel("Bond number $B$")
-    ax2.set_ylabel("duration / $T$")
-    ax2.set_title("Durations", fontsize=10)
-    ax2.legend(fontsize=8)
+    panels = (
+        (
+            ax1,
+            LABEL_T,
+            "Instants",
+            (("t0_T", "$t_0$", "o"), ("tm_T", "$t_m$", "s"), ("t80_T", "$t_{80}$", "^")),
+        ),
+        (
+            ax2,
+            "duration / $T$",
+            "Durations",
+            (("dur_m80_T", "$t_{80} - t_m$", "o"), ("dur_080_T", "$t_{80} - t_0$", "s")),
+        ),
+    )
+    for ax, ylabel, title, series in panels:
+        single = False
+        for col, label, mk in series:
+            single |= _mean_std(
+                ax,
+                b,
+                _np(summary[f"{col}_mean"]),
+                _np(summary[f"{col}_std"]),
+                lo=0.0,
+                marker=mk,
+                capsize=3,
+                label=label,
+            )
+        if single:
+            _one_run_entry(ax)
+        ax.set_xlabel("Bond number $B$")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title, fontsize=10)
+        ax.legend(fontsize=8)
     return fig
+
+
+def _n_runs(n: int) -> str:
+    return f"{n} run" if n == 1 else f"{n} runs"
 
 
 def _np(series: pl.Series, fill: float = math.nan) -> np.ndarray:
     return series.cast(pl.Float64).fill_null(fill).fill_nan(fill).to_numpy()
 
 
+#: The legend entry of the points that have no bar (a single run, no std).
+ONE_RUN = "one run, no bar"
+
+
+def _mean_std(
+    ax: Axes,
+    x: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
+    lo: float | None = None,
+    hi: float | None = None,
+    **kwargs: Any,
+) -> bool:
+    """Means with std bars clipped to [lo, hi], the range the quantity lives in
+    (alpha in [0, 90] deg: 30.6 +- 38.2 deg is drawn from 0); a point without a
+    std (one run) is drawn open, with no bar. Returns whether there was one."""
+    x, mean, std = (np.asarray(v, dtype=float) for v in (x, mean, std))
+    low = np.maximum(mean - std, -np.inf if lo is None else lo)
+    high = np.minimum(mean + std, np.inf if hi is None else hi)
+    # NaN where there is no std: errorbar then draws neither bar nor caps.
+    yerr = np.vstack([mean - low, high - mean])
+    bars = ax.errorbar(x, mean, yerr=yerr, **kwargs)
+    single = np.isfinite(mean) & ~np.isfinite(std)
+    if single.any():
+        line = bars.lines[0]
+        ax.plot(
+            x[single],
+            mean[single],
+            ls="none",
+            marker=line.get_marker(),
+            ms=line.get_markersize(),
+            color=line.get_color(),  # its own, not the next of the colour cycle
+            mfc="white",
+            zorder=line.get_zorder() + 0.1,
+        )
+    return bool(single.any())
+
+
+def _one_run_entry(ax: Axes) -> None:
+    """A legend entry for the open points of :func:`_mean_std`."""
+    ax.plot([], [], "o", ls="none", color="0.3", mfc="white", label=ONE_RUN)
+
+
 def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
     """Figure 10: X_g - X_g(tm) against (t - tm)/T for several Bond numbers.
+
+    :func:`make_all_figures` averages the runs that failed only
+    (:func:`analysis.failed_runs`, as the report's tables).
 
     ``prop_by_bond`` maps B to a :func:`analysis.propagation_ensemble` table (or a
     single-run :func:`analysis.propagation` table).
@@ -548,7 +675,7 @@ def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
                 marker="o",
                 ms=3,
                 capsize=2,
-                label=f"{_bond_label(bond)} ({int(tab['n_runs'].max())} runs)",
+                label=f"{_bond_label(bond)} ({_n_runs(int(tab['n_runs'].max()))})",
             )
         else:
             ax.plot(
@@ -568,39 +695,55 @@ def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
 
 
 def fig_bands_by_bond(metrics_list: Sequence[FailureMetrics]) -> Figure:
-    """Figure 11: failure bands at t80 and fitted lines for several Bond numbers."""
+    """Figure 11: failure bands at t80 and fitted lines for several Bond numbers,
+    one run each (the seed in the title), at the aspect H/R where angles are true."""
     runs = _by_bond(metrics_list)
-    fig = _figure(6.5, 5.0)
-    ax = fig.subplots()
+    fig, ax = _band_figure(list(runs.values()))
     for (bond, m), color in zip(runs.items(), _bond_colors(list(runs)), strict=True):
         _draw_band(ax, m, color=color, label=f"{_bond_label(bond)}: ")
-    ax.set_xlabel("$x\\,/\\,R$")
-    ax.set_ylabel("$y\\,/\\,H$")
-    ax.set_xlim(0, 1.05)
-    ax.set_ylim(0, 1.05)
-    ax.set_title("Failure bands at $t_{80}$ across Bond numbers", fontsize=10)
+    seeds = _seeds_label([m.meta.get("seed") for m in runs.values()])
+    ax.set_title(
+        f"Failure bands at $t_{{80}}$ across Bond numbers (one run each, {seeds})", fontsize=10
+    )
     ax.legend(fontsize=8, loc="lower left")
     return fig
 
 
 def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
-    """Figure 12: alpha against B with standard-deviation bars."""
+    """Figure 12: alpha against B with standard-deviation bars.
+
+    The bars are clipped to [0, 90] deg, where alpha = atan|a| lies (so they
+    can be asymmetric); a point from one run (no std) is drawn open, no bar.
+    """
     fig = _figure(6.0, 4.0)
     ax = fig.subplots()
-    ax.errorbar(
+    single = _mean_std(
+        ax,
         summary["bond"].to_numpy(),
         _np(summary["alpha_deg_mean"]),
-        yerr=_np(summary["alpha_deg_std"], 0.0),
+        _np(summary["alpha_deg_std"]),
+        lo=0.0,
+        hi=90.0,
         marker="o",
         color="k",
         capsize=3,
-        label="measured (mean $\\pm$ std)",
+        label="measured (mean $\\pm$ std, within [0, 90]°)",
     )
+    if single:
+        _one_run_entry(ax)
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
     ax.set_title("Failure angle across cohesion", fontsize=10)
     ax.legend(fontsize=8)
     return fig
+
+
+def _n_text(fit: model.NFit | model.WeakeningFrictionFit) -> str:
+    """n and its error, or, where the fit put n at its bound (the report's
+    test), that: its error there means nothing."""
+    if fit.at_bound:
+        return f"n at its bound {model.N_MAX:g}: $\\alpha$ does not rise with B"
+    return f"n = {value_pm(fit.n, fit.n_stderr)}"
 
 
 def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: Any = None) -> Figure:
@@ -609,9 +752,12 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
     ``table`` is a metrics table (one row per run, columns bond, alpha_deg).
     Drawn: the small-B expansion and the full root at constant mu (mu from the
     B = 0 runs, n fitted to each), and the full root with mu = mu_0 - a B (mu_0,
-    a, n fitted); fitted values and standard errors in the legend. A fit that
-    cannot be made (too few Bond numbers below its B_c, say) is left out and
-    the legend says why; the figure is skipped only when none can.
+    a, n fitted); fitted values and standard errors in the legend (below the
+    axes, where it hides no point; an n at its bound said so, without an
+    error). The bars are clipped to [0, 90] deg; a Bond number with one run is
+    an open point without a bar. A fit that cannot be made (too few Bond
+    numbers below its B_c, say) is left out and the legend says why; the
+    figure is skipped only when none can.
     ``bootstrap`` > 0 (the seeds' column needed) shades where 95 % of the full
     root's curves fall over that many resamples of the deposits
     (:func:`granstep.report.bootstrap_fits`); a resample past its B_c (no
@@ -642,10 +788,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
         if fit is None:
             raise ValueError(fits.errors[key])
         angle = model.failure_angle_small_bond if fit.model == "small_bond" else model.failure_angle
-        return (
-            angle(bb, mu, fit.n, H_over_d),
-            f"$\\mu$ = {mu:.3f}, n = {value_pm(fit.n, fit.n_stderr)}",
-        )
+        return angle(bb, mu, fit.n, H_over_d), f"$\\mu$ = {mu:.3f}, {_n_text(fit)}"
 
     def weakening() -> tuple[np.ndarray, str]:
         weak = fits.weakening
@@ -653,7 +796,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
             raise ValueError(fits.errors["weakening"])
         label = (
             f"$\\mu_0$ = {value_pm(weak.mu0, weak.mu0_stderr)},\n"
-            f"a = {value_pm(weak.a, weak.a_stderr)}, n = {value_pm(weak.n, weak.n_stderr)}"
+            f"a = {value_pm(weak.a, weak.a_stderr)}, {_n_text(weak)}"
         )
         if weak.bonds_excluded:
             label += "\n(excluded B: " + ", ".join(f"{k:g}" for k in weak.bonds_excluded) + ")"
@@ -664,11 +807,13 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
         ("full root", "-", "tab:blue", lambda: constant_mu(fits.n_full, "n_full")),
         ("full root, $\\mu = \\mu_0 - a B$", "-", "tab:red", weakening),
     ]
-    fig = _figure(6.5, 4.6)
+    fig = _figure(6.5, 6.2)  # the legend below the axes
     ax = fig.subplots()
-    ax.errorbar(
-        b, a_mean, yerr=np.nan_to_num(a_std), fmt="o", color="k", capsize=3, label="measured"
+    single = _mean_std(
+        ax, b, a_mean, a_std, lo=0.0, hi=90.0, fmt="o", color="k", capsize=3, label="measured"
     )
+    if single:
+        _one_run_entry(ax)
     drawn = 0
     for name, style, colour, fit in curves:
         try:
@@ -706,7 +851,18 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
     ax.set_title(f"Mohr–Coulomb wedge model, $H$ = {H_over_d:.1f} d", fontsize=10)
-    ax.legend(fontsize=7.5, loc="upper left")
+    # Below the axes: inside, wherever it went, it could hide measured points.
+    # The measured points first, then the model.
+    handles, labels = ax.get_legend_handles_labels()
+    first = {"measured": 0, ONE_RUN: 1}
+    order = sorted(range(len(labels)), key=lambda i: first.get(labels[i], 2))
+    ax.legend(
+        [handles[i] for i in order],
+        [labels[i] for i in order],
+        fontsize=7.5,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.12),
+    )
     return fig
 
 
@@ -749,7 +905,9 @@ def save_figure(
         written.append(
             write_atomic(
                 target,
-                lambda tmp, fmt=fmt: fig.savefig(tmp, format=fmt, dpi=dpi),
+                # tight: no empty margin where an equal-aspect axes is narrower
+                # than its room
+                lambda tmp, fmt=fmt: fig.savefig(tmp, format=fmt, dpi=dpi, bbox_inches="tight"),
                 suffix=f".{fmt}.tmp",
             )
         )
@@ -796,7 +954,8 @@ def make_all_figures(
     # What is drawn
     Figures 1, 3-7 from the first run of the smallest Bond number; figure 2
     from all runs at that Bond number; figures 8, 10, 11 when at least two Bond
-    numbers are present; 9 and 12 with any metrics; 13 when B = 0 runs and at
+    numbers are present (10 averages the failed runs only, as the report's
+    tables do); 9 and 12 with any metrics; 13 when B = 0 runs and at
     least three Bond numbers with a measured alpha exist. A figure whose data are
     missing (e.g. no t80) is skipped, with the reason logged.
     """
@@ -817,15 +976,17 @@ def make_all_figures(
     else:
         analysed = [analyse(run) for run in runs]
     results: list[FailureMetrics] = [m for m, _ in analysed]
+    rows = pl.DataFrame([m.as_row() for m in results], infer_schema_length=None)
+    # Figure 10 averages the runs the report's tables average, the failed ones
+    # (a standing run has a t_m and a t_90 too, but no failure to follow),
+    # picked by the tables' own rule; these rows are the sweep's, made by the
+    # same analysis.failure call with the same r_th and band.
+    failed = set(analysis.failed_runs(rows.with_row_index("i"))["i"].to_list())
     props: dict[float, list[pl.DataFrame]] = {}
-    for m, prop in analysed:
-        if prop is not None:
+    for i, (m, prop) in enumerate(analysed):
+        if prop is not None and i in failed:
             props.setdefault(float(m.meta["bond"]), []).append(prop)
-    table = analysis.in_run_order(
-        metrics
-        if metrics is not None
-        else pl.DataFrame([m.as_row() for m in results], infer_schema_length=None)
-    )
+    table = analysis.in_run_order(metrics if metrics is not None else rows)
     summary = analysis.bond_summary(table) if "bond" in table.columns else None
     bonds = (
         sorted({float(b) for b in table["bond"].drop_nulls().to_list()})

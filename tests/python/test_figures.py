@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
@@ -192,3 +193,278 @@ def test_figure_13_shades_the_deposit_bootstrap_around_the_true_curve():
         near = vertices[np.abs(vertices[:, 0] - b) < 0.2, 1]
         true = float(model.failure_angle(b, mu, n_true, h))
         assert near.min() < true < near.max() < true + 5.0
+
+
+def test_instant_lines_stay_apart_when_two_instants_coincide(results):
+    """Figures 3 and 4 give each instant its own colour and dashes (t_50 = t_80
+    in a fast failure: the first line shows beside the second), and the speed
+    curve of figure 4 a colour no instant line has."""
+    from dataclasses import replace
+
+    metrics, _ = results
+    m = metrics[0]
+    same = replace(m, tz={**m.tz, 80: m.tz[50]})
+    styles = [(c, str(s)) for c, s, _ in figures.INSTANT_STYLE.values()]
+    assert len({c for c, _ in styles}) == len({s for _, s in styles}) == len(styles)
+    for fig in (figures.fig_rate(same), figures.fig_rate_and_speed(same)):
+        lines = {
+            line.get_label()[:9]: line
+            for line in fig.axes[0].get_lines()
+            if line.get_label().startswith("$t_")
+        }
+        t50, t80 = lines["$t_{50}$ "], lines["$t_{80}$ "]
+        assert t50.get_xdata()[0] == t80.get_xdata()[0]
+        assert t50.get_linestyle() != t80.get_linestyle()
+        assert t50.get_color() != t80.get_color()
+        assert t50.get_linewidth() > t80.get_linewidth()  # the later one on top, narrower
+    (speed,) = fig.axes[1].get_lines()
+    instant_colours = {line.get_color() for line in lines.values()}
+    assert speed.get_color() == figures.SPEED_COLOR and speed.get_color() not in instant_colours
+
+
+def test_figures_name_the_runs_they_show(ensemble, results):
+    """Single-run figures name B and the seed; figure 2 B and the number of
+    runs; figures 8 and 11 (one run each) the seed."""
+    metrics, _ = results
+    run, m = ensemble[3], metrics[3]
+    assert (run.meta["bond"], run.meta["seed"]) == (10, 1)
+
+    def titles(fig):
+        return " ".join(
+            [fig.get_suptitle()]
+            + [ax.get_title() for ax in fig.axes]
+            + [ax.get_title("left") for ax in fig.axes]
+        )
+
+    for fig in (
+        figures.fig_snapshots(run, m),
+        figures.fig_rate(m),
+        figures.fig_rate_and_speed(m),
+        figures.fig_band(m),
+        figures.fig_band_snapshots(run, m),
+        figures.fig_band_centre(run, m),
+    ):
+        assert "B = 10, seed 1" in titles(fig)
+    assert "B = 0, 2 runs" in titles(figures.fig_threshold_counts(ensemble[:2]))
+    assert "B = 0, 1 run" in titles(figures.fig_threshold_counts(ensemble[:1]))
+    for fig in (figures.fig_rate_by_bond(metrics), figures.fig_bands_by_bond(metrics)):
+        assert "one run each, seed 0" in titles(fig)
+    assert "one run each, seeds 0, 1" in titles(figures.fig_rate_by_bond(metrics[1:]))
+
+
+def _standing(run):
+    """``run`` with all grains frozen but a dozen passing the threshold one per
+    frame: a standing step (peak rate 1 grain per frame) that still has a t_m
+    and a t_90, hence a propagation table."""
+    import polars as pl
+
+    m = analysis.failure(run)
+    movers = m.passing.sort("t_pass").unique("t_pass", keep="first", maintain_order=True)
+    moving = pl.col("id").is_in(movers.head(12)["id"].to_list())
+    frames = run.frames.with_columns(
+        pl.when(moving).then(pl.col(c)).otherwise(pl.col(c).first().over("id")).alias(c)
+        for c in ("x", "y")
+    )
+    return analysis.RunData(frames, dict(run.meta), run.grains)
+
+
+def test_figure_10_averages_the_failed_runs_only(ensemble, tmp_path, monkeypatch):
+    """A standing run (failed = False) enters neither the B curve of figure 10
+    nor its run count, as it enters no table of the report."""
+    standing = _standing(ensemble[3])
+    s = analysis.failure(standing)
+    assert not s.failed and s.tm is not None and s.t90 is not None
+    assert analysis.propagation(standing, s).height > 0
+    seen = {}
+    real = figures.fig_propagation_by_bond
+
+    def spy(prop_by_bond):
+        seen.update(prop_by_bond)
+        return real(prop_by_bond)
+
+    monkeypatch.setattr(figures, "fig_propagation_by_bond", spy)
+    runs = [ensemble[0], ensemble[1], ensemble[2], standing]
+    paths = figures.make_all_figures(runs, tmp_path, formats=("png",), dpi=20, jobs=1)
+    assert "fig10_propagation_by_bond" in {p.stem for p in paths}
+    assert int(seen[0.0]["n_runs"].max()) == 2
+    assert int(seen[10.0]["n_runs"].max()) == 1
+    expected = analysis.propagation_ensemble(
+        [analysis.propagation(ensemble[2], analysis.failure(ensemble[2]))]
+    )
+    assert seen[10.0]["dX_g_d_mean"].to_list() == pytest.approx(expected["dX_g_d_mean"].to_list())
+    labels = [t.get_text() for t in real(seen).axes[0].get_legend().get_texts()]
+    assert labels == ["B = 0 (2 runs)", "B = 10 (1 run)"]
+
+
+def _open_points(ax):
+    """(x, y) of the points drawn open (white face): the one-run points."""
+    from matplotlib.colors import to_rgba
+
+    return [
+        (float(x), float(y))
+        for line in ax.get_lines()
+        if line.get_label() != figures.ONE_RUN
+        and to_rgba(line.get_markerfacecolor()) == (1.0, 1.0, 1.0, 1.0)
+        for x, y in zip(line.get_xdata(), line.get_ydata(), strict=True)
+    ]
+
+
+def _bars(ax):
+    """(x, low, high) of the error bars drawn."""
+    from matplotlib.collections import LineCollection
+
+    return [
+        (float(seg[0, 0]), float(seg[:, 1].min()), float(seg[:, 1].max()))
+        for coll in ax.collections
+        if isinstance(coll, LineCollection)
+        for seg in coll.get_segments()
+        if len(seg)
+    ]
+
+
+def _legend_texts(ax):
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def test_figure_12_clips_the_bars_to_the_range_of_alpha_and_marks_single_runs():
+    """alpha = atan|a| lies in [0, 90] deg: a bar 30.6 +- 38.2 is drawn from 0,
+    88 +- 5 up to 90; a Bond number with one run is an open point, no bar."""
+    import polars as pl
+
+    summary = pl.DataFrame(
+        {
+            "bond": [0.0, 5.0, 10.0, 20.0],
+            "alpha_deg_mean": [55.0, 30.6, 88.0, 47.7],
+            "alpha_deg_std": [1.0, 38.2, 5.0, None],
+        }
+    )
+    ax = figures.fig_alpha_vs_bond(summary).axes[0]
+    bars = {x: (lo, hi) for x, lo, hi in _bars(ax)}
+    assert set(bars) == {0.0, 5.0, 10.0}  # none at B = 20
+    assert bars[0.0] == pytest.approx((54.0, 56.0))
+    assert bars[5.0] == pytest.approx((0.0, 68.8))
+    assert bars[10.0] == pytest.approx((83.0, 90.0))
+    assert _open_points(ax) == [(20.0, 47.7)]
+    assert figures.ONE_RUN in _legend_texts(ax)
+    # with a std everywhere: no open point, no legend entry for them
+    full = summary.with_columns(pl.col("alpha_deg_std").fill_null(2.0))
+    ax = figures.fig_alpha_vs_bond(full).axes[0]
+    assert _open_points(ax) == [] and figures.ONE_RUN not in _legend_texts(ax)
+
+
+def test_figures_9_and_13_mark_the_points_of_a_single_run(results):
+    """Where one run is all a Bond number has (no std), figures 9 and 13 draw
+    it open, without a bar, and say so in the legend."""
+    import polars as pl
+
+    _, table = results
+    one = table.filter(~((pl.col("bond") == 30) & (pl.col("seed") == 1)))
+    fig9 = figures.fig_instants_vs_bond(analysis.bond_summary(one))
+    for ax in fig9.axes:
+        assert {x for x, _ in _open_points(ax)} == {30.0}
+        assert 30.0 not in {x for x, _, _ in _bars(ax)}
+        assert figures.ONE_RUN in _legend_texts(ax)
+        assert min(lo for _, lo, _ in _bars(ax)) >= 0.0
+    ax = figures.fig_model(one, H_over_d=22.0).axes[0]
+    assert [x for x, _ in _open_points(ax)] == [30.0]
+    assert figures.ONE_RUN in _legend_texts(ax)
+    ax = figures.fig_model(table, H_over_d=22.0).axes[0]
+    assert _open_points(ax) == [] and figures.ONE_RUN not in _legend_texts(ax)
+
+
+def test_figure_13_legend_sits_outside_the_axes(results):
+    """The legend is below the axes, inside the figure: it cannot cover a
+    measured point (at loc="upper left" it did)."""
+    _, table = results
+    fig = figures.fig_model(table, H_over_d=22.0)
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    legend_box = ax.get_legend().get_window_extent()
+    assert not legend_box.overlaps(ax.get_window_extent())
+    assert legend_box.y1 < ax.get_window_extent().y0
+    assert fig.bbox.contains(legend_box.x0, legend_box.y0)
+    assert fig.bbox.contains(legend_box.x1, legend_box.y1)
+
+
+def test_figure_13_says_when_n_is_at_its_bound(results, monkeypatch):
+    """A fit whose n ended at its bound (the report's test, model.n_at_bound)
+    says so, with no error, where it printed 'n = 10000 ± 11377324'."""
+    from dataclasses import replace
+
+    from granstep import model
+
+    _, table = results
+    real = model.fit_n_constant_friction
+
+    def stuck(*args, **kwargs):
+        return replace(real(*args, **kwargs), n=model.N_MAX, n_stderr=11377324.0)
+
+    monkeypatch.setattr(model, "fit_n_constant_friction", stuck)
+    labels = _legend_texts(figures.fig_model(table, H_over_d=22.0).axes[0])
+    at_bound = [s for s in labels if s.startswith(("small-B", "full root, $\\mu$ ="))]
+    assert len(at_bound) == 2
+    for s in at_bound:
+        assert f"n at its bound {model.N_MAX:g}" in s and "±" not in s and "11377324" not in s
+    assert any("mu_0" in s and "n = " in s and "±" in s for s in labels)  # not at its bound
+
+
+def test_band_figures_draw_true_angles(results):
+    """Figures 5 and 11 plot (x/R, y/H) at the aspect H/R, where a fitted line
+    shows its angle alpha (at aspect 1 a 55 deg line looked like 75 deg)."""
+    import math
+
+    metrics, _ = results
+    m = metrics[0]
+    aspect = m.meta["H"] / m.meta["R"]
+    assert aspect != pytest.approx(1.0, abs=0.1)
+    for fig in (figures.fig_band(m), figures.fig_bands_by_bond(metrics)):
+        ax = fig.axes[0]
+        assert ax.get_aspect() == pytest.approx(aspect)
+        # the fitted line's angle on the page is alpha
+        fig.canvas.draw()
+        line = next(ln for ln in ax.get_lines() if "alpha" in ln.get_label())
+        (x0, y0), (x1, y1) = ax.transData.transform(line.get_xydata())
+        drawn = math.degrees(math.atan(abs((y1 - y0) / (x1 - x0))))
+        assert drawn == pytest.approx(m.alpha_deg, abs=0.2)  # the B = 0 line of figure 11
+
+
+def _blank_margins(path):
+    """The fractions of the image width left blank (white) at left and right."""
+    from matplotlib.image import imread
+
+    img = imread(path)
+    inked = np.where((img[..., :3] < 0.95).any(axis=(0, 2)))[0]
+    return inked[0] / img.shape[1], 1 - (inked[-1] + 1) / img.shape[1]
+
+
+def test_snapshot_figures_leave_no_empty_margin(ensemble, results, tmp_path):
+    """Figures 1 and 6 (rows at equal aspect) fill their width: the left margin
+    was a third of the image wide."""
+    metrics, _ = results
+    run, m = ensemble[0], metrics[0]
+    for name, fig in (
+        ("fig01", figures.fig_snapshots(run, m)),
+        ("fig06", figures.fig_band_snapshots(run, m)),
+    ):
+        (png,) = figures.save_figure(fig, tmp_path, name, formats=("png",), dpi=40)
+        left, right = _blank_margins(png)
+        assert left < 0.05 and right < 0.05, (name, left, right)
+        # and nothing clipped: the y label is inside the image
+        fig.canvas.draw()
+        label = fig.axes[0].yaxis.label.get_window_extent()
+        assert label.x0 >= 0
+
+
+def test_open_points_keep_the_colour_cycle(results):
+    """The one-run points take their series' colour, not the next of the
+    cycle: figure 9's series have the colours they have without them."""
+    import polars as pl
+
+    _, table = results
+    one = table.filter(~((pl.col("bond") == 30) & (pl.col("seed") == 1)))
+
+    def colours(summary):
+        ax = figures.fig_instants_vs_bond(summary).axes[0]
+        return [c.lines[0].get_color() for c in ax.containers]
+
+    assert colours(analysis.bond_summary(one)) == colours(analysis.bond_summary(table))
