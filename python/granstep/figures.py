@@ -412,6 +412,21 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
             lw=1.5,
             label=f"{label}$\\alpha$ = {metrics.alpha_deg:.1f}° (±{err:.1f} %)",
         )
+    if metrics.alpha_orthogonal_deg is not None and metrics.band_is_line is False and x.size:
+        # Not line-like: the band's principal axis beside the SPEC's line,
+        # through the band's centre, as long as the band.
+        th = math.radians(metrics.alpha_orthogonal_deg) * (1.0 if (metrics.slope or 0) >= 0 else -1)
+        px, py = x * R, y * H
+        half = 0.5 * float(np.hypot(np.ptp(px), np.ptp(py)))
+        t = np.array([-half, half])
+        ax.plot(
+            (px.mean() + t * math.cos(th)) / R,
+            (py.mean() + t * math.sin(th)) / H,
+            ":",
+            color=color,
+            lw=1.5,
+            label=f"{label}not line-like: principal axis {metrics.alpha_orthogonal_deg:.1f}°",
+        )
 
 
 def _band_figure(metrics_list: Sequence[FailureMetrics], extra: float = 0.0) -> tuple[Figure, Axes]:
@@ -729,6 +744,22 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
         capsize=3,
         label="measured (mean $\\pm$ std, within [0, 90]°)",
     )
+    if "n_line" in summary.columns and int(summary["n_line"].sum()) > 0:
+        # Beside the SPEC's mean, the line-like bands alone (docs/analysis.md),
+        # shifted a little in B so that the two bars stay apart.
+        shift = 0.01 * max(float(summary["bond"].max()), 1.0)
+        single |= _mean_std(
+            ax,
+            summary["bond"].to_numpy() + shift,
+            _np(summary["alpha_line_deg_mean"]),
+            _np(summary["alpha_line_deg_std"]),
+            lo=0.0,
+            hi=90.0,
+            marker="s",
+            color="tab:green",
+            capsize=3,
+            label="line-like bands only",
+        )
     if single:
         _one_run_entry(ax)
     ax.set_xlabel("Bond number $B$")
@@ -807,11 +838,40 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
         ("full root", "-", "tab:blue", lambda: constant_mu(fits.n_full, "n_full")),
         ("full root, $\\mu = \\mu_0 - a B$", "-", "tab:red", weakening),
     ]
+    if fits.n_full_line is not None:
+        curves.append(
+            (
+                "full root on the line-like bands",
+                "-.",
+                "tab:green",
+                lambda: constant_mu(fits.n_full_line, "n_full_line"),
+            )
+        )
     fig = _figure(6.5, 6.2)  # the legend below the axes
     ax = fig.subplots()
     single = _mean_std(
         ax, b, a_mean, a_std, lo=0.0, hi=90.0, fmt="o", color="k", capsize=3, label="measured"
     )
+    lines = analysis.line_like_runs(table).select("bond", "alpha_deg").drop_nulls()
+    if fits.n_full_line is not None and lines.height:
+        # The points the line-like fit is made on, a little to the right.
+        per = (
+            lines.group_by("bond")
+            .agg(pl.col("alpha_deg").mean().alias("mean"), pl.col("alpha_deg").std().alias("std"))
+            .sort("bond")
+        )
+        single |= _mean_std(
+            ax,
+            per["bond"].to_numpy() + 0.01 * max(float(b.max()), 1.0),
+            per["mean"].to_numpy(),
+            _np(per["std"]),
+            lo=0.0,
+            hi=90.0,
+            fmt="s",
+            color="tab:green",
+            capsize=3,
+            label="measured, line-like bands",
+        )
     if single:
         _one_run_entry(ax)
     drawn = 0
@@ -854,8 +914,8 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
     # Below the axes: inside, wherever it went, it could hide measured points.
     # The measured points first, then the model.
     handles, labels = ax.get_legend_handles_labels()
-    first = {"measured": 0, ONE_RUN: 1}
-    order = sorted(range(len(labels)), key=lambda i: first.get(labels[i], 2))
+    first = {"measured": 0, "measured, line-like bands": 1, ONE_RUN: 2}
+    order = sorted(range(len(labels)), key=lambda i: first.get(labels[i], 3))
     ax.legend(
         [handles[i] for i in order],
         [labels[i] for i in order],

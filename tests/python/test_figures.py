@@ -468,3 +468,56 @@ def test_open_points_keep_the_colour_cycle(results):
         return [c.lines[0].get_color() for c in ax.containers]
 
     assert colours(analysis.bond_summary(one)) == colours(analysis.bond_summary(table))
+
+
+def test_figure_12_and_13_show_the_line_like_bands_beside_all_runs(results):
+    """With a run whose band is not line-like, figure 12 draws the line-like
+    means beside the SPEC's, and figure 13 the points and the full root fitted
+    on them; without the column (an older table) neither."""
+    import polars as pl
+
+    _, table = results
+    first = table.filter(pl.col("bond") == 10)["run"][0]
+    blocky = table.with_columns(
+        alpha_deg=pl.when(pl.col("run") == first).then(5.0).otherwise(pl.col("alpha_deg")),
+        band_line=pl.col("run") != first,
+    )
+    summary = analysis.bond_summary(blocky)
+    ax = figures.fig_alpha_vs_bond(summary).axes[0]
+    assert "line-like bands only" in _legend_texts(ax)
+    kept = blocky.filter((pl.col("bond") == 10) & pl.col("band_line"))["alpha_deg"][0]
+    bars = next(c for c in ax.containers if c.get_label() == "line-like bands only")
+    assert kept in list(bars.lines[0].get_ydata())  # one run left at B = 10: its own angle
+    ax = figures.fig_model(blocky, H_over_d=22.0).axes[0]
+    texts = _legend_texts(ax)
+    assert "measured, line-like bands" in texts
+    assert any(t.startswith("full root on the line-like bands") for t in texts)
+    old = blocky.drop("band_line")
+    assert "line-like bands only" not in _legend_texts(
+        figures.fig_alpha_vs_bond(analysis.bond_summary(old)).axes[0]
+    )
+    assert not any(
+        "line-like" in t for t in _legend_texts(figures.fig_model(old, H_over_d=22.0).axes[0])
+    )
+
+
+def test_band_figure_draws_the_principal_axis_of_a_band_that_is_not_a_line(results):
+    """A band the SPEC's line misreads (the two fits 80 deg apart) gets its
+    principal axis drawn, dotted, at its angle on the page; a line-like band
+    does not."""
+    import math
+    from dataclasses import replace
+
+    metrics, _ = results
+    m = metrics[0]
+    assert m.band_is_line
+    assert not any("principal axis" in t for t in _legend_texts(figures.fig_band(m).axes[0]))
+    steep = replace(m, alpha_orthogonal_deg=m.alpha_deg + 20.0)
+    assert steep.band_is_line is False
+    fig = figures.fig_band(steep)
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    line = next(ln for ln in ax.get_lines() if "principal axis" in ln.get_label())
+    (x0, y0), (x1, y1) = ax.transData.transform(line.get_xydata())
+    drawn = math.degrees(math.atan(abs((y1 - y0) / (x1 - x0))))
+    assert drawn == pytest.approx(steep.alpha_orthogonal_deg, abs=0.2)
