@@ -7,6 +7,8 @@ neither check accepts one. Each caller raises its own error, naming its field.
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 
 def is_integer(value: object, minimum: int | None = None) -> bool:
@@ -21,3 +23,33 @@ def is_integer(value: object, minimum: int | None = None) -> bool:
 def is_number(value: object) -> bool:
     """A finite ``int`` or ``float`` (not a bool)."""
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def why_not_a_dir(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a directory ("it does not exist", "it is a
+    file"), or None when it is one."""
+    if path.is_dir():
+        return None
+    return "it is a file" if path.exists() else "it does not exist"
+
+
+def check_out_path(
+    path: str | os.PathLike[str], field: str = "--out", *, file: bool = False
+) -> None:
+    """An output path the command will create, with its missing parents (like
+    ``mkdir -p``): a directory (or, ``file``, a file) that is either absent or
+    of that kind, below no file. Raises ValueError naming ``field`` and the path."""
+    p = Path(path)
+    what = "an output file" if file else "an output directory"
+    if file and p.is_dir():
+        raise ValueError(f"invalid value for `{field}`: {p} ({what}; this is a directory)")
+    if not file and p.exists() and not p.is_dir():
+        raise ValueError(f"invalid value for `{field}`: {p} ({what}; this is a file)")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(
+                    f"invalid value for `{field}`: {p} ({what}; {parent} is a file, "
+                    "not a directory)"
+                )
+            break

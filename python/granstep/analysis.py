@@ -938,7 +938,11 @@ def _configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--band", type=float, default=0.10, help="relative band width")
     parser.add_argument("--displacement", choices=DISPLACEMENTS, default="path")
     parser.add_argument("--onset-count", type=int, default=20)
-    parser.add_argument("--out", default="metrics.parquet", help="output parquet file")
+    parser.add_argument(
+        "--out",
+        default="metrics.parquet",
+        help="output parquet file (missing parent directories are created)",
+    )
 
 
 def _analyze_handler(args: argparse.Namespace) -> int:

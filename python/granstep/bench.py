@@ -1,4 +1,4 @@
-"""``granstep bench``: granstep against pymunk, Siconos and itself, in one session.
+"""``granstep bench``: granstep against pymunk, Siconos (when installed) and itself, in one session.
 
 Everything is measured in one process session on one machine and reported as
 ratios, because the machines granstep runs on are shared and noisy: absolute
@@ -11,7 +11,8 @@ times from different runs are not comparable, ratios within a run mostly are.
   engine at its default (granstep converged to its tolerance, pymunk at 10
   iterations) with the largest overlap each leaves, in units of d.
 * **Siconos** (``fc2d_nsgs``, Debian's ``python3-siconos``, run by the
-  system ``python3`` in a subprocess): the frictional contact problem
+  system ``python3`` in a subprocess; not a dependency: without it the
+  section is skipped with a note): the frictional contact problem
   (W, q, mu) of one granstep step, rebuilt from the step's contacts, solved by
   Siconos' 2D NSGS and by granstep's NLGS at the same tolerance.
 * **granstep itself**: a reduced deposit, a collapse of it to 2T; with
@@ -1389,8 +1390,25 @@ def format_table(res: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``granstep bench``: runs the benchmarks, prints the ratios, writes bench.json."""
-    parser = argparse.ArgumentParser(prog="granstep bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("bench-output"))
+    parser = argparse.ArgumentParser(
+        prog="granstep bench",
+        description=__doc__.splitlines()[0],
+        epilog=(
+            "Siconos is not a dependency of granstep: its section runs when Siconos and "
+            "scipy import in this Python or in the system python3 (Debian: apt-get install "
+            "python3-siconos python3-scipy). Otherwise the section is skipped: the table "
+            "says 'skipped: Siconos is not importable', bench.json records it as "
+            '"available": false with that note, and the other sections run. pymunk '
+            "likewise (pip install pymunk)."
+        ),
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("bench-output"),
+        help="output directory for bench.json (created with its missing parents, "
+        "like mkdir -p; default: bench-output)",
+    )
     parser.add_argument("--quick", action="store_true", help="tiny sizes, a few seconds")
     parser.add_argument(
         "--full", action="store_true", help="also the 5572-grain deposit and collapse"
@@ -1403,6 +1421,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         help=f"run these sections alone ({', '.join(SECTIONS)})",
     )
     args = parser.parse_args(argv)
+    from granstep._validate import check_out_path
+
+    check_out_path(args.out)
     res = run_benchmarks(args.out, quick=args.quick, full=args.full, only=args.only)
     print(format_table(res))
     print(f"\nwrote {args.out / 'bench.json'}")

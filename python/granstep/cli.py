@@ -10,14 +10,20 @@
     granstep demo --out DIR                  (= reproduce --quick)
     granstep bench [--quick] [--full] [--out DIR]   (granstep.bench)
 
-Errors in the input (a bad config, a missing file, another sweep in the output
-directory) print ``error: <message>`` and exit with status 2; Ctrl-C exits
+Errors in the input (a bad config, a missing file, a path that is not a run
+directory, another sweep in the output directory) and errors reading or
+writing files print ``error: <message>`` and exit with status 2; Ctrl-C exits
 with 130 after the run has been checkpointed.
+
+An output path (``--out``) is created with its missing parent directories,
+as ``mkdir -p`` does; a file where a directory is needed (or the reverse) is
+an error.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,6 +32,11 @@ __all__ = ["main", "build_parser"]
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+
+#: Subcommands whose --out is a file; every other --out is a directory.
+FILE_OUTPUTS = ("analyze", "animate")
+
+OUT_DIR_HELP = "output directory (created with its missing parents, like mkdir -p)"
 
 
 def _step_config(args: argparse.Namespace) -> object:
@@ -72,7 +83,11 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 def _cmd_figures(args: argparse.Namespace) -> int:
     from granstep import figures, sweep
+    from granstep._validate import why_not_a_dir
 
+    why = why_not_a_dir(Path(args.sweep_dir))
+    if why is not None:
+        raise FileNotFoundError(f"{args.sweep_dir} is not a sweep directory ({why})")
     runs = sweep.complete_collapses(args.sweep_dir)
     if not runs:
         raise ValueError(f"sweep_dir: {args.sweep_dir} has no complete collapse run")
@@ -161,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--demo", action="store_true", help="the reduced demo step (600 grains)")
     p.add_argument("--base", choices=("paper", "demo"), default="paper", help="defaults")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help=OUT_DIR_HELP)
     p.set_defaults(func=_cmd_deposit)
 
     p = sub.add_parser("collapse", help="collapse a deposit at a Bond number")
@@ -176,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--max-time", type=float, default=2.0, help="with --until auto: the latest end, in s"
     )
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help=OUT_DIR_HELP)
     p.set_defaults(func=_cmd_collapse)
 
     p = sub.add_parser("resume", help="continue an interrupted or killed run exactly")
@@ -197,11 +212,14 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_compare_parser(sub)
 
     # Listed for --help; its arguments go to granstep.bench.main untouched (see main).
-    sub.add_parser("bench", help="benchmarks: granstep against pymunk, Siconos and itself")
+    sub.add_parser(
+        "bench",
+        help="benchmarks: granstep against pymunk, Siconos (when installed) and itself",
+    )
 
     p = sub.add_parser("figures", help="draw every figure of a sweep directory")
     p.add_argument("sweep_dir", metavar="SWEEP_DIR")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help=OUT_DIR_HELP)
     p.add_argument("--r-th", type=float, default=0.2, help="threshold in units of d")
     p.add_argument("--band", type=float, default=0.10, help="relative width of the failure band")
     p.add_argument(
@@ -211,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sweep", help="run (or resume) a sweep of deposits and collapses")
     p.add_argument("sweep_file", metavar="SWEEP.toml")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help=OUT_DIR_HELP)
     _add_executor_options(p)
     p.set_defaults(func=_cmd_sweep)
 
@@ -220,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("demo", "the reduced study (alias of reproduce --quick)"),
     ):
         p = sub.add_parser(name, help=text)
-        p.add_argument("--out", required=True, metavar="DIR")
+        p.add_argument("--out", required=True, metavar="DIR", help=OUT_DIR_HELP)
         if name == "reproduce":
             p.add_argument("--quick", action="store_true", help="the reduced step and grid")
             p.add_argument(
@@ -248,6 +266,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         args = parser.parse_args(argv)
     try:
+        if getattr(args, "out", None) is not None:
+            from granstep._validate import check_out_path
+
+            check_out_path(args.out, file=args.command in FILE_OUTPUTS)
         return int(args.func(args))
     except KeyboardInterrupt:
         print(
@@ -255,9 +277,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_INTERRUPTED
-    except (ValueError, FileNotFoundError, FileExistsError) as e:
+    except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as e:
+        # FileNotFoundError of a missing input, the kernel's I/O errors, a
+        # permission refused: the path and the reason, without a traceback.
+        print(f"error: {_os_error_text(e)}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _os_error_text(e: OSError) -> str:
+    """``path: reason`` for an OSError that carries them, else its message."""
+    if e.filename is not None and e.strerror:
+        where = os.fsdecode(e.filename)
+        if e.filename2 is not None:
+            where += f" -> {os.fsdecode(e.filename2)}"
+        return f"{where}: {e.strerror}"
+    return str(e)
 
 
 def _resume_hint(args: argparse.Namespace) -> str:

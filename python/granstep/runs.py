@@ -17,7 +17,7 @@ from typing import Any
 
 import polars as pl
 
-from granstep._validate import is_integer, is_number
+from granstep._validate import is_integer, is_number, why_not_a_dir
 from granstep.config import StepConfig
 
 __all__ = ["Run", "deposit", "collapse", "resume", "open_run"]
@@ -37,11 +37,14 @@ class Run:
         self.path = Path(path)
         meta_path = self.path / "run.json"
         if not meta_path.is_file():
-            raise FileNotFoundError(f"{self.path} is not a run directory (no run.json)")
+            why = why_not_a_dir(self.path) or "no run.json"
+            raise FileNotFoundError(f"{self.path} is not a run directory ({why})")
         try:
-            self.meta: dict[str, Any] = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
+            self.meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
+        except OSError as e:
+            raise ValueError(f"{meta_path}: cannot be read ({e.strerror or e})") from None
         if not isinstance(self.meta, dict):
             raise ValueError(f"{meta_path}: not a granstep run description (not a JSON object)")
 
@@ -215,7 +218,9 @@ def collapse(
     """
     from granstep import _core
 
-    dep_path = dep.path if isinstance(dep, Run) else Path(dep)
+    # Opened here, not only in the kernel: a missing, empty or unreadable
+    # deposit directory is an error naming it (the kernel's is an OSError).
+    dep_path = (dep if isinstance(dep, Run) else Run(dep)).path
     auto = isinstance(until, str)
     if auto and until != "auto":
         raise ValueError(f"invalid value for `until`: {until!r} (a time in seconds or 'auto')")
@@ -250,6 +255,11 @@ def resume(
 
     path = out.path if isinstance(out, Run) else Path(out)
     meta = Run(path).meta
+    if meta.get("kind") not in ("deposit", "collapse"):
+        raise ValueError(
+            f"{path / 'run.json'}: not a granstep run description "
+            f'(`kind` is {meta.get("kind")!r}, not "deposit" or "collapse")'
+        )
     return _call(
         _core.resume_run,
         progress,

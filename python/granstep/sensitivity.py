@@ -302,17 +302,38 @@ def fig_duration_vs_threshold(table: pl.DataFrame, band: float = 0.10, z: int = 
 
 def find_runs(paths: Sequence[PathLike]) -> list[Path]:
     """Complete collapse run dirs, from run dirs or sweep dirs (``runs/*/run.json``)."""
+    from granstep._validate import why_not_a_dir
+    from granstep.runs import Run
+
     found: list[Path] = []
     for p in map(Path, paths):
-        candidates = [p] if (p / "run.json").is_file() else sorted(p.glob("runs/*"))
-        for c in candidates:
-            meta_file = c / "run.json"
-            if not meta_file.is_file():
-                continue
-            meta = json.loads(meta_file.read_text())
-            if meta.get("status") == "complete" and meta.get("kind", "collapse") == "collapse":
+        why = why_not_a_dir(p)
+        if why is None and not (p / "run.json").is_file() and not (p / "runs").is_dir():
+            why = "no run.json, no runs/"
+        if why is not None:
+            raise FileNotFoundError(f"{p} is not a run or sweep directory ({why})")
+        if (p / "run.json").is_file():
+            # A run named on the command line: its run.json must be readable.
+            metas = [(p, Run(p).meta)]
+        else:
+            # A sweep's runs: those without a readable run.json were never
+            # finished (as granstep.sweep.complete_collapses reads them).
+            metas = [(c, _read_meta(c / "run.json")) for c in sorted(p.glob("runs/*"))]
+        for c, meta in metas:
+            if (
+                isinstance(meta, dict)
+                and meta.get("status") == "complete"
+                and meta.get("kind", "collapse") == "collapse"
+            ):
                 found.append(c)
     return found
+
+
+def _read_meta(path: Path) -> object:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
 
 
 def statement(rob: pl.DataFrame, ref_r_th: float = 0.2) -> str:
@@ -336,7 +357,11 @@ def add_sensitivity_parser(subparsers: Any) -> argparse.ArgumentParser:
         "sensitivity", help="failure metrics against r_th, band width and t_z"
     )
     p.add_argument("paths", nargs="+", metavar="SWEEP_DIR|RUN_DIR")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output directory (created with its missing parents, like mkdir -p)",
+    )
     p.add_argument("--displacement", choices=analysis.DISPLACEMENTS, default="path")
     p.set_defaults(func=_handler)
     return p
@@ -349,8 +374,7 @@ def _handler(args: argparse.Namespace) -> int:
 
     dirs = find_runs(args.paths)
     if not dirs:
-        print("no complete collapse run found")
-        return 1
+        raise ValueError(f"no complete collapse run in {', '.join(map(str, args.paths))}")
     out = Path(args.out)
     table = sensitivity_table((open_run(p) for p in dirs), displacement=args.displacement)
     write_parquet_atomic(table, out / "sensitivity.parquet")

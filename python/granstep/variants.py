@@ -172,7 +172,12 @@ def add_variants_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--solver", action="append", default=[], metavar="FIELD=VALUE", required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=None)
     p.add_argument("--bonds", type=float, nargs="+", default=None)
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output directory (created with its missing parents, like mkdir -p)",
+    )
     p.set_defaults(func=_handler)
     return p
 

@@ -635,7 +635,11 @@ def add_vtk_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``vtk`` (handler in ``func``)."""
     p = subparsers.add_parser("vtk", help="write a run as VTK PolyData (.vtp + .pvd) for ParaView")
     p.add_argument("run_dir", metavar="RUN_DIR")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output directory (created with its missing parents, like mkdir -p)",
+    )
     p.add_argument("--every", type=int, default=1, help="write every n-th frame")
     p.set_defaults(func=_vtk_handler)
     return p
@@ -653,7 +657,11 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``animate`` (handler in ``func``)."""
     p = subparsers.add_parser("animate", help="animate a run (MP4 with ffmpeg, else GIF)")
     p.add_argument("run_dir", metavar="RUN_DIR")
-    p.add_argument("--out", required=True, help="output file (.mp4 or .gif)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output file (.mp4 or .gif; missing parent directories are created)",
+    )
     p.add_argument("--fps", type=int, default=25)
     p.add_argument("--r-th", type=float, default=0.2, help="threshold in units of d")
     p.add_argument("--every", type=int, default=1, help="draw every n-th frame")

@@ -35,6 +35,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis, model
+from granstep._validate import why_not_a_dir
 from granstep.analysis import RunData, write_parquet_atomic
 from granstep.views import scene_from_frame
 
@@ -274,7 +275,17 @@ def fig_yield_height(summary: pl.DataFrame, reference: dict[str, float] | None =
 
 
 def _reference_fit(metrics_path: PathLike) -> dict[str, float] | None:
-    table = pl.read_parquet(metrics_path)
+    path = Path(metrics_path)
+    bad = f"invalid value for `--metrics`: {path} (a metrics.parquet of `granstep analyze`"
+    if not path.is_file():
+        raise FileNotFoundError(f"{bad}; {why_not_a_dir(path) or 'this is a directory'})")
+    try:
+        table = pl.read_parquet(path)
+    except (pl.exceptions.PolarsError, OSError) as e:
+        raise ValueError(f"{bad}; not readable: {str(e).splitlines()[0]})") from None
+    missing = [c for c in ("bond", "alpha_deg", "d") if c not in table.columns]
+    if missing:
+        raise ValueError(f"{bad}; no column {', '.join(missing)})")
     summary = analysis.bond_summary(table)
     h_over_d = (
         float(table["H"].mean() / table["d"].mean())
@@ -297,7 +308,11 @@ def add_yield_height_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("yield-height", help="yield height H_y(B) by bisection on H")
     p.add_argument("--bond", type=float, nargs="+", required=True, help="Bond number(s)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output directory (created with its missing parents, like mkdir -p)",
+    )
     p.add_argument("--quick", action="store_true", help="reduced step (16 d wide), minutes")
     p.add_argument("--lo", type=float, default=2.0, help="lowest height, in d")
     p.add_argument("--hi", type=float, default=None, help="highest height, in d")
@@ -315,6 +330,8 @@ def _handler(args: argparse.Namespace) -> int:
     from granstep.figures import save_figure
 
     out = Path(args.out)
+    # Read before the runs (minutes to hours): a bad --metrics fails at once.
+    reference = _reference_fit(args.metrics) if args.metrics else None
     base = StepConfig.paper()
     d = base.mean_diameter
     if args.quick:
@@ -362,7 +379,6 @@ def _handler(args: argparse.Namespace) -> int:
     write_parquet_atomic(pl.DataFrame([asdict(t) for t in trials]), out / "trials.parquet")
     write_parquet_atomic(per_seed, out / "yield_height_per_seed.parquet")
     write_parquet_atomic(summary, out / "yield_height.parquet")
-    reference = _reference_fit(args.metrics) if args.metrics else None
     save_figure(fig_yield_height(summary, reference), out, "yield_height")
     print(summary)
     return 0

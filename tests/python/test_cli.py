@@ -124,3 +124,160 @@ def test_ctrl_c_exits_130_with_a_resume_note(
     assert main(["resume", str(tmp_path / "r")]) == 130
     err = capsys.readouterr().err
     assert "granstep resume" in err and str(tmp_path / "r") in err
+
+
+# --- Paths that are not what a subcommand needs: exit 2, the path named, no traceback.
+
+
+def _bad_paths(tmp_path: Path) -> dict[str, Path]:
+    """A missing path, an empty directory, a file, and run directories whose
+    run.json is not JSON, is empty, is a list, or has no ``kind``."""
+    paths = {"missing": tmp_path / "nope", "empty": tmp_path / "empty", "file": tmp_path / "f"}
+    paths["empty"].mkdir()
+    paths["file"].write_text("not a directory\n")
+    for name, text in (
+        ("corrupt", "{not json"),
+        ("blank", ""),
+        ("list", "[1, 2]"),
+        ("binary", "\udcff"),
+    ):
+        d = tmp_path / name
+        d.mkdir()
+        if name == "binary":
+            (d / "run.json").write_bytes(b"\xff\xfe\x00garbage")
+        else:
+            (d / "run.json").write_text(text)
+        paths[name] = d
+    return paths
+
+
+# Each subcommand with a path argument, ``{p}`` standing for the bad path.
+PATH_COMMANDS = (
+    ("collapse", "{p}", "--bond", "1", "--until", "0.01", "--out", "{o}"),
+    ("resume", "{p}"),
+    ("analyze", "{p}", "--out", "{o}.parquet"),
+    ("figures", "{p}", "--out", "{o}"),
+    ("sensitivity", "{p}", "--out", "{o}"),
+    ("vtk", "{p}", "--out", "{o}"),
+    ("animate", "{p}", "--out", "{o}.gif"),
+    ("variants", "{p}", "--solver", "relaxation=1.2", "--out", "{o}"),
+    ("compare", "{p}", "{p}"),
+    ("sweep", "{p}", "--out", "{o}"),
+    ("reproduce", "--sweep", "{p}", "--out", "{o}"),
+    ("deposit", "--config", "{p}", "--out", "{o}"),
+    ("yield-height", "--bond", "1", "--metrics", "{p}", "--out", "{o}"),
+)
+
+
+@pytest.mark.parametrize("command", PATH_COMMANDS, ids=lambda c: c[0])
+def test_a_bad_input_path_exits_2_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], command: tuple[str, ...]
+) -> None:
+    for kind, p in _bad_paths(tmp_path).items():
+        out = tmp_path / f"out-{command[0]}-{kind}"
+        argv = [a.format(p=p, o=out) for a in command]
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2, (kind, argv, err)
+        assert err.startswith("error: ") and err.count("\n") == 1, (kind, err)
+        assert p.name in err, (kind, err)
+        assert "Traceback" not in err
+
+
+def test_collapse_of_a_missing_or_empty_deposit_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The reviewer's case: an OSError traceback from the kernel before."""
+    paths = _bad_paths(tmp_path)
+    expected = {
+        "missing": "is not a run directory (it does not exist)",
+        "empty": "is not a run directory (no run.json)",
+        "file": "is not a run directory (it is a file)",
+        "corrupt": "run.json: not valid JSON",
+        "list": "run.json: not a granstep run description",
+    }
+    for kind, text in expected.items():
+        argv = ["collapse", str(paths[kind]), "--bond", "1", "--out", str(tmp_path / "o")]
+        assert main(argv) == 2
+        assert f"error: {paths[kind]}" in capsys.readouterr().err
+        assert main(argv) == 2 and text in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_collapse_of_a_missing_deposit_in_a_subprocess_has_no_traceback(tmp_path: Path) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "granstep.cli", "collapse", "/nope", "--bond", "1", "--out", "o"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert r.stderr == "error: /nope is not a run directory (it does not exist)\n"
+
+
+def test_an_out_path_of_the_wrong_kind_exits_2_and_missing_parents_are_made(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    afile, adir = tmp_path / "afile", tmp_path / "adir"
+    afile.write_text("x\n")
+    adir.mkdir()
+    spec = tmp_path / "s.toml"
+    spec.write_text('seeds = [0]\nbonds = [0]\nuntil = 0.01\n[step]\nbase = "demo"\ngrains = 60\n')
+    for argv, path, text in (
+        (["sweep", str(spec), "--out", str(afile)], afile, "an output directory; this is a file"),
+        (["deposit", "--demo", "--out", str(afile / "d")], afile / "d", f"{afile} is a file"),
+        (["analyze", str(adir), "--out", str(adir)], adir, "an output file; this is a directory"),
+        (["bench", "--quick", "--out", str(afile)], afile, "this is a file"),
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: invalid value for `--out`: {path} (")
+        assert err.count("\n") == 1
+        assert text in err and "Traceback" not in err
+    # A missing parent is made, like mkdir -p (said in --help).
+    dep = tmp_path / "a" / "b" / "dep"
+    cfg = tmp_path / "step.toml"
+    cfg.write_text("grains = 60\nwidth = 0.03\n")
+    assert main(["deposit", "--config", str(cfg), "--base", "demo", "--out", str(dep)]) == 0
+    assert (dep / "run.json").is_file()
+    capsys.readouterr()
+    for name in ("deposit", "collapse", "sweep", "figures", "demo", "reproduce"):
+        with pytest.raises(SystemExit):
+            main([name, "--help"])
+        assert "like mkdir -p" in " ".join(capsys.readouterr().out.split()), name
+
+
+def test_an_os_error_is_one_line_naming_the_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from granstep import runs
+
+    def refused(*args: object, **kw: object) -> None:
+        raise PermissionError(13, "Permission denied", str(tmp_path / "r" / "run.json"))
+
+    monkeypatch.setattr(runs, "resume", refused)
+    assert main(["resume", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err == f"error: {tmp_path / 'r' / 'run.json'}: Permission denied\n"
+
+
+def test_bench_help_says_siconos_is_optional(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "--help"])
+    assert e.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "Siconos (when installed)" in text
+    assert "python3-siconos" in text and "Otherwise the section is skipped" in text
+    # ... which is what bench does where no Python imports Siconos.
+    from granstep import bench
+
+    def no_siconos(cmd: list[str], **kw: object) -> subprocess.CompletedProcess[str]:
+        return subprocess.CompletedProcess(cmd, 1, "", "ModuleNotFoundError: siconos")
+
+    monkeypatch.setattr(bench.subprocess, "run", no_siconos)
+    res = bench.bench_siconos(None, True, tmp_path)
+    assert res == {"available": False, "note": res["note"]}
+    assert res["note"].startswith("Siconos is not importable")
+
