@@ -125,6 +125,8 @@ def _progress_bar(desc: str, until: float | None) -> Callable[[dict[str, Any]], 
                     unit_scale=False,
                     leave=False,
                     dynamic_ncols=True,
+                    # On a terminal only: in a log its carriage returns tangle lines.
+                    disable=None,
                 )
             )
         bar = bars[0]

@@ -807,21 +807,30 @@ def _finished_line(res: dict[str, Any]) -> str:
 
 
 class _Progress:
-    """The overall progress bar (tqdm, ETA) and one line per finished run."""
+    """The overall progress bar (tqdm, ETA) and one line per finished run.
+
+    The bar is drawn on a terminal only: on a file or a pipe (a log) its
+    carriage returns would tangle the lines, so there the lines alone are
+    printed, one per run (tqdm's ``disable=None`` tests the stream's isatty).
+    """
 
     def __init__(self, total: int, enabled: bool, log: Callable[[str], None] | None) -> None:
         self._bar = None
         self._log = log
+        self._enabled = enabled
         if enabled:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, desc="sweep", unit="run", dynamic_ncols=True)
+            bar = tqdm(total=total, desc="sweep", unit="run", dynamic_ncols=True, disable=None)
+            self._bar = None if bar.disable else bar
 
     def line(self, text: str) -> None:
         if self._log is not None:
             self._log(text)
         elif self._bar is not None:
             self._bar.write(text)
+        elif self._enabled:
+            print(text, flush=True)
 
     def advance(self) -> None:
         if self._bar is not None:

@@ -281,3 +281,54 @@ def test_bench_help_says_siconos_is_optional(
     assert res == {"available": False, "note": res["note"]}
     assert res["note"].startswith("Siconos is not importable")
 
+
+# --- Logs: no progress bar and one line per run when the output is not a terminal.
+
+
+def test_a_sweep_logged_to_a_file_has_one_plain_line_per_run(tmp_path: Path) -> None:
+    spec = tmp_path / "s.toml"
+    spec.write_text(
+        'seeds = [0]\nbonds = [0, 5]\nuntil = 0.01\n[step]\nbase = "demo"\ngrains = 60\n'
+        "width = 0.03\n"
+    )
+    log = tmp_path / "sweep.log"
+    with log.open("w") as f:
+        r = subprocess.run(
+            [sys.executable, "-m", "granstep.cli", "sweep", str(spec), "--out", "o"],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            cwd=tmp_path,
+            timeout=300,
+        )
+    text = log.read_text()
+    assert r.returncode == 0, text
+    assert "\r" not in text and "\x1b" not in text
+    lines = text.splitlines()
+    runs = [line for line in lines if line.startswith(("deposit ", "collapse "))]
+    assert len(runs) == 3, text
+    assert sum("seed" in line for line in lines) == 3  # no run line glued to another
+    assert lines[-1] == "3 of 3 runs complete"
+
+
+def test_the_sweep_bar_is_drawn_on_a_terminal_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+
+    from granstep.sweep import _Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    for tty in (False, True):
+        err, out = (Terminal() if tty else io.StringIO()), io.StringIO()
+        monkeypatch.setattr(sys, "stderr", err)
+        monkeypatch.setattr(sys, "stdout", out)
+        bar = _Progress(2, True, None)
+        bar.line("collapse seed   0  B = 5     complete")
+        bar.advance()
+        bar.close()
+        if tty:
+            assert "\r" in err.getvalue() and "sweep" in err.getvalue()
+        else:
+            assert err.getvalue() == ""
+            assert out.getvalue() == "collapse seed   0  B = 5     complete\n"

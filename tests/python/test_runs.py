@@ -257,15 +257,28 @@ def test_step_config_toml_round_trip_and_type_errors_name_the_field(tmp_path: Pa
         StepConfig.from_toml(tmp_path / "missing.toml")
 
 
-def test_the_progress_bar_opens_at_the_first_report(capsys) -> None:
-    """A run refused before it reports (bad input) prints no empty bar."""
+def test_the_progress_bar_opens_at_the_first_report(monkeypatch) -> None:
+    """A run refused before it reports (bad input) prints no empty bar; the
+    bar is drawn on a terminal only (a log gets no carriage returns)."""
+    import io
+    import sys
+
     from granstep import runs
 
-    update = runs._progress_bar("collapse B=5.0", 0.01)
-    assert update is not None
-    update.close()  # type: ignore[attr-defined]
-    assert capsys.readouterr().err == ""
-    update = runs._progress_bar("collapse B=5.0", 0.01)
-    update({"time": 0.005, "contacts": 10, "iterations": 3})
-    update.close()  # type: ignore[attr-defined]
-    assert "collapse B=5.0" in capsys.readouterr().err
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    for stream in (Terminal(), io.StringIO()):
+        monkeypatch.setattr(sys, "stderr", stream)
+        update = runs._progress_bar("collapse B=5.0", 0.01)
+        assert update is not None
+        update.close()  # type: ignore[attr-defined]
+        assert stream.getvalue() == ""
+        update = runs._progress_bar("collapse B=5.0", 0.01)
+        update({"time": 0.005, "contacts": 10, "iterations": 3})
+        update.close()  # type: ignore[attr-defined]
+        if isinstance(stream, Terminal):
+            assert "collapse B=5.0" in stream.getvalue()
+        else:
+            assert stream.getvalue() == ""
