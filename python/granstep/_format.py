@@ -4,7 +4,9 @@
 significant digits and the value to the same decimal place (never fewer
 than the units: ``95.39 ± 752.33`` prints as ``"95 ± 752"``, which says the
 fit did not constrain it, where ``"95.39 ± 752.33"`` claimed digits it has
-not got).
+not got). The value keeps at least two significant digits of its own: one
+small against its error prints as ``"0.012 ± 2.8"``, not ``"0.0 ± 2.8"``,
+which reads as a measured zero.
 """
 
 from __future__ import annotations
@@ -30,4 +32,10 @@ def value_pm(value: float | None, err: float | None, fallback: str = ".4g") -> s
         return format(value, fallback)
     # Rounding err may carry it to a new digit (0.0996 -> 0.100): count again.
     d = decimals_for(float(f"{err:.{decimals_for(err)}f}"))
-    return f"{value:.{d}f} ± {err:.{d}f}"
+    dv = d
+    if value == 0.0:
+        value = 0.0  # not "-0.0"
+    else:
+        # Two digits of the value too, with the same carry (0.0996 -> 0.10).
+        dv = max(d, decimals_for(float(f"{abs(value):.{decimals_for(abs(value))}f}")))
+    return f"{value:.{dv}f} ± {err:.{d}f}"

@@ -603,7 +603,7 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
                 _pm(r["dur_m80_T_mean"], r["dur_m80_T_std"]),
                 _pm(r["dur_080_T_mean"], r["dur_080_T_std"]),
                 _pm(r["alpha_deg_mean"], r["alpha_deg_std"], ".1f"),
-                _num(r.get("alpha_deg_median"), ".1f"),
+                _median_cell(r.get("alpha_deg_median"), n_alpha.get(r["bond"], 0)),
                 _num(r["stderr_pct_mean"], ".1f"),
             ]
         )
@@ -623,10 +623,32 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
         ),
         ("table", headers, rows),
     ]
+    if any(_few_for_a_median(n_alpha.get(r["bond"], 0)) for r in rep.summary.iter_rows(named=True)):
+        blocks.append(("p", FEW_RUNS_NOTE))
     if missing.height:
         lines = "\n".join(f"{r['run']}: {r['missing']}" for r in missing.iter_rows(named=True))
         blocks.append(("details", f"missing values ({missing.height} runs)", lines))
     return blocks
+
+
+#: A per-Bond median over fewer runs than this is marked: of two it is their
+#: mean, of one the value itself, robust to nothing.
+MEDIAN_MIN_RUNS = 3
+FEW_RUNS_MARK = "†"
+FEW_RUNS_NOTE = (
+    f"{FEW_RUNS_MARK} median over fewer than {MEDIAN_MIN_RUNS} runs: over two it is "
+    "their mean, over one the value itself; not a robust estimate."
+)
+
+
+def _few_for_a_median(n_runs: int) -> bool:
+    return 0 < n_runs < MEDIAN_MIN_RUNS
+
+
+def _median_cell(median: Any, n_runs: int) -> str:
+    """The per-Bond median of alpha, marked when it is over too few runs."""
+    text = _num(median, ".1f")
+    return f"{text} {FEW_RUNS_MARK}" if text != "–" and _few_for_a_median(n_runs) else text
 
 
 def _n_value(n: float, err: float) -> str:
@@ -717,9 +739,14 @@ def _few_seeds(seeds: int) -> str:
 
 
 def _bootstrap_blocks(boot: Bootstrap) -> list[Block]:
-    # n at its bound reads "no rise of alpha with B": B_c, proportional to
-    # n, then has no upper end worth printing.
-    unbounded = boot.n_full is not None and model.n_at_bound(boot.n_full.high)
+    # n at its bound reads "no rise of alpha with B" (model.n_at_bound, as
+    # the wedge table decides it): a B_c from such an n is not measured.
+    # Its upper end only at the bound: B_c has no upper end worth printing;
+    # its median there: B_c is not defined, as in the wedge table.
+    n = boot.n_full
+    unbounded = n is not None and model.n_at_bound(n.high)
+    median_at_bound = n is not None and model.n_at_bound(n.median)
+    bound = f"the bound {model.N_MAX:g}"
 
     def interval(iv: Interval | None, high_text: str | None = None) -> str:
         if iv is None:
@@ -727,14 +754,21 @@ def _bootstrap_blocks(boot: Bootstrap) -> list[Block]:
         high = high_text if high_text is not None else f"{iv.high:.3g}"
         return f"{iv.median:.3g} [{iv.low:.3g}, {high}]"
 
+    if n is not None and model.n_at_bound(n.low):
+        n_text = f"at {bound} in at least 97.5 % of the resamples"
+    elif n is not None and median_at_bound:
+        n_text = f"at {bound} in the median [{n.low:.3g}, {bound}]"
+    else:
+        n_text = interval(n, bound if unbounded else None)
+    if median_at_bound:
+        bc_text = "not defined (n at its bound)"
+    else:
+        bc_text = interval(boot.critical_bond, "unbounded" if unbounded else None)
     fitted = boot.resamples - boot.not_fitted
     rows = [
         ["mu (from B = 0)", interval(boot.mu)],
-        [
-            "n (full root, constant mu)",
-            interval(boot.n_full, f"the bound {model.N_MAX:g}" if unbounded else None),
-        ],
-        ["B_c (mu, n)", interval(boot.critical_bond, "unbounded" if unbounded else None)],
+        ["n (full root, constant mu)", n_text],
+        ["B_c (mu, n)", bc_text],
     ]
     return [
         (

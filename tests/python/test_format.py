@@ -39,3 +39,24 @@ def test_decimals_for_refuses_what_has_no_digits():
         decimals_for(0.0)
     assert decimals_for(752.33) == 0
     assert decimals_for(0.84) == 2
+
+
+@pytest.mark.parametrize(
+    ("value", "err", "text"),
+    [
+        # Small against its error: two digits of the value, not "0.0 ± 2.8".
+        (0.0123, 2.8, "0.012 ± 2.8"),
+        (-0.0042, 2.8, "-0.0042 ± 2.8"),
+        (0.35, 2.8, "0.35 ± 2.8"),
+        (5.3, 75.0, "5.3 ± 75"),
+        # The value's rounding carries too.
+        (0.0996, 2.8, "0.10 ± 2.8"),
+        # Two digits already at the error's decimals: as before.
+        (13.0, 2140.0, "13 ± 2140"),
+        # Zero is zero, without a sign.
+        (0.0, 2.8, "0.0 ± 2.8"),
+        (-0.0, 2.8, "0.0 ± 2.8"),
+    ],
+)
+def test_value_pm_keeps_two_significant_digits_of_the_value(value, err, text):
+    assert value_pm(value, err) == text
