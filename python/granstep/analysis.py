@@ -942,7 +942,8 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     missing value (a standing step counts as missing its failure).
     ``alpha_line_deg_mean`` / ``_std`` / ``_median`` and ``n_line`` are over the
     failed runs whose band is line-like (:func:`line_like_runs`; null and 0 for
-    a table made before that column existed).
+    a table made before that column existed), ``n_alpha`` over the failed runs
+    with a measured alpha.
     """
     need = ["bond", "t0_T", "tm_T", "t80_T", "alpha_deg", "slope_stderr_pct", "missing"]
     absent = [c for c in need if c not in table.columns]
@@ -969,6 +970,12 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
         line.std().alias("alpha_line_deg_std"),
         line.median().alias("alpha_line_deg_median"),
         line.is_not_null().sum().cast(pl.Int64).alias("n_line"),
+        pl.col("alpha_deg")
+        .filter(pl.col("_failed"))
+        .is_not_null()
+        .sum()
+        .cast(pl.Int64)
+        .alias("n_alpha"),
     ]
     return (
         df.group_by("bond")

@@ -744,9 +744,10 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
         capsize=3,
         label="measured (mean $\\pm$ std, within [0, 90]°)",
     )
-    if "n_line" in summary.columns and int(summary["n_line"].sum()) > 0:
-        # Beside the SPEC's mean, the line-like bands alone (docs/analysis.md),
-        # shifted a little in B so that the two bars stay apart.
+    n_line = summary["n_line"] if "n_line" in summary.columns else None
+    if n_line is not None and n_line.sum() > 0 and (n_line < summary["n_alpha"]).any():
+        # Beside the SPEC's mean, the line-like bands alone where some band is
+        # not (docs/analysis.md), shifted a little in B so that the bars stay apart.
         shift = 0.01 * max(float(summary["bond"].max()), 1.0)
         single |= _mean_std(
             ax,

@@ -62,17 +62,21 @@ CAPTIONS: dict[str, str] = {
     "ensemble mean with standard-deviation bars.",
     "fig03_rate": "Rate ΔN_th(t) with the instants t_0, t_m, t_50, t_80, t_90 marked.",
     "fig04_rate_and_speed": "ΔN_th / N_m beside the mean grain speed V / sqrt(g d).",
-    "fig05_band": "The failure band at t_80 in (x/R, y/H), its fitted line and angle alpha.",
+    "fig05_band": "The failure band at t_80 in (x/R, y/H) at true angles, its fitted line "
+    "and angle alpha (dotted: the band's principal axis, where the band is not line-like).",
     "fig06_band_snapshots": "Snapshots at t_m, t_50 and t_80 with only the band's grains shaded.",
     "fig07_band_centre": "Centre of mass of the grains passing the threshold, from t_m to t_90.",
     "fig08_rate_by_bond": "ΔN_th(t) for several Bond numbers, one run each.",
     "fig09_instants_vs_bond": "t_0, t_m, t_80 against B, and the durations t_80 − t_m, "
     "t_80 − t_0 (ensemble mean ± std).",
     "fig10_propagation_by_bond": "X_g − X_g(t_m) against (t − t_m)/T for several Bond numbers.",
-    "fig11_bands_by_bond": "Failure bands and fitted lines for several Bond numbers.",
-    "fig12_alpha_vs_bond": "Failure angle alpha against B (mean ± std over runs).",
+    "fig11_bands_by_bond": "Failure bands and fitted lines for several Bond numbers, at true "
+    "angles (dotted: principal axes of bands that are not line-like).",
+    "fig12_alpha_vs_bond": "Failure angle alpha against B: mean ± std over the failed runs, "
+    "and over the line-like bands alone; bars clipped to [0, 90]°, open points from one run.",
     "fig13_model": "The wedge model beside the measured alpha(B): small-B expansion and full "
-    "root at constant mu, and full root with mu = mu_0 − a B.",
+    "root at constant mu, full root with mu = mu_0 − a B, and the full root fitted on the "
+    "line-like bands; bars clipped to [0, 90]°, open points from one run.",
 }
 
 
@@ -99,7 +103,8 @@ class Fits:
     critical_bond_median: float | None = None
     critical_bond_median_stderr: float | None = None
     #: The full root at constant mu fitted to the per-Bond means of the
-    #: line-like bands alone (:func:`analysis.line_like_runs`), and its B_c.
+    #: line-like bands alone (:func:`analysis.line_like_runs`), and its B_c;
+    #: None when every band is line-like (it would be ``n_full``).
     n_full_line: model.NFit | None = None
     critical_bond_line: float | None = None
     critical_bond_line_stderr: float | None = None
@@ -216,8 +221,9 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
             )
         except ValueError as e:
             fits.errors["n_full_median"] = str(e)
+        # Only where some band is not line-like: else it is the fit above.
         lines = analysis.line_like_runs(table)
-        if lines.height:
+        if 0 < lines.select("alpha_deg").drop_nulls().height < runs.height:
             bl, al, sl = _per_bond_alpha(lines)
             try:
                 fits.n_full_line = model.fit_n_constant_friction(
@@ -768,8 +774,13 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
             "asymptotic standard errors. The rows 'on the medians' fit the per-Bond medians "
             "instead (weighted by 1.4826 x their median absolute deviation): where they "
             "disagree with the means', a few runs that flipped between failure surfaces "
-            "decide the fit. The rows 'on the line-like bands' fit the means of the runs "
-            "whose band is line-like (the section above).",
+            "decide the fit."
+            + (
+                " The rows 'on the line-like bands' fit the means of the runs whose band "
+                "is line-like (the section above)."
+                if fl is not None
+                else ""
+            ),
         )
     )
     if rows:

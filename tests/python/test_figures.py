@@ -492,6 +492,14 @@ def test_figure_12_and_13_show_the_line_like_bands_beside_all_runs(results):
     texts = _legend_texts(ax)
     assert "measured, line-like bands" in texts
     assert any(t.startswith("full root on the line-like bands") for t in texts)
+    # every band line-like: nothing drawn twice
+    assert table["band_line"].all()
+    assert "line-like bands only" not in _legend_texts(
+        figures.fig_alpha_vs_bond(analysis.bond_summary(table)).axes[0]
+    )
+    assert not any(
+        "line-like" in t for t in _legend_texts(figures.fig_model(table, H_over_d=22.0).axes[0])
+    )
     old = blocky.drop("band_line")
     assert "line-like bands only" not in _legend_texts(
         figures.fig_alpha_vs_bond(analysis.bond_summary(old)).axes[0]

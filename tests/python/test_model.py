@@ -274,6 +274,9 @@ def test_line_like_fit_leaves_the_blocks_out():
     # without the column (an older table) there is no such fit, and no error
     older = report.fit_models(table.drop("band_line"), h)
     assert older.n_full_line is None and "n_full_line" not in older.errors
+    # every band line-like: the line-like fit would be the main one, not made
+    lines = report.fit_models(table.with_columns(band_line=True), h)
+    assert lines.n_full_line is None and "line-like" not in str(report._fit_blocks(lines))
 
 
 def _seeded_table(n_true, flip=0, noise=0.5, bonds=(0.0, 5.0, 10.0), seeds=11):
