@@ -645,7 +645,7 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
             "standing step (a few grains rolling off the face) is "
             "counted but left out of the means and the fits. Means skip missing values; "
             "the median of alpha is the robust estimate where single runs flip between "
-            "two failure surfaces (a mean far from its median says so); "
+            "two failure surfaces or read a block (a mean far from its median says so); "
             "fit error is the mean slope standard error of the band's line fit. "
             "'Line-like bands' keeps the runs whose line fit and the band's principal axis "
             f"(an orthogonal fit) agree within {analysis.LINE_AGREEMENT_DEG:g}°, with their "

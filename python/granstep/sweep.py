@@ -802,6 +802,8 @@ def _finished_line(res: dict[str, Any]) -> str:
     if m is not None:
         a = m.get("alpha_deg")
         text += "  alpha = " + ("-" if a is None else f"{a:.1f} deg")
+        if m.get("band_line") is False:
+            text += f" (band not line-like: principal axis {m['alpha_orthogonal_deg']:.1f} deg)"
     elif res["kind"] == "deposit" and res.get("H") and res["status"] == "complete":
         text += f"  T = {res['T']:.4f} s"
     if res.get("error"):

@@ -429,3 +429,21 @@ def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
     assert main(["reproduce", "--sweep", str(spec), "--out", str(out), "--jobs", "2"]) == 0
     assert not any(p.exists() for p in stale)
     assert mine.exists() and (out / "report.md").is_file()
+
+
+def test_a_run_line_says_when_its_band_is_not_line_like():
+    from granstep.sweep import _finished_line
+
+    res = {
+        "kind": "collapse",
+        "seed": 1,
+        "bond": 5.0,
+        "status": "complete",
+        "wall_time_s": 1.4,
+        "metrics": {"alpha_deg": 3.6, "band_line": False, "alpha_orthogonal_deg": 87.9},
+    }
+    assert _finished_line(res).endswith(
+        "alpha = 3.6 deg (band not line-like: principal axis 87.9 deg)"
+    )
+    res["metrics"] = {"alpha_deg": 55.3, "band_line": True, "alpha_orthogonal_deg": 56.0}
+    assert _finished_line(res).endswith("alpha = 55.3 deg")
