@@ -816,7 +816,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
     mu = fits.constant.mu
     bb = np.linspace(0.0, float(b.max()) * 1.1, 200)
 
-    def constant_mu(fit: model.NFit | None, key: str) -> tuple[np.ndarray, str]:
+    def constant_mu(fit: model.NFit | None, key: str, mu: float = mu) -> tuple[np.ndarray, str]:
         if fit is None:
             raise ValueError(fits.errors[key])
         angle = model.failure_angle_small_bond if fit.model == "small_bond" else model.failure_angle
@@ -845,7 +845,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
                 "full root on the line-like bands",
                 "-.",
                 "tab:green",
-                lambda: constant_mu(fits.n_full_line, "n_full_line"),
+                lambda: constant_mu(fits.n_full_line, "n_full_line", fits.constant_line.mu),
             )
         )
     fig = _figure(6.5, 6.2)  # the legend below the axes

@@ -108,6 +108,10 @@ class Fits:
     n_full_line: model.NFit | None = None
     critical_bond_line: float | None = None
     critical_bond_line_stderr: float | None = None
+    #: mu from the line-like bands at B = 0 (the line-like fit's mu: a block
+    #: at B = 0 misreads alpha there too), and their bootstrap.
+    constant_line: model.ConstantFrictionFit | None = None
+    bootstrap_line: Bootstrap | None = None
     #: mu, n (full root, constant mu) and B_c refitted on deposits drawn
     #: with replacement (:func:`bootstrap_fits`); None unless asked for.
     bootstrap: Bootstrap | None = None
@@ -223,11 +227,15 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
             fits.errors["n_full_median"] = str(e)
         # Only where some band is not line-like: else it is the fit above.
         lines = analysis.line_like_runs(table)
-        if 0 < lines.select("alpha_deg").drop_nulls().height < runs.height:
+        line_runs = lines.select("bond", "alpha_deg").drop_nulls()
+        if 0 < line_runs.height < runs.height:
             bl, al, sl = _per_bond_alpha(lines)
             try:
+                fits.constant_line = model.fit_constant_friction(
+                    line_runs["alpha_deg"].to_numpy(), line_runs["bond"].to_numpy()
+                )
                 fits.n_full_line = model.fit_n_constant_friction(
-                    bl, al, mu, sl, H_over_d, model="full"
+                    bl, al, fits.constant_line.mu, sl, H_over_d, model="full"
                 )
             except ValueError as e:
                 fits.errors["n_full_line"] = str(e)
@@ -244,13 +252,17 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
         fits.critical_bond_median, fits.critical_bond_median_stderr = _critical_bond_with_error(
             fits.constant.mu, fits.constant.mu_stderr, f.n, f.n_stderr, H_over_d
         )
-    if fits.constant is not None and fits.n_full_line is not None:
-        f = fits.n_full_line
+    if fits.constant_line is not None and fits.n_full_line is not None:
+        f, c = fits.n_full_line, fits.constant_line
         fits.critical_bond_line, fits.critical_bond_line_stderr = _critical_bond_with_error(
-            fits.constant.mu, fits.constant.mu_stderr, f.n, f.n_stderr, H_over_d
+            c.mu, c.mu_stderr, f.n, f.n_stderr, H_over_d
         )
     if bootstrap > 0:
         fits.bootstrap = bootstrap_fits(table, H_over_d, bootstrap)
+        if fits.n_full_line is not None:
+            fits.bootstrap_line = bootstrap_fits(
+                analysis.line_like_runs(table), H_over_d, bootstrap
+            )
     return fits
 
 
@@ -749,6 +761,15 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 )
             )
     fl = fits.n_full_line
+    cl = fits.constant_line
+    if fl is not None and cl is not None and c is not None and cl.n_runs != c.n_runs:
+        rows.append(
+            [
+                "mu (from B = 0), on the line-like bands",
+                value_pm(cl.mu, cl.mu_stderr),
+                f"0 ({cl.n_runs} runs)",
+            ]
+        )
     if fl is not None:
         rows.append(
             [
@@ -788,7 +809,7 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
     for key, why in fits.errors.items():
         blocks.append(("p", f"Not fitted ({key}): {why}"))
     if fits.bootstrap is not None:
-        blocks += _bootstrap_blocks(fits.bootstrap)
+        blocks += _bootstrap_blocks(fits.bootstrap, fits.bootstrap_line)
     return blocks
 
 
@@ -804,7 +825,7 @@ def _few_seeds(seeds: int) -> str:
     )
 
 
-def _bootstrap_blocks(boot: Bootstrap) -> list[Block]:
+def _bootstrap_rows(boot: Bootstrap, suffix: str = "") -> list[list[str]]:
     # n at its bound reads "no rise of alpha with B" (model.n_at_bound, as
     # the wedge table decides it): a B_c from such an n is not measured.
     # Its upper end only at the bound: B_c has no upper end worth printing;
@@ -830,25 +851,33 @@ def _bootstrap_blocks(boot: Bootstrap) -> list[Block]:
         bc_text = "not defined (n at its bound)"
     else:
         bc_text = interval(boot.critical_bond, "unbounded" if unbounded else None)
-    fitted = boot.resamples - boot.not_fitted
-    rows = [
-        ["mu (from B = 0)", interval(boot.mu)],
-        ["n (full root, constant mu)", n_text],
-        ["B_c (mu, n)", bc_text],
-    ]
     return [
-        (
-            "p",
-            f"Bootstrap over the deposits: {boot.resamples} resamples of the {boot.seeds} "
-            "seeds drawn with replacement, each refitted as above (mu from its B = 0 runs, "
-            "n on its per-Bond means). Median and central 95 % interval; "
-            f"{boot.n_at_bound} of the {fitted} fitted resamples put n at its bound "
-            f"(alpha not rising with B), {boot.not_fitted} could not be fitted. Where this "
-            "interval is far wider than the table's standard errors, the fit rests on a few "
-            "deposits." + _few_seeds(boot.seeds),
-        ),
-        ("table", ["quantity", "median [2.5 %, 97.5 %]"], rows),
+        [f"mu (from B = 0){suffix}", interval(boot.mu)],
+        [f"n (full root, constant mu){suffix}", n_text],
+        [f"B_c (mu, n){suffix}", bc_text],
     ]
+
+
+def _bootstrap_blocks(boot: Bootstrap, line: Bootstrap | None = None) -> list[Block]:
+    fitted = boot.resamples - boot.not_fitted
+    rows = _bootstrap_rows(boot)
+    text = (
+        f"Bootstrap over the deposits: {boot.resamples} resamples of the {boot.seeds} "
+        "seeds drawn with replacement, each refitted as above (mu from its B = 0 runs, "
+        "n on its per-Bond means). Median and central 95 % interval; "
+        f"{boot.n_at_bound} of the {fitted} fitted resamples put n at its bound "
+        f"(alpha not rising with B), {boot.not_fitted} could not be fitted. Where this "
+        "interval is far wider than the table's standard errors, the fit rests on a few "
+        "deposits." + _few_seeds(boot.seeds)
+    )
+    if line is not None:
+        rows += _bootstrap_rows(line, ", line-like bands")
+        text += (
+            " The rows 'line-like bands' draw the same way from the line-like runs alone "
+            f"({line.n_at_bound} of {line.resamples - line.not_fitted} at the bound, "
+            f"{line.not_fitted} not fitted)."
+        )
+    return [("p", text), ("table", ["quantity", "median [2.5 %, 97.5 %]"], rows)]
 
 
 def _bc_row(label: str, n_fit: model.NFit | None, bc: float, err: float | None) -> list[str]:

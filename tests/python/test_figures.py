@@ -492,6 +492,19 @@ def test_figure_12_and_13_show_the_line_like_bands_beside_all_runs(results):
     texts = _legend_texts(ax)
     assert "measured, line-like bands" in texts
     assert any(t.startswith("full root on the line-like bands") for t in texts)
+    # a block at B = 0: the line-like curve takes the line-like runs' mu
+    from granstep import report
+
+    first0 = table.filter(pl.col("bond") == 0)["run"][0]
+    block0 = table.with_columns(
+        alpha_deg=pl.when(pl.col("run") == first0).then(20.0).otherwise(pl.col("alpha_deg")),
+        band_line=pl.col("run") != first0,
+    )
+    fits = report.fit_models(block0, 22.0)
+    assert fits.constant_line.mu != pytest.approx(fits.constant.mu)
+    texts = _legend_texts(figures.fig_model(block0, H_over_d=22.0).axes[0])
+    line_label = next(t for t in texts if t.startswith("full root on the line-like bands"))
+    assert f"= {fits.constant_line.mu:.3f}," in line_label
     # every band line-like: nothing drawn twice
     assert table["band_line"].all()
     assert "line-like bands only" not in _legend_texts(

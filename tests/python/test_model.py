@@ -279,6 +279,35 @@ def test_line_like_fit_leaves_the_blocks_out():
     assert lines.n_full_line is None and "line-like" not in str(report._fit_blocks(lines))
 
 
+def test_line_like_fit_takes_mu_from_the_line_like_runs_and_is_bootstrapped():
+    """A block at B = 0 (alpha read 30 deg low) pulls the main mu down; the
+    line-like fit takes mu from the other B = 0 runs, says so in a row of its
+    own, and the bootstrap redraws the line-like runs (rows of their own)."""
+    import polars as pl
+
+    from granstep import report
+
+    table, h = _seeded_table(10.0)
+    block = (pl.col("seed") == 0) & (pl.col("bond") == 0.0)
+    table = table.with_columns(
+        alpha_deg=pl.when(block).then(pl.col("alpha_deg") - 30.0).otherwise(pl.col("alpha_deg")),
+        band_line=~block,
+    )
+    fits = report.fit_models(table, h, bootstrap=50)
+    assert fits.constant is not None and fits.constant_line is not None
+    assert fits.constant_line.n_runs == fits.constant.n_runs - 1
+    assert abs(fits.constant_line.mu - np.tan(np.radians(56.0))) < abs(
+        fits.constant.mu - np.tan(np.radians(56.0))
+    )
+    assert fits.bootstrap_line is not None and fits.bootstrap_line.seeds == 11
+    text = str(report._fit_blocks(fits))
+    assert "mu (from B = 0), on the line-like bands" in text
+    assert "n (full root, constant mu), line-like bands" in text
+    assert "The rows 'line-like bands' draw the same way" in text
+    # without a bootstrap asked for, none for the line-like runs either
+    assert report.fit_models(table, h).bootstrap_line is None
+
+
 def _seeded_table(n_true, flip=0, noise=0.5, bonds=(0.0, 5.0, 10.0), seeds=11):
     """One run per seed and Bond number on the model's alpha(B) (mu = tan 56
     deg, H = 46 d, Bond numbers below B_c), with ``flip`` seeds failing 25 deg
