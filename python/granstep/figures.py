@@ -541,11 +541,15 @@ def fig_band_centre(run: Any, metrics: FailureMetrics, prop: pl.DataFrame | None
 
 
 def _by_bond(metrics_list: Sequence[FailureMetrics]) -> dict[float, FailureMetrics]:
-    """First run of each Bond number, sorted by B."""
+    """One run of each Bond number, sorted by B: the first that failed (a
+    standing step has no failure to show), else the first."""
     out: dict[float, FailureMetrics] = {}
     for m in metrics_list:
         b = m.meta.get("bond")
-        if b is not None and float(b) not in out:
+        if b is None:
+            continue
+        kept = out.get(float(b))
+        if kept is None or (m.failed and not kept.failed):
             out[float(b)] = m
     return dict(sorted(out.items()))
 

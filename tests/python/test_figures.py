@@ -542,3 +542,22 @@ def test_band_figure_draws_the_principal_axis_of_a_band_that_is_not_a_line(resul
     (x0, y0), (x1, y1) = ax.transData.transform(line.get_xydata())
     drawn = math.degrees(math.atan(abs((y1 - y0) / (x1 - x0))))
     assert drawn == pytest.approx(steep.alpha_orthogonal_deg, abs=0.2)
+
+
+def test_figures_8_and_11_show_a_failed_run_at_each_bond(results):
+    """Figures 8 and 11 (one run per Bond number) take the first run that
+    failed: a standing step first in the list is passed over, unless it is
+    all that Bond number has."""
+    from dataclasses import replace
+
+    metrics, _ = results
+    at10 = [m for m in metrics if m.meta["bond"] == 10]
+    assert len(at10) == 2 and at10[0].failed and at10[1].failed
+    standing = replace(at10[0], n_peak=0)
+    assert not standing.failed
+    others = [m for m in metrics if m.meta["bond"] != 10]
+    chosen = figures._by_bond([standing, at10[1], *others])
+    assert chosen[10.0] is at10[1]
+    title = figures.fig_bands_by_bond([standing, at10[1], *others]).axes[0].get_title()
+    assert f"seed {at10[1].meta['seed']}" in title or "seeds" in title
+    assert figures._by_bond([standing, *others])[10.0] is standing  # nothing better
