@@ -616,7 +616,7 @@ def fig_instants_vs_bond(summary: pl.DataFrame) -> Figure:
         ax.set_xlabel("Bond number $B$")
         ax.set_ylabel(ylabel)
         ax.set_title(title, fontsize=10)
-        ax.legend(fontsize=8)
+        _legend_one_run_last(ax, fontsize=8)
     return fig
 
 
@@ -669,6 +669,14 @@ def _mean_std(
 def _one_run_entry(ax: Axes) -> None:
     """A legend entry for the open points of :func:`_mean_std`."""
     ax.plot([], [], "o", ls="none", color="0.3", mfc="white", label=ONE_RUN)
+
+
+def _legend_one_run_last(ax: Axes, **kwargs: Any) -> None:
+    """The legend with the data series first and :data:`ONE_RUN` last (a
+    legend lists lines before error bars, which put the entry first)."""
+    handles, labels = ax.get_legend_handles_labels()
+    order = sorted(range(len(labels)), key=lambda i: labels[i] == ONE_RUN)
+    ax.legend([handles[i] for i in order], [labels[i] for i in order], **kwargs)
 
 
 def fig_propagation_by_bond(prop_by_bond: dict[float, pl.DataFrame]) -> Figure:
@@ -770,7 +778,7 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
     ax.set_xlabel("Bond number $B$")
     ax.set_ylabel("failure angle $\\alpha$ (°)")
     ax.set_title("Failure angle across cohesion", fontsize=10)
-    ax.legend(fontsize=8)
+    _legend_one_run_last(ax, fontsize=8)
     return fig
 
 

@@ -345,7 +345,7 @@ def test_figure_12_clips_the_bars_to_the_range_of_alpha_and_marks_single_runs():
     assert bars[5.0] == pytest.approx((0.0, 68.8))
     assert bars[10.0] == pytest.approx((83.0, 90.0))
     assert _open_points(ax) == [(20.0, 47.7)]
-    assert figures.ONE_RUN in _legend_texts(ax)
+    assert _legend_texts(ax)[-1] == figures.ONE_RUN  # after the data series
     # with a std everywhere: no open point, no legend entry for them
     full = summary.with_columns(pl.col("alpha_deg_std").fill_null(2.0))
     ax = figures.fig_alpha_vs_bond(full).axes[0]
@@ -363,7 +363,7 @@ def test_figures_9_and_13_mark_the_points_of_a_single_run(results):
     for ax in fig9.axes:
         assert {x for x, _ in _open_points(ax)} == {30.0}
         assert 30.0 not in {x for x, _, _ in _bars(ax)}
-        assert figures.ONE_RUN in _legend_texts(ax)
+        assert _legend_texts(ax)[-1] == figures.ONE_RUN
         assert min(lo for _, lo, _ in _bars(ax)) >= 0.0
     ax = figures.fig_model(one, H_over_d=22.0).axes[0]
     assert [x for x, _ in _open_points(ax)] == [30.0]
