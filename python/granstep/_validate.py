@@ -33,6 +33,10 @@ def why_not_a_dir(path: Path) -> str | None:
     return "it is a file" if path.exists() else "it does not exist"
 
 
+#: The help of every command's output directory (see :func:`check_out_path`).
+OUT_DIR_HELP = "output directory (created with its missing parents, like mkdir -p)"
+
+
 def check_out_path(
     path: str | os.PathLike[str], field: str = "--out", *, file: bool = False
 ) -> None:

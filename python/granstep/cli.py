@@ -28,6 +28,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from granstep._validate import OUT_DIR_HELP
+
 __all__ = ["main", "build_parser"]
 
 EXIT_USAGE = 2
@@ -35,8 +37,6 @@ EXIT_INTERRUPTED = 130
 
 #: Subcommands whose --out is a file; every other --out is a directory.
 FILE_OUTPUTS = ("analyze", "animate")
-
-OUT_DIR_HELP = "output directory (created with its missing parents, like mkdir -p)"
 
 
 def _step_config(args: argparse.Namespace) -> object:

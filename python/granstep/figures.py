@@ -782,6 +782,18 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
     return fig
 
 
+def _alpha_by_bond(runs: pl.DataFrame) -> pl.DataFrame:
+    """Per Bond number (sorted), the mean and std of the runs' measured alpha."""
+    alpha = pl.col("alpha_deg")
+    return (
+        runs.select("bond", "alpha_deg")
+        .drop_nulls()
+        .group_by("bond")
+        .agg(alpha.mean().alias("mean"), alpha.std().alias("std"))
+        .sort("bond")
+    )
+
+
 def _n_text(fit: model.NFit | model.WeakeningFrictionFit) -> str:
     """n and its error, or, where the fit put n at its bound (the report's
     test), that: its error there means nothing."""
@@ -816,12 +828,7 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
         fits = fit_models(table, H_over_d, bootstrap=bootstrap)
     if fits.constant is None:
         raise ValueError(fits.errors["mu"])
-    runs = analysis.failed_runs(table).select("bond", "alpha_deg").drop_nulls()
-    summary = (
-        runs.group_by("bond")
-        .agg(pl.col("alpha_deg").mean().alias("mean"), pl.col("alpha_deg").std().alias("std"))
-        .sort("bond")
-    )
+    summary = _alpha_by_bond(analysis.failed_runs(table))
     b = summary["bond"].to_numpy()
     a_mean = summary["mean"].to_numpy()
     a_std = _np(summary["std"])
@@ -865,14 +872,9 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
     single = _mean_std(
         ax, b, a_mean, a_std, lo=0.0, hi=90.0, fmt="o", color="k", capsize=3, label="measured"
     )
-    lines = analysis.line_like_runs(table).select("bond", "alpha_deg").drop_nulls()
-    if fits.n_full_line is not None and lines.height:
+    per = _alpha_by_bond(analysis.line_like_runs(table))
+    if fits.n_full_line is not None and per.height:
         # The points the line-like fit is made on, a little to the right.
-        per = (
-            lines.group_by("bond")
-            .agg(pl.col("alpha_deg").mean().alias("mean"), pl.col("alpha_deg").std().alias("std"))
-            .sort("bond")
-        )
         single |= _mean_std(
             ax,
             per["bond"].to_numpy() + 0.01 * max(float(b.max()), 1.0),

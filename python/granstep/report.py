@@ -742,26 +742,13 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 fits.critical_bond_stderr,
             )
         )
-    fm = fits.n_full_median
-    if fm is not None:
-        rows.append(
-            [
-                "n (full root, constant mu), on the medians",
-                _n_value(fm.n, fm.n_stderr),
-                _used(fm.bonds_used, fm.bonds_excluded),
-            ]
-        )
-        if fits.critical_bond_median is not None:
-            rows.append(
-                _bc_row(
-                    "B_c (mu, n on the medians)",
-                    fm,
-                    fits.critical_bond_median,
-                    fits.critical_bond_median_stderr,
-                )
-            )
-    fl = fits.n_full_line
-    cl = fits.constant_line
+    rows += _other_root_rows(
+        "the medians",
+        fits.n_full_median,
+        fits.critical_bond_median,
+        fits.critical_bond_median_stderr,
+    )
+    fl, cl = fits.n_full_line, fits.constant_line
     if fl is not None and cl is not None and c is not None and cl.n_runs != c.n_runs:
         rows.append(
             [
@@ -770,23 +757,9 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 f"0 ({cl.n_runs} runs)",
             ]
         )
-    if fl is not None:
-        rows.append(
-            [
-                "n (full root, constant mu), on the line-like bands",
-                _n_value(fl.n, fl.n_stderr),
-                _used(fl.bonds_used, fl.bonds_excluded),
-            ]
-        )
-        if fits.critical_bond_line is not None:
-            rows.append(
-                _bc_row(
-                    "B_c (mu, n on the line-like bands)",
-                    fl,
-                    fits.critical_bond_line,
-                    fits.critical_bond_line_stderr,
-                )
-            )
+    rows += _other_root_rows(
+        "the line-like bands", fl, fits.critical_bond_line, fits.critical_bond_line_stderr
+    )
     blocks.append(
         (
             "p",
@@ -878,6 +851,25 @@ def _bootstrap_blocks(boot: Bootstrap, line: Bootstrap | None = None) -> list[Bl
             f"{line.not_fitted} not fitted)."
         )
     return [("p", text), ("table", ["quantity", "median [2.5 %, 97.5 %]"], rows)]
+
+
+def _other_root_rows(
+    on: str, fit: model.NFit | None, bc: float | None, bc_err: float | None
+) -> list[list[str]]:
+    """The wedge table's rows of the full root refitted on ``on`` (the
+    medians, the line-like bands): its n and, when it has one, its B_c."""
+    if fit is None:
+        return []
+    rows = [
+        [
+            f"n (full root, constant mu), on {on}",
+            _n_value(fit.n, fit.n_stderr),
+            _used(fit.bonds_used, fit.bonds_excluded),
+        ]
+    ]
+    if bc is not None:
+        rows.append(_bc_row(f"B_c (mu, n on {on})", fit, bc, bc_err))
+    return rows
 
 
 def _bc_row(label: str, n_fit: model.NFit | None, bc: float, err: float | None) -> list[str]:

@@ -31,6 +31,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis
+from granstep._validate import OUT_DIR_HELP
 from granstep.analysis import write_parquet_atomic
 
 __all__ = [
@@ -361,7 +362,7 @@ def add_sensitivity_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--out",
         required=True,
-        help="output directory (created with its missing parents, like mkdir -p)",
+        help=OUT_DIR_HELP,
     )
     p.add_argument("--displacement", choices=analysis.DISPLACEMENTS, default="path")
     p.set_defaults(func=_handler)

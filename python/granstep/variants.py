@@ -26,6 +26,7 @@ from typing import Any
 import polars as pl
 
 from granstep import analysis
+from granstep._validate import OUT_DIR_HELP
 from granstep.analysis import write_parquet_atomic
 
 __all__ = ["METRICS", "compare_solver", "main"]
@@ -176,7 +177,7 @@ def add_variants_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--out",
         required=True,
         metavar="DIR",
-        help="output directory (created with its missing parents, like mkdir -p)",
+        help=OUT_DIR_HELP,
     )
     p.set_defaults(func=_handler)
     return p

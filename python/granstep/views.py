@@ -46,6 +46,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from granstep import analysis
+from granstep._validate import OUT_DIR_HELP
 from granstep.atomic import write_atomic, write_text_atomic
 
 __all__ = [
@@ -638,7 +639,7 @@ def add_vtk_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--out",
         required=True,
-        help="output directory (created with its missing parents, like mkdir -p)",
+        help=OUT_DIR_HELP,
     )
     p.add_argument("--every", type=int, default=1, help="write every n-th frame")
     p.set_defaults(func=_vtk_handler)

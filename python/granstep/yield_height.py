@@ -35,7 +35,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis, model
-from granstep._validate import why_not_a_dir
+from granstep._validate import OUT_DIR_HELP, why_not_a_dir
 from granstep.analysis import RunData, write_parquet_atomic
 from granstep.views import scene_from_frame
 
@@ -311,7 +311,7 @@ def add_yield_height_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--out",
         required=True,
-        help="output directory (created with its missing parents, like mkdir -p)",
+        help=OUT_DIR_HELP,
     )
     p.add_argument("--quick", action="store_true", help="reduced step (16 d wide), minutes")
     p.add_argument("--lo", type=float, default=2.0, help="lowest height, in d")

@@ -218,6 +218,19 @@ def test_the_report_says_when_the_n_fit_ended_at_its_bound():
     assert "at the fit's bound" in text and "not defined (n at its bound)" in text
 
 
+def _runs_with_three_low_at_high_bond(seed, mu, n_true, h, drop):
+    """11 runs per Bond number (0 to 30) on the model's alpha(B) with 1 deg of
+    noise, the first 3 at B = 20 and 30 read ``drop`` deg low: (bonds, alpha,
+    the low runs' mask)."""
+    rng = np.random.default_rng(seed)
+    bonds = np.repeat([0.0, 5, 10, 20, 30], 11)
+    alpha = model.failure_angle(bonds, mu, n_true, h) + rng.normal(0, 1.0, bonds.size)
+    low = np.zeros(bonds.size, dtype=bool)
+    for b in (20.0, 30.0):
+        low[np.flatnonzero(bonds == b)[:3]] = True
+    return bonds, np.where(low, alpha - drop, alpha), low
+
+
 def test_the_fit_on_the_medians_is_not_moved_by_runs_that_flipped():
     """11 runs per Bond number on the model's alpha(B) (n = 10) with small noise,
     and 3 of them flipped 45 deg down at B >= 20 (another failure surface): the
@@ -228,14 +241,8 @@ def test_the_fit_on_the_medians_is_not_moved_by_runs_that_flipped():
 
     from granstep import report
 
-    rng = np.random.default_rng(3)
     mu, n_true, h = float(np.tan(np.radians(56.0))), 10.0, 46.0
-    bonds = np.repeat([0.0, 5, 10, 20, 30], 11)
-    alpha = model.failure_angle(bonds, mu, n_true, h) + rng.normal(0, 1.0, bonds.size)
-    flipped = np.zeros(bonds.size, dtype=bool)
-    for b in (20.0, 30.0):
-        flipped[np.flatnonzero(bonds == b)[:3]] = True
-    alpha = np.where(flipped, alpha - 45.0, alpha)
+    bonds, alpha, _ = _runs_with_three_low_at_high_bond(3, mu, n_true, h, drop=45.0)
     table = pl.DataFrame({"bond": bonds, "alpha_deg": alpha, "failed": True})
     fits = report.fit_models(table, h)
     assert fits.n_full_median is not None and fits.n_full is not None
@@ -255,14 +262,8 @@ def test_line_like_fit_leaves_the_blocks_out():
 
     from granstep import report
 
-    rng = np.random.default_rng(4)
     mu, n_true, h = float(np.tan(np.radians(56.0))), 10.0, 46.0
-    bonds = np.repeat([0.0, 5, 10, 20, 30], 11)
-    alpha = model.failure_angle(bonds, mu, n_true, h) + rng.normal(0, 1.0, bonds.size)
-    block = np.zeros(bonds.size, dtype=bool)
-    for b in (20.0, 30.0):
-        block[np.flatnonzero(bonds == b)[:3]] = True
-    alpha = np.where(block, alpha - 40.0, alpha)
+    bonds, alpha, block = _runs_with_three_low_at_high_bond(4, mu, n_true, h, drop=40.0)
     table = pl.DataFrame({"bond": bonds, "alpha_deg": alpha, "failed": True, "band_line": ~block})
     fits = report.fit_models(table, h)
     assert fits.n_full_line is not None and fits.n_full is not None
