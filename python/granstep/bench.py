@@ -1431,4 +1431,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Through the CLI, so that bad input is one line and an exit status too.
+    from granstep.cli import main as cli_main
+
+    sys.exit(cli_main(["bench", *sys.argv[1:]]))

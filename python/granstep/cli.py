@@ -11,9 +11,12 @@
     granstep bench [--quick] [--full] [--out DIR]   (granstep.bench)
 
 Errors in the input (a bad config, a missing file, a path that is not a run
-directory, another sweep in the output directory) and errors reading or
-writing files print ``error: <message>`` and exit with status 2; Ctrl-C exits
-with 130 after the run has been checkpointed.
+directory, a permission refused, another sweep in the output directory)
+print ``error: <message>`` and exit with status 2. A failure of the machine
+rather than of the input (a full disk, an I/O error) prints the same one
+line and exits with status 1, as a sweep with failed runs does; what was
+written before it is intact (outputs are atomic, a run's last checkpoint
+stays good). Ctrl-C exits with 130 after the run has been checkpointed.
 
 An output path (``--out``) is created with its missing parent directories,
 as ``mkdir -p`` does; a file where a directory is needed (or the reverse) is
@@ -32,8 +35,18 @@ from granstep._validate import OUT_DIR_HELP
 
 __all__ = ["main", "build_parser"]
 
+EXIT_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+
+#: OSErrors that say the input is wrong (a path, a permission), not the machine.
+INPUT_OS_ERRORS = (
+    FileNotFoundError,
+    FileExistsError,
+    NotADirectoryError,
+    IsADirectoryError,
+    PermissionError,
+)
 
 #: Subcommands whose --out is a file; every other --out is a directory.
 FILE_OUTPUTS = ("analyze", "animate")
@@ -280,11 +293,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except OSError as e:
-        # FileNotFoundError of a missing input, the kernel's I/O errors, a
-        # permission refused: the path and the reason, without a traceback.
+    except INPUT_OS_ERRORS as e:
+        # A missing input, a file where a directory belongs, a permission
+        # refused: the path and the reason, without a traceback.
         print(f"error: {_os_error_text(e)}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as e:
+        # A full disk, an I/O error: not the caller's input, so not status 2.
+        print(
+            f"error: {_os_error_text(e)} (what was written before it is intact)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILURE
 
 
 def _os_error_text(e: OSError) -> str:

@@ -261,6 +261,39 @@ def test_an_os_error_is_one_line_naming_the_path(
     assert capsys.readouterr().err == f"error: {tmp_path / 'r' / 'run.json'}: Permission denied\n"
 
 
+def test_a_full_disk_is_one_line_and_status_1_not_a_usage_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+
+    from granstep import runs
+
+    where = str(tmp_path / "r" / "checkpoint.bin")
+
+    def full(*args: object, **kw: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device", where)
+
+    monkeypatch.setattr(runs, "resume", full)
+    assert main(["resume", str(tmp_path / "r")]) == 1
+    err = capsys.readouterr().err
+    said = "No space left on device (what was written before it is intact)"
+    assert err == f"error: {where}: {said}\n"
+
+
+def test_python_m_granstep_bench_refuses_a_file_out_in_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "afile"
+    out.write_text("")
+    r = subprocess.run(
+        [sys.executable, "-m", "granstep.bench", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    assert r.stderr.startswith("error: invalid value for `--out`"), r.stderr
+
+
 def test_bench_help_says_siconos_is_optional(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
