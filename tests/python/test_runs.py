@@ -99,6 +99,34 @@ def test_binary_and_python_give_identical_runs(deposit_dir: Path, tmp_path: Path
     assert frames_of(deposit_dir).equals(frames_of(tmp_path / "dep_bin"))
 
 
+def test_binary_refuses_bad_input_in_one_line_with_status_2(
+    deposit_dir: Path, tmp_path: Path
+) -> None:
+    if not BINARY.exists():
+        pytest.skip("build the binary first: cargo build --release -p cdsolver")
+    out = tmp_path / "c"
+    cases = [
+        (["--bond", "-3", "--until", "0.01"], "invalid value for `bond`: -3"),
+        (["--bond", "nan", "--until", "0.01"], "invalid value for `bond`: NaN"),
+        (["--bond", "5", "--until", "-1"], "invalid value for `until`: -1"),
+        (["--bond", "5", "--until", "soon"], 'invalid value for `until`: "soon"'),
+        (["--bond", "5", "--until", "auto", "--stop-r-th", "-1"], "`stop_r_th`: -1"),
+        (["--bond", "5", "--until", "0.01", "--solver", "relaxation=-1"], "`relaxation`"),
+    ]
+    for args, said in cases:
+        argv = [BINARY, "--quiet", "collapse", deposit_dir, *args, "--out", out]
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert r.stderr.count("\n") == 1 and said in r.stderr, (args, r.stderr)
+        assert not out.exists(), args
+    for args, said in (
+        (["collapse", tmp_path, "--bond", "5", "--until", "0.01", "--out", out], "no run.json"),
+        (["resume", tmp_path / "nope"], "it does not exist"),
+    ):
+        r = subprocess.run([BINARY, *args], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and said in r.stderr, (args, r.stderr)
+
+
 def test_killed_run_resumes_to_the_uninterrupted_result(deposit_dir: Path, tmp_path: Path) -> None:
     straight = granstep.collapse(deposit_dir, bond=0.0, until=0.25, out=tmp_path / "straight")
     target = tmp_path / "killed"

@@ -202,9 +202,29 @@ pub fn deposit(
     start_run(out, Scenario::Deposit(run), meta, opts)
 }
 
+/// Reads a run directory's run.json; a path that is no run directory is
+/// refused by name, as the Python layer's `Run` does, rather than as an
+/// I/O error on a run.json the caller never named.
+fn read_run_meta(dir: &Path, field: &str) -> Result<Value> {
+    let why = if !dir.exists() {
+        "it does not exist"
+    } else if !dir.is_dir() {
+        "it is a file"
+    } else if !dir.join(recording::META_FILE).is_file() {
+        "no run.json"
+    } else {
+        return Ok(recording::read_meta(dir)?);
+    };
+    Err(CdError::invalid(
+        field,
+        dir.display(),
+        format!("a run directory; {why}"),
+    ))
+}
+
 /// Reads the deposit of a run directory: its final world and description.
 pub fn load_deposit(deposit_dir: &Path) -> Result<(World, StepConfig, DepositInfo)> {
-    let meta = recording::read_meta(deposit_dir)?;
+    let meta = read_run_meta(deposit_dir, "deposit")?;
     if meta["kind"] != "deposit" {
         return Err(CdError::invalid(
             "deposit",
@@ -368,7 +388,7 @@ fn start_run(
 
 /// Continues an interrupted or killed run from its checkpoint.
 pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
-    let meta = recording::read_meta(out)?;
+    let meta = read_run_meta(out, "run")?;
     // The killed session's half-written files (run.json, steps.parquet,
     // the checkpoint): never read, as their targets were never replaced.
     recording::remove_stale_temps(out)?;

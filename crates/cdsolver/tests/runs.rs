@@ -215,3 +215,30 @@ fn solver_overrides_change_the_collapse_only_and_are_recorded() {
         std::fs::remove_dir_all(&d).ok();
     }
 }
+
+#[test]
+fn a_path_that_is_no_run_directory_is_refused_by_name() {
+    let base = tmp("norun");
+    std::fs::create_dir_all(&base).unwrap();
+    let afile = base.join("afile");
+    std::fs::write(&afile, b"x").unwrap();
+    let missing = base.join("missing");
+    for (dir, why) in [
+        (&missing, "it does not exist"),
+        (&base, "no run.json"),
+        (&afile, "it is a file"),
+    ] {
+        let out = base.join("out");
+        let err = runs::collapse(dir, 0.0, 0.01, &out, &mut RunOptions::default()).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            matches!(err, cdsolver::CdError::InvalidParameter { .. }),
+            "{err:?}"
+        );
+        assert!(text.contains("`deposit`") && text.contains(why), "{text}");
+        assert!(!out.exists(), "nothing is written for a refused deposit");
+        let err = runs::resume(dir, &mut RunOptions::default()).unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("`run`") && text.contains(why), "{text}");
+    }
+}

@@ -6,7 +6,10 @@
 //!     cdsolver resume runs/b30-s3
 //!
 //! Ctrl-C writes a checkpoint, marks the run "interrupted" and exits with
-//! status 130; `--resume` (or `resume`) continues it.
+//! status 130; `--resume` (or `resume`) continues it. Bad input (a value
+//! out of its domain, a bad config, a path that is no run directory) exits
+//! 2 with one line naming the field and the value; other errors (a file
+//! that cannot be written, a non-finite state) exit 1.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -34,7 +37,12 @@ struct Cli {
     #[arg(long, global = true)]
     quiet: bool,
     /// Wall-time seconds between checkpoints.
-    #[arg(long, global = true, default_value_t = 10.0)]
+    #[arg(
+        long,
+        global = true,
+        default_value_t = 10.0,
+        allow_negative_numbers = true
+    )]
     checkpoint_every: f64,
 }
 
@@ -48,8 +56,10 @@ enum Command {
         /// Use the reduced demo step instead of the paper's as defaults.
         #[arg(long)]
         demo: bool,
+        /// Seed of the grain sizes and the initial lattice's jitter.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// The run directory to write (created with its missing parents).
         #[arg(long)]
         out: PathBuf,
         /// Continue an interrupted run in --out instead of starting one.
@@ -60,34 +70,42 @@ enum Command {
     Collapse {
         /// The deposit's run directory.
         deposit: PathBuf,
-        #[arg(long)]
+        /// Granular Bond number B: each contact's cohesion threshold is
+        /// F_c = B m_ij g (0: cohesionless).
+        #[arg(long, allow_negative_numbers = true)]
         bond: f64,
         /// End time in seconds, or "auto": stop once the failure is
         /// characterised (t90 passed by 0.5 T) or the grains are at rest.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         until: String,
         /// With --until auto: the latest end, in seconds.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
         max_time: f64,
         /// With --until auto: the displacement threshold it follows, in d.
-        #[arg(long, default_value_t = 0.2)]
+        #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
         stop_r_th: f64,
         /// With --until auto: how long after t90 to stop, in T.
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
         stop_margin: f64,
         /// A solver parameter for this collapse only, over the deposit's:
         /// FIELD=VALUE (repeatable), e.g. --solver relaxation=1.4 --solver threads=2.
         #[arg(long, value_name = "FIELD=VALUE")]
         solver: Vec<String>,
+        /// The run directory to write (created with its missing parents).
         #[arg(long)]
         out: PathBuf,
+        /// Continue an interrupted run in --out instead of starting one.
         #[arg(long)]
         resume: bool,
     },
     /// Continue an interrupted or killed run from its checkpoint.
-    Resume { run: PathBuf },
+    Resume {
+        /// The run directory (a deposit or a collapse).
+        run: PathBuf,
+    },
     /// Print the paper's step config as TOML (a starting point for --config).
     Config {
+        /// The reduced demo step's config instead of the paper's.
         #[arg(long)]
         demo: bool,
     },
@@ -261,6 +279,11 @@ fn main() -> ExitCode {
         Err(e @ CdError::Interrupted { .. }) => {
             eprintln!("{e}");
             ExitCode::from(130)
+        }
+        // Bad input exits 2, as clap's own usage errors and the Python CLI do.
+        Err(e @ (CdError::InvalidParameter { .. } | CdError::Config(_))) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
         }
         Err(e) => {
             eprintln!("error: {e}");
