@@ -181,6 +181,14 @@ fn prepare_dir(out: &Path) -> Result<()> {
             "a directory without a run (this one has run.json: resume it, or choose another)",
         ));
     }
+    // A file on the way (the path itself or a parent) is the caller's input.
+    if let Some(file) = out.ancestors().find(|a| a.is_file()) {
+        return Err(CdError::invalid(
+            "out",
+            out.display(),
+            format!("a run directory to create; {} is a file", file.display()),
+        ));
+    }
     std::fs::create_dir_all(out).map_err(|e| CdError::io(out, e))?;
     // A session killed before its first run.json may have left a temp file.
     recording::remove_stale_temps(out)?;

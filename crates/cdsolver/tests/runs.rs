@@ -241,4 +241,15 @@ fn a_path_that_is_no_run_directory_is_refused_by_name() {
         let text = err.to_string();
         assert!(text.contains("`run`") && text.contains(why), "{text}");
     }
+    // An output path through a file, the file itself or below it.
+    for out in [afile.clone(), afile.join("d")] {
+        let err = runs::deposit(&config(), 0, &out, &mut RunOptions::default()).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            matches!(err, cdsolver::CdError::InvalidParameter { .. }),
+            "{err:?}"
+        );
+        let said = format!("{} is a file", afile.display());
+        assert!(text.contains("`out`") && text.contains(&said), "{text}");
+    }
 }
