@@ -126,3 +126,21 @@ fn json_config_type_errors_name_the_field() {
     let e = StepConfig::from_json(r#"{"solver": {"dt": "x"}}"#).unwrap_err();
     assert!(e.to_string().contains("solver.dt"), "{e}");
 }
+
+#[test]
+fn a_solver_field_at_the_step_level_says_where_it_belongs() {
+    let toml = StepConfig::from_toml("grains = 10\nfriction = 0.3\n").unwrap_err();
+    let json = StepConfig::from_json(r#"{"friction": 0.3}"#).unwrap_err();
+    for e in [toml, json] {
+        let text = e.to_string();
+        assert!(text.contains("unknown field `friction`"), "{text}");
+        assert!(
+            text.contains("`friction` is a solver parameter")
+                && text.contains("[step.solver] in a sweep file"),
+            "{text}"
+        );
+    }
+    // A field that is nowhere gets no hint.
+    let e = StepConfig::from_json(r#"{"frcition": 0.3}"#).unwrap_err();
+    assert!(!e.to_string().contains("solver parameter"), "{e}");
+}

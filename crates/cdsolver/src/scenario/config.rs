@@ -94,7 +94,7 @@ impl StepConfig {
     fn from_toml_table(table: toml::Table, named: &[String]) -> Result<Self> {
         let mut cfg: StepConfig = toml::Value::Table(table)
             .try_into()
-            .map_err(|e: toml::de::Error| CdError::Config(e.to_string()))?;
+            .map_err(|e: toml::de::Error| CdError::Config(with_solver_hint(e.to_string())))?;
         cfg.solver
             .choose_acceleration(|k| named.iter().any(|n| n == k));
         cfg.validate()?;
@@ -113,11 +113,11 @@ impl StepConfig {
         let mut cfg: StepConfig = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             let inner = e.into_inner();
-            CdError::Config(if path == "." {
+            CdError::Config(with_solver_hint(if path == "." {
                 inner.to_string()
             } else {
                 format!("`{path}`: {inner}")
-            })
+            }))
         })?;
         cfg.solver
             .choose_acceleration(|k| named.iter().any(|n| n == k));
@@ -224,5 +224,29 @@ fn merge(base: &mut toml::Table, user: toml::Table) {
                 base.insert(k, v);
             }
         }
+    }
+}
+
+/// An unknown step field that is a solver parameter (`friction` written
+/// beside `grains`) is a common slip: the message says where it belongs.
+fn with_solver_hint(message: String) -> String {
+    let Some(rest) = message.split("unknown field `").nth(1) else {
+        return message;
+    };
+    let field = rest.split('`').next().unwrap_or_default();
+    let solver = serde_json::to_value(Parameters::default()).expect("parameters serialise");
+    if field.is_empty() || solver.get(field).is_none() {
+        return message;
+    }
+    // toml's messages end with the offending line; the hint goes on the first.
+    let (first, tail) = message.split_once('\n').unwrap_or((&message, ""));
+    let hint = format!(
+        "{first} (`{field}` is a solver parameter: it belongs in the `solver` table, \
+         [solver] in a step config, [step.solver] in a sweep file)"
+    );
+    if tail.is_empty() {
+        hint
+    } else {
+        format!("{hint}\n{tail}")
     }
 }
