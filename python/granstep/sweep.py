@@ -802,6 +802,8 @@ def _finished_line(res: dict[str, Any]) -> str:
     if m is not None:
         a = m.get("alpha_deg")
         text += "  alpha = " + ("-" if a is None else f"{a:.1f} deg")
+        if a is None:
+            text += f" ({_why_no_angle(m)})"
         if m.get("band_line") is False:
             text += f" (band not line-like: principal axis {m['alpha_orthogonal_deg']:.1f} deg)"
     elif res["kind"] == "deposit" and res.get("H") and res["status"] == "complete":
@@ -809,6 +811,16 @@ def _finished_line(res: dict[str, Any]) -> str:
     if res.get("error"):
         text += f"  [{res['error']}]"
     return text
+
+
+def _why_no_angle(metrics: dict[str, Any]) -> str:
+    """A run line's reason for a missing angle: standing, or why the fit is missing."""
+    if metrics.get("failed") is False:
+        return "standing: no failure"
+    reasons = dict(
+        part.split(": ", 1) for part in (metrics.get("missing") or "").split("; ") if ": " in part
+    )
+    return reasons.get("fit") or reasons.get("failure") or "no band fit"
 
 
 class _Progress:

@@ -365,3 +365,17 @@ def test_the_sweep_bar_is_drawn_on_a_terminal_only(monkeypatch: pytest.MonkeyPat
         else:
             assert err.getvalue() == ""
             assert out.getvalue() == "collapse seed   0  B = 5     complete\n"
+
+
+def test_a_run_line_says_why_a_run_has_no_angle() -> None:
+    from granstep.sweep import _finished_line
+
+    base = {"kind": "collapse", "seed": 1, "bond": 10.0, "status": "complete", "wall_time_s": 0.1}
+    standing = {"alpha_deg": None, "failed": False, "missing": "t_on: N_th never reached"}
+    thin = {"alpha_deg": None, "failed": True, "missing": "fit: only 2 band grains at t80 (need 3)"}
+    line = _finished_line({**base, "metrics": standing})
+    assert line.endswith("alpha = - (standing: no failure)"), line
+    line = _finished_line({**base, "metrics": thin})
+    assert line.endswith("alpha = - (only 2 band grains at t80 (need 3))"), line
+    line = _finished_line({**base, "metrics": {"alpha_deg": 52.2, "failed": True, "missing": ""}})
+    assert line.endswith("alpha = 52.2 deg"), line
