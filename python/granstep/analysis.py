@@ -456,6 +456,36 @@ class FailureMetrics:
         """The missing reasons as one string ``name: reason; ...`` (empty if none)."""
         return "; ".join(f"{k}: {v}" for k, v in self.missing.items())
 
+    def __repr__(self) -> str:
+        """A summary to read in a notebook; the tables stay in ``band``,
+        ``counts`` and ``passing``, everything in :meth:`as_row`."""
+
+        def t(name: str, value: float | None) -> str:
+            return f"{name}=-" if value is None else f"{name}={value / self.T:.3g} T"
+
+        parts = [
+            f"run={str(self.meta.get('run', self.meta.get('path', '')))!r}",
+            f"bond={_maybe_float(self.meta.get('bond'))}",
+            f"r_th={self.r_th:g} d",
+            "failed" if self.failed else "standing",
+            t("t0", self.t0),
+            t("t_on", self.t_on),
+            t("tm", self.tm),
+            *(t(f"t{z}", v) for z, v in sorted(self.tz.items())),
+        ]
+        if self.alpha_deg is None:
+            parts.append("alpha=-")
+        else:
+            err = (
+                "" if self.slope_stderr_pct is None else f" (slope ±{self.slope_stderr_pct:.0f} %)"
+            )
+            parts.append(f"alpha={self.alpha_deg:.1f} deg{err} on {self.band.height} grains")
+            if self.band_is_line is False:
+                parts.append(f"not line-like: principal axis {self.alpha_orthogonal_deg:.1f} deg")
+        if self.missing:
+            parts.append(f"missing: {self.missing_text}")
+        return f"FailureMetrics({', '.join(parts)})"
+
     def as_row(self) -> dict[str, Any]:
         """One flat row for :func:`metrics_table` (None where missing)."""
         row: dict[str, Any] = {

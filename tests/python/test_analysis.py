@@ -316,6 +316,19 @@ def test_nothing_moves_gives_missing_instants_with_a_reason(step):
     assert "N_m = 0 < min_peak = 3" in m.missing["failure"]
 
 
+def test_the_repr_is_a_one_line_summary_in_units_of_T(step):
+    m = failure(step)
+    text = repr(m)
+    assert "\n" not in text and len(text) < 400, text
+    assert text.startswith("FailureMetrics(") and ", failed, " in text
+    assert f"t80={m.t80 / m.T:.3g} T" in text
+    assert f"alpha={m.alpha_deg:.1f} deg" in text and f"on {m.band.height} grains" in text
+    still = step.frames.with_columns(pl.col("x").first().over("id"), pl.col("y").first().over("id"))
+    text = repr(failure(still, d=step.meta["d"], T=step.meta["T"]))
+    assert ", standing, " in text and "t80=-" in text and "alpha=-" in text
+    assert "missing: " in text and "t0: no grain passed" in text
+
+
 def test_a_failure_needs_a_peak_of_min_peak_grains_per_frame(step):
     m = failure(step)
     assert m.failed and m.n_peak >= m.min_peak and "failure" not in m.missing
