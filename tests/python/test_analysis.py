@@ -572,3 +572,88 @@ def test_a_metrics_table_in_run_order_makes_means_independent_of_row_order() -> 
     assert analysis.in_run_order(table.drop("bond", "seed", "run")).equals(
         table.drop("bond", "seed", "run")
     )
+
+
+# --- the threshold and the band at their bounds (mutation audit, session 18) ------------
+
+
+def _exact_band_table(alpha_deg: float = 50.0) -> pl.DataFrame:
+    """A hand-made run whose answer is known exactly: ten runners jump 1 d at
+    frames 3, 4 (six of them), 5, 5 and 6, so that dN_th = [5, 0, 1, 6, 2, 1,
+    0, ...], t_m = 0.03 s (N_m = 6) and t_80 = 0.05 s (first rate <= 1.2 after
+    t_m); six band candidates move along x at frame 1 by exactly r_th d
+    (grain 100, from x = 0, so that its displacement is r_th d to the bit),
+    0.21 d, 0.219 d, 0.221 d, 0.25 d and 0.29 d, and stay. The first three end
+    on the line y = 0.4 - tan(alpha) x (m); the others 5 cm above it."""
+    thr = 0.2 * D
+    levels = {100: 0.2, 101: 0.21, 102: 0.219, 103: 0.221, 104: 0.25, 105: 0.29}
+    final_x = {100: thr, 101: 0.03, 102: 0.06, 103: 0.09, 104: 0.12, 105: 0.15}
+    slope = -math.tan(math.radians(alpha_deg))
+    rows = []
+    for k in range(10):
+        t = k * 0.01
+        for i, kj in enumerate([3, 4, 4, 4, 4, 4, 4, 5, 5, 6]):
+            rows.append({"t": t, "id": i, "x": (200 + 2 * i + (1 if k >= kj else 0)) * D, "y": 0.0})
+        for i, level in levels.items():
+            on_line = 0.4 + slope * final_x[i]
+            y = on_line if i <= 102 else on_line + 0.05
+            x0 = 0.0 if i == 100 else final_x[i] - level * D
+            rows.append({"t": t, "id": i, "x": final_x[i] if k >= 1 else x0, "y": y})
+    return pl.DataFrame(rows)
+
+
+@pytest.mark.parametrize("displacement", ["path", "net"])
+def test_a_grain_exactly_at_the_threshold_has_not_passed_it(displacement):
+    """SPEC: N_th counts Delta r_i > r_th (strict). Grain 100 moves exactly
+    r_th d and is never counted; the five candidates above it are, from frame 1."""
+    frames = _exact_band_table()
+    m = failure(frames, d=D, T=T, displacement=displacement)
+    assert m.counts["N_th"].to_list() == [0, 5, 5, 6, 12, 14, 15, 15, 15, 15]
+    assert m.counts["dN_th"].to_list() == [5, 0, 1, 6, 2, 1, 0, 0, 0, None]
+    assert 100 not in m.passing["id"].to_list()
+    assert sorted(m.passing["id"].to_list()) == [*range(10), 101, 102, 103, 104, 105]
+    tc = analysis.threshold_counts(frames, d=D, T=T, r_th=(0.2,), displacement=displacement)
+    assert tc.per_run.sort("t")["N_th"].to_list() == m.counts["N_th"].to_list()
+    field = analysis.displacement_field(frames, d=D, T=T, displacement=displacement)
+    assert field.filter((pl.col("id") == 100) & (pl.col("t") > 0))["dr"].to_list() == [0.2 * D] * 9
+
+
+def test_the_band_is_the_closed_interval_r_th_to_1_1_r_th_relative_to_r_th():
+    """SPEC: at t_80 the band is [r_th, r_th (1 + 10 %)]: the grain exactly at
+    r_th d is in it, those at 0.221 d, 0.25 d and 0.29 d are not (the width is
+    10 % of r_th, not of d); its three grains lie on a line at alpha exactly."""
+    frames = _exact_band_table(alpha_deg=50.0)
+    m = failure(frames, d=D, T=T)
+    assert (m.t0, m.tm, m.n_peak, m.t80) == (0.0, 0.03, 6, 0.05)
+    assert sorted(m.band["id"].to_list()) == [100, 101, 102]
+    assert m.alpha_deg == pytest.approx(50.0, abs=1e-9)
+    assert m.slope_stderr == pytest.approx(0.0, abs=1e-9)
+    # a band twice as wide (0.24 d) takes the grain at 0.221 d too, off the line
+    wide = failure(frames, d=D, T=T, band=0.2)
+    assert sorted(wide.band["id"].to_list()) == [100, 101, 102, 103]
+    assert wide.alpha_deg != pytest.approx(50.0, abs=1.0)
+
+
+def test_bond_summary_durations_on_a_table_of_known_instants():
+    """Durations t80 - tm and t80 - t0 over T, on a hand-made metrics table:
+    two failed runs per Bond number and a standing one left out."""
+    table = pl.DataFrame(
+        {
+            "bond": [0.0, 0.0, 0.0, 10.0, 10.0],
+            "t0_T": [0.10, 0.20, 0.0, 0.05, 0.15],
+            "tm_T": [0.30, 0.50, 0.0, 0.40, 0.60],
+            "t80_T": [0.60, 0.90, 5.0, 1.00, 1.40],
+            "alpha_deg": [50.0, 52.0, 10.0, 60.0, 64.0],
+            "slope_stderr_pct": [1.0, 3.0, 50.0, 2.0, 2.0],
+            "missing": ["", "", "failure: no failure", "", ""],
+            "failed": [True, True, False, True, True],
+        }
+    )
+    s = analysis.bond_summary(table)
+    assert s["dur_m80_T_mean"].to_list() == pytest.approx([0.35, 0.7])
+    assert s["dur_080_T_mean"].to_list() == pytest.approx([0.6, 1.1])
+    assert s["dur_080_T_std"].to_list() == pytest.approx([0.2 / math.sqrt(2), 0.3 / math.sqrt(2)])
+    assert s["alpha_deg_mean"].to_list() == pytest.approx([51.0, 62.0])
+    assert s["stderr_pct_mean"].to_list() == pytest.approx([2.0, 2.0])
+    assert s["n_runs"].to_list() == [3, 2] and s["n_failed"].to_list() == [2, 2]
+    assert s["n_missing"].to_list() == [1, 0]

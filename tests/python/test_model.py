@@ -374,3 +374,91 @@ def test_the_bootstrap_needs_seeds_and_reports_itself():
     assert "distinct draws" not in text
     few = report.fit_models(table.filter(pl.col("seed") < 2), h, bootstrap=20)
     assert "one of only 3 distinct draws" in str(report._fit_blocks(few))
+
+
+# --- mutation audit, session 18 ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("phi", [0.0, 20.0, 30.0, 42.0])
+def test_yield_height_has_the_rankine_value_at_its_minimum(phi):
+    """At alpha = 45 + phi/2, cos(alpha) sin(alpha - phi) = (1 - sin phi) / 2,
+    so H_y = 4 (tau_c / rho g) cos(phi) / (1 - sin(phi)) = 4 (tau_c / rho g)
+    tan(45 + phi/2): the value, not only where the minimum sits."""
+    tau = 0.01
+    h_y = float(model.yield_height(tau, phi, 45.0 + phi / 2))
+    p = math.radians(phi)
+    assert h_y == pytest.approx(4 * tau * math.cos(p) / (1 - math.sin(p)), rel=1e-12)
+    assert h_y == pytest.approx(4 * tau * math.tan(math.radians(45 + phi / 2)), rel=1e-12)
+    # off the minimum, the formula itself: alpha = 60 deg, phi = 0 gives 2 tau / (cos sin)
+    assert float(model.yield_height(tau, 0.0, 60.0)) == pytest.approx(
+        2 * tau / (0.5 * math.sqrt(3) / 2), rel=1e-12
+    )
+
+
+def test_fit_errors_are_absolute_with_given_stds_and_scaled_without():
+    """On alpha(B) exactly on the model (zero residuals): with stds given the
+    errors are the Jacobian's alone (absolute_sigma, as curve_fit), > 0 and
+    proportional to the stds; without stds they are scaled by the residual
+    variance, here zero."""
+    mu0, a, n, h = 1.0, 0.01, 10.0, 22.0
+    bonds = np.array([0.0, 5, 10, 15, 20, 25, 30])
+    alpha = model.failure_angle(bonds, mu0 - a * bonds, n, h)
+    one, two = np.ones(bonds.size), np.full(bonds.size, 2.0)
+    w1 = model.fit_weakening_friction(bonds, alpha, one, H_over_d=h)
+    w2 = model.fit_weakening_friction(bonds, alpha, two, H_over_d=h)
+    w0 = model.fit_weakening_friction(bonds, alpha, H_over_d=h)
+    assert w1.n_stderr > 0.1 and w1.mu0_stderr > 1e-3
+    for name in ("mu0_stderr", "a_stderr", "n_stderr"):
+        assert getattr(w2, name) == pytest.approx(2 * getattr(w1, name), rel=1e-4)
+        assert getattr(w0, name) < 1e-6 * getattr(w1, name)
+    mu = 0.9
+    alpha_c = model.failure_angle(bonds[:5], mu, 6.0, 45.0)
+    n1 = model.fit_n_constant_friction(bonds[:5], alpha_c, mu, one[:5], 45.0)
+    n2 = model.fit_n_constant_friction(bonds[:5], alpha_c, mu, two[:5], 45.0)
+    n0 = model.fit_n_constant_friction(bonds[:5], alpha_c, mu, None, 45.0)
+    assert n1.n_stderr > 0.01
+    assert n2.n_stderr == pytest.approx(2 * n1.n_stderr, rel=1e-4)
+    assert n0.n_stderr < 1e-6 * n1.n_stderr
+
+
+def test_the_fits_leave_standing_steps_out():
+    """Standing steps (failed False) with an angle read far off (20 deg, at
+    every Bond number) change neither mu, nor n, nor the bootstrap: the
+    fits are those of the failed runs alone, on the model's alpha(B)."""
+    import polars as pl
+
+    from granstep import report
+
+    table, h = _seeded_table(3.0, seeds=4)
+    standing = pl.DataFrame(
+        {"seed": [0, 1, 2, 3] * 3, "bond": [0.0] * 4 + [5.0] * 4 + [10.0] * 4, "alpha_deg": 20.0}
+    ).with_columns(failed=pl.lit(False))
+    both = pl.concat([table, standing.select(table.columns)], how="vertical_relaxed")
+    clean, mixed = report.fit_models(table, h), report.fit_models(both, h)
+    assert mixed.constant.n_runs == clean.constant.n_runs == 4
+    assert mixed.constant.mu == clean.constant.mu
+    assert mixed.n_full.n == clean.n_full.n
+    assert abs(clean.n_full.n - 3.0) < 0.5
+    assert report.bootstrap_fits(both, h, resamples=30) == report.bootstrap_fits(
+        table, h, resamples=30
+    )
+
+
+def test_the_bootstrap_draws_every_deposit_whole():
+    """Three deposits, each its own B = 0 angle: a resample that draws one
+    deposit three times reads that deposit's mu exactly, so every deposit's
+    mu is among the resamples' (each such draw has probability 1/27), and no
+    resample reads outside the deposits' range."""
+    import polars as pl
+
+    from granstep import report
+
+    table, h = _seeded_table(3.0, seeds=3)
+    zero = table.filter(pl.col("bond") == 0.0).sort("seed")
+    own = np.tan(np.radians(zero["alpha_deg"].to_numpy()))
+    boot = report.bootstrap_fits(table, h, resamples=300)
+    mus = np.array([mu for mu, _ in boot.samples])
+    assert boot.not_fitted == 0 and mus.size == 300
+    for mu_k in own:
+        assert np.any(np.abs(mus - mu_k) < 1e-12), (mu_k, sorted(set(mus.round(6))))
+    assert own.min() - 1e-12 <= mus.min() and mus.max() <= own.max() + 1e-12
