@@ -74,14 +74,19 @@ def critical_bond(mu: ArrayLike, n: ArrayLike, H_over_d: ArrayLike) -> FloatArra
 
 
 def _tan_alpha(c: FloatArray, mu: FloatArray) -> FloatArray:
-    """Finite root ``X = 2 (c + mu) / (1 + sqrt(1 - 4 c (c + mu)))``; NaN where disc < 0.
+    """Finite root ``X = 2 (c + mu) / (1 + sqrt(1 - 4 c (c + mu)))``; NaN where disc < 0
+    beyond rounding.
 
     The form is the finite root ``(1 - sqrt(disc)) / (2 c)`` multiplied through
     by its conjugate, so that ``c -> 0`` gives ``X = mu`` without 0/0.
     """
-    disc = 1.0 - 4.0 * c * (c + mu)
+    load = 4.0 * c * (c + mu)
+    disc = 1.0 - load
     root = 2.0 * (c + mu) / (1.0 + np.sqrt(np.maximum(disc, 0.0)))
-    return np.where(disc >= 0.0, root, np.nan)
+    # At B = B_c the discriminant is 0 up to rounding: a few ulps below 0
+    # is the double root, not "no root" (which one came out was a coin toss).
+    rounding = 16.0 * np.finfo(float).eps * (1.0 + np.abs(load))
+    return np.where(disc >= -rounding, root, np.nan)
 
 
 def failure_angle(bond: ArrayLike, mu: ArrayLike, n: ArrayLike, H_over_d: ArrayLike) -> FloatArray:

@@ -78,6 +78,9 @@ def test_synthetic_band_is_line_like_and_its_principal_axis_is_the_plane(step):
     from dataclasses import replace
 
     tol = analysis.LINE_AGREEMENT_DEG
+    # The documented value (docs/analysis.md, "Line-like bands": inside the
+    # reference study's gap of 9-24 degrees between lines and blocks).
+    assert tol == 15.0
     assert replace(m, alpha_deg=40.0, alpha_orthogonal_deg=40.0 + tol).band_is_line is True
     assert replace(m, alpha_deg=40.0, alpha_orthogonal_deg=40.1 + tol).band_is_line is False
     assert replace(m, alpha_deg=None, alpha_orthogonal_deg=None).band_is_line is None

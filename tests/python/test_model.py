@@ -56,6 +56,23 @@ def test_above_critical_bond_gives_nan_and_at_it_the_double_root():
     assert math.tan(math.radians(alpha[1])) == pytest.approx(1 / (2 * c), rel=1e-5)
 
 
+def test_exactly_at_the_critical_bond_the_double_root_is_found_whatever_the_rounding():
+    """The mutation audit's M03: at B = B_c the discriminant rounds to a few ulps
+    either side of 0; on this grid it came out negative (NaN) for a third of the
+    inputs."""
+    mu, n, h = np.meshgrid(
+        [0.1, 0.2, 0.35, 0.5, 0.8], [1, 2, 3.5, 5, 8, 13, 20, 30], [10, 45, 90, 150]
+    )
+    mu, n, h = mu.ravel(), n.ravel(), h.ravel()
+    bc = model.critical_bond(mu, n, h)
+    alpha = model.failure_angle(bc, mu, n, h)
+    assert np.isfinite(alpha).all(), f"{np.isnan(alpha).sum()} NaN of {alpha.size}"
+    c = model.cohesion_parameter(bc, n, h)
+    np.testing.assert_allclose(np.tan(np.radians(alpha)), 1 / (2 * c), rtol=1e-6)
+    # ... and just past B_c there is still no root.
+    assert np.isnan(model.failure_angle(bc * (1 + 1e-9), mu, n, h)).all()
+
+
 def test_small_bond_expansion_error_shrinks_like_bond_squared():
     mu, n, h = 0.7, 3.0, 45.0
     bonds = np.array([0.4, 0.2, 0.1, 0.05, 0.025])
