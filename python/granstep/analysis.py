@@ -577,7 +577,7 @@ def failure(
     * ``at``: the band and its fit are taken at t_at (default 80, SPEC's t_80;
       any percentage in (0, 100], added to ``z``).
     * ``min_peak``: the step *failed* when its peak rate N_m reaches this many
-      grains per frame; default 0.2 % of the free grains, at least 3 (11 for
+      grains per frame; default 0.2 % of the free grains, at least 3 (12 for
       the reference step, whose failures peak at 40 to 300 grains per frame
       and whose standing steps at 2 to 5). ``failed`` is False otherwise, with
       the reason in ``missing["failure"]``; ensemble summaries and fits use
