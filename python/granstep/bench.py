@@ -55,9 +55,6 @@ from granstep.atomic import write_text_atomic
 
 __all__ = ["main", "run_benchmarks"]
 
-#: The keys of bench.json (checked by the tests).
-SECTIONS = ("meta", "setup", "pymunk", "siconos", "self", "sweep_orders", "threads")
-
 SWEEP_ORDERS = ("natural", "interleaved", "random", "forward_backward", "banded")
 RELAXATIONS = (0.9, 1.0, 1.2, 1.4)
 #: (anderson_depth, anderson_interval) of the sweeps table; depth 0 is the plain NLGS.

@@ -31,7 +31,7 @@ def quick_bench(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 
 def test_quick_bench_writes_every_section(quick_bench: tuple[Path, dict]) -> None:
     _, res = quick_bench
-    assert set(bench.SECTIONS) <= set(res)
+    assert {"meta", "setup", *bench.SECTIONS} <= set(res)
     assert res["meta"]["quick"] is True
     assert res["meta"]["machine"]["nproc"] >= 1
     assert isinstance(res["meta"]["machine"]["four_row_updates"], bool)
