@@ -129,31 +129,15 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
     Ok(ckpt)
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same
-/// directory, synced, then renamed over the target.
+/// Writes `bytes` to `path` atomically: the run format's own writer
+/// ([`crate::recording::write_atomic`]: a temp file beside it, fsynced,
+/// renamed over it, the directory fsynced; on an error the temp file is
+/// removed and `path` left as it was).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .ok_or_else(|| CdError::io(path, "not a file path"))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| CdError::io(&tmp, e))?;
-        f.write_all(bytes).map_err(|e| CdError::io(&tmp, e))?;
-        f.sync_all().map_err(|e| CdError::io(&tmp, e))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| CdError::io(path, e))?;
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+    crate::recording::write_atomic(path, |f| f.write_all(bytes)).map_err(|e| match e {
+        crate::recording::RecordError::Io { path, source } => CdError::io(&path, source),
+        other => CdError::Record(other.to_string()),
+    })
 }
 
 /// Saves a checkpoint atomically.

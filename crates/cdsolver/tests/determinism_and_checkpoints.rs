@@ -311,3 +311,30 @@ fn checkpoints_of_inconsistent_states_are_refused_by_the_kernel() {
     let e = forge(&|s| s.clock_origin = f64::NAN);
     assert!(e.contains("clock origin NaN"), "{e}");
 }
+
+/// A checkpoint that cannot be written names the file asked for (not its
+/// temp file), and a refused overwrite leaves the old one and no temp file.
+#[test]
+fn a_checkpoint_that_cannot_be_written_names_its_path_and_leaves_no_temp() {
+    let dir = std::env::temp_dir().join(format!("cdsolver-ckpt-err-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let ckpt = Checkpoint {
+        world: World::new(Parameters::default()).unwrap().state().clone(),
+        scenario: "{}".into(),
+    };
+    let missing = dir.join("no-such-dir").join("checkpoint.bin");
+    let err = checkpoint::save(&missing, &ckpt).unwrap_err().to_string();
+    assert!(err.contains(&missing.display().to_string()), "{err}");
+    assert!(!err.contains(".tmp-"), "{err}");
+    // A directory where the checkpoint should go: refused, nothing left over.
+    let taken = dir.join("taken.bin");
+    std::fs::create_dir_all(&taken).unwrap();
+    assert!(checkpoint::save(&taken, &ckpt).is_err());
+    let names: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}

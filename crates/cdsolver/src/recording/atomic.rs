@@ -50,9 +50,10 @@ where
             .create(true)
             .truncate(true)
             .open(&tmp)
-            .map_err(|e| RecordError::io(&tmp, e))?;
+            // The caller named the target, not the temp file beside it.
+            .map_err(|e| RecordError::io(path, e))?;
         write(&mut file)?;
-        file.sync_all().map_err(|e| RecordError::io(&tmp, e))?;
+        file.sync_all().map_err(|e| RecordError::io(path, e))?;
         drop(file);
         fs::rename(&tmp, path).map_err(|e| RecordError::io(path, e))?;
         sync_dir(parent_dir(path))
