@@ -344,3 +344,279 @@ fn spinning_disk_without_contacts_keeps_its_spin_exactly() {
         b.vx[resting]
     );
 }
+
+// ---- Mutation audit (session 18): laws no test above pinned down. ----
+
+/// Two equal disks `gap0` apart closing at 0.1 m/s each, no gravity, e = 0.
+/// Returns (vx_a, vx_b, final gap) after `steps`.
+fn inelastic_head_on_from(gap0: f64, steps: usize) -> (f64, f64, f64) {
+    let p = Parameters {
+        gravity: [0.0, 0.0],
+        ..params()
+    };
+    let mut w = World::new(p).unwrap();
+    let a = w.add_disk(-R - gap0 / 2.0, 0.0, R, false).unwrap();
+    let b = w.add_disk(R + gap0 / 2.0, 0.0, R, false).unwrap();
+    w.set_velocity(a, 0.1, 0.0, 0.0).unwrap();
+    w.set_velocity(b, -0.1, 0.0, 0.0).unwrap();
+    for _ in 0..steps {
+        w.step().unwrap();
+    }
+    let x = &w.bodies().x;
+    (w.bodies().vx[a], w.bodies().vx[b], x[b] - x[a] - 2.0 * R)
+}
+
+#[test]
+fn inelastic_collision_from_a_gap_stops_the_disks_exactly_touching() {
+    // Open at 1.3e-4 m (inside the alert distance), closing at 0.2 m/s:
+    // the gap on q_p = q + h/2 V is 1.1e-4, 0.7e-4 and then 0.3e-4 m,
+    // which lets u_n = -0.15 m/s in step 3 (u~_n = u_n + g_p / h = 0); in
+    // step 4 the predicted gap is 0 and the impulse stops both disks. They
+    // end at the mean velocity, 0, touching: neither a gap left open (the
+    // gap term absorbed too early) nor an overlap (the gap not predicted
+    // from the velocity, or the wrong sign of its correction).
+    let (va, vb, gap) = inelastic_head_on_from(1.3e-4, 10);
+    assert!(
+        va.abs() < 1e-12 && vb.abs() < 1e-12,
+        "velocities {va}, {vb}"
+    );
+    assert!(gap.abs() < 1e-12, "final gap {gap} m");
+}
+
+/// Velocity along gravity of a disk under a ceiling perpendicular to
+/// gravity (tilted by `tilt`), a nanometre into contact, after `steps`, and
+/// whether any pair is still bonded then.
+fn ceiling_release(bond: f64, tilt: f64, steps: usize) -> (f64, bool) {
+    let down = [tilt.sin(), -tilt.cos()];
+    let p = Parameters {
+        gravity: [G * down[0], G * down[1]],
+        bond_number: bond,
+        ..params()
+    };
+    let mut w = World::new(p).unwrap();
+    // The ceiling's normal (into the allowed side) points along gravity.
+    w.add_wall([0.0, 0.0], down).unwrap();
+    let c = R - 1e-9;
+    let i = w.add_disk(c * down[0], c * down[1], R, false).unwrap();
+    for _ in 0..steps {
+        w.step().unwrap();
+    }
+    let b = w.bodies();
+    let along = b.vx[i] * down[0] + b.vy[i] * down[1];
+    (along, w.contacts().bonded.iter().any(|&b| b))
+}
+
+#[test]
+fn a_bond_too_weak_for_its_grain_breaks_in_one_step_and_stays_broken() {
+    // Against the fixed ceiling F_c = B (2 m) |g|. At B = 0.25 the bond
+    // can carry h F_c = 0.5 m g h of the m g h the grain needs in the first
+    // step: it opens at the tensile limit (R~_n = 0), breaks, and from then
+    // on the grain falls freely (the pair opens, so it is not cohesive
+    // again). After N steps its speed along gravity is (N - 2B) g h,
+    // whatever the tilt of gravity (F_c uses |g|).
+    let (bond, n) = (0.25, 10);
+    let h = params().dt;
+    for tilt in [0.0, 1.0] {
+        let (along, bonded) = ceiling_release(bond, tilt, n);
+        let expected = (n as f64 - 2.0 * bond) * G * h;
+        assert!(
+            (along - expected).abs() < 1e-9 * expected,
+            "tilt {tilt}: v = {along} vs (N - 2B) g h = {expected}"
+        );
+        assert!(!bonded, "tilt {tilt}: the broken bond stays broken");
+    }
+}
+
+#[test]
+fn theta_method_integrates_a_free_fall_exactly() {
+    // No contact: V_k = -k g h, and q_k = q_{k-1} + h ((1 - theta) V_{k-1}
+    // + theta V_k), so y_N = y_0 - g h^2 (N (N - 1) / 2 + theta N): a
+    // theta of 0.75 tells theta from 1 - theta and from 0.5.
+    let theta = 0.75;
+    let p = Parameters { theta, ..params() };
+    let mut w = World::new(p).unwrap();
+    let i = w.add_disk(0.0, 1.0, R, false).unwrap();
+    let n = 40;
+    for _ in 0..n {
+        w.step().unwrap();
+    }
+    let h = params().dt;
+    let nf = n as f64;
+    let drop = G * h * h * (nf * (nf - 1.0) / 2.0 + theta * nf);
+    let b = w.bodies();
+    assert!(
+        (b.vy[i] + nf * G * h).abs() < 1e-12,
+        "vy = {} vs {}",
+        b.vy[i],
+        -nf * G * h
+    );
+    assert!(
+        (1.0 - b.y[i] - drop).abs() < 1e-12 * drop + 1e-15,
+        "drop {} vs {drop}",
+        1.0 - b.y[i]
+    );
+}
+
+#[test]
+fn spinning_disk_hitting_a_disk_head_on_shares_its_spin_by_sticking_friction() {
+    // Disks a (left, spinning at omega_0) and b (right) of mass m meet head
+    // on at 0.1 m/s each (no gravity, e = 0); the predicted gap closes
+    // exactly in step 1, so the normal impulse is m v0 and the friction
+    // bound mu m v0. The slip of the contact points, s_0 = omega_0 r, is
+    // cancelled by a tangential impulse P (on a, -P on b) with
+    // s_0 + P (1/m + r^2/I + 1/m + r^2/I) = s_0 + 6 P / m = 0, i.e.
+    // P = -m s_0 / 6, within the bound when s_0 < 6 mu v0 = 0.12 m/s.
+    // Then v_ay = -s_0 / 6, v_by = s_0 / 6, omega_a = 2 omega_0 / 3 and
+    // omega_b = -omega_0 / 3 (the spin of b enters the slip with the same
+    // sign as that of a); total angular momentum is kept.
+    let p = Parameters {
+        gravity: [0.0, 0.0],
+        ..params()
+    };
+    let mut w = World::new(p).unwrap();
+    let a = w.add_disk(-R - 1e-5, 0.0, R, false).unwrap();
+    let b = w.add_disk(R + 1e-5, 0.0, R, false).unwrap();
+    let omega0 = 12.0; // s_0 = 0.03 m/s
+    w.set_velocity(a, 0.1, 0.0, omega0).unwrap();
+    w.set_velocity(b, -0.1, 0.0, 0.0).unwrap();
+    w.step().unwrap();
+    let s0 = omega0 * R;
+    let bd = w.bodies();
+    // Velocities to 1e-9 s_0, spins to 1e-9 omega_0.
+    let close = |got: f64, want: f64, scale: f64, what: &str| {
+        assert!(
+            (got - want).abs() < 1e-9 * scale,
+            "{what} = {got} vs {want}"
+        );
+    };
+    close(bd.vx[a], 0.0, s0, "vx_a");
+    close(bd.vx[b], 0.0, s0, "vx_b");
+    close(bd.vy[a], -s0 / 6.0, s0, "vy_a");
+    close(bd.vy[b], s0 / 6.0, s0, "vy_b");
+    close(bd.omega[a], 2.0 * omega0 / 3.0, omega0, "omega_a");
+    close(bd.omega[b], -omega0 / 3.0, omega0, "omega_b");
+}
+
+#[test]
+fn irreversible_cohesion_bonds_only_the_pairs_in_contact_at_switch_on() {
+    // cohesion = "irreversible", B = 0.9: F_c = 1.8 m g against the floor.
+    // Disk A rests on the floor when cohesion is switched on (step 1) and
+    // is bonded; disk B lands 23 steps later and must not be. With gravity
+    // then turned upwards, A's bond (1.8 m g > m g) holds it on the floor and
+    // B leaves it, rising about g t^2 / 2 = 4.9e-4 m in 50 steps.
+    let p = Parameters {
+        bond_number: 0.9,
+        cohesion: CohesionModel::Irreversible,
+        ..params()
+    };
+    let mut w = World::new(p.clone()).unwrap();
+    w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
+    let a = w.add_disk(0.0, R - 1e-9, R, false).unwrap();
+    let b = w.add_disk(0.02, R + 1e-4, R, false).unwrap();
+    for _ in 0..60 {
+        w.step().unwrap();
+    }
+    assert!(w.bodies().vy[b].abs() < 1e-9, "B has landed");
+    w.set_params(Parameters {
+        gravity: [0.0, G],
+        ..p
+    })
+    .unwrap();
+    let (ya, yb) = (w.bodies().y[a], w.bodies().y[b]);
+    for _ in 0..50 {
+        w.step().unwrap();
+    }
+    let bd = w.bodies();
+    assert!(
+        (bd.y[a] - ya).abs() < 1e-8,
+        "A held: moved {}",
+        bd.y[a] - ya
+    );
+    assert!(bd.y[b] - yb > 4e-4, "B left: rose {}", bd.y[b] - yb);
+}
+
+#[test]
+fn a_bounce_under_gravity_follows_newtons_law_on_the_velocity_at_the_start_of_the_step() {
+    // A disk 5e-5 m above the floor falling at 0.5 m/s, e = 0.5: the contact
+    // closes in step 1 (g_p + h u^- <= 0), where Newton's law
+    // u = -e u^- acts on the approach velocity at the start of the step,
+    // u^- = -0.5 m/s (not on the free velocity, which gravity has already
+    // changed by g h): the disk leaves at 0.25 m/s, then flies freely,
+    // v_N = e 0.5 - (N - 1) g h.
+    let p = Parameters {
+        restitution: 0.5,
+        ..params()
+    };
+    let mut w = World::new(p).unwrap();
+    w.add_wall([0.0, 0.0], [0.0, 1.0]).unwrap();
+    let i = w.add_disk(0.0, R + 5e-5, R, false).unwrap();
+    w.set_velocity(i, 0.0, -0.5, 0.0).unwrap();
+    let n = 5;
+    for _ in 0..n {
+        w.step().unwrap();
+    }
+    let h = params().dt;
+    let expected = 0.25 - (n - 1) as f64 * G * h;
+    let vy = w.bodies().vy[i];
+    assert!((vy - expected).abs() < 1e-12, "vy = {vy} vs {expected}");
+}
+
+#[test]
+fn a_disk_has_mass_rho_pi_r2_and_inertia_half_m_r2() {
+    // m = rho pi r^2 (rho = 0.1 kg/m^2) and I = m r^2 / 2: the body set's
+    // 1/m and 1/I (zero for a glued disk), and the kinetic energy of a
+    // disk spinning in place, (1/2) I omega^2.
+    let mut w = World::new(params()).unwrap();
+    let r = 0.003;
+    let i = w.add_disk(0.0, 0.0, r, false).unwrap();
+    let glued = w.add_disk(0.1, 0.0, r, true).unwrap();
+    let omega = 10.0;
+    w.set_velocity(i, 0.0, 0.0, omega).unwrap();
+    let m = mass(r);
+    let inertia = m * r * r / 2.0;
+    let b = w.bodies();
+    assert!((b.mass[i] - m).abs() < 1e-15 * m, "m = {}", b.mass[i]);
+    assert!((b.inv_mass[i] * m - 1.0).abs() < 1e-15);
+    assert!(
+        (b.inv_inertia[i] * inertia - 1.0).abs() < 1e-12,
+        "1/I = {}",
+        b.inv_inertia[i]
+    );
+    assert_eq!((b.inv_mass[glued], b.inv_inertia[glued]), (0.0, 0.0));
+    let e = 0.5 * inertia * omega * omega;
+    assert!(
+        (b.kinetic_energy() - e).abs() < 1e-12 * e,
+        "E = {}",
+        b.kinetic_energy()
+    );
+}
+
+#[test]
+fn cohesion_does_not_reach_across_an_open_gap() {
+    // A disk 5e-7 m below a ceiling (inside the keep distance, 1e-6 m, but
+    // open) at B = 5: with `bond` a pair becomes cohesive only once it
+    // closes, and with `range` at a range of 0 only when g_p <= 0; so
+    // neither pulls it up (F_c = 10 m g would), and it falls freely:
+    // u_n = g h > 0 every step, no impulse, v_N = -N g h.
+    for model in [CohesionModel::Bond, CohesionModel::Range] {
+        let p = Parameters {
+            bond_number: 5.0,
+            cohesion: model,
+            ..params()
+        };
+        let mut w = World::new(p).unwrap();
+        w.add_wall([0.0, 0.0], [0.0, -1.0]).unwrap();
+        let i = w.add_disk(0.0, -(R + 5e-7), R, false).unwrap();
+        let n = 10;
+        for _ in 0..n {
+            w.step().unwrap();
+        }
+        let expected = -(n as f64) * G * params().dt;
+        let vy = w.bodies().vy[i];
+        assert!(
+            (vy - expected).abs() < 1e-12,
+            "{model:?}: vy = {vy} vs {expected}"
+        );
+        assert_eq!(w.contacts().bonded_count(), 0, "{model:?}: no bond");
+    }
+}
