@@ -358,7 +358,11 @@ def _bonds(values: Any) -> tuple[float, ...]:
 
 
 def _bond_text(bond: float) -> str:
-    return f"{bond:g}"
+    # {bond:g} keeps 6 significant digits: 0.1234567 and 0.1234568 were both
+    # "0.123457", two runs in one directory. Where it does not read back as
+    # the same number, the shortest text that does (repr), so names stay unique.
+    text = f"{bond:g}"
+    return text if float(text) == bond else repr(bond)
 
 
 def run_name(bond: float | None, seed: int) -> str:

@@ -70,3 +70,24 @@ def test_stale_temps_of_killed_writers_are_removed_and_nothing_else(tmp_path: Pa
     assert len(seen) == 1
     (tmp_path / seen[0]).write_text("half a file")
     assert [p.name for p in remove_stale_temps(tmp_path, ["catalog.parquet"])] == seen
+
+
+def test_the_new_file_is_a_new_inode_written_beside_the_old(tmp_path: Path) -> None:
+    """A reader that holds the old file keeps reading all of it (a write in
+    place would change it under the reader), and the temporary file is in the
+    target's directory (a rename from elsewhere is a copy, not atomic)."""
+    target = tmp_path / "t.parquet"
+    write_parquet_atomic(pl.DataFrame({"x": [1]}), target)
+    held = tmp_path / "held.parquet"
+    os.link(target, held)  # the old file as an open reader sees it
+    write_parquet_atomic(pl.DataFrame({"x": [2, 3]}), target)
+    assert pl.read_parquet(held)["x"].to_list() == [1]
+    assert pl.read_parquet(target)["x"].to_list() == [2, 3]
+    seen: list[Path] = []
+
+    def fill(tmp: str) -> None:
+        seen.append(Path(tmp))
+        Path(tmp).write_text("x")
+
+    write_atomic(tmp_path / "sub" / "f.txt", fill)
+    assert seen[0].parent == tmp_path / "sub" and seen[0].name.startswith(".f.txt.")

@@ -379,3 +379,34 @@ def test_a_run_line_says_why_a_run_has_no_angle() -> None:
     assert line.endswith("alpha = - (only 2 band grains at t80 (need 3))"), line
     line = _finished_line({**base, "metrics": {"alpha_deg": 52.2, "failed": True, "missing": ""}})
     assert line.endswith("alpha = 52.2 deg"), line
+
+
+def test_a_sweep_whose_deposit_cannot_be_made_exits_1_and_keeps_its_collapses_pending(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """No kernel run: a file where the deposit's directory goes fails that
+    deposit; its collapses are never started, and the command says so."""
+    import polars as pl
+
+    from granstep.sweep import load_catalog
+
+    spec = tmp_path / "s.toml"
+    spec.write_text(
+        'seeds = [0]\nbonds = [0, 5]\nuntil = 0.01\n[step]\nbase = "demo"\ngrains = 60\n'
+        "width = 0.03\n"
+    )
+    out = tmp_path / "o"
+    (out / "deposits").mkdir(parents=True)
+    (out / "deposits" / "s0").write_text("a file, not a run directory\n")
+    assert main(["sweep", str(spec), "--out", str(out), "--jobs", "1"]) == 1
+    assert capsys.readouterr().out.splitlines()[-1] == "0 of 3 runs complete"
+    rows = {r["name"]: r for r in load_catalog(out).iter_rows(named=True)}
+    assert rows["s0"]["status"] == "failed" and "NotADirectoryError" in rows["s0"]["error"]
+    for name in ("b0-s0", "b5-s0"):
+        assert rows[name]["status"] == "pending" and rows[name]["error"] == "deposit s0 is failed"
+    assert not (out / "runs").exists()
+    from granstep.cli import _sweep_exit
+
+    ok = pl.DataFrame({"status": ["complete", "complete"]})
+    assert _sweep_exit(ok) == 0
+    assert _sweep_exit(ok.vstack(pl.DataFrame({"status": ["interrupted"]}))) == 1

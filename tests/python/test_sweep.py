@@ -286,6 +286,13 @@ friction = 0.3
         ('seeds = [0]\nbonds = [0]\nuntil = "soon"', "until"),
         ('seeds = [0]\nbonds = [0]\nuntil = "auto"\nmax_until_T = 0', "max_until_T"),
         ("seeds = [0]\nbonds = [0]\nuntil = 0.1\n[step]\nwidth = -1.0", "width"),
+        # The field and the value, never a default in their place.
+        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\njobs = 0", "`jobs`: 0 "),
+        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\njobs = true", "`jobs`: True "),
+        ("seeds = [true]\nbonds = [0]\nuntil = 0.1", "`seeds`: True "),
+        ("seeds = [0]\nbonds = [nan]\nuntil = 0.1", "`bonds`: nan "),
+        ("seeds = [0]\nbonds = [inf]\nuntil = 0.1", "`bonds`: inf "),
+        ("seeds = [0]\nbonds = [0]\nuntil = nan", "`until`: nan "),
     ):
         f.write_text(bad)
         with pytest.raises(ValueError, match=field):
@@ -313,6 +320,8 @@ def test_auto_sweep_ends_each_collapse_by_itself(tmp_path: Path) -> None:
         meta = json.loads((out / row["path"] / "run.json").read_text())
         assert meta["auto_stop"] is True and meta["auto_stop_r_th"] == 0.3
         assert meta["stop_reason"] == row["stop_reason"]
+    # ... and the catalog's metrics are analysed at that r_th too.
+    assert pl.read_parquet(out / "metrics.parquet")["r_th"].to_list() == [0.3, 0.3]
 
 
 def _granstep(*args: str) -> list[str]:
@@ -447,3 +456,166 @@ def test_a_run_line_says_when_its_band_is_not_line_like():
     )
     res["metrics"] = {"alpha_deg": 55.3, "band_line": True, "alpha_orthogonal_deg": 56.0}
     assert _finished_line(res).endswith("alpha = 55.3 deg")
+
+
+# --- Session 18 mutation audit: what the tests above could not catch.
+
+
+def tiniest_sweep(**changes: object) -> Sweep:
+    """60 grains in a 6 d box, 0.01 s collapses: a whole sweep in about a second."""
+    sw = Sweep(
+        step=StepConfig.demo().replace(grains=60, width=0.03),
+        seeds=(0,),
+        bonds=(0.0, 5.0, 10.0),
+        until=0.01,
+        base="demo",
+        name="tiniest",
+    )
+    return sw.replace(**changes) if changes else sw
+
+
+def test_a_rerun_resumes_unfinished_runs_and_restarts_half_made_ones(tmp_path: Path) -> None:
+    """Deterministic, unlike the SIGKILL test (whose kill may land between runs,
+    leaving none unfinished): a run left "running" after its last checkpoint,
+    one left "running" before its first, and a directory killed while being
+    created (a frame part, no run.json). The catalog says what each is before
+    the rerun; the rerun completes them to the numbers and frames of a sweep
+    never stopped."""
+    import shutil
+
+    from granstep.compare import compare_sweeps
+    from granstep.sweep import SweepState
+
+    sw = tiniest_sweep()
+    ref = tmp_path / "ref"
+    run_sweep(sw, ref, jobs=1, progress=False, log=lambda _: None)
+    out = tmp_path / "out"
+    shutil.copytree(ref, out)
+    for name in ("b0-s0", "b5-s0"):
+        meta_path = out / "runs" / name / "run.json"
+        meta = json.loads(meta_path.read_text())
+        meta["status"] = "running"  # as SIGKILL leaves it
+        meta_path.write_text(json.dumps(meta))
+    (out / "runs" / "b5-s0" / "checkpoint.bin").unlink()
+    half = out / "runs" / "b10-s0"
+    shutil.rmtree(half)
+    (half / "frames").mkdir(parents=True)
+    (half / "frames" / "part-00000.parquet").write_bytes(b"PAR1 half")
+    before = SweepState.plan(sw, out.resolve()).catalog()
+    assert dict(zip(before["name"], before["status"], strict=True)) == {
+        "s0": "complete",
+        "b0-s0": "running",
+        "b5-s0": "running",
+        "b10-s0": "pending",
+    }
+    lines: list[str] = []
+    run_sweep(sw, out, jobs=1, progress=False, log=lines.append)
+    assert sum("already complete" in x for x in lines) == 1, lines  # the deposit only
+    assert_every_run_once(out, sw)
+    same = compare_sweeps(ref, out, frames=True)
+    assert same.identical and same.frames_compared == 4, same.text()
+
+
+def test_every_part_of_a_sweeps_identity_is_checked(tmp_path: Path) -> None:
+    """No kernel run: only jobs, name and the speed-only solver settings may
+    differ from the sweep a directory holds; the solver's thread count is not
+    one of them (another thread count is not bit-identical, docs/sweeps.md)."""
+    from granstep.sweep import claim_dir
+
+    sw = tiniest_sweep()
+    claim_dir(sw, tmp_path)
+    claim_dir(sw.replace(jobs=3, name="again"), tmp_path)
+    step = sw.step
+    for changes, field in (
+        ({"seeds": (0, 1)}, "seeds"),
+        ({"bonds": (0.0, 5.0, 20.0)}, "bonds"),
+        ({"until": 0.02}, "until"),
+        ({"until_T": 0.5}, "until_T"),
+        ({"r_th": 0.3}, "r_th"),
+        ({"band": 0.2}, "band"),
+        ({"step": step.replace(grains=61)}, "step.grains"),
+        ({"step": step.replace(solver={"threads": 2})}, "step.solver.threads"),
+    ):
+        with pytest.raises(SweepMismatchError, match=f"differs in .*{field}"):
+            claim_dir(sw.replace(**changes), tmp_path)
+    assert Sweep.from_toml(tmp_path / "sweep.toml") == sw
+
+
+def test_one_driver_per_sweep_directory(tmp_path: Path) -> None:
+    from granstep.sweep import exclusive
+
+    with exclusive(tmp_path):
+        with pytest.raises(SweepMismatchError, match="another granstep sweep is running"):
+            with exclusive(tmp_path):
+                pass
+    with exclusive(tmp_path):  # released
+        pass
+
+
+def test_run_names_keep_bond_numbers_apart() -> None:
+    """b{bond}-s{seed} as docs/sweeps.md shows it; two Bond numbers never share
+    a directory ({bond:g} alone gave 0.1234567 and 0.1234568 both b0.123457)."""
+    from granstep.sweep import run_name
+
+    assert run_name(2.5, 3) == "b2.5-s3" and run_name(30.0, 3) == "b30-s3"
+    assert run_name(0.0, 0) == "b0-s0" and run_name(None, 3) == "s3"
+    bonds = (0.1234567, 0.1234568, 1234567.0, 1234568.0, 2.0, 2.5, 1e-7, 1.5e-7)
+    assert len({run_name(b, 0) for b in bonds}) == len(bonds)
+    assert len({run_name(5.0, s) for s in range(12)}) == 12
+
+
+def _fake_sweep(root: Path, rows: list[dict], x_last: float = 0.0) -> Path:
+    """A sweep directory without a kernel: a catalog, and for each run two
+    frame parts, the second with grain 1 at ``x_last``."""
+    root.mkdir(parents=True)
+    for r in rows:
+        r.setdefault("kind", "collapse")
+        r.setdefault("status", "complete")
+        r.setdefault("tm_T", 1.0)
+        r["path"] = f"runs/{r['name']}"
+        frames = root / r["path"] / "frames"
+        frames.mkdir(parents=True)
+        for i in range(2):
+            x = [0.0, x_last if i == 1 else 0.0]
+            pl.DataFrame({"frame": [i, i], "id": [0, 1], "x": x}).write_parquet(
+                frames / f"part-{i:05d}.parquet"
+            )
+    pl.DataFrame(rows, schema_overrides={"tm_T": pl.Float64}).write_parquet(
+        root / "catalog.parquet"
+    )
+    return root
+
+
+def test_compare_catches_each_kind_of_difference(tmp_path: Path) -> None:
+    """No kernel: a status, a null against a value (with and without a
+    tolerance), a run present only in B, and a frame past the first part."""
+    from granstep.compare import compare_sweeps
+
+    def two() -> list[dict]:
+        return [{"name": "b0-s0"}, {"name": "b5-s0"}]
+
+    a = _fake_sweep(tmp_path / "a", two())
+    same = compare_sweeps(a, _fake_sweep(tmp_path / "same", two()), frames=True)
+    assert same.identical and same.runs == 2 and same.frames_compared == 2, same.text()
+
+    rows = two()
+    rows[1]["status"] = "interrupted"
+    res = compare_sweeps(a, _fake_sweep(tmp_path / "status", rows))
+    assert res.columns == {"status": ["b5-s0"]}, res.text()
+
+    rows = two()
+    rows[0]["tm_T"] = None
+    for tol in ({}, {"rtol": 1.0, "atol": 1.0}):
+        res = compare_sweeps(a, _fake_sweep(tmp_path / f"null{len(tol)}", rows), **tol)
+        assert res.columns == {"tm_T": ["b0-s0"]}, res.text()
+
+    b = _fake_sweep(tmp_path / "more", [*two(), {"name": "b10-s0"}])
+    res = compare_sweeps(a, b, frames=True)
+    assert not res.identical and res.only_in_b == ["b10-s0"] and res.only_in_a == []
+    assert "DIFFERENT" in res.text()
+    cli = [sys.executable, "-m", "granstep.cli", "compare", str(a), str(b)]
+    assert subprocess.run(cli, capture_output=True, text=True).returncode == 1
+
+    res = compare_sweeps(a, _fake_sweep(tmp_path / "moved", two(), x_last=1e-9), frames=True)
+    assert res.frames_differ == ["b0-s0", "b5-s0"] and res.columns == {}, res.text()
+    assert res.max_abs_diff["frames.x"] == pytest.approx(1e-9)
