@@ -51,6 +51,10 @@ class SweepComparison:
     #: Largest |x - y| of each float column (catalog) among the common runs,
     #: and of each frame column among the compared frames (key "frames.<col>").
     max_abs_diff: dict[str, float] = field(default_factory=dict)
+    #: Catalog columns one sweep has and the other lacks (another release
+    #: adds columns): listed, not compared, so not a difference.
+    columns_only_in_a: list[str] = field(default_factory=list)
+    columns_only_in_b: list[str] = field(default_factory=list)
 
     @property
     def identical(self) -> bool:
@@ -66,6 +70,11 @@ class SweepComparison:
         lines = [f"{self.runs} runs in both sweeps"]
         if self.only_in_a or self.only_in_b:
             lines.append(f"only in A: {self.only_in_a}; only in B: {self.only_in_b}")
+        if self.columns_only_in_a or self.columns_only_in_b:
+            lines.append(
+                f"not compared, catalog columns only in A: {self.columns_only_in_a}; "
+                f"only in B: {self.columns_only_in_b}"
+            )
         for col, names in self.columns.items():
             diff = self.max_abs_diff.get(col)
             by = f" (largest |difference| {diff:.3g})" if diff is not None else ""
@@ -169,6 +178,8 @@ def compare_sweeps(
         only_in_b=sorted(names_b - names_a),
         rtol=rtol,
         atol=atol,
+        columns_only_in_a=[c for c in ca.columns if c not in cb.columns and c not in UNCOMPARED],
+        columns_only_in_b=[c for c in cb.columns if c not in ca.columns and c not in UNCOMPARED],
     )
     for col in common:
         x, y = joined[col], joined[f"{col}__b"]

@@ -619,3 +619,11 @@ def test_compare_catches_each_kind_of_difference(tmp_path: Path) -> None:
     res = compare_sweeps(a, _fake_sweep(tmp_path / "moved", two(), x_last=1e-9), frames=True)
     assert res.frames_differ == ["b0-s0", "b5-s0"] and res.columns == {}, res.text()
     assert res.max_abs_diff["frames.x"] == pytest.approx(1e-9)
+
+    # A column only one catalog has (another release added it) is listed, not
+    # compared: the shared columns decide.
+    rows = [{**r, "band_line": True} for r in two()]
+    res = compare_sweeps(a, _fake_sweep(tmp_path / "newer", rows))
+    assert res.identical and res.columns_only_in_b == ["band_line"], res.text()
+    assert res.columns_only_in_a == []
+    assert "not compared, catalog columns only in A: []; only in B: ['band_line']" in res.text()
