@@ -136,7 +136,7 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     crate::recording::write_atomic(path, |f| f.write_all(bytes)).map_err(|e| match e {
         crate::recording::RecordError::Io { path, source } => CdError::io(&path, source),
-        other => CdError::Record(other.to_string()),
+        other => other.into(),
     })
 }
 

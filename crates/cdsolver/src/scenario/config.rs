@@ -238,15 +238,8 @@ fn with_solver_hint(message: String) -> String {
     if field.is_empty() || solver.get(field).is_none() {
         return message;
     }
-    // toml's messages end with the offending line; the hint goes on the first.
-    let (first, tail) = message.split_once('\n').unwrap_or((&message, ""));
-    let hint = format!(
-        "{first} (`{field}` is a solver parameter: it belongs in the `solver` table, \
+    format!(
+        "{message} (`{field}` is a solver parameter: it belongs in the `solver` table, \
          [solver] in a step config, [step.solver] in a sweep file)"
-    );
-    if tail.is_empty() {
-        hint
-    } else {
-        format!("{hint}\n{tail}")
-    }
+    )
 }
