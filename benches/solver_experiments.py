@@ -16,7 +16,10 @@ sweeps each needs to reach Siconos' error (fc2d's natural-map residual over
   u_n = 0, not u_t = 0); the same over Anderson's history;
 - local passes (session 13): after each sweep, a few more over the
   contacts whose impulse changed most and their neighbours, alone and
-  with the energy step (sweeps / sweep-equivalents of work).
+  with the energy step (sweeps / sweep-equivalents of work);
+- block solves along the loading chains (session 19): the contacts that
+  change most and their neighbours solved as one block, the rest held
+  (`chain_blocks`; with `free`, the bound of an exact block at no cost).
 
 Needs numba beside granstep's own dependencies:
 
@@ -24,6 +27,7 @@ Needs numba beside granstep's own dependencies:
     PYTHONPATH=python /tmp/exp/bin/python benches/solver_experiments.py \\
         --deposit BENCH_OUT/runs/deposit-paper          # exports, then solves
     ... --problem problem.npz                           # a saved export
+    ... --only chain                                    # some cases alone
 """
 
 from __future__ import annotations
@@ -87,6 +91,33 @@ def sweep_rows(r, ip, ix, vx, diag, q, mu, rows):
         rn = max(r[n] - un / diag[n], 0.0)
         r[n] = rn
         r[t] = min(max(r[t] - ut / diag[t], -mu[a] * rn), mu[a] * rn)
+
+
+@nb.njit(cache=True)
+def block_gauss_seidel(r, ip, ix, vx, diag, q, mu, rows, max_passes, rel_change):
+    """Gauss-Seidel over the contacts `rows` alone, forward then backward,
+    until a pass changes no impulse by more than `rel_change` of the
+    block's largest (the block's own problem solved, the rest held fixed).
+    Returns the passes made."""
+    m = len(rows)
+    for k in range(max_passes):
+        biggest, change = 1e-300, 0.0
+        for j in range(m):
+            a = rows[j] if k % 2 == 0 else rows[m - 1 - j]
+            n, t = 2 * a, 2 * a + 1
+            un, ut = q[n], q[t]
+            for p in range(ip[n], ip[n + 1]):
+                un += vx[p] * r[ix[p]]
+            for p in range(ip[t], ip[t + 1]):
+                ut += vx[p] * r[ix[p]]
+            rn = max(r[n] - un / diag[n], 0.0)
+            rt = min(max(r[t] - ut / diag[t], -mu[a] * rn), mu[a] * rn)
+            change = max(change, abs(rn - r[n]) + abs(rt - r[t]))
+            biggest = max(biggest, rn)
+            r[n], r[t] = rn, rt
+        if change <= rel_change * biggest:
+            return k + 1
+    return max_passes
 
 
 class Problem:
@@ -244,6 +275,41 @@ def local_passes(above: float, passes: int, rings: int, energy_every: int = 0):
     return step
 
 
+def chain_blocks(above, rings, max_passes, energy_every=0, free=False, rel_change=1e-3):
+    """Block Gauss-Seidel along the loading chains (session 19): after each
+    sweep, the contacts whose change exceeds `above` times the mean (and
+    `rings` contacts around them) are solved as one block to convergence
+    (forward-backward passes until `rel_change`), the rest held. With
+    `free`, the block's work is not counted: the bound of an exact block
+    solve at no cost. With `energy_every`, the Petrov-Galerkin energy step
+    over the last two sweeps' increments as granstep makes it."""
+    w = pb.W
+    touching = (abs(w[0::2, :][:, 0::2]) + abs(w[1::2, :][:, 1::2])).tocsr()
+
+    def step(g, r, h):
+        dr = h["increments"][-1]
+        change = dr[0::2] ** 2 + dr[1::2] ** 2
+        chosen = change > above * change.mean()
+        for _ in range(rings):
+            chosen = (touching @ chosen.astype(float)) > 0
+        rows = np.nonzero(chosen)[0].astype(np.int64)
+        # Along a chain from the top: the rows in the order of height.
+        rows = rows[np.argsort(-pb.cp[rows, 1], kind="stable")]
+        passes = block_gauss_seidel(
+            r, w.indptr, w.indices, w.data, pb.diag, pb.q, pb.mu, rows, max_passes, rel_change
+        )
+        h.setdefault("work", 0.0)
+        h.setdefault("block_rows", []).append(len(rows))
+        if not free:
+            h["work"] += passes * len(rows) / len(pb.mu)
+        if energy_every and g % energy_every == 0:
+            r = pb.energy_step(r, np.array(h["increments"][-2:]).T)
+            h["work"] += 0.25
+        return r
+
+    return step
+
+
 def stress_cells(cell_diameters: float, every: int):
     def step(g, r, h):
         if g % every:
@@ -264,6 +330,7 @@ if __name__ == "__main__":
     src.add_argument("--deposit", type=Path, help="a bench deposit run to export from")
     src.add_argument("--problem", type=Path, help="an exported problem (.npz)")
     ap.add_argument("--save", type=Path, default=Path("collapse-problem.npz"))
+    ap.add_argument("--only", default="", help="the cases whose name contains this text")
     a = ap.parse_args()
     if a.deposit is not None:
         export(a.deposit, a.save)
@@ -285,7 +352,20 @@ if __name__ == "__main__":
         "local passes: 2 over > 10x mean and 1 ring": local_passes(10, 2, 1),
         "local passes (4, 3x, 2 rings) + PG energy every 4": local_passes(3, 4, 2, 4),
         "local passes (2, 10x, 1 ring) + PG energy every 4": local_passes(10, 2, 1, 4),
+        "PG energy step, 2 increments, every 5 (granstep's default)": increments(2, 5),
+        "chain blocks > 10x, 1 ring, exact, free (bound)": chain_blocks(10, 1, 2000, free=True),
+        "chain blocks > 3x, 2 rings, exact, free (bound)": chain_blocks(3, 2, 2000, free=True),
+        "chain blocks > 1x, 2 rings, exact, free (bound)": chain_blocks(1, 2, 2000, free=True),
+        "chain blocks > 10x, 1 ring, exact": chain_blocks(10, 1, 2000),
+        "chain blocks > 3x, 2 rings, exact": chain_blocks(3, 2, 2000),
+        "chain blocks > 3x, 2 rings, 20 passes": chain_blocks(3, 2, 20),
+        "chain blocks > 10x, 1 ring, exact + PG energy every 5": chain_blocks(10, 1, 2000, 5),
+        "chain blocks > 3x, 2 rings, exact + PG energy every 5": chain_blocks(3, 2, 2000, 5),
+        "chain blocks > 3x, 2 rings, exact, free + PG energy 5 (bound)": chain_blocks(
+            3, 2, 2000, 5, free=True
+        ),
     }
+    cases = {name: acc for name, acc in cases.items() if a.only in name}
     for name, acc in cases.items():
         found = solve(pb, acc)
         cells = "  ".join(f"{found.get(t, '-'):>7}" for t in TOLS)

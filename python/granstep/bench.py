@@ -1346,8 +1346,10 @@ def format_table(res: dict[str, Any]) -> str:
                     line += " (the 2-thread arithmetic on one thread)"
                 # The rounds' spread: on a shared host the speed of a core
                 # changes within seconds, and the median hides by how much.
+                # It is a median of ratios, so it need not be the ratio of
+                # the rows' median ms/step.
                 if r["threads"] == 2 and len(rounds) > 1:
-                    line += f" (rounds {min(rounds):.2f}-{max(rounds):.2f})"
+                    line += f" (the median of rounds {min(rounds):.2f}-{max(rounds):.2f})"
                 lines.append(line)
             if "speedup_same_arithmetic" in th:
                 bits = "the same bits" if th.get("same_bits") else "NOT the same bits"

@@ -160,7 +160,7 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     assert "core-to-core round trip 35-480 ns over the 3 rounds" in bench.format_table(fake)
     # The spread of the rounds' ratios beside their median.
     spread = {**quick_bench[1], "threads": {**th, "round_speedups": [1.31, 1.72, 1.5]}}
-    assert "(rounds 1.31-1.72)" in bench.format_table(spread)
+    assert "(the median of rounds 1.31-1.72)" in bench.format_table(spread)
 
 
 def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
