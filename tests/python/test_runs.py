@@ -122,6 +122,12 @@ def test_binary_refuses_bad_input_in_one_line_with_status_2(
     for args, said in (
         (["collapse", tmp_path, "--bond", "5", "--until", "0.01", "--out", out], "no run.json"),
         (["resume", tmp_path / "nope"], "it does not exist"),
+        # A missing config is the caller's path, not the machine: an OS
+        # error kept with its number (it was status 1).
+        (
+            ["deposit", "--config", tmp_path / "missing.toml", "--out", out],
+            "missing.toml: No such file",
+        ),
     ):
         r = subprocess.run([BINARY, *args], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and said in r.stderr, (args, r.stderr)

@@ -347,8 +347,12 @@ def test_missing_or_unreadable_checkpoint_is_an_os_error(tmp_path) -> None:
     assert "missing.ckpt" in str(info.value)
     with pytest.raises(OSError):
         Scene.load(tmp_path)  # a directory
-    with pytest.raises(OSError):
+    # A kernel write keeps the OS error's number and path: Python picks
+    # the subclass, as for its own calls (a plain OSError before).
+    with pytest.raises(FileNotFoundError) as info:
         Scene().save(tmp_path / "no" / "such" / "dir" / "x.ckpt")
+    assert info.value.filename.endswith("x.ckpt"), info.value.filename
+    assert "(os error" not in str(info.value)
 
 
 def test_a_good_checkpoint_still_loads(checkpoint_bytes: bytes, tmp_path) -> None:

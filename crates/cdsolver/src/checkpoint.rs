@@ -134,10 +134,9 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<Checkpoint> {
 /// renamed over it, the directory fsynced; on an error the temp file is
 /// removed and `path` left as it was).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    crate::recording::write_atomic(path, |f| f.write_all(bytes)).map_err(|e| match e {
-        crate::recording::RecordError::Io { path, source } => CdError::io(&path, source),
-        other => other.into(),
-    })
+    Ok(crate::recording::write_atomic(path, |f| {
+        f.write_all(bytes)
+    })?)
 }
 
 /// Saves a checkpoint atomically.

@@ -56,13 +56,19 @@ pub enum CdError {
     /// A configuration could not be parsed.
     #[error("config: {0}")]
     Config(String),
-    /// An I/O error, with the path it concerns.
+    /// An I/O error, with the path it concerns and the OS error number
+    /// (so that a caller can tell a missing file from a full disk).
     #[error("{path}: {reason}")]
-    Io { path: String, reason: String },
+    Io {
+        path: String,
+        reason: String,
+        errno: Option<i32>,
+    },
     /// A scenario did not reach its goal (a deposit that never came to rest).
     #[error("{0}")]
     Scenario(String),
-    /// A run file could not be written or read (the message names the file).
+    /// A run file could not be written or read (the message names the
+    /// file); an OS call's failure is [`CdError::Io`] instead.
     #[error("{0}")]
     Record(String),
     /// The run was interrupted (Ctrl-C); its checkpoint was written.
@@ -85,10 +91,19 @@ impl CdError {
     }
 
     /// An I/O error on `path`.
-    pub fn io(path: &std::path::Path, err: impl std::fmt::Display) -> Self {
+    pub fn io(path: &std::path::Path, err: std::io::Error) -> Self {
         CdError::Io {
             path: path.display().to_string(),
             reason: err.to_string(),
+            errno: err.raw_os_error(),
+        }
+    }
+
+    /// The OS error number of an I/O failure, if this is one.
+    pub fn os_errno(&self) -> Option<i32> {
+        match self {
+            CdError::Io { errno, .. } => *errno,
+            _ => None,
         }
     }
 }

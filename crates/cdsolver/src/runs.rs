@@ -31,8 +31,13 @@ use crate::world::{StepReport, World};
 pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
 
 impl From<RecordError> for CdError {
+    /// An OS call's failure keeps its path and error number ([`CdError::Io`]);
+    /// the rest (a corrupt file, a wrong column) is [`CdError::Record`].
     fn from(e: RecordError) -> Self {
-        CdError::Record(e.to_string())
+        match e {
+            RecordError::Io { path, source } => CdError::io(&path, source),
+            other => CdError::Record(other.to_string()),
+        }
     }
 }
 

@@ -253,3 +253,29 @@ fn a_path_that_is_no_run_directory_is_refused_by_name() {
         assert!(text.contains("`out`") && text.contains(&said), "{text}");
     }
 }
+
+#[test]
+fn an_os_failure_keeps_its_path_and_error_number() {
+    use cdsolver::recording::RecordError;
+    use cdsolver::CdError;
+    // ENOSPC (28) on a frame part: the number survives the conversion, so
+    // that the CLIs and Python can tell a full disk from a missing path.
+    let full: CdError = RecordError::Io {
+        path: "/runs/b0/frames/part-00003.parquet".into(),
+        source: std::io::Error::from_raw_os_error(28),
+    }
+    .into();
+    assert_eq!(full.os_errno(), Some(28));
+    assert!(
+        full.to_string()
+            .starts_with("/runs/b0/frames/part-00003.parquet: "),
+        "{full}"
+    );
+    let corrupt: CdError = RecordError::MissingColumn {
+        path: "/runs/b0/grains.parquet".into(),
+        column: "radius",
+    }
+    .into();
+    assert_eq!(corrupt.os_errno(), None);
+    assert!(corrupt.to_string().contains("radius"), "{corrupt}");
+}

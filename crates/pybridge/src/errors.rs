@@ -5,7 +5,8 @@
 //! Mapping: every error about what the user gave (a parameter, an index, a
 //! configuration, a checkpoint file's content) is a `ValueError` carrying the
 //! kernel's message, which names the field and the value; an I/O failure
-//! (and a run file that cannot be written or read) is an `OSError`; a state
+//! (and a run file that cannot be written or read) is an `OSError`, of the
+//! subclass its OS error number picks (`FileNotFoundError`, ...); a state
 //! that went non-finite, or a scenario that missed its goal, is a
 //! `RuntimeError`; a run interrupted by Ctrl-C is a `KeyboardInterrupt`.
 //!
@@ -35,6 +36,13 @@ pub fn kernel_error(e: CdError) -> PyErr {
         | CdError::InitialWallOverlap { .. }
         | CdError::Config(_)
         | CdError::Checkpoint { .. } => PyValueError::new_err(msg),
+        // With the OS error number Python picks the subclass
+        // (FileNotFoundError, PermissionError, ...), as for its own calls.
+        CdError::Io {
+            path,
+            reason,
+            errno: Some(errno),
+        } => PyOSError::new_err((errno, without_errno_suffix(&reason, errno), path)),
         CdError::Io { .. } | CdError::Record(_) => PyOSError::new_err(msg),
         CdError::NonFinite { .. } | CdError::Scenario(_) => PyRuntimeError::new_err(msg),
         CdError::Interrupted { .. } => PyKeyboardInterrupt::new_err(msg),
@@ -58,16 +66,15 @@ pub fn os_error(path: &std::path::Path, e: &std::io::Error) -> PyErr {
     let path = path.display().to_string();
     match e.raw_os_error() {
         Some(errno) => {
-            // io::Error's Display appends " (os error N)"; Python shows the errno itself.
-            let reason = e.to_string();
-            let reason = reason
-                .strip_suffix(&format!(" (os error {errno})"))
-                .unwrap_or(&reason)
-                .to_string();
-            PyOSError::new_err((errno, reason, path))
+            PyOSError::new_err((errno, without_errno_suffix(&e.to_string(), errno), path))
         }
         None => PyOSError::new_err(format!("{path}: {e}")),
     }
+}
+
+/// io::Error's Display appends " (os error N)"; Python shows the errno itself.
+fn without_errno_suffix(text: &str, errno: i32) -> String {
+    text.replace(&format!(" (os error {errno})"), "")
 }
 
 /// `ValueError` in the kernel's wording: ``invalid value for `field`: value (expected)``.

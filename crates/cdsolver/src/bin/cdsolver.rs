@@ -8,8 +8,9 @@
 //! Ctrl-C writes a checkpoint, marks the run "interrupted" and exits with
 //! status 130; `--resume` (or `resume`) continues it. Bad input (a value
 //! out of its domain, a bad config, a path that is no run directory) exits
-//! 2 with one line naming the field and the value; other errors (a file
-//! that cannot be written, a non-finite state) exit 1.
+//! 2 with one line naming the field and the value, and so does a path that
+//! is missing, in the way or not permitted; other errors (a full disk, an
+//! I/O error, a non-finite state) exit 1.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -281,7 +282,7 @@ fn main() -> ExitCode {
             ExitCode::from(130)
         }
         // Bad input exits 2, as clap's own usage errors and the Python CLI do.
-        Err(e @ (CdError::InvalidParameter { .. } | CdError::Config(_))) => {
+        Err(e) if is_bad_input(&e) => {
             eprintln!("error: {e}");
             ExitCode::from(2)
         }
@@ -289,6 +290,26 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// Whether an error is the caller's input: a value out of its domain, a bad
+/// config, or a path that is missing, in the way or refused (the OS errors
+/// the Python CLI also exits 2 for). A full disk or an I/O error is not.
+fn is_bad_input(e: &CdError) -> bool {
+    use std::io::ErrorKind;
+    match e {
+        CdError::InvalidParameter { .. } | CdError::Config(_) => true,
+        _ => e.os_errno().is_some_and(|errno| {
+            matches!(
+                std::io::Error::from_raw_os_error(errno).kind(),
+                ErrorKind::NotFound
+                    | ErrorKind::AlreadyExists
+                    | ErrorKind::NotADirectory
+                    | ErrorKind::IsADirectory
+                    | ErrorKind::PermissionDenied
+            )
+        }),
     }
 }
 
