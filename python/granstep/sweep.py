@@ -31,6 +31,7 @@ import contextlib
 import json
 import multiprocessing as mp
 import os
+import re
 import shutil
 import sys
 import time
@@ -817,13 +818,17 @@ def _finished_line(res: dict[str, Any]) -> str:
     return text
 
 
+_REASON_SPLIT = re.compile(r"; (?=\w+: )")
+
+
 def _why_no_angle(metrics: dict[str, Any]) -> str:
     """A run line's reason for a missing angle: standing, or why the fit is missing."""
     if metrics.get("failed") is False:
         return "standing: no failure"
-    reasons = dict(
-        part.split(": ", 1) for part in (metrics.get("missing") or "").split("; ") if ": " in part
-    )
+    # The row keeps the reasons as FailureMetrics.missing_text, "name: reason;
+    # ...": split only before a "name: " so that a reason may hold "; ".
+    text = metrics.get("missing") or ""
+    reasons = dict(part.split(": ", 1) for part in _REASON_SPLIT.split(text) if ": " in part)
     return reasons.get("fit") or reasons.get("failure") or "no band fit"
 
 

@@ -379,6 +379,12 @@ def test_a_run_line_says_why_a_run_has_no_angle() -> None:
     assert line.endswith("alpha = - (only 2 band grains at t80 (need 3))"), line
     line = _finished_line({**base, "metrics": {"alpha_deg": 52.2, "failed": True, "missing": ""}})
     assert line.endswith("alpha = 52.2 deg"), line
+    # A reason may hold "; " (a fit's error text): the row's joined reasons
+    # split only before the next "name: ".
+    joined = "t90: t90 missing; fit: singular fit; band grains collinear"  # missing_text's form
+    metrics = {"alpha_deg": None, "failed": True, "missing": joined}
+    line = _finished_line({**base, "metrics": metrics})
+    assert line.endswith("alpha = - (singular fit; band grains collinear)"), line
 
 
 def test_a_sweep_whose_deposit_cannot_be_made_exits_1_and_keeps_its_collapses_pending(
