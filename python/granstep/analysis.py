@@ -24,7 +24,6 @@ dropped, so a 77-run ensemble never has to sit in memory.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -35,7 +34,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from granstep._validate import is_integer
+from granstep._validate import is_integer, read_run_meta
 
 G = 9.81
 DISPLACEMENTS = ("path", "net")
@@ -166,7 +165,7 @@ def open_run_dir(path: str | os.PathLike[str]) -> RunData:
     meta_file = root / "run.json"
     if not meta_file.is_file():
         raise ValueError(f"path: {str(root)!r} has no run.json")
-    meta = json.loads(meta_file.read_text())
+    meta = read_run_meta(root)
     meta.setdefault("path", str(root))
     parts = sorted((root / "frames").glob("part-*.parquet"))
     if not parts:

@@ -17,7 +17,7 @@ from typing import Any
 
 import polars as pl
 
-from granstep._validate import is_integer, is_number, why_not_a_dir
+from granstep._validate import is_integer, is_number, read_run_meta, why_not_a_dir
 from granstep.config import StepConfig
 
 __all__ = ["Run", "deposit", "collapse", "resume", "open_run"]
@@ -39,14 +39,7 @@ class Run:
         if not meta_path.is_file():
             why = why_not_a_dir(self.path) or "no run.json"
             raise FileNotFoundError(f"{self.path} is not a run directory ({why})")
-        try:
-            self.meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
-        except OSError as e:
-            raise ValueError(f"{meta_path}: cannot be read ({e.strerror or e})") from None
-        if not isinstance(self.meta, dict):
-            raise ValueError(f"{meta_path}: not a granstep run description (not a JSON object)")
+        self.meta: dict[str, Any] = read_run_meta(self.path)
 
     def __repr__(self) -> str:
         m = self.meta

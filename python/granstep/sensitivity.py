@@ -20,7 +20,6 @@ thresholds around 0.2 d where both hold.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from collections.abc import Iterable, Sequence
@@ -31,7 +30,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis
-from granstep._validate import OUT_DIR_HELP
+from granstep._validate import OUT_DIR_HELP, run_meta_or_none
 from granstep.analysis import write_parquet_atomic
 
 __all__ = [
@@ -320,7 +319,7 @@ def find_runs(paths: Sequence[PathLike]) -> list[Path]:
         else:
             # A sweep's runs: those without a readable run.json were never
             # finished (as granstep.sweep.complete_collapses reads them).
-            metas = [(c, _read_meta(c / "run.json")) for c in sorted(p.glob("runs/*"))]
+            metas = [(c, run_meta_or_none(c)) for c in sorted(p.glob("runs/*"))]
         for c, meta in metas:
             if (
                 isinstance(meta, dict)
@@ -329,13 +328,6 @@ def find_runs(paths: Sequence[PathLike]) -> list[Path]:
             ):
                 found.append(c)
     return found
-
-
-def _read_meta(path: Path) -> object:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
 
 
 def statement(rob: pl.DataFrame, ref_r_th: float = 0.2) -> str:

@@ -43,7 +43,7 @@ from typing import Any
 
 import polars as pl
 
-from granstep._validate import is_integer, is_number
+from granstep._validate import is_integer, is_number, read_run_meta, run_meta_or_none
 from granstep.analysis import write_parquet_atomic
 from granstep.atomic import remove_stale_temps, write_text_atomic
 from granstep.config import StepConfig, toml_dumps
@@ -449,11 +449,8 @@ def exclusive(root: Path) -> Iterator[None]:
 
 def _read_status(path: Path) -> str | None:
     """The run.json status of ``path`` (None without a readable run.json)."""
-    try:
-        meta = json.loads((path / "run.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return str(meta.get("status")) if isinstance(meta, dict) else None
+    meta = run_meta_or_none(path)
+    return None if meta is None else str(meta.get("status"))
 
 
 def _ensure_run(path: Path, start: Callable[[], Any]) -> tuple[Any, str]:
@@ -544,7 +541,7 @@ def collapse_task(
     from granstep import analysis, runs
 
     path = Path(out)
-    seed = int(json.loads((Path(dep) / "run.json").read_text())["seed"])
+    seed = int(read_run_meta(Path(dep))["seed"])
     res = _result("collapse", seed, bond, path)
     try:
 

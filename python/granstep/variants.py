@@ -26,7 +26,7 @@ from typing import Any
 import polars as pl
 
 from granstep import analysis
-from granstep._validate import OUT_DIR_HELP
+from granstep._validate import OUT_DIR_HELP, run_meta_or_none
 from granstep.analysis import write_parquet_atomic
 
 __all__ = ["METRICS", "compare_solver", "main"]
@@ -98,11 +98,7 @@ def compare_solver(
             ref_dir = root / ref_row["path"]
             dep = deposit_dir(root, seed)
             var_dir = out_root / "runs" / name / run_name(bond, seed)
-            meta = (
-                json.loads((var_dir / "run.json").read_text())
-                if (var_dir / "run.json").is_file()
-                else {}
-            )
+            meta = run_meta_or_none(var_dir) or {}
             if meta.get("status") == "complete":
                 run = runs.open_run(var_dir)
             elif meta:

@@ -513,6 +513,12 @@ def test_open_run_dir_reads_the_run_format(step, tmp_path):
     assert failure(run).as_row()["alpha_deg"] == failure(step).alpha_deg
     with pytest.raises(ValueError, match="run.json"):
         analysis.open_run_dir(tmp_path)
+    # A damaged run.json is a ValueError naming the file, whatever the
+    # damage (a JSON array raised AttributeError, bad bytes a bare decode error).
+    for damage in (b"[]", b"\xff\xfe", b"{"):
+        (root / "run.json").write_bytes(damage)
+        with pytest.raises(ValueError, match=r"run0/run.json: not"):
+            analysis.open_run_dir(root)
 
 
 def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):

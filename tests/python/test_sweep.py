@@ -501,6 +501,9 @@ def test_a_rerun_resumes_unfinished_runs_and_restarts_half_made_ones(tmp_path: P
     shutil.rmtree(half)
     (half / "frames").mkdir(parents=True)
     (half / "frames" / "part-00000.parquet").write_bytes(b"PAR1 half")
+    # A run.json that is not even text counts as none (it crashed the
+    # sweep with a UnicodeDecodeError before).
+    (half / "run.json").write_bytes(b"\xff\xfe")
     before = SweepState.plan(sw, out.resolve()).catalog()
     assert dict(zip(before["name"], before["status"], strict=True)) == {
         "s0": "complete",
