@@ -6,11 +6,9 @@ neither check accepts one. Each caller raises its own error, naming its field.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
-from typing import Any
 
 
 def is_integer(value: object, minimum: int | None = None) -> bool:
@@ -33,33 +31,6 @@ def why_not_a_dir(path: Path) -> str | None:
     if path.is_dir():
         return None
     return "it is a file" if path.exists() else "it does not exist"
-
-
-def read_run_meta(run_dir: Path) -> dict[str, Any]:
-    """A run directory's run.json as a dict; a file that is not valid JSON,
-    not an object, or unreadable is a ValueError naming the file. The
-    caller checks that run.json exists (its error says what it needs)."""
-    meta_path = run_dir / "run.json"
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
-    except OSError as e:
-        raise ValueError(f"{meta_path}: cannot be read ({e.strerror or e})") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{meta_path}: not a granstep run description (not a JSON object)")
-    return meta
-
-
-def run_meta_or_none(run_dir: Path) -> dict[str, Any] | None:
-    """run.json as a dict, or None where there is no readable one (a run
-    directory killed while being made, before its run.json was written)."""
-    if not (run_dir / "run.json").is_file():
-        return None
-    try:
-        return read_run_meta(run_dir)
-    except ValueError:
-        return None
 
 
 #: The help of every command's output directory (see :func:`check_out_path`).

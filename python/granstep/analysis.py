@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from granstep._validate import is_integer, read_run_meta
+from granstep._run_files import read_parquet, read_run_meta, scan_parquet_parts
+from granstep._validate import is_integer
 
 G = 9.81
 DISPLACEMENTS = ("path", "net")
@@ -170,9 +171,9 @@ def open_run_dir(path: str | os.PathLike[str]) -> RunData:
     parts = sorted((root / "frames").glob("part-*.parquet"))
     if not parts:
         raise ValueError(f"path: {str(root)!r} has no frames/part-*.parquet")
-    frames = pl.scan_parquet([str(p) for p in parts])
+    frames = scan_parquet_parts(parts)
     grains_file = root / "grains.parquet"
-    grains = pl.read_parquet(grains_file) if grains_file.is_file() else None
+    grains = read_parquet(grains_file) if grains_file.is_file() else None
     return RunData(frames=frames, meta=meta, grains=grains)
 
 

@@ -26,6 +26,8 @@ from typing import Any
 
 import polars as pl
 
+from granstep._run_files import scan_parquet_parts
+
 __all__ = ["SweepComparison", "add_compare_parser", "compare_sweeps"]
 
 #: Catalog columns that differ between identical computations.
@@ -127,7 +129,7 @@ def _largest_difference(x: pl.Series, y: pl.Series) -> float | None:
 
 def _frames(run_dir: Path) -> pl.DataFrame:
     parts = sorted((run_dir / "frames").glob("part-*.parquet"))
-    return pl.read_parquet(parts).sort("frame", "id") if parts else pl.DataFrame()
+    return scan_parquet_parts(parts).collect().sort("frame", "id") if parts else pl.DataFrame()
 
 
 def _frames_match(

@@ -37,6 +37,7 @@ import polars as pl
 
 from granstep import analysis, model
 from granstep._format import value_pm
+from granstep._run_files import read_parquet
 from granstep._validate import is_integer
 from granstep.atomic import remove_stale_temps
 from granstep.sweep import (
@@ -432,9 +433,7 @@ def reproduce(
 
     t = time.perf_counter()
     metrics_path = root / METRICS_FILE
-    metrics = (
-        analysis.in_run_order(pl.read_parquet(metrics_path)) if metrics_path.is_file() else None
-    )
+    metrics = analysis.in_run_order(read_parquet(metrics_path)) if metrics_path.is_file() else None
     summary = analysis.bond_summary(metrics) if metrics is not None else None
     H_over_d = _height_in_d(deps)
     fits = (
@@ -497,7 +496,7 @@ def sweep_height_in_d(root: PathLike) -> float | None:
     path = Path(root) / CATALOG_FILE
     if not path.is_file():
         return None
-    catalog = pl.read_parquet(path)
+    catalog = read_parquet(path)
     return _height_in_d(catalog.filter(pl.col("kind") == "deposit"))
 
 

@@ -17,7 +17,8 @@ from typing import Any
 
 import polars as pl
 
-from granstep._validate import is_integer, is_number, read_run_meta, why_not_a_dir
+from granstep._run_files import read_parquet, read_run_meta, scan_parquet_parts
+from granstep._validate import is_integer, is_number, why_not_a_dir
 from granstep.config import StepConfig
 
 __all__ = ["Run", "deposit", "collapse", "resume", "open_run"]
@@ -54,17 +55,17 @@ class Run:
         parts = sorted((self.path / "frames").glob("part-*.parquet"))
         if not parts:
             raise FileNotFoundError(f"{self.path}: no frames recorded")
-        return pl.scan_parquet(parts)
+        return scan_parquet_parts(parts)
 
     @property
     def grains(self) -> pl.DataFrame:
         """One row per grain: id, radius, mass, fixed."""
-        return pl.read_parquet(self.path / "grains.parquet")
+        return read_parquet(self.path / "grains.parquet")
 
     @property
     def steps(self) -> pl.DataFrame:
         """One row per time step: step, t, contacts, iterations, residual, max_overlap_d, ..."""
-        return pl.read_parquet(self.path / "steps.parquet")
+        return read_parquet(self.path / "steps.parquet")
 
     @property
     def status(self) -> str:

@@ -30,7 +30,8 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis
-from granstep._validate import OUT_DIR_HELP, run_meta_or_none
+from granstep._run_files import run_meta_or_none
+from granstep._validate import OUT_DIR_HELP
 from granstep.analysis import write_parquet_atomic
 
 __all__ = [

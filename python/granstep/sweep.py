@@ -43,7 +43,8 @@ from typing import Any
 
 import polars as pl
 
-from granstep._validate import is_integer, is_number, read_run_meta, run_meta_or_none
+from granstep._run_files import read_parquet, read_run_meta, run_meta_or_none
+from granstep._validate import is_integer, is_number
 from granstep.analysis import write_parquet_atomic
 from granstep.atomic import remove_stale_temps, write_text_atomic
 from granstep.config import StepConfig, toml_dumps
@@ -1019,7 +1020,7 @@ def load_catalog(out: PathLike) -> pl.DataFrame:
     path = Path(out) / CATALOG_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{out} is not a sweep directory (no {CATALOG_FILE})")
-    return pl.read_parquet(path)
+    return read_parquet(path)
 
 
 def complete_collapses(out: PathLike) -> list[Any]:

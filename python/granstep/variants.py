@@ -26,7 +26,8 @@ from typing import Any
 import polars as pl
 
 from granstep import analysis
-from granstep._validate import OUT_DIR_HELP, run_meta_or_none
+from granstep._run_files import read_parquet, run_meta_or_none
+from granstep._validate import OUT_DIR_HELP
 from granstep.analysis import write_parquet_atomic
 
 __all__ = ["METRICS", "compare_solver", "main"]
@@ -49,7 +50,7 @@ def _parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
 
 
 def _mean_iterations(run_dir: Path) -> float:
-    steps = pl.read_parquet(run_dir / "steps.parquet", columns=["iterations"])
+    steps = read_parquet(run_dir / "steps.parquet", columns=["iterations"])
     return float(steps["iterations"].mean())  # type: ignore[arg-type]
 
 

@@ -521,6 +521,27 @@ def test_open_run_dir_reads_the_run_format(step, tmp_path):
             analysis.open_run_dir(root)
 
 
+def test_a_damaged_run_file_is_an_error_naming_it(step, tmp_path, capsys):
+    """A frame part or grains.parquet cut short is a ValueError naming the
+    file (a polars ComputeError traceback, naming no file, before), through
+    the analysis's reader, granstep.runs.Run and the CLI (one line, status 2)."""
+    import granstep.runs
+    from granstep.cli import main
+
+    root = write_run_dir(step, tmp_path / "run0")
+    part = root / "frames" / "part-001.parquet"
+    part.write_bytes(part.read_bytes()[:-100])  # a copy cut short: no footer
+    for read in (analysis.open_run_dir, lambda p: granstep.runs.Run(p).frames):
+        with pytest.raises(ValueError, match=r"part-001.parquet is not a readable Parquet file"):
+            read(root)
+    assert main(["analyze", str(root), "--out", str(tmp_path / "m.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "part-001.parquet is not a readable" in err, err
+    (root / "grains.parquet").write_bytes(b"PAR1")
+    with pytest.raises(ValueError, match=r"grains.parquet is not a readable Parquet file"):
+        granstep.runs.Run(root).grains
+
+
 def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):
     dirs = [str(write_run_dir(r, tmp_path / f"r{i}")) for i, r in enumerate(ensemble[:2])]
     out = tmp_path / "out" / "metrics.parquet"

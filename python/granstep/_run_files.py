@@ -1,0 +1,70 @@
+"""A run directory's files, read with errors that name the file.
+
+run.json and the Parquet files of the run format (docs/run-format.md) are
+written atomically by the kernel, so a damaged one was damaged outside
+granstep (a copy cut short, a foreign file). Reading one is then a
+ValueError naming the file and the damage, as the kernel's own readers
+say it (``RecordError::Corrupt``), never a polars traceback.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+
+def read_run_meta(run_dir: Path) -> dict[str, Any]:
+    """A run directory's run.json as a dict; a file that is not valid JSON,
+    not an object, or unreadable is a ValueError naming the file. The
+    caller checks that run.json exists (its error says what it needs)."""
+    meta_path = run_dir / "run.json"
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
+    except OSError as e:
+        raise ValueError(f"{meta_path}: cannot be read ({e.strerror or e})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{meta_path}: not a granstep run description (not a JSON object)")
+    return meta
+
+
+def run_meta_or_none(run_dir: Path) -> dict[str, Any] | None:
+    """run.json as a dict, or None where there is no readable one (a run
+    directory killed while being made, before its run.json was written)."""
+    if not (run_dir / "run.json").is_file():
+        return None
+    try:
+        return read_run_meta(run_dir)
+    except ValueError:
+        return None
+
+
+def read_parquet(path: Path, **options: Any) -> pl.DataFrame:
+    """``pl.read_parquet(path, **options)``; an unreadable file is a ValueError
+    naming it."""
+    try:
+        return pl.read_parquet(path, **options)
+    except pl.exceptions.PolarsError as e:
+        raise ValueError(_not_readable(path, e)) from None
+
+
+def scan_parquet_parts(parts: Sequence[Path]) -> pl.LazyFrame:
+    """The parts as one LazyFrame, each part's footer read first: a part cut
+    short or not Parquet is a ValueError naming it, here rather than at a
+    later ``collect`` that would not say which part."""
+    for part in parts:
+        try:
+            pl.read_parquet_schema(part)
+        except pl.exceptions.PolarsError as e:
+            raise ValueError(_not_readable(part, e)) from None
+    return pl.scan_parquet(list(parts))
+
+
+def _not_readable(path: Path, e: Exception) -> str:
+    reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return f"{path} is not a readable Parquet file (corrupt or truncated): {reason}"
