@@ -539,7 +539,7 @@ def test_a_damaged_run_file_is_an_error_naming_it(step, tmp_path, capsys):
     assert err.count("\n") == 1 and "part-001.parquet is not a readable" in err, err
     (root / "grains.parquet").write_bytes(b"PAR1")
     with pytest.raises(ValueError, match=r"grains.parquet is not a readable Parquet file"):
-        granstep.runs.Run(root).grains
+        _ = granstep.runs.Run(root).grains
 
 
 def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):
