@@ -9,6 +9,7 @@ say it (``RecordError::Corrupt``), never a polars traceback.
 
 from __future__ import annotations
 
+import errno
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -46,22 +47,35 @@ def run_meta_or_none(run_dir: Path) -> dict[str, Any] | None:
 
 def read_parquet(path: Path, **options: Any) -> pl.DataFrame:
     """``pl.read_parquet(path, **options)``; an unreadable file is a ValueError
-    naming it."""
+    naming it, a missing one a FileNotFoundError naming it."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(errno.ENOENT, "no such file", str(path))
     try:
         return pl.read_parquet(path, **options)
     except pl.exceptions.PolarsError as e:
         raise ValueError(_not_readable(path, e)) from None
 
 
-def scan_parquet_parts(parts: Sequence[Path]) -> pl.LazyFrame:
+#: The columns of a frame part (docs/run-format.md), as the kernel writes them.
+FRAME_COLUMNS = ("frame", "t", "id", "x", "y", "theta", "vx", "vy", "omega")
+
+
+def scan_parquet_parts(parts: Sequence[Path], require: Sequence[str] = ()) -> pl.LazyFrame:
     """The parts as one LazyFrame, each part's footer read first: a part cut
-    short or not Parquet is a ValueError naming it, here rather than at a
-    later ``collect`` that would not say which part."""
+    short or not Parquet, or without one of the ``require`` columns, is a
+    ValueError naming it, here rather than at a later ``collect`` that would
+    not say which part."""
     for part in parts:
         try:
-            pl.read_parquet_schema(part)
+            names = pl.read_parquet_schema(part)
         except pl.exceptions.PolarsError as e:
             raise ValueError(_not_readable(part, e)) from None
+        absent = [c for c in require if c not in names]
+        if absent:
+            raise ValueError(
+                f"{part} has no column `{absent[0]}` (a frame part of the run format has "
+                f"{', '.join(require)})"
+            )
     return pl.scan_parquet(list(parts))
 
 

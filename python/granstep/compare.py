@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -226,7 +227,8 @@ def _handler(args: argparse.Namespace) -> int:
     try:
         result = compare_sweeps(args.a, args.b, frames=args.frames, rtol=args.rtol, atol=args.atol)
     except ValueError as e:
-        print(f"granstep compare: {e}")
+        # As every other command says it (cli.main): one line on stderr.
+        print(f"error: {e}", file=sys.stderr)
         return 2
     print(result.text())
     return 0 if result.identical else 1

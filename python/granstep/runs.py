@@ -17,7 +17,7 @@ from typing import Any
 
 import polars as pl
 
-from granstep._run_files import read_parquet, read_run_meta, scan_parquet_parts
+from granstep._run_files import FRAME_COLUMNS, read_parquet, read_run_meta, scan_parquet_parts
 from granstep._validate import is_integer, is_number, why_not_a_dir
 from granstep.config import StepConfig
 
@@ -55,7 +55,7 @@ class Run:
         parts = sorted((self.path / "frames").glob("part-*.parquet"))
         if not parts:
             raise FileNotFoundError(f"{self.path}: no frames recorded")
-        return scan_parquet_parts(parts)
+        return scan_parquet_parts(parts, require=FRAME_COLUMNS)
 
     @property
     def grains(self) -> pl.DataFrame:

@@ -540,6 +540,15 @@ def test_a_damaged_run_file_is_an_error_naming_it(step, tmp_path, capsys):
     (root / "grains.parquet").write_bytes(b"PAR1")
     with pytest.raises(ValueError, match=r"grains.parquet is not a readable Parquet file"):
         _ = granstep.runs.Run(root).grains
+    (root / "grains.parquet").unlink()
+    with pytest.raises(FileNotFoundError, match=r"grains.parquet"):
+        _ = granstep.runs.Run(root).grains
+    # A foreign Parquet file among the parts: named with the column it lacks
+    # (`granstep vtk` raised polars' ColumnNotFoundError, a traceback).
+    pl.DataFrame({"a": [1]}).write_parquet(part)
+    assert main(["vtk", str(root), "--out", str(tmp_path / "vtk")]) == 2
+    err = capsys.readouterr().err
+    assert "part-001.parquet has no column `frame`" in err and err.count("\n") == 1, err
 
 
 def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):

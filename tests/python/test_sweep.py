@@ -197,7 +197,12 @@ def test_compare_with_a_tolerance(local_sweep: Path, tmp_path: Path) -> None:
     )
     assert out.returncode == 0, out.stdout + out.stderr
     out = subprocess.run([*cli, "--atol", "nan"], capture_output=True, text=True)
-    assert out.returncode == 2 and "atol: nan" in out.stdout
+    # Bad input on one stderr line, as every other command says it.
+    assert out.returncode == 2 and out.stderr.startswith("error: ") and "atol: nan" in out.stderr
+    (other / "catalog.parquet").write_bytes(b"PAR1")  # a copy cut short
+    out = subprocess.run(cli, capture_output=True, text=True)
+    assert out.returncode == 2 and out.stdout == "", out.stdout
+    assert "copy/catalog.parquet is not a readable Parquet file" in out.stderr, out.stderr
 
 
 def test_rerun_skips_complete_runs(local_sweep: Path) -> None:
