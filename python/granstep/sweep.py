@@ -1020,7 +1020,12 @@ def load_catalog(out: PathLike) -> pl.DataFrame:
     path = Path(out) / CATALOG_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{out} is not a sweep directory (no {CATALOG_FILE})")
-    return read_parquet(path)
+    catalog = read_parquet(path)
+    # Every release's catalog has these (later ones add metric columns).
+    for column in ("kind", "name", "seed", "bond", "status", "path"):
+        if column not in catalog.columns:
+            raise ValueError(f"{path} has no column `{column}` (not a granstep sweep catalog)")
+    return catalog
 
 
 def complete_collapses(out: PathLike) -> list[Any]:
