@@ -169,7 +169,9 @@ def compare_sweeps(
     from granstep.sweep import load_catalog
 
     rtol, atol = _check_tolerance("rtol", rtol), _check_tolerance("atol", atol)
-    ca, cb = load_catalog(a), load_catalog(b)
+    # The runs' names (and their paths for the frames) are all compare needs.
+    need = ("name", "path") if frames else ("name",)
+    ca, cb = load_catalog(a, require=need), load_catalog(b, require=need)
     names_a, names_b = set(ca["name"]), set(cb["name"])
     common = [c for c in ca.columns if c in cb.columns and c not in UNCOMPARED and c != "name"]
     joined = ca.select("name", *common).join(

@@ -1015,14 +1015,16 @@ def _recover(
         submit(t)
 
 
-def load_catalog(out: PathLike) -> pl.DataFrame:
-    """Read ``out/catalog.parquet``."""
+def load_catalog(
+    out: PathLike, require: Sequence[str] = ("kind", "name", "seed", "bond", "status", "path")
+) -> pl.DataFrame:
+    """Read ``out/catalog.parquet``; one without a ``require`` column (every
+    release's catalog has the default ones) is a ValueError naming it."""
     path = Path(out) / CATALOG_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{out} is not a sweep directory (no {CATALOG_FILE})")
     catalog = read_parquet(path)
-    # Every release's catalog has these (later ones add metric columns).
-    for column in ("kind", "name", "seed", "bond", "status", "path"):
+    for column in require:
         if column not in catalog.columns:
             raise ValueError(f"{path} has no column `{column}` (not a granstep sweep catalog)")
     return catalog
