@@ -60,12 +60,18 @@ def read_parquet(path: Path, **options: Any) -> pl.DataFrame:
 FRAME_COLUMNS = ("frame", "t", "id", "x", "y", "theta", "vx", "vy", "omega")
 
 
-def scan_parquet_parts(parts: Sequence[Path], require: Sequence[str] = ()) -> pl.LazyFrame:
+def scan_parquet_parts(
+    parts: Sequence[Path], require: Sequence[str] = (), checked: set[Path] | None = None
+) -> pl.LazyFrame:
     """The parts as one LazyFrame, each part's footer read first: a part cut
     short or not Parquet, or without one of the ``require`` columns, is a
     ValueError naming it, here rather than at a later ``collect`` that would
-    not say which part."""
+    not say which part. Parts in ``checked`` are not read again; the parts
+    that pass are added to it (a caller scanning a run frame by frame reads
+    each footer once)."""
     for part in parts:
+        if checked is not None and part in checked:
+            continue
         try:
             names = pl.read_parquet_schema(part)
         except pl.exceptions.PolarsError as e:
@@ -76,6 +82,8 @@ def scan_parquet_parts(parts: Sequence[Path], require: Sequence[str] = ()) -> pl
                 f"{part} has no column `{absent[0]}` (a frame part of the run format has "
                 f"{', '.join(require)})"
             )
+        if checked is not None:
+            checked.add(part)
     return pl.scan_parquet(list(parts))
 
 

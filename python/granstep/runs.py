@@ -41,6 +41,8 @@ class Run:
             why = why_not_a_dir(self.path) or "no run.json"
             raise FileNotFoundError(f"{self.path} is not a run directory ({why})")
         self.meta: dict[str, Any] = read_run_meta(self.path)
+        # Frame parts whose footer was read (views scan the frames per frame).
+        self._checked_parts: set[Path] = set()
 
     def __repr__(self) -> str:
         m = self.meta
@@ -55,7 +57,7 @@ class Run:
         parts = sorted((self.path / "frames").glob("part-*.parquet"))
         if not parts:
             raise FileNotFoundError(f"{self.path}: no frames recorded")
-        return scan_parquet_parts(parts, require=FRAME_COLUMNS)
+        return scan_parquet_parts(parts, require=FRAME_COLUMNS, checked=self._checked_parts)
 
     @property
     def grains(self) -> pl.DataFrame:

@@ -551,6 +551,19 @@ def test_a_damaged_run_file_is_an_error_naming_it(step, tmp_path, capsys):
     assert "part-001.parquet has no column `frame`" in err and err.count("\n") == 1, err
 
 
+def test_a_runs_frame_parts_are_checked_once(step, tmp_path, monkeypatch):
+    """`granstep vtk` and `animate` open the frames once per frame drawn:
+    each part's footer is read at the first, not at every one."""
+    import granstep.runs
+
+    run = granstep.runs.Run(write_run_dir(step, tmp_path / "run0"))
+    read, real = [], pl.read_parquet_schema
+    monkeypatch.setattr(pl, "read_parquet_schema", lambda p: read.append(p) or real(p))
+    for _ in range(3):
+        assert run.frames.select(pl.len()).collect().item() == step.frames.height
+    assert sorted(p.name for p in read) == ["part-000.parquet", "part-001.parquet"]
+
+
 def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):
     dirs = [str(write_run_dir(r, tmp_path / f"r{i}")) for i, r in enumerate(ensemble[:2])]
     out = tmp_path / "out" / "metrics.parquet"
