@@ -1054,7 +1054,7 @@ def _configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def _analyze_handler(args: argparse.Namespace) -> int:
-    runs = (_open_any(p) for p in args.run_dirs)
+    runs = [_open_any(p) for p in args.run_dirs]
     table = metrics_table(
         runs,
         r_th=args.r_th,
@@ -1064,7 +1064,15 @@ def _analyze_handler(args: argparse.Namespace) -> int:
     )
     out = write_parquet_atomic(table, args.out)
     n_missing = int((table["missing"] != "").sum())
-    print(f"analysed {table.height} run(s), {n_missing} with missing values -> {out}")
+    # A run still going, interrupted or failed is analysed up to its last
+    # frame: legitimate (watching a run), but the line says so.
+    unfinished = [
+        f"{p} ({r.meta.get('status')})"
+        for p, r in zip(args.run_dirs, runs, strict=True)
+        if r.meta.get("status", "complete") != "complete"
+    ]
+    note = f", {len(unfinished)} not complete: {', '.join(unfinished)}" if unfinished else ""
+    print(f"analysed {table.height} run(s), {n_missing} with missing values{note} -> {out}")
     return 0
 
 

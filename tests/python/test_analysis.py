@@ -575,6 +575,18 @@ def test_analyze_main_writes_metrics_atomically(ensemble, tmp_path):
     assert sorted(p.name for p in out.parent.iterdir()) == ["metrics.parquet"]
 
 
+def test_analyze_says_which_runs_are_not_complete(ensemble, tmp_path, capsys):
+    """An interrupted run is analysed up to its last frame, and the line says so."""
+    dirs = [write_run_dir(r, tmp_path / f"r{i}") for i, r in enumerate(ensemble[:2])]
+    meta = json.loads((dirs[1] / "run.json").read_text())
+    (dirs[1] / "run.json").write_text(json.dumps({**meta, "status": "interrupted"}))
+    out = tmp_path / "m.parquet"
+    assert analysis.analyze_main([*map(str, dirs), "--out", str(out)]) == 0
+    line = capsys.readouterr().out
+    assert f"1 not complete: {dirs[1]} (interrupted) -> " in line, line
+    assert str(dirs[0]) + " (" not in line
+
+
 class MethodRun:
     """A run object whose frames and grains are methods, and whose meta has H but no T."""
 
