@@ -58,11 +58,23 @@ class SweepComparison:
     #: adds columns): listed, not compared, so not a difference.
     columns_only_in_a: list[str] = field(default_factory=list)
     columns_only_in_b: list[str] = field(default_factory=list)
+    #: Runs the catalog has whose directory is not on disk ("A: name"): a
+    #: note when only the catalogs are compared.
+    runs_not_on_disk: list[str] = field(default_factory=list)
+    #: With frames: complete runs without a frame part on one side ("A:
+    #: name"); their frames cannot be compared, so the sweeps are not the same.
+    frames_missing: list[str] = field(default_factory=list)
 
     @property
     def identical(self) -> bool:
         """Nothing differs beyond the tolerance (bit for bit at the default)."""
-        return not (self.columns or self.only_in_a or self.only_in_b or self.frames_differ)
+        return not (
+            self.columns
+            or self.only_in_a
+            or self.only_in_b
+            or self.frames_differ
+            or self.frames_missing
+        )
 
     @property
     def exact(self) -> bool:
@@ -82,6 +94,16 @@ class SweepComparison:
             diff = self.max_abs_diff.get(col)
             by = f" (largest |difference| {diff:.3g})" if diff is not None else ""
             lines.append(f"column {col} differs in {len(names)} runs{by}: {names[:5]}")
+        if self.runs_not_on_disk:
+            lines.append(
+                f"note: {len(self.runs_not_on_disk)} runs of the catalogs are not on disk "
+                f"{self.runs_not_on_disk[:5]} (only their catalog rows were compared)"
+            )
+        if self.frames_missing:
+            lines.append(
+                f"frames missing for {len(self.frames_missing)} complete runs "
+                f"{self.frames_missing[:5]}: not compared"
+            )
         if self.frames_compared:
             lines.append(
                 f"frames of {self.frames_compared} runs compared: "
@@ -126,6 +148,17 @@ def _largest_difference(x: pl.Series, y: pl.Series) -> float | None:
         return None
     d = (x - y).abs().drop_nulls().drop_nans()
     return float(d.max()) if d.len() else 0.0
+
+
+def _complete(catalog: pl.DataFrame, name: str) -> bool:
+    """The catalog's status of run ``name`` is complete (so is a catalog without one)."""
+    if "status" not in catalog.columns:
+        return True
+    return catalog.filter(pl.col("name") == name)["status"].to_list() == ["complete"]
+
+
+def _has_frames(run_dir: Path) -> bool:
+    return any((run_dir / "frames").glob("part-*.parquet"))
 
 
 def _frames(run_dir: Path) -> pl.DataFrame:
@@ -194,10 +227,25 @@ def compare_sweeps(
         same = _matches(x, y, rtol, atol)
         if not same.all():
             out.columns[col] = joined.filter(~same)["name"].to_list()
+    for side, root, cat in (("A", a, ca), ("B", b, cb)):
+        if "path" in cat.columns:
+            out.runs_not_on_disk += [
+                f"{side}: {name}"
+                for name, path in zip(cat["name"], cat["path"], strict=True)
+                if not (Path(root) / path).is_dir()
+            ]
     if frames:
         pa = dict(zip(ca["name"], ca["path"], strict=True))
         pb = dict(zip(cb["name"], cb["path"], strict=True))
         for name in sorted(names_a & names_b):
+            missing = [
+                f"{side}: {name}"
+                for side, root, paths, cat in (("A", a, pa, ca), ("B", b, pb, cb))
+                if _complete(cat, name) and not _has_frames(Path(root) / paths[name])
+            ]
+            if missing:
+                out.frames_missing += missing
+                continue
             fa, fb = _frames(Path(a) / pa[name]), _frames(Path(b) / pb[name])
             out.frames_compared += 1
             if not _frames_match(fa, fb, rtol, atol, out.max_abs_diff):

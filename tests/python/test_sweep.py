@@ -628,6 +628,20 @@ def test_compare_catches_each_kind_of_difference(tmp_path: Path) -> None:
     assert res.frames_differ == ["b0-s0", "b5-s0"] and res.columns == {}, res.text()
     assert res.max_abs_diff["frames.x"] == pytest.approx(1e-9)
 
+    # A run deleted from disk: the catalogs alone still match, with a note;
+    # with --frames its frames cannot be compared, so not the same (both
+    # sides without frames compared "identical" before).
+    import shutil
+
+    gone = _fake_sweep(tmp_path / "gone", two())
+    shutil.rmtree(gone / "runs" / "b5-s0")
+    res = compare_sweeps(a, gone)
+    assert res.identical and res.runs_not_on_disk == ["B: b5-s0"], res.text()
+    assert "note: 1 runs of the catalogs are not on disk ['B: b5-s0']" in res.text()
+    res = compare_sweeps(gone, gone, frames=True)
+    assert not res.identical and res.frames_missing == ["A: b5-s0", "B: b5-s0"], res.text()
+    assert res.frames_compared == 1 and "DIFFERENT" in res.text()
+
     # A column only one catalog has (another release added it) is listed, not
     # compared: the shared columns decide.
     rows = [{**r, "band_line": True} for r in two()]
