@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -119,7 +120,15 @@ def test_binary_refuses_bad_input_in_one_line_with_status_2(
         assert r.returncode == 2, (args, r.stderr)
         assert r.stderr.count("\n") == 1 and said in r.stderr, (args, r.stderr)
         assert not out.exists(), args
+    # An interrupted run whose checkpoint is garbage: its content is the
+    # caller's input (status 2, as Python's ValueError; it exited 1).
+    broken = tmp_path / "broken"
+    shutil.copytree(deposit_dir, broken)
+    meta = json.loads((broken / "run.json").read_text())
+    (broken / "run.json").write_text(json.dumps({**meta, "status": "interrupted"}))
+    (broken / "checkpoint.bin").write_bytes(b"junk")
     for args, said in (
+        (["resume", broken], "checkpoint.bin: truncated"),
         (["collapse", tmp_path, "--bond", "5", "--until", "0.01", "--out", out], "no run.json"),
         (["resume", tmp_path / "nope"], "it does not exist"),
         # A missing config is the caller's path, not the machine: an OS

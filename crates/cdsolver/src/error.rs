@@ -99,6 +99,39 @@ impl CdError {
         }
     }
 
+    /// Whether the error is about what the caller gave: a value, an index,
+    /// a configuration, a checkpoint's content, or a path the OS finds
+    /// missing, in the way or not permitted. The `cdsolver` binary exits 2
+    /// for these (1 for the rest: a full disk, a non-finite state); Python
+    /// raises `ValueError`, or for a path the matching `OSError` subclass.
+    pub fn is_bad_input(&self) -> bool {
+        use std::io::ErrorKind;
+        match self {
+            CdError::InvalidParameter { .. }
+            | CdError::NoSuchBody { .. }
+            | CdError::NoSuchWall { .. }
+            | CdError::InitialOverlap { .. }
+            | CdError::InitialWallOverlap { .. }
+            | CdError::Config(_)
+            | CdError::Checkpoint { .. } => true,
+            CdError::Io {
+                errno: Some(errno), ..
+            } => matches!(
+                std::io::Error::from_raw_os_error(*errno).kind(),
+                ErrorKind::NotFound
+                    | ErrorKind::AlreadyExists
+                    | ErrorKind::NotADirectory
+                    | ErrorKind::IsADirectory
+                    | ErrorKind::PermissionDenied
+            ),
+            CdError::Io { .. }
+            | CdError::NonFinite { .. }
+            | CdError::Scenario(_)
+            | CdError::Record(_)
+            | CdError::Interrupted { .. } => false,
+        }
+    }
+
     /// The OS error number of an I/O failure, if this is one.
     pub fn os_errno(&self) -> Option<i32> {
         match self {

@@ -267,6 +267,21 @@ fn an_os_failure_keeps_its_path_and_error_number() {
     .into();
     assert_eq!(full.os_errno(), Some(28));
     assert!(
+        !full.is_bad_input(),
+        "a full disk is not the caller's input"
+    );
+    let missing: CdError = RecordError::Io {
+        path: "/runs/b0/run.json".into(),
+        source: std::io::Error::from_raw_os_error(2),
+    }
+    .into();
+    assert!(missing.is_bad_input(), "a missing path is the caller's");
+    let ckpt = CdError::Checkpoint {
+        path: "c.bin".into(),
+        reason: "truncated".into(),
+    };
+    assert!(ckpt.is_bad_input() && ckpt.os_errno().is_none());
+    assert!(
         full.to_string()
             .starts_with("/runs/b0/frames/part-00003.parquet: "),
         "{full}"

@@ -29,13 +29,6 @@ use pyo3::types::{PyBool, PyBytes, PyString};
 pub fn kernel_error(e: CdError) -> PyErr {
     let msg = e.to_string();
     match e {
-        CdError::InvalidParameter { .. }
-        | CdError::NoSuchBody { .. }
-        | CdError::NoSuchWall { .. }
-        | CdError::InitialOverlap { .. }
-        | CdError::InitialWallOverlap { .. }
-        | CdError::Config(_)
-        | CdError::Checkpoint { .. } => PyValueError::new_err(msg),
         // With the OS error number Python picks the subclass
         // (FileNotFoundError, PermissionError, ...), as for its own calls.
         CdError::Io {
@@ -44,8 +37,12 @@ pub fn kernel_error(e: CdError) -> PyErr {
             errno: Some(errno),
         } => PyOSError::new_err((errno, without_errno_suffix(&reason, errno), path)),
         CdError::Io { .. } | CdError::Record(_) => PyOSError::new_err(msg),
-        CdError::NonFinite { .. } | CdError::Scenario(_) => PyRuntimeError::new_err(msg),
         CdError::Interrupted { .. } => PyKeyboardInterrupt::new_err(msg),
+        // The same errors the binary exits 2 for.
+        e if e.is_bad_input() => PyValueError::new_err(msg),
+        // A non-finite state, a scenario that missed its goal (is_bad_input's
+        // exhaustive match decides for a new variant).
+        _ => PyRuntimeError::new_err(msg),
     }
 }
 

@@ -282,7 +282,7 @@ fn main() -> ExitCode {
             ExitCode::from(130)
         }
         // Bad input exits 2, as clap's own usage errors and the Python CLI do.
-        Err(e) if is_bad_input(&e) => {
+        Err(e) if e.is_bad_input() => {
             eprintln!("error: {e}");
             ExitCode::from(2)
         }
@@ -290,26 +290,6 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
-    }
-}
-
-/// Whether an error is the caller's input: a value out of its domain, a bad
-/// config, or a path that is missing, in the way or refused (the OS errors
-/// the Python CLI also exits 2 for). A full disk or an I/O error is not.
-fn is_bad_input(e: &CdError) -> bool {
-    use std::io::ErrorKind;
-    match e {
-        CdError::InvalidParameter { .. } | CdError::Config(_) => true,
-        _ => e.os_errno().is_some_and(|errno| {
-            matches!(
-                std::io::Error::from_raw_os_error(errno).kind(),
-                ErrorKind::NotFound
-                    | ErrorKind::AlreadyExists
-                    | ErrorKind::NotADirectory
-                    | ErrorKind::IsADirectory
-                    | ErrorKind::PermissionDenied
-            )
-        }),
     }
 }
 
