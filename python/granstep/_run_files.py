@@ -31,7 +31,38 @@ def read_run_meta(run_dir: Path) -> dict[str, Any]:
         raise ValueError(f"{meta_path}: cannot be read ({e.strerror or e})") from None
     if not isinstance(meta, dict):
         raise ValueError(f"{meta_path}: not a granstep run description (not a JSON object)")
+    for key, value in meta.items():
+        expected = _META_TYPES.get(key)
+        if expected is None or (value is None and key not in _NEVER_NULL):
+            continue
+        if not _is(value, expected[0]):
+            raise ValueError(f"{meta_path}: `{key}` is {value!r}, not {expected[1]}")
     return meta
+
+
+#: The types of the run.json keys the Python layer reads (docs/run-format.md);
+#: null is allowed (not computed, or not this kind's) but for the keys the
+#: kernel always writes. A hand edit that breaks one is named here, not met
+#: as a TypeError deep in a figure.
+_META_TYPES: dict[str, tuple[type | tuple[type, ...], str]] = {
+    **dict.fromkeys(
+        ("H", "R", "T", "bond", "d", "dt", "end_time", "frame_dt", "g", "until", "time_to_rest"),
+        ((int, float), "a number"),
+    ),
+    **dict.fromkeys(
+        ("seed", "grains", "glued", "frames_written", "steps_written", "frame_interval"),
+        (int, "an integer"),
+    ),
+    **dict.fromkeys(("kind", "status", "deposit"), (str, "a string")),
+    "config": (dict, "a table of the step's fields"),
+}
+
+
+_NEVER_NULL = frozenset({"bond", "config"})
+
+
+def _is(value: object, types: type | tuple[type, ...]) -> bool:
+    return isinstance(value, types) and not isinstance(value, bool)
 
 
 def run_meta_or_none(run_dir: Path) -> dict[str, Any] | None:

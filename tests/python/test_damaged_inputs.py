@@ -4,7 +4,7 @@ Run files are written atomically, so a damaged one was damaged outside
 granstep (a copy cut short, a foreign file, a hand edit). Whatever the
 damage, a command either works or says what is wrong on one stderr line
 naming the file, with status 2; it never raises (a traceback). The cases
-are those of the session-19 fuzz (CHANGELOG), in process: a few seconds.
+are those of the session-19 fuzzes (CHANGELOG), in process: a few seconds.
 """
 
 from __future__ import annotations
@@ -43,6 +43,11 @@ RUN_DAMAGE: dict[str, Callable[[Path], object]] = {
     "run.json without kind, d, config": _json_edit(
         lambda m: [m.pop(k, None) for k in ("status", "kind", "config", "d", "seed")]
     ),
+    # Hand edits of a key's type (TypeError, AttributeError tracebacks before).
+    "run.json d a list": _json_edit(lambda m: m.update(d=[])),
+    "run.json T a list": _json_edit(lambda m: m.update(T=[])),
+    "run.json bond null": _json_edit(lambda m: m.update(bond=None)),
+    "run.json config a string": _json_edit(lambda m: m.update(config="abc")),
     "frame part garbage": lambda r: _first_part(r).write_bytes(b"junk"),
     "frame part cut short": lambda r: _first_part(r).write_bytes(_first_part(r).read_bytes()[:-64]),
     "frame part foreign": lambda r: pl.DataFrame({"a": [1]}).write_parquet(_first_part(r)),
