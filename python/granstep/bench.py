@@ -496,18 +496,27 @@ def _format_accuracy(start: str, acc: dict[str, Any]) -> str:
 
 def _siconos_python() -> tuple[str | None, str]:
     """The interpreter that has Siconos (the venv's or the system's), and a note."""
+    why: dict[str, str] = {}
     for exe in (sys.executable, "/usr/bin/python3", shutil.which("python3") or ""):
-        if not exe or not Path(exe).exists():
+        if not exe or not Path(exe).exists() or exe in why:
             continue
         try:
             p = subprocess.run(
                 [exe, "-c", _SICONOS_PROBE], capture_output=True, text=True, timeout=60
             )
-        except (OSError, subprocess.SubprocessError):
+        except (OSError, subprocess.SubprocessError) as e:
+            why[exe] = str(e)
             continue
         if p.returncode == 0:
             return exe, p.stdout.strip()
-    return None, "Siconos is not importable (apt-get install python3-siconos python3-scipy)"
+        # Which import failed: Siconos itself, or scipy beside it.
+        lines = p.stderr.strip().splitlines()
+        why[exe] = lines[-1] if lines else f"exit {p.returncode}"
+    tried = "; ".join(f"{exe}: {reason}" for exe, reason in why.items())
+    return None, (
+        "Siconos is not importable (apt-get install python3-siconos python3-scipy)"
+        + (f"; {tried}" if tried else "")
+    )
 
 
 def _contact_problem(scene: Any, before: Any) -> dict[str, np.ndarray]:

@@ -313,6 +313,8 @@ def test_bench_help_says_siconos_is_optional(
     res = bench.bench_siconos(None, True, tmp_path)
     assert res == {"available": False, "note": res["note"]}
     assert res["note"].startswith("Siconos is not importable")
+    # ... and says, for each Python tried, which import failed.
+    assert f"{sys.executable}: ModuleNotFoundError: siconos" in res["note"], res["note"]
 
 
 # --- Logs: no progress bar and one line per run when the output is not a terminal.
