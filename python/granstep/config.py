@@ -7,6 +7,7 @@ same configs, with errors naming the field and the value.
 from __future__ import annotations
 
 import json
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -30,6 +31,23 @@ def _merge(base: dict[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
         else:
             out[k] = v
     return out
+
+
+def _refuse_non_finite(data: Mapping[str, Any], prefix: str = "") -> None:
+    """TOML reads `nan` and `inf`; JSON, the kernel's way in, has no word
+    for them, so they are named here (the kernel's message would be a
+    JSON column number)."""
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            _refuse_non_finite(value, f"{prefix}{key}.")
+        many = isinstance(value, list | tuple)
+        if (many and any(map(_non_finite, value))) or _non_finite(value):
+            expected = "finite numbers" if many else "a finite number"
+            raise ValueError(f"invalid value for `{prefix}{key}`: {value!r} ({expected})")
+
+
+def _non_finite(value: object) -> bool:
+    return isinstance(value, float) and not math.isfinite(value)
 
 
 @dataclass(frozen=True)
@@ -74,6 +92,7 @@ class StepConfig:
             raise TypeError(f"config must be a mapping, not {type(data).__name__}")
         defaults = json.loads(_core().default_config(base))
         merged = _merge(defaults, data)
+        _refuse_non_finite(merged)
         checked = json.loads(_core().validate_config(json.dumps(merged)))
         return cls(**checked)
 

@@ -298,6 +298,16 @@ def test_step_config_toml_round_trip_and_type_errors_name_the_field(tmp_path: Pa
         StepConfig.from_dict({"solver": {"dt": "fast"}})
     with pytest.raises(FileNotFoundError):
         StepConfig.from_toml(tmp_path / "missing.toml")
+    # TOML reads nan and inf; the field is named (the kernel's JSON gave a
+    # column number: "config: expected value at line 1 column 468").
+    for toml, said in (
+        ("[solver]\nfriction = nan\n", "`solver.friction`: nan (a finite number)"),
+        ("grains = inf\n", "`grains`: inf (a finite number)"),
+        ("[solver]\ngravity = [0.0, -inf]\n", "`solver.gravity`: [0.0, -inf] (finite numbers)"),
+    ):
+        with pytest.raises(ValueError) as info:
+            StepConfig.from_toml(toml)
+        assert said in str(info.value), str(info.value)
 
 
 def test_the_progress_bar_opens_at_the_first_report(monkeypatch) -> None:
