@@ -298,6 +298,10 @@ def test_step_config_toml_round_trip_and_type_errors_name_the_field(tmp_path: Pa
         StepConfig.from_dict({"solver": {"dt": "fast"}})
     with pytest.raises(FileNotFoundError):
         StepConfig.from_toml(tmp_path / "missing.toml")
+    # A derived bound names the fields it is made of: grains too big for
+    # the box are refused as a width too small, saying by which fields.
+    with pytest.raises(ValueError, match=r"`width`.*initial_spacing x diameter_max = 2 x 1.1 x 1"):
+        StepConfig.demo().replace(diameter_max=1.0)
     # TOML reads nan and inf; the field is named (the kernel's JSON gave a
     # column number: "config: expected value at line 1 column 468").
     for toml, said in (

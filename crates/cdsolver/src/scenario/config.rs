@@ -149,8 +149,13 @@ impl StepConfig {
             return Err(CdError::invalid(
                 "width",
                 self.width,
+                // Say which fields make the cell: a huge diameter_max or
+                // initial_spacing shows up here, as a width too small.
                 format!(
-                    "at least two lattice cells ({} m)",
+                    "at least two lattice cells, 2 x initial_spacing x diameter_max = \
+                     2 x {} x {} = {} m",
+                    self.initial_spacing,
+                    self.diameter_max,
                     2.0 * self.initial_spacing * self.diameter_max
                 ),
             ));
