@@ -248,6 +248,33 @@ def increments(depth: int, every: int, petrov: bool = True):
     return step
 
 
+def changed_rows(above: float, rings: int):
+    """The contacts whose last change exceeds `above` times the mean, with
+    those `rings` contacts away through a shared body (a function of the
+    solve's history)."""
+    w = pb.W
+    touching = (abs(w[0::2, :][:, 0::2]) + abs(w[1::2, :][:, 1::2])).tocsr()
+
+    def rows(h) -> np.ndarray:
+        dr = h["increments"][-1]
+        change = dr[0::2] ** 2 + dr[1::2] ** 2
+        chosen = change > above * change.mean()
+        for _ in range(rings):
+            chosen = (touching @ chosen.astype(float)) > 0
+        return np.nonzero(chosen)[0].astype(np.int64)
+
+    return rows
+
+
+def energy_step_every(every: int, g: int, r: np.ndarray, h: dict) -> np.ndarray:
+    """The Petrov-Galerkin energy step over the last two sweeps' increments,
+    every `every` sweeps (0: never), counted as 1/4 sweep of work."""
+    if every and g % every == 0:
+        r = pb.energy_step(r, np.array(h["increments"][-2:]).T)
+        h["work"] += 0.25
+    return r
+
+
 def local_passes(above: float, passes: int, rings: int, energy_every: int = 0):
     """After each sweep, `passes` more over the contacts whose change exceeds
     `above` times the mean (and those `rings` contacts away through a shared
@@ -255,22 +282,14 @@ def local_passes(above: float, passes: int, rings: int, energy_every: int = 0):
     two sweeps' increments every that many sweeps. Counts the work in sweeps
     (a local pass over m of k contacts: m / k; an energy step: 1/4)."""
     w = pb.W
-    touching = (abs(w[0::2, :][:, 0::2]) + abs(w[1::2, :][:, 1::2])).tocsr()
+    changed = changed_rows(above, rings)
 
     def step(g, r, h):
-        dr = h["increments"][-1]
-        change = dr[0::2] ** 2 + dr[1::2] ** 2
-        chosen = change > above * change.mean()
-        for _ in range(rings):
-            chosen = (touching @ chosen.astype(float)) > 0
-        rows = np.nonzero(chosen)[0].astype(np.int64)
+        rows = changed(h)
         for _ in range(passes):
             sweep_rows(r, w.indptr, w.indices, w.data, pb.diag, pb.q, pb.mu, rows)
         h["work"] = h.get("work", 0.0) + passes * len(rows) / len(pb.mu)
-        if energy_every and g % energy_every == 0:
-            r = pb.energy_step(r, np.array(h["increments"][-2:]).T)
-            h["work"] += 0.25
-        return r
+        return energy_step_every(energy_every, g, r, h)
 
     return step
 
@@ -284,15 +303,10 @@ def chain_blocks(above, rings, max_passes, energy_every=0, free=False, rel_chang
     solve at no cost. With `energy_every`, the Petrov-Galerkin energy step
     over the last two sweeps' increments as granstep makes it."""
     w = pb.W
-    touching = (abs(w[0::2, :][:, 0::2]) + abs(w[1::2, :][:, 1::2])).tocsr()
+    changed = changed_rows(above, rings)
 
     def step(g, r, h):
-        dr = h["increments"][-1]
-        change = dr[0::2] ** 2 + dr[1::2] ** 2
-        chosen = change > above * change.mean()
-        for _ in range(rings):
-            chosen = (touching @ chosen.astype(float)) > 0
-        rows = np.nonzero(chosen)[0].astype(np.int64)
+        rows = changed(h)
         # Along a chain from the top: the rows in the order of height.
         rows = rows[np.argsort(-pb.cp[rows, 1], kind="stable")]
         passes = block_gauss_seidel(
@@ -302,10 +316,7 @@ def chain_blocks(above, rings, max_passes, energy_every=0, free=False, rel_chang
         h.setdefault("block_rows", []).append(len(rows))
         if not free:
             h["work"] += passes * len(rows) / len(pb.mu)
-        if energy_every and g % energy_every == 0:
-            r = pb.energy_step(r, np.array(h["increments"][-2:]).T)
-            h["work"] += 0.25
-        return r
+        return energy_step_every(energy_every, g, r, h)
 
     return step
 
