@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import errno
 import json
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,15 +76,20 @@ def run_meta_or_none(run_dir: Path) -> dict[str, Any] | None:
         return None
 
 
-def read_parquet(path: Path, **options: Any) -> pl.DataFrame:
-    """``pl.read_parquet(path, **options)``; an unreadable file is a ValueError
-    naming it, a missing one a FileNotFoundError naming it."""
+def read_parquet(
+    path: Path, require: Sequence[str] = (), what: str = "", **options: Any
+) -> pl.DataFrame:
+    """``pl.read_parquet(path, **options)``; an unreadable file, or one
+    without a ``require`` column, is a ValueError naming it (``what`` says
+    what the file should have been), a missing one a FileNotFoundError."""
     if not Path(path).is_file():
         raise FileNotFoundError(errno.ENOENT, "no such file", str(path))
     try:
-        return pl.read_parquet(path, **options)
+        table = pl.read_parquet(path, **options)
     except pl.exceptions.PolarsError as e:
         raise ValueError(_not_readable(path, e)) from None
+    _check_columns(path, table.columns, require, what)
+    return table
 
 
 #: The columns of a frame part (docs/run-format.md), as the kernel writes them.
@@ -107,15 +112,18 @@ def scan_parquet_parts(
             names = pl.read_parquet_schema(part)
         except pl.exceptions.PolarsError as e:
             raise ValueError(_not_readable(part, e)) from None
-        absent = [c for c in require if c not in names]
-        if absent:
-            raise ValueError(
-                f"{part} has no column `{absent[0]}` (a frame part of the run format has "
-                f"{', '.join(require)})"
-            )
+        _check_columns(
+            part, names, require, f"a frame part of the run format has {', '.join(require)}"
+        )
         if checked is not None:
             checked.add(part)
     return pl.scan_parquet(list(parts))
+
+
+def _check_columns(path: Path, names: Collection[str], require: Sequence[str], what: str) -> None:
+    absent = [c for c in require if c not in names]
+    if absent:
+        raise ValueError(f"{path} has no column `{absent[0]}` ({what})")
 
 
 def _not_readable(path: Path, e: Exception) -> str:

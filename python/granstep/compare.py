@@ -150,19 +150,22 @@ def _largest_difference(x: pl.Series, y: pl.Series) -> float | None:
     return float(d.max()) if d.len() else 0.0
 
 
-def _complete(catalog: pl.DataFrame, name: str) -> bool:
-    """The catalog's status of run ``name`` is complete (so is a catalog without one)."""
-    if "status" not in catalog.columns:
-        return True
-    return catalog.filter(pl.col("name") == name)["status"].to_list() == ["complete"]
+def _run_table(catalog: pl.DataFrame) -> dict[str, tuple[str, bool]]:
+    """Each run's path and whether it is complete (every run of a catalog
+    without a status column)."""
+    done = (
+        catalog["status"] == "complete"
+        if "status" in catalog.columns
+        else pl.Series([True] * catalog.height)
+    )
+    return {n: (p, bool(c)) for n, p, c in zip(catalog["name"], catalog["path"], done, strict=True)}
 
 
-def _has_frames(run_dir: Path) -> bool:
-    return any((run_dir / "frames").glob("part-*.parquet"))
+def _frame_parts(run_dir: Path) -> list[Path]:
+    return sorted((run_dir / "frames").glob("part-*.parquet"))
 
 
-def _frames(run_dir: Path) -> pl.DataFrame:
-    parts = sorted((run_dir / "frames").glob("part-*.parquet"))
+def _frames(parts: list[Path]) -> pl.DataFrame:
     return scan_parquet_parts(parts).collect().sort("frame", "id") if parts else pl.DataFrame()
 
 
@@ -235,18 +238,16 @@ def compare_sweeps(
                 if not (Path(root) / path).is_dir()
             ]
     if frames:
-        pa = dict(zip(ca["name"], ca["path"], strict=True))
-        pb = dict(zip(cb["name"], cb["path"], strict=True))
+        sides = [("A", Path(a), _run_table(ca)), ("B", Path(b), _run_table(cb))]
         for name in sorted(names_a & names_b):
+            parts = {side: _frame_parts(root / runs[name][0]) for side, root, runs in sides}
             missing = [
-                f"{side}: {name}"
-                for side, root, paths, cat in (("A", a, pa, ca), ("B", b, pb, cb))
-                if _complete(cat, name) and not _has_frames(Path(root) / paths[name])
+                f"{side}: {name}" for side, _, runs in sides if runs[name][1] and not parts[side]
             ]
             if missing:
                 out.frames_missing += missing
                 continue
-            fa, fb = _frames(Path(a) / pa[name]), _frames(Path(b) / pb[name])
+            fa, fb = _frames(parts["A"]), _frames(parts["B"])
             out.frames_compared += 1
             if not _frames_match(fa, fb, rtol, atol, out.max_abs_diff):
                 out.frames_differ.append(name)

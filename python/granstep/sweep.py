@@ -1023,11 +1023,7 @@ def load_catalog(
     path = Path(out) / CATALOG_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{out} is not a sweep directory (no {CATALOG_FILE})")
-    catalog = read_parquet(path)
-    for column in require:
-        if column not in catalog.columns:
-            raise ValueError(f"{path} has no column `{column}` (not a granstep sweep catalog)")
-    return catalog
+    return read_parquet(path, require=require, what="not a granstep sweep catalog")
 
 
 def complete_collapses(out: PathLike) -> list[Any]:
