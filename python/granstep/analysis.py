@@ -53,6 +53,13 @@ MIN_PEAK_FLOOR = 3
 #: reading 0-45 deg where the block stands steep (docs/analysis.md,
 #: "Line-like bands").
 LINE_AGREEMENT_DEG = 15.0
+#: The instants t_z at which a run's failure line is looked for, in turn: the
+#: first line-like band among them is the run's failure line. Where the band
+#: at t_80 is a block, the cohesive wedge's upper part has not yet moved r_th
+#: while its toe has run away; by t_90 it has, and its band lies on the line
+#: (in the reference study every band at t_90 is line-like; docs/analysis.md,
+#: "The failure line").
+LINE_AT = (80, 90)
 
 __all__ = [
     "FailureMetrics",
@@ -71,6 +78,8 @@ __all__ = [
     "failure",
     "fit_line",
     "LINE_AGREEMENT_DEG",
+    "LINE_AT",
+    "line_reading_differs",
     "metrics_table",
     "open_run_dir",
     "propagation",
@@ -388,6 +397,22 @@ class FailureMetrics:
     #: The band's principal axis angle and elongation (:class:`LineFit`).
     alpha_orthogonal_deg: float | None = None
     band_elongation: float | None = None
+    #: The failure line: the first line-like band at t_z, z in ``line_at``
+    #: (:data:`LINE_AT`), its z, its grains and its fit; None where no band
+    #: there is line-like (the reason in ``missing["line"]``).
+    line_at: int | None = None
+    line_band: pl.DataFrame | None = None
+    line_fit: LineFit | None = None
+
+    @property
+    def alpha_line_deg(self) -> float | None:
+        """The failure line's angle (the y-on-x fit of its band), None without one."""
+        return None if self.line_fit is None else self.line_fit.alpha_deg
+
+    @property
+    def line_stderr_pct(self) -> float | None:
+        """The failure line's slope standard error, as a percentage of |slope|."""
+        return None if self.line_fit is None else self.line_fit.slope_stderr_pct
 
     @property
     def failed(self) -> bool:
@@ -482,6 +507,8 @@ class FailureMetrics:
             parts.append(f"alpha={self.alpha_deg:.1f} deg{err} on {self.band.height} grains")
             if self.band_is_line is False:
                 parts.append(f"not line-like: principal axis {self.alpha_orthogonal_deg:.1f} deg")
+        if self.line_at is not None and self.line_at != self.band_at:
+            parts.append(f"failure line at t{self.line_at}: {self.alpha_line_deg:.1f} deg")
         if self.missing:
             parts.append(f"missing: {self.missing_text}")
         return f"FailureMetrics({', '.join(parts)})"
@@ -517,6 +544,9 @@ class FailureMetrics:
             alpha_orthogonal_deg=self.alpha_orthogonal_deg,
             band_elongation=self.band_elongation,
             band_line=self.band_is_line,
+            line_at=self.line_at,
+            alpha_line_deg=self.alpha_line_deg,
+            line_stderr_pct=self.line_stderr_pct,
             missing=self.missing_text,
         )
         return row
@@ -560,6 +590,7 @@ def failure(
     g: float = G,
     at: int = 80,
     min_peak: int | None = None,
+    line_at: Sequence[int] = LINE_AT,
 ) -> FailureMetrics:
     """Failure instants, rate, mean speed and failure band of one run.
 
@@ -576,6 +607,9 @@ def failure(
     * ``g``: gravity (m/s^2) for V / sqrt(g d).
     * ``at``: the band and its fit are taken at t_at (default 80, SPEC's t_80;
       any percentage in (0, 100], added to ``z``).
+    * ``line_at``: the instants t_z tried in turn for the failure line (the
+      first line-like band among them; default :data:`LINE_AT`, t_80 then
+      t_90; added to ``z``).
     * ``min_peak``: the step *failed* when its peak rate N_m reaches this many
       grains per frame; default 0.2 % of the free grains, at least 3 (12 for
       the reference step, whose failures peak at 40 to 300 grains per frame
@@ -592,7 +626,11 @@ def failure(
         raise ValueError(f"band must be a finite number > 0, got {band!r}")
     if not is_integer(at) or not 0 < at <= 100:
         raise ValueError(f"at must be a percentage in (0, 100], got {at!r}")
-    zs = sorted({int(v) for v in z} | set(DEFAULT_Z) | {at})
+    for v in line_at:
+        if not is_integer(v) or not 0 < v <= 100:
+            raise ValueError(f"line_at must hold percentages in (0, 100], got {tuple(line_at)!r}")
+    line_at = tuple(int(v) for v in line_at)
+    zs = sorted({int(v) for v in z} | set(DEFAULT_Z) | {at} | set(line_at))
     for v in zs:
         if not 0 < v <= 100:
             raise ValueError(f"z must hold percentages in (0, 100], got {tuple(z)!r}")
@@ -662,24 +700,19 @@ def failure(
         .sort("id")
     )
 
-    band_df = pl.DataFrame(
-        schema={"id": pl.Int64, "x": pl.Float64, "y": pl.Float64, "dr": pl.Float64}
+    bands = {v: _band_and_fit(df, tz.get(v), v, thr, band) for v in {at, *line_at}}
+    band_df, fit, why = bands[at]
+    if why is not None:
+        missing["fit"] = why
+    line = next(
+        ((v, *bands[v][:2]) for v in line_at if bands[v][1] is not None and _is_line(bands[v][1])),
+        None,
     )
-    fit: LineFit | None = None
-    t_band = tz.get(at)
-    if t_band is None:
-        missing["fit"] = f"t{at} missing, no failure band"
-    else:
-        band_df = df.filter(
-            (pl.col("t") == t_band) & (pl.col("dr") >= thr) & (pl.col("dr") <= thr * (1.0 + band))
-        ).select(pl.col("id").cast(pl.Int64), "x", "y", "dr")
-        if band_df.height < 3:
-            missing["fit"] = f"only {band_df.height} band grains at t{at} (need 3)"
-        else:
-            try:
-                fit = fit_line(band_df["x"].to_numpy(), band_df["y"].to_numpy())
-            except ValueError as err:
-                missing["fit"] = str(err)
+    if line is None and fit is not None:
+        # ", " and " or " only: a sweep's log splits the reasons at "; name: ".
+        missing["line"] = "no line-like band at " + " or ".join(
+            _why_not_a_line(v, *bands[v][1:]) for v in line_at
+        )
     if min_peak is None:
         min_peak = max(MIN_PEAK_FLOOR, math.ceil(MIN_PEAK_FRACTION * n_free))
     if n_peak < min_peak:
@@ -714,7 +747,42 @@ def failure(
         min_peak=int(min_peak),
         alpha_orthogonal_deg=None if fit is None else fit.alpha_orthogonal_deg,
         band_elongation=None if fit is None else fit.elongation,
+        line_at=None if line is None else line[0],
+        line_band=None if line is None else line[1],
+        line_fit=None if line is None else line[2],
     )
+
+
+_EMPTY_BAND = {"id": pl.Int64, "x": pl.Float64, "y": pl.Float64, "dr": pl.Float64}
+
+
+def _band_and_fit(
+    df: pl.DataFrame, t_band: float | None, z: int, thr: float, band: float
+) -> tuple[pl.DataFrame, LineFit | None, str | None]:
+    """The band at ``t_band`` (t_z): the grains with r_th d <= dr <= r_th d
+    (1 + band), its line fit, and why there is no fit (None with one)."""
+    if t_band is None:
+        return pl.DataFrame(schema=_EMPTY_BAND), None, f"t{z} missing, no failure band"
+    band_df = df.filter(
+        (pl.col("t") == t_band) & (pl.col("dr") >= thr) & (pl.col("dr") <= thr * (1.0 + band))
+    ).select(pl.col("id").cast(pl.Int64), "x", "y", "dr")
+    if band_df.height < 3:
+        return band_df, None, f"only {band_df.height} band grains at t{z} (need 3)"
+    try:
+        return band_df, fit_line(band_df["x"].to_numpy(), band_df["y"].to_numpy()), None
+    except ValueError as err:
+        return band_df, None, str(err)
+
+
+def _why_not_a_line(z: int, fit: LineFit | None, reason: str | None) -> str:
+    if fit is None:
+        return f"t{z} ({reason})"
+    return f"t{z} (line {fit.alpha_deg:.1f} deg, principal axis {fit.alpha_orthogonal_deg:.1f} deg)"
+
+
+def _is_line(fit: LineFit) -> bool:
+    """Whether a band's y-on-x line and its principal axis agree (:data:`LINE_AGREEMENT_DEG`)."""
+    return abs(fit.alpha_orthogonal_deg - fit.alpha_deg) <= LINE_AGREEMENT_DEG
 
 
 def _is_scalar_meta(v: Any) -> bool:
@@ -953,12 +1021,42 @@ def failed_runs(table: pl.DataFrame) -> pl.DataFrame:
 
 
 def line_like_runs(table: pl.DataFrame) -> pl.DataFrame:
-    """The failed runs whose failure band is line-like (:data:`LINE_AGREEMENT_DEG`);
-    an empty table for a metrics table made before ``band_line`` existed."""
+    """The failed runs with a failure line (the first line-like band at t_z,
+    z in :data:`LINE_AT`: t_80, else t_90), with ``alpha_deg`` and
+    ``slope_stderr_pct`` replaced by the line's (``alpha_line_deg``,
+    ``line_stderr_pct``), so that the fits read it as they read the SPEC's.
+
+    A metrics table made before ``alpha_line_deg`` existed gives the runs whose
+    band at t_80 is line-like (``band_line``), as then; one made before
+    ``band_line``, none."""
     table = failed_runs(table)
+    if "alpha_line_deg" in table.columns:
+        line = table.filter(pl.col("alpha_line_deg").is_not_null())
+        read = {"alpha_deg": pl.col("alpha_line_deg")}
+        if "line_stderr_pct" in line.columns:
+            read["slope_stderr_pct"] = pl.col("line_stderr_pct")
+        return line.with_columns(**read)
     if "band_line" not in table.columns:
         return table.clear()
     return table.filter(pl.col("band_line").fill_null(False))
+
+
+def line_reading_differs(table: pl.DataFrame) -> bool:
+    """Whether the failure lines (:func:`line_like_runs`) read some failed
+    run otherwise than the SPEC's band at t_80: a run with a line and no
+    angle, an angle and no line, or its line read at a later t_z. Where
+    they do not, the line-like summaries and fits would repeat the main ones;
+    a table made before ``band_line`` has no lines, and nothing to repeat."""
+    runs = failed_runs(table)
+    if "alpha_deg" not in runs.columns or "band_line" not in runs.columns:
+        return False
+    row = runs.select(
+        pl.col("alpha_deg").is_not_null().alias("angle"),
+        _line_alpha_expr(runs.columns).is_not_null().alias("line"),
+        _line_late_expr(runs.columns).alias("late"),
+    )
+    differs = (pl.col("angle") != pl.col("line")) | (pl.col("line") & pl.col("late"))
+    return bool(row.filter(pl.col("line")).height and row.filter(differs).height)
 
 
 def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
@@ -971,9 +1069,10 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     ``n_failed`` those that failed and ``n_missing`` the runs with at least one
     missing value (a standing step counts as missing its failure).
     ``alpha_line_deg_mean`` / ``_std`` / ``_median`` and ``n_line`` are over the
-    failed runs whose band is line-like (:func:`line_like_runs`; null and 0 for
-    a table made before that column existed), ``n_alpha`` over the failed runs
-    with a measured alpha.
+    failed runs' failure lines (:func:`line_like_runs`; null and 0 for a table
+    made before ``band_line`` existed), ``n_line_late`` counts the lines read
+    after the band's t_z (t_90 where the band at t_80 is a block),
+    ``n_alpha`` the failed runs with a measured alpha.
     """
     need = ["bond", "t0_T", "tm_T", "t80_T", "alpha_deg", "slope_stderr_pct", "missing"]
     absent = [c for c in need if c not in table.columns]
@@ -985,21 +1084,21 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
         (pl.col("failed").fill_null(False) if "failed" in table.columns else pl.lit(True)).alias(
             "_failed"
         ),
-        (pl.col("band_line").fill_null(False) if "band_line" in table.columns else pl.lit(False))
-        .cast(pl.Boolean)
-        .alias("_line"),
+        _line_alpha_expr(table.columns).alias("_line_alpha"),
+        _line_late_expr(table.columns).alias("_line_late"),
     )
     stats = []
     for col in ("t0_T", "tm_T", "t80_T", "dur_m80_T", "dur_080_T", "alpha_deg"):
         kept = pl.col(col).filter(pl.col("_failed"))
         stats += [kept.mean().alias(f"{col}_mean"), kept.std().alias(f"{col}_std")]
     stats.append(pl.col("alpha_deg").filter(pl.col("_failed")).median().alias("alpha_deg_median"))
-    line = pl.col("alpha_deg").filter(pl.col("_failed") & pl.col("_line"))
+    line = pl.col("_line_alpha").filter(pl.col("_failed"))
     stats += [
         line.mean().alias("alpha_line_deg_mean"),
         line.std().alias("alpha_line_deg_std"),
         line.median().alias("alpha_line_deg_median"),
         line.is_not_null().sum().cast(pl.Int64).alias("n_line"),
+        pl.col("_line_late").filter(pl.col("_failed")).sum().cast(pl.Int64).alias("n_line_late"),
         pl.col("alpha_deg")
         .filter(pl.col("_failed"))
         .is_not_null()
@@ -1018,6 +1117,23 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
         )
         .sort("bond")
     )
+
+
+def _line_alpha_expr(columns: Sequence[str]) -> pl.Expr:
+    """Each run's failure-line angle (see :func:`line_like_runs` for older tables)."""
+    if "alpha_line_deg" in columns:
+        return pl.col("alpha_line_deg")
+    if "band_line" in columns:
+        return pl.when(pl.col("band_line").fill_null(False)).then(pl.col("alpha_deg"))
+    return pl.lit(None, dtype=pl.Float64)
+
+
+def _line_late_expr(columns: Sequence[str]) -> pl.Expr:
+    """Whether each run's failure line was read after its band's t_z."""
+    if "line_at" not in columns:
+        return pl.lit(False)
+    at = pl.col("band_at") if "band_at" in columns else pl.lit(80)
+    return (pl.col("line_at") != at).fill_null(False)
 
 
 # ---------------------------------------------------------------------------

@@ -427,6 +427,20 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
             lw=1.5,
             label=f"{label}not line-like: principal axis {metrics.alpha_orthogonal_deg:.1f}°",
         )
+    line, fit = metrics.line_band, metrics.line_fit
+    if metrics.line_at not in (None, metrics.band_at) and line is not None and fit is not None:
+        # The failure line found later (t90 where the band at t80 is a
+        # block), dashed over its own grains' extent; its grains are not drawn.
+        lx = line["x"].to_numpy()
+        xs = np.array([lx.min(), lx.max()])
+        ax.plot(
+            xs / R,
+            (fit.slope * xs + fit.intercept) / H,
+            "--",
+            color=color,
+            lw=1.5,
+            label=f"{label}failure line at $t_{{{metrics.line_at}}}$: {fit.alpha_deg:.1f}°",
+        )
 
 
 def _band_figure(metrics_list: Sequence[FailureMetrics], extra: float = 0.0) -> tuple[Figure, Axes]:
@@ -757,9 +771,15 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
         label="measured (mean $\\pm$ std, within [0, 90]°)",
     )
     n_line = summary["n_line"] if "n_line" in summary.columns else None
-    if n_line is not None and n_line.sum() > 0 and (n_line < summary["n_alpha"]).any():
-        # Beside the SPEC's mean, the line-like bands alone where some band is
-        # not (docs/analysis.md), shifted a little in B so that the bars stay apart.
+    late = summary["n_line_late"] if "n_line_late" in summary.columns else None
+    if (
+        n_line is not None
+        and n_line.sum() > 0
+        and ((n_line != summary["n_alpha"]).any() or (late is not None and late.sum() > 0))
+    ):
+        # Beside the SPEC's mean, the failure lines where some run's differs
+        # from its band at t80 (docs/analysis.md), shifted a little in B so
+        # that the bars stay apart.
         shift = 0.01 * max(float(summary["bond"].max()), 1.0)
         single |= _mean_std(
             ax,
@@ -771,7 +791,7 @@ def fig_alpha_vs_bond(summary: pl.DataFrame) -> Figure:
             marker="s",
             color="tab:green",
             capsize=3,
-            label="line-like bands only",
+            label="line-like bands (t80, else t90)",
         )
     if single:
         _one_run_entry(ax)

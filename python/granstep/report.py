@@ -64,7 +64,8 @@ CAPTIONS: dict[str, str] = {
     "fig03_rate": "Rate ΔN_th(t) with the instants t_0, t_m, t_50, t_80, t_90 marked.",
     "fig04_rate_and_speed": "ΔN_th / N_m beside the mean grain speed V / sqrt(g d).",
     "fig05_band": "The failure band at t_80 in (x/R, y/H) at true angles, its fitted line "
-    "and angle alpha (dotted: the band's principal axis, where the band is not line-like).",
+    "and angle alpha (dotted: the band's principal axis, where the band is not line-like; "
+    "dashed: the failure line found at t_90 then).",
     "fig06_band_snapshots": "Snapshots at t_m, t_50 and t_80 with only the band's grains shaded.",
     "fig07_band_centre": "Centre of mass of the grains passing the threshold, from t_m to t_90.",
     "fig08_rate_by_bond": "ΔN_th(t) for several Bond numbers, one run each.",
@@ -72,9 +73,11 @@ CAPTIONS: dict[str, str] = {
     "t_80 − t_0 (ensemble mean ± std).",
     "fig10_propagation_by_bond": "X_g − X_g(t_m) against (t − t_m)/T for several Bond numbers.",
     "fig11_bands_by_bond": "Failure bands and fitted lines for several Bond numbers, at true "
-    "angles (dotted: principal axes of bands that are not line-like).",
+    "angles (dotted: principal axes of bands that are not line-like; dashed: their failure "
+    "lines at t_90).",
     "fig12_alpha_vs_bond": "Failure angle alpha against B: mean ± std over the failed runs, "
-    "and over the line-like bands alone; bars clipped to [0, 90]°, open points from one run.",
+    "and over the line-like bands (t_80, else t_90); bars clipped to [0, 90]°, open points "
+    "from one run.",
     "fig13_model": "The wedge model beside the measured alpha(B): small-B expansion and full "
     "root at constant mu, full root with mu = mu_0 − a B, and the full root fitted on the "
     "line-like bands; bars clipped to [0, 90]°, open points from one run.",
@@ -226,10 +229,11 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
             )
         except ValueError as e:
             fits.errors["n_full_median"] = str(e)
-        # Only where some band is not line-like: else it is the fit above.
+        # Only where some run's failure line is not its band at t80: else
+        # it is the fit above.
         lines = analysis.line_like_runs(table)
         line_runs = lines.select("bond", "alpha_deg").drop_nulls()
-        if 0 < line_runs.height < runs.height:
+        if line_runs.height and analysis.line_reading_differs(table):
             bl, al, sl = _per_bond_alpha(lines)
             try:
                 fits.constant_line = model.fit_constant_friction(
@@ -658,12 +662,15 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
             "the median of alpha is the robust estimate where single runs flip between "
             "two failure surfaces or read a block (a mean far from its median says so); "
             "fit error is the mean slope standard error of the band's line fit. "
-            "'Line-like bands' keeps the runs whose line fit and the band's principal axis "
-            f"(an orthogonal fit) agree within {analysis.LINE_AGREEMENT_DEG:g}°, with their "
-            "count: in the others the grains at t80 form a block (a cohesive slab moving "
-            "as one), whose y-on-x fit reads a low angle where the block stands steep; "
+            "'Line-like bands' reads each run's failure line: its band at t80 where the "
+            "band's line fit and its principal axis (an orthogonal fit) agree within "
+            f"{analysis.LINE_AGREEMENT_DEG:g}°, else its band at t90 where they agree there, "
+            "with the count of runs that have one: where the band at t80 is a block (the "
+            "upper part of a cohesive wedge not yet moved r_th while its toe has run away), "
+            "its y-on-x fit reads a low angle where the block stands steep; "
             "metrics.parquet gives each run's alpha_deg, "
-            "alpha_orthogonal_deg (the band's principal axis) and band_elongation "
+            "alpha_orthogonal_deg (the band's principal axis), band_elongation, and "
+            "alpha_line_deg with line_at, the instant of its failure line "
             "(docs/analysis.md).",
         ),
         ("table", headers, rows),
@@ -677,11 +684,14 @@ def _summary_blocks(rep: Reproduction) -> list[Block]:
 
 
 def _line_alpha(r: dict[str, object]) -> str:
-    """alpha over the line-like bands, mean ± std (count), or - without any."""
+    """alpha over the failure lines, mean ± std (their count, and of those how
+    many were read after t80), or - without any."""
     n = r.get("n_line") or 0
     if not n:
         return "–"
-    return f"{_pm(r['alpha_line_deg_mean'], r['alpha_line_deg_std'], '.1f')} ({n})"
+    late = r.get("n_line_late") or 0
+    count = f"{n}, {late} later" if late else f"{n}"
+    return f"{_pm(r['alpha_line_deg_mean'], r['alpha_line_deg_std'], '.1f')} ({count})"
 
 
 #: A per-Bond median over fewer runs than this is marked: of two it is their
@@ -748,7 +758,12 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
         fits.critical_bond_median_stderr,
     )
     fl, cl = fits.n_full_line, fits.constant_line
-    if fl is not None and cl is not None and c is not None and cl.n_runs != c.n_runs:
+    if (
+        fl is not None
+        and cl is not None
+        and c is not None
+        and (cl.n_runs, cl.mu) != (c.n_runs, c.mu)
+    ):
         rows.append(
             [
                 "mu (from B = 0), on the line-like bands",
@@ -769,8 +784,9 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
             "disagree with the means', a few runs that flipped between failure surfaces "
             "decide the fit."
             + (
-                " The rows 'on the line-like bands' fit the means of the runs whose band "
-                "is line-like (the section above)."
+                " The rows 'on the line-like bands' fit the means of the runs' failure "
+                "lines (their band at t80, else at t90, where it is line-like; the section "
+                "above)."
                 if fl is not None
                 else ""
             ),
@@ -845,7 +861,7 @@ def _bootstrap_blocks(boot: Bootstrap, line: Bootstrap | None = None) -> list[Bl
     if line is not None:
         rows += _bootstrap_rows(line, ", line-like bands")
         text += (
-            " The rows 'line-like bands' draw the same way from the line-like runs alone "
+            " The rows 'line-like bands' draw the same way from the runs' failure lines "
             f"({line.n_at_bound} of {line.resamples - line.not_fitted} at the bound, "
             f"{line.not_fitted} not fitted)."
         )

@@ -95,6 +95,8 @@ METRIC_COLUMNS: dict[str, Any] = {
     "alpha_orthogonal_deg": pl.Float64,
     "band_elongation": pl.Float64,
     "band_line": pl.Boolean,
+    "line_at": pl.Int64,
+    "alpha_line_deg": pl.Float64,
     "n_peak": pl.Int64,
     "failed": pl.Boolean,
     "missing": pl.String,
@@ -808,7 +810,11 @@ def _finished_line(res: dict[str, Any]) -> str:
         if a is None:
             text += f" ({_why_no_angle(m)})"
         if m.get("band_line") is False:
-            text += f" (band not line-like: principal axis {m['alpha_orthogonal_deg']:.1f} deg)"
+            text += f" (band not line-like: principal axis {m['alpha_orthogonal_deg']:.1f} deg"
+            line = m.get("alpha_line_deg")
+            if line is not None:
+                text += f"; failure line at t{m['line_at']}: {line:.1f} deg"
+            text += ")"
     elif res["kind"] == "deposit" and res.get("H") and res["status"] == "complete":
         text += f"  T = {res['T']:.4f} s"
     if res.get("error"):

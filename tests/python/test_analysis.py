@@ -115,25 +115,57 @@ def test_points_on_a_line_have_an_infinite_elongation_and_a_round_cloud_about_on
 
 
 def test_a_block_band_is_not_line_like_and_summaries_keep_it_apart(ensemble):
-    """A run whose band is not line-like is left out of the line-like alpha,
-    and only of it."""
+    """A run whose band is a block at t80 and has no failure line later is left
+    out of the line-like alpha, and only of it; one whose line is found at t90
+    counts there with that line's angle."""
     table = analysis.metrics_table(ensemble)
     assert table["band_line"].to_list() == [True] * table.height
+    # Every synthetic band is a line at t80: its failure line is that band.
+    assert table["line_at"].to_list() == [80] * table.height
+    assert table["alpha_line_deg"].to_list() == table["alpha_deg"].to_list()
+    assert not analysis.line_reading_differs(table)
     first = table.filter(pl.col("bond") == 0)["run"][0]
-    blocky = table.with_columns(band_line=pl.col("run") != first)
+    is_first = pl.col("run") == first
+    blocky = table.with_columns(
+        band_line=~is_first,
+        alpha_line_deg=pl.when(is_first).then(None).otherwise(pl.col("alpha_line_deg")),
+        line_at=pl.when(is_first).then(None).otherwise(pl.col("line_at")),
+    )
     s = analysis.bond_summary(blocky)
     b0 = blocky.filter(pl.col("bond") == 0)
     kept = b0.filter(pl.col("band_line"))["alpha_deg"]
     assert s["n_line"].to_list() == [1, 2, 2, 2]
+    assert s["n_line_late"].to_list() == [0, 0, 0, 0]
     assert s["alpha_line_deg_mean"][0] == pytest.approx(kept[0])
     assert s["alpha_deg_mean"][0] == pytest.approx(b0["alpha_deg"].mean())
     assert analysis.line_like_runs(blocky).height == table.height - 1
-    # a table from before the column: no line-like runs, null line-like alpha
-    old = table.drop("band_line", "band_elongation", "alpha_orthogonal_deg")
+    assert analysis.line_reading_differs(blocky)
+    # The same block with its failure line found at t90, at 70 deg.
+    late = blocky.with_columns(
+        alpha_line_deg=pl.when(is_first).then(70.0).otherwise(pl.col("alpha_line_deg")),
+        line_at=pl.when(is_first).then(90).otherwise(pl.col("line_at")),
+    )
+    s_late = analysis.bond_summary(late)
+    assert s_late["n_line"].to_list() == [2, 2, 2, 2]
+    assert s_late["n_line_late"].to_list() == [1, 0, 0, 0]
+    assert s_late["alpha_line_deg_mean"][0] == pytest.approx((kept[0] + 70.0) / 2)
+    lines = analysis.line_like_runs(late)
+    assert lines.height == table.height
+    assert lines.filter(pl.col("run") == first)["alpha_deg"].to_list() == [70.0]
+    assert analysis.line_reading_differs(late)
+    # a table from before alpha_line_deg: the line-like runs are those at t80
+    mid = blocky.drop("alpha_line_deg", "line_at", "line_stderr_pct")
+    assert analysis.bond_summary(mid)["n_line"].to_list() == [1, 2, 2, 2]
+    assert analysis.line_like_runs(mid).height == table.height - 1
+    assert analysis.line_reading_differs(mid)
+    assert not analysis.line_reading_differs(table.drop("alpha_line_deg", "line_at"))
+    # a table from before band_line: no line-like runs, null line-like alpha
+    old = mid.drop("band_line", "band_elongation", "alpha_orthogonal_deg")
     s_old = analysis.bond_summary(old)
     assert s_old["n_line"].to_list() == [0, 0, 0, 0]
     assert s_old["alpha_line_deg_mean"].null_count() == 4
     assert analysis.line_like_runs(old).height == 0
+    assert not analysis.line_reading_differs(old)
 
 
 def test_band_at_t80_lies_on_the_failure_plane(step):
@@ -734,3 +766,88 @@ def test_bond_summary_durations_on_a_table_of_known_instants():
     assert s["stderr_pct_mean"].to_list() == pytest.approx([2.0, 2.0])
     assert s["n_runs"].to_list() == [3, 2] and s["n_failed"].to_list() == [2, 2]
     assert s["n_missing"].to_list() == [1, 0]
+
+
+# --- the failure line: the band at t80, else at t90 (session 20) ------------------------
+
+
+def _block_then_line_table() -> pl.DataFrame:
+    """A hand-made run whose band at t80 is a block and at t90 a line.
+
+    Thirty runners jump 1 d at frame 4 and two at frame 6; a block of eight
+    grains (two columns 2 d apart, four rows 10 d apart, the second column
+    1 mm higher) moves 0.21 d at frame 1 and 0.39 d more at frame 5; five
+    grains on the line y = 0.3 m - tan(60 deg) x move 0.21 d at frame 5.
+    So dN_th = [8, 0, 0, 30, 5, 2, 0, ...]: t_m = 0.03 s (N_m = 30), t_80 =
+    0.04 s (first rate <= 6 after t_m), t_90 = 0.05 s (first rate <= 3); the
+    band at t_80 is the block alone, at t_90 the five grains on the line."""
+    slope = -math.tan(math.radians(60.0))
+    rows = []
+    for k in range(10):
+        t = k * 0.01
+        for i in range(32):
+            jump = 4 if i < 30 else 6
+            rows.append({"t": t, "id": i, "x": (300 + 2 * i + (k >= jump)) * D, "y": 0.0})
+        for j in range(5):
+            x = 0.05 + 0.02 * j
+            moved = 0.21 * D if k >= 5 else 0.0
+            rows.append({"t": t, "id": 100 + j, "x": x - 0.21 * D + moved, "y": 0.3 + slope * x})
+        for j in range(8):
+            col, row = divmod(j, 4)
+            moved = (0.21 if k >= 1 else 0.0) + (0.39 if k >= 5 else 0.0)
+            x = 0.30 + 2 * D * col + moved * D
+            rows.append({"t": t, "id": 200 + j, "x": x, "y": 0.05 * (row + 1) + 0.001 * col})
+    return pl.DataFrame(rows)
+
+
+@pytest.mark.parametrize("displacement", ["path", "net"])
+def test_a_block_at_t80_has_its_failure_line_read_at_t90(displacement):
+    """SPEC's band at t80 is the block: its y-on-x line reads a low angle and
+    its principal axis stands; the failure line is the band at t90, on the
+    60 deg line, from exactly its five grains."""
+    m = failure(_block_then_line_table(), d=D, T=T, displacement=displacement)
+    assert m.counts["dN_th"].to_list()[:6] == [8, 0, 0, 30, 5, 2]
+    assert (m.tm, m.t80, m.t90) == pytest.approx((0.03, 0.04, 0.05))
+    assert sorted(m.band["id"].to_list()) == list(range(200, 208))
+    assert m.alpha_deg < 10.0 and m.alpha_orthogonal_deg > 80.0
+    assert m.band_is_line is False
+    assert m.line_at == 90
+    assert sorted(m.line_band["id"].to_list()) == list(range(100, 105))
+    assert m.alpha_line_deg == pytest.approx(60.0, abs=1e-9)
+    assert "line" not in m.missing
+    row = m.as_row()
+    assert (row["line_at"], row["alpha_line_deg"]) == (90, m.alpha_line_deg)
+    assert row["band_line"] is False and row["alpha_deg"] == m.alpha_deg
+    assert "failure line at t90: 60.0 deg" in repr(m)
+    # In a metrics table the block's run is read late, and the summary says so.
+    table = analysis.metrics_table([(_block_then_line_table(), {"d": D, "T": T, "bond": 10.0})])
+    s = analysis.bond_summary(table)
+    assert (s["n_line"][0], s["n_line_late"][0]) == (1, 1)
+    assert s["alpha_line_deg_mean"][0] == pytest.approx(60.0)
+    assert analysis.line_reading_differs(table)
+    assert analysis.line_like_runs(table)["alpha_deg"].to_list() == [row["alpha_line_deg"]]
+
+
+def test_the_failure_line_is_the_first_line_like_band_of_line_at():
+    frames = _block_then_line_table()
+    only80 = failure(frames, d=D, T=T, line_at=(80,))
+    assert only80.line_at is None and only80.alpha_line_deg is None and only80.line_fit is None
+    why = only80.missing["line"]
+    assert why.startswith("no line-like band at t80 (line ")
+    assert f"principal axis {only80.alpha_orthogonal_deg:.1f} deg" in why
+    # A sweep's log splits the reasons at "; name: ": this one stays whole.
+    assert "; " not in why
+    # The order is the caller's: t90 first finds the line there.
+    assert failure(frames, d=D, T=T, line_at=(90, 80)).line_at == 90
+    # The band itself at t90: it is the line, so the line is not read late.
+    at90 = failure(frames, d=D, T=T, at=90)
+    assert at90.band_is_line and at90.line_at == 90 == at90.band_at
+    assert at90.alpha_line_deg == at90.alpha_deg == pytest.approx(60.0, abs=1e-9)
+    assert not analysis.line_reading_differs(pl.DataFrame([at90.as_row()]))
+    # Neither band there (t90 missing): the reason names the instant.
+    none = failure(frames.filter(pl.col("t") < 0.055), d=D, T=T)
+    assert none.t90 is None and none.line_at is None
+    assert "t90 (t90 missing, no failure band)" in none.missing["line"]
+    for bad in [(0,), (101,), (80.5,)]:
+        with pytest.raises(ValueError, match="line_at"):
+            failure(frames, d=D, T=T, line_at=bad)

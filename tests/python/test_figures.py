@@ -470,23 +470,34 @@ def test_open_points_keep_the_colour_cycle(results):
     assert colours(analysis.bond_summary(one)) == colours(analysis.bond_summary(table))
 
 
+def _a_block(table, run: str, alpha_deg: float, line_deg: float | None = None):
+    """``table`` with run ``run``'s band at t80 a block read at ``alpha_deg``,
+    its failure line found at t90 at ``line_deg`` (None: no line at all)."""
+    import polars as pl
+
+    it = pl.col("run") == run
+    return table.with_columns(
+        alpha_deg=pl.when(it).then(alpha_deg).otherwise(pl.col("alpha_deg")),
+        band_line=~it,
+        alpha_line_deg=pl.when(it).then(line_deg).otherwise(pl.col("alpha_line_deg")),
+        line_at=pl.when(it).then(None if line_deg is None else 90).otherwise(pl.col("line_at")),
+    )
+
+
 def test_figure_12_and_13_show_the_line_like_bands_beside_all_runs(results):
     """With a run whose band is not line-like, figure 12 draws the line-like
     means beside the SPEC's, and figure 13 the points and the full root fitted
-    on them; without the column (an older table) neither."""
+    on them; without the columns (an older table) neither."""
     import polars as pl
 
     _, table = results
     first = table.filter(pl.col("bond") == 10)["run"][0]
-    blocky = table.with_columns(
-        alpha_deg=pl.when(pl.col("run") == first).then(5.0).otherwise(pl.col("alpha_deg")),
-        band_line=pl.col("run") != first,
-    )
+    blocky = _a_block(table, first, 5.0)
     summary = analysis.bond_summary(blocky)
     ax = figures.fig_alpha_vs_bond(summary).axes[0]
-    assert "line-like bands only" in _legend_texts(ax)
+    assert "line-like bands (t80, else t90)" in _legend_texts(ax)
     kept = blocky.filter((pl.col("bond") == 10) & pl.col("band_line"))["alpha_deg"][0]
-    bars = next(c for c in ax.containers if c.get_label() == "line-like bands only")
+    bars = next(c for c in ax.containers if c.get_label() == "line-like bands (t80, else t90)")
     assert kept in list(bars.lines[0].get_ydata())  # one run left at B = 10: its own angle
     ax = figures.fig_model(blocky, H_over_d=22.0).axes[0]
     texts = _legend_texts(ax)
@@ -496,10 +507,7 @@ def test_figure_12_and_13_show_the_line_like_bands_beside_all_runs(results):
     from granstep import report
 
     first0 = table.filter(pl.col("bond") == 0)["run"][0]
-    block0 = table.with_columns(
-        alpha_deg=pl.when(pl.col("run") == first0).then(20.0).otherwise(pl.col("alpha_deg")),
-        band_line=pl.col("run") != first0,
-    )
+    block0 = _a_block(table, first0, 20.0)
     fits = report.fit_models(block0, 22.0)
     assert fits.constant_line.mu != pytest.approx(fits.constant.mu)
     texts = _legend_texts(figures.fig_model(block0, H_over_d=22.0).axes[0])
@@ -507,14 +515,14 @@ def test_figure_12_and_13_show_the_line_like_bands_beside_all_runs(results):
     assert f"= {fits.constant_line.mu:.3f}," in line_label
     # every band line-like: nothing drawn twice
     assert table["band_line"].all()
-    assert "line-like bands only" not in _legend_texts(
+    assert "line-like bands (t80, else t90)" not in _legend_texts(
         figures.fig_alpha_vs_bond(analysis.bond_summary(table)).axes[0]
     )
     assert not any(
         "line-like" in t for t in _legend_texts(figures.fig_model(table, H_over_d=22.0).axes[0])
     )
-    old = blocky.drop("band_line")
-    assert "line-like bands only" not in _legend_texts(
+    old = blocky.drop("band_line", "alpha_line_deg", "line_at", "line_stderr_pct")
+    assert "line-like bands (t80, else t90)" not in _legend_texts(
         figures.fig_alpha_vs_bond(analysis.bond_summary(old)).axes[0]
     )
     assert not any(
@@ -561,3 +569,33 @@ def test_figures_8_and_11_show_a_failed_run_at_each_bond(results):
     title = figures.fig_bands_by_bond([standing, at10[1], *others]).axes[0].get_title()
     assert f"seed {at10[1].meta['seed']}" in title or "seeds" in title
     assert figures._by_bond([standing, *others])[10.0] is standing  # nothing better
+
+
+def test_band_figure_draws_the_failure_line_found_at_t90(results):
+    """Where the band at t80 is a block and the failure line is found at t90,
+    figures 5 and 11 draw that line dashed, on its grains' extent, with its
+    instant and angle; where the line is the band at t80, nothing more."""
+    import math
+    from dataclasses import replace
+
+    import polars as pl
+
+    metrics, _ = results
+    m = metrics[0]
+    assert m.line_at == 80 == m.band_at
+    assert not any("failure line" in t for t in _legend_texts(figures.fig_band(m).axes[0]))
+    fit = analysis.fit_line(np.array([0.1, 0.2, 0.3]), np.array([0.3, 0.2, 0.1]) * 0.6)
+    band = m.band.head(3).with_columns(x=pl.Series([0.1, 0.2, 0.3]))
+    block = replace(
+        m, alpha_orthogonal_deg=m.alpha_deg + 30.0, line_at=90, line_band=band, line_fit=fit
+    )
+    for fig in (figures.fig_band(block), figures.fig_bands_by_bond([block])):
+        ax = fig.axes[0]
+        line = next(ln for ln in ax.get_lines() if "failure line" in ln.get_label())
+        assert line.get_label().endswith(f"failure line at $t_{{90}}$: {fit.alpha_deg:.1f}°")
+        assert line.get_linestyle() == "--"
+        R, H = float(m.meta["R"]), float(m.meta["H"])
+        xs, ys = line.get_xdata(), line.get_ydata()
+        assert list(xs) == pytest.approx([0.1 / R, 0.3 / R])
+        assert list(ys) == pytest.approx([(fit.slope * x + fit.intercept) / H for x in (0.1, 0.3)])
+        assert math.isclose(fit.alpha_deg, math.degrees(math.atan(0.6)))

@@ -265,10 +265,19 @@ def test_the_wedge_table_rounds_mu_to_its_error_and_counts_the_line_like_runs() 
     rows = [r for b in blocks if b[0] == "table" for r in b[2]]
     assert ["mu (from B = 0), on the line-like bands", "1.412 ± 0.057", "0 (9 runs)"] in rows
     assert _row(blocks, "B_c (mu, n on the line-like bands)") == "64 ± 13"
-    # The same B = 0 runs: the same mu, not printed twice.
-    same = dataclasses.replace(fits, constant_line=dataclasses.replace(cl, n_runs=11))
-    assert "on the line-like bands" not in str(
-        [r for b in report._fit_blocks(same) if b[0] == "table" for r in b[2] if "mu (" in r[0]]
+    # The same B = 0 runs read the same way: the same mu, not printed twice.
+    same = dataclasses.replace(fits, constant_line=dataclasses.replace(c))
+
+    def mu_rows(f: report.Fits) -> str:
+        return str(
+            [r for b in report._fit_blocks(f) if b[0] == "table" for r in b[2] if "mu (" in r[0]]
+        )
+
+    assert "on the line-like bands" not in mu_rows(same)
+    # As many runs, one read at t90: another mu, printed.
+    later = dataclasses.replace(fits, constant_line=dataclasses.replace(cl, n_runs=11))
+    assert "'mu (from B = 0), on the line-like bands', '1.412 ± 0.057', '0 (11 runs)'" in (
+        mu_rows(later)
     )
 
 
@@ -385,3 +394,11 @@ def test_the_configuration_prints_the_deposits_height_and_time(tmp_path) -> None
     assert _row(blocks, "measured H") == "12.00 ± 2.65 d over 3 deposits"
     assert _row(blocks, "T = sqrt(H/g)") == "1.1000 ± 0.1000 s"
     assert report._height_in_d(catalog.filter(pl.col("kind") == "deposit")) == 12.0
+
+
+def test_the_line_like_column_counts_the_lines_read_after_t80() -> None:
+    cell = {"n_line": 3, "alpha_line_deg_mean": 60.04, "alpha_line_deg_std": 2.0}
+    assert report._line_alpha({**cell, "n_line_late": 1}) == "60.0 ± 2.0 (3, 1 later)"
+    assert report._line_alpha({**cell, "n_line_late": 0}) == "60.0 ± 2.0 (3)"
+    assert report._line_alpha(cell) == "60.0 ± 2.0 (3)"  # a summary from before the column
+    assert report._line_alpha({**cell, "n_line": 0}) == "–"

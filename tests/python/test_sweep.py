@@ -459,6 +459,11 @@ def test_a_run_line_says_when_its_band_is_not_line_like():
     assert _finished_line(res).endswith(
         "alpha = 3.6 deg (band not line-like: principal axis 87.9 deg)"
     )
+    res["metrics"].update(line_at=90, alpha_line_deg=66.4)
+    assert _finished_line(res).endswith(
+        "alpha = 3.6 deg (band not line-like: principal axis 87.9 deg;"
+        " failure line at t90: 66.4 deg)"
+    )
     res["metrics"] = {"alpha_deg": 55.3, "band_line": True, "alpha_orthogonal_deg": 56.0}
     assert _finished_line(res).endswith("alpha = 55.3 deg")
 
