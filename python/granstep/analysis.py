@@ -427,7 +427,7 @@ class FailureMetrics:
         None without a fit."""
         if self.alpha_deg is None or self.alpha_orthogonal_deg is None:
             return None
-        return bool(abs(self.alpha_orthogonal_deg - self.alpha_deg) <= LINE_AGREEMENT_DEG)
+        return abs(self.alpha_orthogonal_deg - self.alpha_deg) <= LINE_AGREEMENT_DEG
 
     def _over_T(self, t: float | None) -> float | None:
         return None if t is None else t / self.T
@@ -704,11 +704,9 @@ def failure(
     band_df, fit, why = bands[at]
     if why is not None:
         missing["fit"] = why
-    line = next(
-        ((v, *bands[v][:2]) for v in line_at if bands[v][1] is not None and _is_line(bands[v][1])),
-        None,
-    )
-    if line is None and fit is not None:
+    line_z = next((v for v in line_at if _is_line(bands[v][1])), None)
+    line_band, line_fit, _ = bands[line_z] if line_z is not None else (None, None, None)
+    if line_z is None and fit is not None and line_at:
         # ", " and " or " only: a sweep's log splits the reasons at "; name: ".
         missing["line"] = "no line-like band at " + " or ".join(
             _why_not_a_line(v, *bands[v][1:]) for v in line_at
@@ -747,9 +745,9 @@ def failure(
         min_peak=int(min_peak),
         alpha_orthogonal_deg=None if fit is None else fit.alpha_orthogonal_deg,
         band_elongation=None if fit is None else fit.elongation,
-        line_at=None if line is None else line[0],
-        line_band=None if line is None else line[1],
-        line_fit=None if line is None else line[2],
+        line_at=line_z,
+        line_band=line_band,
+        line_fit=line_fit,
     )
 
 
@@ -780,9 +778,10 @@ def _why_not_a_line(z: int, fit: LineFit | None, reason: str | None) -> str:
     return f"t{z} (line {fit.alpha_deg:.1f} deg, principal axis {fit.alpha_orthogonal_deg:.1f} deg)"
 
 
-def _is_line(fit: LineFit) -> bool:
-    """Whether a band's y-on-x line and its principal axis agree (:data:`LINE_AGREEMENT_DEG`)."""
-    return abs(fit.alpha_orthogonal_deg - fit.alpha_deg) <= LINE_AGREEMENT_DEG
+def _is_line(fit: LineFit | None) -> bool:
+    """Whether a band's y-on-x line and its principal axis agree
+    (:data:`LINE_AGREEMENT_DEG`); False without a fit."""
+    return fit is not None and abs(fit.alpha_orthogonal_deg - fit.alpha_deg) <= LINE_AGREEMENT_DEG
 
 
 def _is_scalar_meta(v: Any) -> bool:

@@ -848,6 +848,9 @@ def test_the_failure_line_is_the_first_line_like_band_of_line_at():
     none = failure(frames.filter(pl.col("t") < 0.055), d=D, T=T)
     assert none.t90 is None and none.line_at is None
     assert "t90 (t90 missing, no failure band)" in none.missing["line"]
-    for bad in [(0,), (101,), (80.5,)]:
+    # No instant asked: no line, and no reason for one.
+    off = failure(frames, d=D, T=T, line_at=())
+    assert off.line_at is None and "line" not in off.missing and off.alpha_deg is not None
+    for bad in [(0,), (101,), (80.5,), "80"]:
         with pytest.raises(ValueError, match="line_at"):
             failure(frames, d=D, T=T, line_at=bad)
