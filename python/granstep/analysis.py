@@ -79,6 +79,7 @@ __all__ = [
     "fit_line",
     "LINE_AGREEMENT_DEG",
     "LINE_AT",
+    "is_line_like",
     "line_reading_differs",
     "metrics_table",
     "open_run_dir",
@@ -704,7 +705,7 @@ def failure(
     band_df, fit, why = bands[at]
     if why is not None:
         missing["fit"] = why
-    line_z = next((v for v in line_at if _is_line(bands[v][1])), None)
+    line_z = next((v for v in line_at if is_line_like(bands[v][1])), None)
     line_band, line_fit, _ = bands[line_z] if line_z is not None else (None, None, None)
     if line_z is None and fit is not None and line_at:
         # ", " and " or " only: a sweep's log splits the reasons at "; name: ".
@@ -778,9 +779,9 @@ def _why_not_a_line(z: int, fit: LineFit | None, reason: str | None) -> str:
     return f"t{z} (line {fit.alpha_deg:.1f} deg, principal axis {fit.alpha_orthogonal_deg:.1f} deg)"
 
 
-def _is_line(fit: LineFit | None) -> bool:
-    """Whether a band's y-on-x line and its principal axis agree
-    (:data:`LINE_AGREEMENT_DEG`); False without a fit."""
+def is_line_like(fit: LineFit | None) -> bool:
+    """Whether a band's fit is line-like: its y-on-x line and its principal
+    axis agree within :data:`LINE_AGREEMENT_DEG`; False without a fit."""
     return fit is not None and abs(fit.alpha_orthogonal_deg - fit.alpha_deg) <= LINE_AGREEMENT_DEG
 
 

@@ -95,6 +95,7 @@ def run_rows(
                         slope=fit.slope,
                         slope_stderr_pct=fit.slope_stderr_pct,
                         alpha_orthogonal_deg=fit.alpha_orthogonal_deg,
+                        band_line=analysis.is_line_like(fit),
                     )
                 rows.append(row)
         del m
@@ -123,6 +124,8 @@ def _base_row(
         "alpha_deg": None,
         "slope": None,
         "slope_stderr_pct": None,
+        "alpha_orthogonal_deg": None,
+        "band_line": None,
         "missing": "",
     }
 
@@ -145,6 +148,8 @@ _SCHEMA = {
     "alpha_deg": pl.Float64,
     "slope": pl.Float64,
     "slope_stderr_pct": pl.Float64,
+    "alpha_orthogonal_deg": pl.Float64,
+    "band_line": pl.Boolean,
     "missing": pl.String,
 }
 
@@ -160,7 +165,9 @@ def sensitivity_table(
 
     Columns: run, seed, bond, H_over_d, r_th (d), band, z, t0_T, tm_T, t80_T,
     tz_T, dur_m80_T = (t80 - tm)/T, dur_mz_T = (tz - tm)/T, n_band, alpha_deg,
-    slope, slope_stderr_pct, missing (reason, empty when complete). Runs are
+    slope, slope_stderr_pct, alpha_orthogonal_deg and band_line (the band's
+    principal axis, and whether it is line-like: :func:`analysis.is_line_like`),
+    missing (reason, empty when complete). Runs are
     analysed one at a time.
     """
     rows: list[dict[str, Any]] = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import matplotlib
@@ -57,3 +58,33 @@ def free_arrays(run: SyntheticRun) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     X[ti, gi] = x_all
     Y[ti, gi] = y_all
     return times, ids, X, Y
+
+
+def block_then_line_frames(D: float = 0.005) -> pl.DataFrame:
+    """A hand-made run whose band at t80 is a block and at t90 a line.
+
+    Thirty runners jump 1 d at frame 4 and two at frame 6; a block of eight
+    grains (two columns 2 d apart, four rows 10 d apart, the second column
+    1 mm higher) moves 0.21 d at frame 1 and 0.39 d more at frame 5; five
+    grains on the line y = 0.3 m - tan(60 deg) x move 0.21 d at frame 5.
+    So dN_th = [8, 0, 0, 30, 5, 2, 0, ...]: t_m = 0.03 s (N_m = 30), t_80 =
+    0.04 s (first rate <= 6 after t_m), t_90 = 0.05 s (first rate <= 3); the
+    band at t_80 is the block alone, at t_90 the five grains on the line.
+    ``D`` is the grains' diameter d (m)."""
+    slope = -math.tan(math.radians(60.0))
+    rows = []
+    for k in range(10):
+        t = k * 0.01
+        for i in range(32):
+            jump = 4 if i < 30 else 6
+            rows.append({"t": t, "id": i, "x": (300 + 2 * i + (k >= jump)) * D, "y": 0.0})
+        for j in range(5):
+            x = 0.05 + 0.02 * j
+            moved = 0.21 * D if k >= 5 else 0.0
+            rows.append({"t": t, "id": 100 + j, "x": x - 0.21 * D + moved, "y": 0.3 + slope * x})
+        for j in range(8):
+            col, row = divmod(j, 4)
+            moved = (0.21 if k >= 1 else 0.0) + (0.39 if k >= 5 else 0.0)
+            x = 0.30 + 2 * D * col + moved * D
+            rows.append({"t": t, "id": 200 + j, "x": x, "y": 0.05 * (row + 1) + 0.001 * col})
+    return pl.DataFrame(rows)

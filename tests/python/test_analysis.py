@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
-from conftest import free_arrays
+from conftest import block_then_line_frames, free_arrays
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -771,41 +771,12 @@ def test_bond_summary_durations_on_a_table_of_known_instants():
 # --- the failure line: the band at t80, else at t90 (session 20) ------------------------
 
 
-def _block_then_line_table() -> pl.DataFrame:
-    """A hand-made run whose band at t80 is a block and at t90 a line.
-
-    Thirty runners jump 1 d at frame 4 and two at frame 6; a block of eight
-    grains (two columns 2 d apart, four rows 10 d apart, the second column
-    1 mm higher) moves 0.21 d at frame 1 and 0.39 d more at frame 5; five
-    grains on the line y = 0.3 m - tan(60 deg) x move 0.21 d at frame 5.
-    So dN_th = [8, 0, 0, 30, 5, 2, 0, ...]: t_m = 0.03 s (N_m = 30), t_80 =
-    0.04 s (first rate <= 6 after t_m), t_90 = 0.05 s (first rate <= 3); the
-    band at t_80 is the block alone, at t_90 the five grains on the line."""
-    slope = -math.tan(math.radians(60.0))
-    rows = []
-    for k in range(10):
-        t = k * 0.01
-        for i in range(32):
-            jump = 4 if i < 30 else 6
-            rows.append({"t": t, "id": i, "x": (300 + 2 * i + (k >= jump)) * D, "y": 0.0})
-        for j in range(5):
-            x = 0.05 + 0.02 * j
-            moved = 0.21 * D if k >= 5 else 0.0
-            rows.append({"t": t, "id": 100 + j, "x": x - 0.21 * D + moved, "y": 0.3 + slope * x})
-        for j in range(8):
-            col, row = divmod(j, 4)
-            moved = (0.21 if k >= 1 else 0.0) + (0.39 if k >= 5 else 0.0)
-            x = 0.30 + 2 * D * col + moved * D
-            rows.append({"t": t, "id": 200 + j, "x": x, "y": 0.05 * (row + 1) + 0.001 * col})
-    return pl.DataFrame(rows)
-
-
 @pytest.mark.parametrize("displacement", ["path", "net"])
 def test_a_block_at_t80_has_its_failure_line_read_at_t90(displacement):
     """SPEC's band at t80 is the block: its y-on-x line reads a low angle and
     its principal axis stands; the failure line is the band at t90, on the
     60 deg line, from exactly its five grains."""
-    m = failure(_block_then_line_table(), d=D, T=T, displacement=displacement)
+    m = failure(block_then_line_frames(D), d=D, T=T, displacement=displacement)
     assert m.counts["dN_th"].to_list()[:6] == [8, 0, 0, 30, 5, 2]
     assert (m.tm, m.t80, m.t90) == pytest.approx((0.03, 0.04, 0.05))
     assert sorted(m.band["id"].to_list()) == list(range(200, 208))
@@ -820,7 +791,7 @@ def test_a_block_at_t80_has_its_failure_line_read_at_t90(displacement):
     assert row["band_line"] is False and row["alpha_deg"] == m.alpha_deg
     assert "failure line at t90: 60.0 deg" in repr(m)
     # In a metrics table the block's run is read late, and the summary says so.
-    table = analysis.metrics_table([(_block_then_line_table(), {"d": D, "T": T, "bond": 10.0})])
+    table = analysis.metrics_table([(block_then_line_frames(D), {"d": D, "T": T, "bond": 10.0})])
     s = analysis.bond_summary(table)
     assert (s["n_line"][0], s["n_line_late"][0]) == (1, 1)
     assert s["alpha_line_deg_mean"][0] == pytest.approx(60.0)
@@ -829,7 +800,7 @@ def test_a_block_at_t80_has_its_failure_line_read_at_t90(displacement):
 
 
 def test_the_failure_line_is_the_first_line_like_band_of_line_at():
-    frames = _block_then_line_table()
+    frames = block_then_line_frames(D)
     only80 = failure(frames, d=D, T=T, line_at=(80,))
     assert only80.line_at is None and only80.alpha_line_deg is None and only80.line_fit is None
     why = only80.missing["line"]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import polars as pl
 import pytest
+from conftest import block_then_line_frames
 
 from granstep import analysis, sensitivity, synthetic
 
@@ -36,6 +37,23 @@ def test_reference_row_reproduces_analysis_failure() -> None:
     assert row["alpha_deg"] == pytest.approx(m.alpha_deg, abs=1e-12)
     assert row["n_band"] == m.band.height
     assert row["dur_m80_T"] == pytest.approx(m.t80_T - m.tm_T)
+    assert row["alpha_orthogonal_deg"] == pytest.approx(m.alpha_orthogonal_deg, abs=1e-12)
+    assert row["band_line"] is m.band_is_line is True
+
+
+def test_each_reading_says_whether_its_band_is_line_like() -> None:
+    """On the hand-made run whose band at t80 is a block and at t90 a line
+    (conftest), the rows at the reference threshold say so, with the angles
+    analysis.failure gives at each instant."""
+    d, T = 0.005, 0.1
+    run = (block_then_line_frames(d), {"d": d, "T": T})
+    rows = sensitivity.sensitivity_table([run], r_th=(0.2,), bands=(0.10,), zs=(80, 90))
+    by_z = {r["z"]: r for r in rows.iter_rows(named=True)}
+    for z, line in ((80, False), (90, True)):
+        m = analysis.failure(run, r_th=0.2, at=z)
+        assert by_z[z]["band_line"] is line is m.band_is_line
+        assert by_z[z]["alpha_deg"] == pytest.approx(m.alpha_deg, abs=1e-12)
+        assert by_z[z]["alpha_orthogonal_deg"] == pytest.approx(m.alpha_orthogonal_deg, abs=1e-12)
 
 
 def test_robustness_holds_at_the_reference_and_writes_figures(tmp_path: Path) -> None:
