@@ -26,6 +26,7 @@ import math
 import os
 import platform
 import re
+import subprocess
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -530,10 +531,41 @@ def _bonds_text(bonds: Sequence[float]) -> str:
 
 
 def _software() -> tuple[str, str]:
+    """The version, and the commit of what made the report: the kernel's
+    build stamp, and beside it the checkout's commit where the Python layer
+    runs from a checkout that moved or was edited since the kernel was built
+    (``.venv/bin/granstep`` after an edit, without ``make develop``)."""
     from granstep import _core
 
-    version, commit = _core.software()
-    return str(version), str(commit)
+    version, built = (str(v) for v in _core.software())
+    live = _checkout_commit()
+    if live is None or live == built:
+        return version, f"commit `{built}`"
+    return version, f"commit `{live}` (the kernel built at `{built}`)"
+
+
+def _checkout_commit() -> str | None:
+    """``<commit>`` or ``<commit>-dirty`` (tracked files edited) of the
+    checkout this package runs from, as the kernel's build script stamps it;
+    None for an installed package or without git."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists() or not (root / "crates" / "cdsolver").is_dir():
+        return None
+
+    def git(*args: str) -> str:
+        out = subprocess.run(
+            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30
+        )
+        if out.returncode != 0:
+            raise OSError(out.stderr.strip())
+        return out.stdout.strip()
+
+    try:
+        commit = git("rev-parse", "--short=12", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return f"{commit}-dirty" if dirty else commit
 
 
 def _config_blocks(rep: Reproduction) -> list[Block]:
@@ -581,7 +613,7 @@ def _config_blocks(rep: Reproduction) -> list[Block]:
                 f"seeds ({len(sw.seeds)}): {', '.join(str(x) for x in sw.seeds)}",
                 f"Bond numbers ({len(sw.bonds)}): {_bonds_text(sw.bonds)}",
                 f"collapses until {until}; threshold r_th = {sw.r_th:g} d, band {sw.band:g}",
-                f"granstep {version}, commit `{commit}`; Python {platform.python_version()}",
+                f"granstep {version}, {commit}; Python {platform.python_version()}",
             ],
         ),
         ("h", 3, "Configuration"),

@@ -402,3 +402,39 @@ def test_the_line_like_column_counts_the_lines_read_after_t80() -> None:
     assert report._line_alpha({**cell, "n_line_late": 0}) == "60.0 ± 2.0 (3)"
     assert report._line_alpha(cell) == "60.0 ± 2.0 (3)"  # a summary from before the column
     assert report._line_alpha({**cell, "n_line": 0}) == "–"
+
+
+def test_the_report_names_the_checkout_commit_beside_a_stale_kernel(monkeypatch) -> None:
+    """The kernel's build stamp is the commit, unless the Python layer runs
+    from a checkout that moved or was edited since: then both."""
+    from granstep import _core
+
+    version, built = _core.software()
+    monkeypatch.setattr(report, "_checkout_commit", lambda: built)
+    assert report._software() == (version, f"commit `{built}`")
+    monkeypatch.setattr(report, "_checkout_commit", lambda: None)
+    assert report._software() == (version, f"commit `{built}`")
+    monkeypatch.setattr(report, "_checkout_commit", lambda: "0123456789ab-dirty")
+    assert report._software() == (
+        version,
+        f"commit `0123456789ab-dirty` (the kernel built at `{built}`)",
+    )
+
+
+def test_the_checkout_commit_is_git_s() -> None:
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    root = Path(report.__file__).resolve().parents[2]
+    if shutil.which("git") is None or not (root / ".git").exists():
+        assert report._checkout_commit() is None
+        return
+    head = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    commit = report._checkout_commit()
+    assert commit in (head, f"{head}-dirty")

@@ -420,8 +420,8 @@ def test_reproduce_report_names_every_figure(tmp_path: Path) -> None:
         assert text in md
     from granstep import _core
 
-    version, commit = _core.software()
-    assert f"granstep {version}, commit `{commit}`" in md
+    version, built = _core.software()
+    assert f"granstep {version}, commit `" in md and f"`{built}`" in md
     assert "[step.solver]" in md  # the full config
     # `granstep figures` on the sweep draws the report's figures bit for bit
     # (the same metrics order and the same step height for the model).
