@@ -69,6 +69,7 @@ __all__ = [
     "add_analyze_parser",
     "analyze_main",
     "as_run",
+    "block_note",
     "bond_summary",
     "displacement_field",
     "ensemble_counts",
@@ -85,6 +86,7 @@ __all__ = [
     "open_run_dir",
     "propagation",
     "propagation_ensemble",
+    "run_line",
     "threshold_counts",
 ]
 
@@ -1179,6 +1181,8 @@ def _analyze_handler(args: argparse.Namespace) -> int:
         onset_count=args.onset_count,
     )
     out = write_parquet_atomic(table, args.out)
+    for path, row in zip(args.run_dirs, table.iter_rows(named=True), strict=True):
+        print(f"{path}: {run_line(row)}")
     n_missing = int((table["missing"] != "").sum())
     # A run still going, interrupted or failed is analysed up to its last
     # frame: legitimate (watching a run), but the line says so.
@@ -1190,6 +1194,38 @@ def _analyze_handler(args: argparse.Namespace) -> int:
     note = f", {len(unfinished)} not complete: {', '.join(unfinished)}" if unfinished else ""
     print(f"analysed {table.height} run(s), {n_missing} with missing values{note} -> {out}")
     return 0
+
+
+def run_line(row: dict[str, Any]) -> str:
+    """One run's metrics row (:meth:`FailureMetrics.as_row`) in a line: its
+    Bond number, whether it failed, its instants over T and its angle, with
+    the band's principal axis and the failure line where the band at t_80
+    is not line-like."""
+
+    def t(name: str) -> str:
+        v = row.get(f"{name}_T")
+        return f"{name} = " + ("-" if v is None else f"{v:.3f} T")
+
+    bond = row.get("bond")
+    head = "" if bond is None else f"B = {bond:g}, "
+    state = "failed" if row.get("failed", True) else "standing"
+    alpha = row.get("alpha_deg")
+    text = f"{head}{state}, {t('t0')}, {t('tm')}, {t('t80')}, alpha = " + (
+        "-" if alpha is None else f"{alpha:.1f} deg"
+    )
+    return text + block_note(row)
+
+
+def block_note(row: dict[str, Any]) -> str:
+    """What a run line adds after the angle where the band at t_80 is not
+    line-like: its principal axis, and the failure line if one was found."""
+    if row.get("band_line") is not False:
+        return ""
+    text = f" (band not line-like: principal axis {row['alpha_orthogonal_deg']:.1f} deg"
+    line = row.get("alpha_line_deg")
+    if line is not None:
+        text += f"; failure line at t{row['line_at']}: {line:.1f} deg"
+    return text + ")"
 
 
 def analyze_main(argv: Sequence[str] | None = None) -> int:

@@ -45,7 +45,7 @@ import polars as pl
 
 from granstep._run_files import read_parquet, read_run_meta, run_meta_or_none
 from granstep._validate import is_integer, is_number
-from granstep.analysis import write_parquet_atomic
+from granstep.analysis import block_note, write_parquet_atomic
 from granstep.atomic import remove_stale_temps, write_text_atomic
 from granstep.config import StepConfig, toml_dumps
 
@@ -809,12 +809,7 @@ def _finished_line(res: dict[str, Any]) -> str:
         text += "  alpha = " + ("-" if a is None else f"{a:.1f} deg")
         if a is None:
             text += f" ({_why_no_angle(m)})"
-        if m.get("band_line") is False:
-            text += f" (band not line-like: principal axis {m['alpha_orthogonal_deg']:.1f} deg"
-            line = m.get("alpha_line_deg")
-            if line is not None:
-                text += f"; failure line at t{m['line_at']}: {line:.1f} deg"
-            text += ")"
+        text += block_note(m)
     elif res["kind"] == "deposit" and res.get("H") and res["status"] == "complete":
         text += f"  T = {res['T']:.4f} s"
     if res.get("error"):

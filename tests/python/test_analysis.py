@@ -790,6 +790,11 @@ def test_a_block_at_t80_has_its_failure_line_read_at_t90(displacement):
     assert (row["line_at"], row["alpha_line_deg"]) == (90, m.alpha_line_deg)
     assert row["band_line"] is False and row["alpha_deg"] == m.alpha_deg
     assert "failure line at t90: 60.0 deg" in repr(m)
+    assert analysis.run_line({**row, "bond": 10.0}) == (
+        f"B = 10, failed, t0 = 0.000 T, tm = 0.300 T, t80 = 0.400 T, alpha = {m.alpha_deg:.1f}"
+        f" deg (band not line-like: principal axis {m.alpha_orthogonal_deg:.1f} deg;"
+        " failure line at t90: 60.0 deg)"
+    )
     # In a metrics table the block's run is read late, and the summary says so.
     table = analysis.metrics_table([(block_then_line_frames(D), {"d": D, "T": T, "bond": 10.0})])
     s = analysis.bond_summary(table)

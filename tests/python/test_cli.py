@@ -105,11 +105,19 @@ def test_deposit_collapse_resume_analyze(
     assert main(["resume", str(run)]) == 2
     assert "complete" in capsys.readouterr().err
     out = tmp_path / "m.parquet"
+    capsys.readouterr()
     assert main(["analyze", str(run), "--out", str(out)]) == 0
     import polars as pl
 
+    from granstep.analysis import run_line
+
     m = pl.read_parquet(out)
     assert m.height == 1 and m["bond"][0] == 5.0
+    # one line per run, then the count
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"{run}: {run_line(m.row(0, named=True))}"
+    assert lines[0].startswith(f"{run}: B = 5, ")
+    assert lines[1].startswith("analysed 1 run(s)")
 
 
 def test_ctrl_c_exits_130_with_a_resume_note(
