@@ -32,8 +32,9 @@ from granstep.analysis import write_parquet_atomic
 
 __all__ = ["METRICS", "compare_solver", "main"]
 
-#: The failure metrics compared, each over T or in degrees.
-METRICS = ("t0_T", "t_on_T", "tm_T", "t80_T", "t90_T", "alpha_deg")
+#: The failure metrics compared, each over T or in degrees: the SPEC's alpha
+#: and the failure line's (a block at t80 read at t90, docs/analysis.md).
+METRICS = ("t0_T", "t_on_T", "tm_T", "t80_T", "t90_T", "alpha_deg", "alpha_line_deg")
 
 
 def _parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
@@ -84,7 +85,13 @@ def compare_solver(
     )
     seeds = list(sweep.seeds if seeds is None else seeds)
     bonds = [float(b) for b in (sweep.bonds if bonds is None else bonds)]
-    spread = cat.group_by("bond").agg([pl.col(m).std().alias(m) for m in METRICS])
+    # A catalog made before a metric existed has no spread for it (null).
+    spread = cat.group_by("bond").agg(
+        [
+            (pl.col(m).std() if m in cat.columns else pl.lit(None, dtype=pl.Float64)).alias(m)
+            for m in METRICS
+        ]
+    )
     out_root = Path(out)
     name = _variant_name(overrides)
     rows = []

@@ -53,3 +53,23 @@ def test_bad_variants_are_refused_naming_what(sweep_dir: Path, tmp_path: Path) -
         "relaxation": 1.4,
         "sweep_order": "random",
     }
+
+
+def test_a_catalog_from_before_a_metric_compares_without_its_spread(
+    sweep_dir: Path, tmp_path: Path
+) -> None:
+    """A sweep whose catalog predates alpha_line_deg (session 20) still pairs:
+    both runs' lines are read from the runs, only the sweep's spread is null."""
+    import shutil
+
+    import polars as pl
+
+    old = tmp_path / "old"
+    shutil.copytree(sweep_dir, old)
+    cat = pl.read_parquet(old / "catalog.parquet")
+    cat.drop("alpha_line_deg", "line_at").write_parquet(old / "catalog.parquet")
+    table = compare_solver(old, {"relaxation": 1.4}, tmp_path / "v", seeds=[0], bonds=[0])
+    new = compare_solver(sweep_dir, {"relaxation": 1.4}, tmp_path / "w", seeds=[0], bonds=[0])
+    assert table["sd_alpha_line_deg"].to_list() == [None]
+    same = [c for c in new.columns if c not in ("sd_alpha_line_deg", "wall_s_var")]
+    assert table.select(same).equals(new.select(same))
