@@ -120,6 +120,28 @@ fn bad_step_configs_name_the_field() {
 }
 
 #[test]
+fn toml_config_type_errors_name_the_field_in_one_line() {
+    let e = StepConfig::from_toml("grains = \"many\"\n").unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "config: `grains`: invalid type: string \"many\", expected usize"
+    );
+    let e = StepConfig::from_toml("[solver]\ndt = \"x\"\n").unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("config: `solver.dt`: invalid type"),
+        "{e}"
+    );
+    assert!(!e.to_string().contains('\n'), "{e}");
+    // A parse error keeps the crate's caret under the place.
+    let e = StepConfig::from_toml("grains = [\n").unwrap_err();
+    assert!(
+        e.to_string().contains("line 1, column 11") && e.to_string().contains('^'),
+        "{e}"
+    );
+}
+
+#[test]
 fn json_config_type_errors_name_the_field() {
     let e = StepConfig::from_json(r#"{"grains": -1}"#).unwrap_err();
     assert!(e.to_string().contains("grains"), "{e}");

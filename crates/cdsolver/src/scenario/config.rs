@@ -92,9 +92,19 @@ impl StepConfig {
     /// The config of `table`, whose solver table names `named` (the
     /// acceleration: [`Parameters::choose_acceleration`]).
     fn from_toml_table(table: toml::Table, named: &[String]) -> Result<Self> {
-        let mut cfg: StepConfig = toml::Value::Table(table)
-            .try_into()
-            .map_err(|e: toml::de::Error| CdError::Config(with_solver_hint(e.to_string())))?;
+        // One line naming the field, as from JSON ("`grains`: invalid type
+        // ..."): the crate's own message puts the field on a second line.
+        let mut cfg: StepConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
+            .map_err(|e| {
+                let path = e.path().to_string();
+                let inner = e.into_inner();
+                let message = inner.message();
+                CdError::Config(with_solver_hint(if path == "." {
+                    message.to_string()
+                } else {
+                    format!("`{path}`: {message}")
+                }))
+            })?;
         cfg.solver
             .choose_acceleration(|k| named.iter().any(|n| n == k));
         cfg.validate()?;
