@@ -470,7 +470,12 @@ def _ensure_run(path: Path, start: Callable[[], Any]) -> tuple[Any, str]:
     if status == "complete":
         return runs.open_run(path), "skipped"
     if status is not None:
-        return runs.resume(path), "resumed"
+        try:
+            return runs.resume(path), "resumed"
+        except ValueError as e:
+            # A damaged checkpoint is the user's to delete (it may be wanted);
+            # the line says how to start the run over.
+            raise ValueError(f"{e} (delete {path} to start the run again)") from e
     if path.exists():
         shutil.rmtree(path)
     return start(), "started"

@@ -654,3 +654,27 @@ def test_compare_catches_each_kind_of_difference(tmp_path: Path) -> None:
     assert res.identical and res.columns_only_in_b == ["band_line"], res.text()
     assert res.columns_only_in_a == []
     assert "not compared, catalog columns only in A: []; only in B: ['band_line']" in res.text()
+
+
+def test_a_run_whose_checkpoint_is_damaged_says_how_to_start_it_again(tmp_path: Path) -> None:
+    """The sweep does not delete a damaged checkpoint (the user may want it):
+    the run's error names the file and the directory to delete; once deleted,
+    the next rerun makes the run again."""
+    import shutil
+
+    out = tmp_path / "s"
+    sw = tiniest_sweep(bonds=(0.0,))
+    run_sweep(sw, out, jobs=1, progress=False, log=lambda _: None)
+    run = out / "runs" / "b0-s0"
+    meta = json.loads((run / "run.json").read_text())
+    (run / "run.json").write_text(json.dumps({**meta, "status": "interrupted"}))
+    (run / "checkpoint.bin").write_bytes(b"junk")
+    cat = run_sweep(sw, out, jobs=1, progress=False, log=lambda _: None)
+    row = cat.filter(pl.col("name") == "b0-s0").row(0, named=True)
+    assert row["status"] == "interrupted"
+    assert "checkpoint.bin" in row["error"]
+    assert row["error"].endswith(f"(delete {run} to start the run again)")
+    assert (run / "checkpoint.bin").read_bytes() == b"junk"
+    shutil.rmtree(run)
+    cat = run_sweep(sw, out, jobs=1, progress=False, log=lambda _: None)
+    assert cat.filter(pl.col("name") == "b0-s0")["status"].to_list() == ["complete"]
