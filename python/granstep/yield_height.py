@@ -90,6 +90,9 @@ class Trial:
     stands: bool
     relax_time: float
     alpha_deg: float | None
+    #: The failure line's angle (:attr:`analysis.FailureMetrics.alpha_line_deg`:
+    #: the band at t80 if line-like, else at t90), None without one.
+    alpha_line_deg: float | None = None
 
 
 def tall_deposit(cfg: Any, seed: int, out: PathLike, height: float) -> Any:
@@ -173,7 +176,7 @@ def run_trial(
     n_free = int(free.sum())
     moved = float(counts.sort("t")["N_th"][-1]) / max(n_free, 1)
     stands = moved <= fraction
-    alpha = None if stands else analysis.failure(run, r_th=r_th).alpha_deg
+    m = None if stands else analysis.failure(run, r_th=r_th)
     trial = Trial(
         seed=int(meta["seed"]),
         bond=float(bond),
@@ -182,7 +185,8 @@ def run_trial(
         moved_fraction=moved,
         stands=stands,
         relax_time=t_relax,
-        alpha_deg=alpha,
+        alpha_deg=None if m is None else m.alpha_deg,
+        alpha_line_deg=None if m is None else m.alpha_line_deg,
     )
     return trial, run
 
@@ -214,10 +218,17 @@ def seed_yield_height(
 
 def model_reading(H_y: float, alpha_deg: float | None, bond: float, d: float) -> dict[str, Any]:
     """The wedge model at the yield height: phi = 2 (alpha - 45) and tau_c / (rho g) (m),
-    and the adhesion range n = pi d B / (4 tau_c / (rho g)) (grain diameters)."""
-    if alpha_deg is None or not math.isfinite(alpha_deg):
-        return {"phi_deg": None, "tau_c_over_rho_g": None, "n": None}
+    and the adhesion range n = pi d B / (4 tau_c / (rho g)) (grain diameters).
+
+    All None without an angle, without cohesion (B <= 0: the model's H_y is
+    0, and the few grains of a small step that stand say nothing of phi) and
+    for alpha <= 45 deg (no positive friction angle fails there at H_y)."""
+    none = {"phi_deg": None, "tau_c_over_rho_g": None, "n": None}
+    if alpha_deg is None or not math.isfinite(alpha_deg) or not bond > 0:
+        return none
     phi = float(model.friction_angle_at_yield(alpha_deg))
+    if not phi > 0:
+        return none
     unit = float(model.yield_height(1.0, phi, 45.0 + phi / 2.0))
     if not (math.isfinite(unit) and unit > 0):
         return {"phi_deg": phi, "tau_c_over_rho_g": None, "n": None}
@@ -225,7 +236,7 @@ def model_reading(H_y: float, alpha_deg: float | None, bond: float, d: float) ->
     return {
         "phi_deg": phi,
         "tau_c_over_rho_g": tau,
-        "n": math.pi * d * bond / (4.0 * tau) if bond > 0 else None,
+        "n": math.pi * d * bond / (4.0 * tau),
     }
 
 
@@ -355,12 +366,16 @@ def _handler(args: argparse.Namespace) -> int:
                 by_T=args.by_T,
             )
             trials += tr
-            failing = [t for t in tr if not t.stands and t.alpha_deg is not None]
-            alpha = min(failing, key=lambda t: t.height).alpha_deg if failing else None
+            # The lowest failing trial's angles; the model reads its failure
+            # line (a block's y-on-x angle is not a failure plane's).
+            failing = [t for t in tr if not t.stands]
+            low = min(failing, key=lambda t: t.height) if failing else None
+            alpha = None if low is None else low.alpha_deg
+            line = None if low is None else low.alpha_line_deg
             rows.append(
                 {"seed": seed, "bond": bond, "d": dd, "H_y": h_y, "lo": lo_b, "hi": hi_b}
-                | {"alpha_deg": alpha}
-                | model_reading(h_y, alpha, bond, dd)
+                | {"alpha_deg": alpha, "alpha_line_deg": line}
+                | model_reading(h_y, line, bond, dd)
             )
     per_seed = pl.DataFrame(rows, infer_schema_length=None)
     summary = (
@@ -370,6 +385,7 @@ def _handler(args: argparse.Namespace) -> int:
             (pl.col("H_y") / pl.col("d")).std().alias("H_y_std_d"),
             ((pl.col("hi") - pl.col("lo")) / (2 * pl.col("d"))).mean().alias("bracket_half_d"),
             pl.col("alpha_deg").mean(),
+            pl.col("alpha_line_deg").mean(),
             pl.col("phi_deg").mean(),
             pl.col("n").mean(),
             pl.len().alias("n_seeds"),

@@ -45,6 +45,12 @@ def test_model_reading_inverts_the_yield_height() -> None:
     assert out["tau_c_over_rho_g"] == pytest.approx(tau)
     assert out["n"] == pytest.approx(math.pi * d * bond / (4 * tau))
     assert yh.model_reading(h_y, None, bond, d)["phi_deg"] is None
+    none = {"phi_deg": None, "tau_c_over_rho_g": None, "n": None}
+    # Without cohesion the model's H_y is 0: a small step's standing grains read nothing.
+    assert yh.model_reading(h_y, alpha, 0.0, d) == none
+    # Below 45 deg no positive friction angle fails at H_y (phi = 2 (alpha - 45) <= 0).
+    assert yh.model_reading(h_y, 40.0, bond, d) == none
+    assert yh.model_reading(h_y, 45.0, bond, d) == none
 
 
 def test_trimmed_cohesionless_step_fails_and_a_short_cohesive_one_stands(tmp_path: Path) -> None:
@@ -56,3 +62,36 @@ def test_trimmed_cohesionless_step_fails_and_a_short_cohesive_one_stands(tmp_pat
     short, run = yh.run_trial(dep, 8 * d, 40.0, by_T=0.6)
     assert short.stands
     assert run.frames["id"].n_unique() == short.n_free
+
+
+def test_the_yield_height_command_writes_its_tables_and_figure(tmp_path: Path) -> None:
+    """`granstep yield-height --quick` end to end on one seed, with a reference
+    sweep's metrics (synthetic): every file, one row per Bond number, cohesion
+    raising H_y, and no model reading without cohesion or without a failure
+    line."""
+    import polars as pl
+
+    from granstep import analysis, synthetic
+    from granstep.cli import main
+
+    metrics = tmp_path / "metrics.parquet"
+    analysis.metrics_table(synthetic.synthetic_ensemble(seeds=(0, 1))).write_parquet(metrics)
+    out = tmp_path / "yh"
+    argv = ["yield-height", "--quick", "--bond", "0", "20", "--seeds", "0"]
+    assert main([*argv, "--out", str(out), "--metrics", str(metrics)]) == 0
+    for name in ("trials.parquet", "yield_height_per_seed.parquet", "yield_height.parquet"):
+        assert (out / name).is_file()
+    assert (out / "yield_height.png").is_file() and (out / "yield_height.pdf").is_file()
+    trials = pl.read_parquet(out / "trials.parquet")
+    assert {"alpha_deg", "alpha_line_deg", "stands", "height"} <= set(trials.columns)
+    summary = pl.read_parquet(out / "yield_height.parquet").sort("bond")
+    assert summary["bond"].to_list() == [0.0, 20.0]
+    h0, h20 = summary["H_y_d"].to_list()
+    assert 2.0 <= h0 < h20 <= 20.0
+    per_seed = pl.read_parquet(out / "yield_height_per_seed.parquet").sort("bond")
+    b0 = per_seed.row(0, named=True)
+    assert b0["phi_deg"] is None and b0["n"] is None
+    for r in per_seed.iter_rows(named=True):
+        # A reading comes from a failure line at alpha > 45 deg only.
+        if r["phi_deg"] is not None:
+            assert r["alpha_line_deg"] > 45.0 and r["phi_deg"] > 0 and r["n"] > 0
