@@ -632,7 +632,7 @@ def failure(
     for v in line_at:
         if not is_integer(v) or not 0 < v <= 100:
             raise ValueError(f"line_at must hold percentages in (0, 100], got {tuple(line_at)!r}")
-    line_at = tuple(int(v) for v in line_at)
+    line_at = tuple(dict.fromkeys(int(v) for v in line_at))
     zs = sorted({int(v) for v in z} | set(DEFAULT_Z) | {at} | set(line_at))
     for v in zs:
         if not 0 < v <= 100:
@@ -711,9 +711,17 @@ def failure(
     line_band, line_fit, _ = bands[line_z] if line_z is not None else (None, None, None)
     if line_z is None and fit is not None and line_at:
         # ", " and " or " only: a sweep's log splits the reasons at "; name: ".
-        missing["line"] = "no line-like band at " + " or ".join(
-            _why_not_a_line(v, *bands[v][1:]) for v in line_at
-        )
+        first_at: dict[float, int] = {}  # a frame's first t_z (t80 and t90 may share one)
+        why = []
+        for v in line_at:
+            t_v = tz.get(v)
+            if t_v is not None and t_v in first_at:
+                why.append(f"t{v} (the frame of t{first_at[t_v]})")
+            else:
+                why.append(_why_not_a_line(v, *bands[v][1:]))
+                if t_v is not None:
+                    first_at[t_v] = v
+        missing["line"] = "no line-like band at " + " or ".join(why)
     if min_peak is None:
         min_peak = max(MIN_PEAK_FLOOR, math.ceil(MIN_PEAK_FRACTION * n_free))
     if n_peak < min_peak:

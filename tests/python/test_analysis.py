@@ -824,6 +824,12 @@ def test_the_failure_line_is_the_first_line_like_band_of_line_at():
     none = failure(frames.filter(pl.col("t") < 0.055), d=D, T=T)
     assert none.t90 is None and none.line_at is None
     assert "t90 (t90 missing, no failure band)" in none.missing["line"]
+    # t80 and t90 on one frame (the rate drops at once): the reason says so.
+    drop = frames.filter(~pl.col("id").is_in([30, 31, *range(100, 105)]))
+    same = failure(drop, d=D, T=T)
+    assert same.t80 == same.t90 and same.line_at is None
+    assert same.missing["line"].endswith(" or t90 (the frame of t80)")
+    assert same.missing["line"].startswith("no line-like band at t80 (line ")
     # No instant asked: no line, and no reason for one.
     off = failure(frames, d=D, T=T, line_at=())
     assert off.line_at is None and "line" not in off.missing and off.alpha_deg is not None
