@@ -73,3 +73,20 @@ def test_a_catalog_from_before_a_metric_compares_without_its_spread(
     assert table["sd_alpha_line_deg"].to_list() == [None]
     same = [c for c in new.columns if c not in ("sd_alpha_line_deg", "wall_s_var")]
     assert table.select(same).equals(new.select(same))
+
+
+def test_the_variants_command_prints_each_pair_and_the_yardstick(
+    sweep_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`granstep variants` end to end: a header naming every compared metric,
+    one line per (seed, B), the sweep's spread per B, and the table written."""
+    from granstep.cli import main
+
+    argv = ["variants", str(sweep_dir), "--solver", "relaxation=1.2", "--seeds", "0", "1"]
+    assert main([*argv, "--bonds", "0", "--out", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert all(f"d {k}" in lines[0] for k in METRICS)
+    assert [ln.split()[:2] for ln in lines[1:3]] == [["0", "0"], ["1", "0"]]
+    assert lines[3] == "seed-to-seed std of the sweep at each B (the yardstick):"
+    assert lines[4].startswith("  B = 0: t0_T ") and "alpha_line_deg" in lines[4]
+    assert lines[5] == f"wrote {tmp_path / 'variants.parquet'}"
