@@ -1081,7 +1081,7 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
     ``alpha_line_deg_mean`` / ``_std`` / ``_median`` and ``n_line`` are over the
     failed runs' failure lines (:func:`line_like_runs`; null and 0 for a table
     made before ``band_line`` existed), ``n_line_late`` counts the lines read
-    after the band's t_z (t_90 where the band at t_80 is a block),
+    at another t_z than the band's (t_90 where the band at t_80 is a block),
     ``n_alpha`` the failed runs with a measured alpha.
     """
     need = ["bond", "t0_T", "tm_T", "t80_T", "alpha_deg", "slope_stderr_pct", "missing"]
@@ -1139,7 +1139,8 @@ def _line_alpha_expr(columns: Sequence[str]) -> pl.Expr:
 
 
 def _line_late_expr(columns: Sequence[str]) -> pl.Expr:
-    """Whether each run's failure line was read after its band's t_z."""
+    """Whether each run's failure line was read at another t_z than its band
+    (later with the defaults: the band at t_80, the line at t_80 or t_90)."""
     if "line_at" not in columns:
         return pl.lit(False)
     at = pl.col("band_at") if "band_at" in columns else pl.lit(80)
