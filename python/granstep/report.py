@@ -117,6 +117,9 @@ class Fits:
     #: at B = 0 misreads alpha there too), and their bootstrap.
     constant_line: model.ConstantFrictionFit | None = None
     bootstrap_line: Bootstrap | None = None
+    #: mu = mu_0 - a B fitted to the line-like bands' means (None as
+    #: ``n_full_line``).
+    weakening_line: model.WeakeningFrictionFit | None = None
     #: mu, n (full root, constant mu) and B_c refitted on deposits drawn
     #: with replacement (:func:`bootstrap_fits`); None unless asked for.
     bootstrap: Bootstrap | None = None
@@ -236,6 +239,10 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
         line_runs = lines.select("bond", "alpha_deg").drop_nulls()
         if line_runs.height and analysis.line_reading_differs(table):
             bl, al, sl = _per_bond_alpha(lines)
+            try:
+                fits.weakening_line = model.fit_weakening_friction(bl, al, sl, H_over_d=H_over_d)
+            except ValueError as e:
+                fits.errors["weakening_line"] = str(e)
             try:
                 fits.constant_line = model.fit_constant_friction(
                     line_runs["alpha_deg"].to_numpy(), line_runs["bond"].to_numpy()
@@ -806,6 +813,18 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
     rows += _other_root_rows(
         "the line-like bands", fl, fits.critical_bond_line, fits.critical_bond_line_stderr
     )
+    wl = fits.weakening_line
+    if wl is not None:
+        used = _used(wl.bonds_used, wl.bonds_excluded)
+        rows += [
+            [
+                "mu_0 (mu = mu_0 − a B), on the line-like bands",
+                value_pm(wl.mu0, wl.mu0_stderr),
+                used,
+            ],
+            ["a, on the line-like bands", value_pm(wl.a, wl.a_stderr), used],
+            ["n (with mu = mu_0 − a B), on the line-like bands", _n_value(wl.n, wl.n_stderr), used],
+        ]
     blocks.append(
         (
             "p",

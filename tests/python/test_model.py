@@ -479,3 +479,42 @@ def test_the_bootstrap_draws_every_deposit_whole():
     for mu_k in own:
         assert np.any(np.abs(mus - mu_k) < 1e-12), (mu_k, sorted(set(mus.round(6))))
     assert own.min() - 1e-12 <= mus.min() and mus.max() <= own.max() + 1e-12
+
+
+def test_the_weakening_fit_on_the_line_like_bands_recovers_the_law_the_blocks_hide():
+    """alpha(B) from mu = mu_0 - a B (known mu_0, a, n) with 1 deg of noise;
+    3 runs at each of B = 20 and 30 are blocks read 40 deg low. The weakening
+    fit on the line-like bands follows the law within 1 deg at every B where
+    the means' fit is pulled more than 3 deg off, and the report prints its
+    three rows; with every band line-like there is no such fit."""
+    import polars as pl
+
+    from granstep import report
+
+    mu0, a, n_true, h = 1.5, 0.01, 10.0, 46.0
+    rng = np.random.default_rng(7)
+    bonds = np.repeat([0.0, 5, 10, 20, 30], 11)
+    alpha = model.failure_angle(bonds, mu0 - a * bonds, n_true, h) + rng.normal(0, 1.0, bonds.size)
+    block = np.zeros(bonds.size, dtype=bool)
+    for b in (20.0, 30.0):
+        block[np.flatnonzero(bonds == b)[:3]] = True
+    alpha = np.where(block, alpha - 40.0, alpha)
+    table = pl.DataFrame({"bond": bonds, "alpha_deg": alpha, "failed": True, "band_line": ~block})
+    fits = report.fit_models(table, h)
+    wl, w = fits.weakening_line, fits.weakening
+    assert wl is not None and w is not None
+    # a and n trade off (the data constrain the curve, not each): compare curves.
+    grid = np.array([0.0, 5, 10, 20, 30])
+    true = model.failure_angle(grid, mu0 - a * grid, n_true, h)
+
+    def curve(f: model.WeakeningFrictionFit) -> np.ndarray:
+        return model.failure_angle(grid, f.mu0 - f.a * grid, f.n, h)
+
+    assert np.abs(curve(wl) - true).max() < 1.0
+    assert np.abs(curve(w) - true).max() > 3.0
+    assert abs(wl.mu0 - mu0) < 3 * wl.mu0_stderr and abs(wl.a - a) < 3 * wl.a_stderr
+    text = str(report._fit_blocks(fits))
+    for row in ("mu_0 (mu = mu_0 − a B), on the line-like bands", "a, on the line-like bands"):
+        assert row in text
+    assert "n (with mu = mu_0 − a B), on the line-like bands" in text
+    assert report.fit_models(table.with_columns(band_line=True), h).weakening_line is None
