@@ -55,10 +55,10 @@ MIN_PEAK_FLOOR = 3
 LINE_AGREEMENT_DEG = 15.0
 #: The instants t_z at which a run's failure line is looked for, in turn: the
 #: first line-like band among them is the run's failure line. Where the band
-#: at t_80 is a block, the cohesive wedge's upper part has not yet moved r_th
-#: while its toe has run away; by t_90 it has, and its band lies on the line
-#: (in the reference study every band at t_90 is line-like; docs/analysis.md,
-#: "The failure line").
+#: at t_80 is a block, the cohesive wedge's upper part has moved about r_th as
+#: one while the grains along its base have not yet passed r_th; by t_90 they
+#: have, and the band lies on the base (in the reference study every band at
+#: t_90 is line-like; docs/analysis.md, "The failure line").
 LINE_AT = (80, 90)
 
 __all__ = [
