@@ -98,8 +98,23 @@ def run_rows(
                         band_line=analysis.is_line_like(fit),
                     )
                 rows.append(row)
+        _add_failure_lines(rows, r)
         del m
     return rows
+
+
+def _add_failure_lines(rows: list[dict[str, Any]], r: float) -> None:
+    """Each (r_th, band)'s failure line, on all its rows: the first line-like
+    band among its readings at t_z, z in :data:`analysis.LINE_AT` (the same
+    rule as :func:`analysis.failure`); null where none is, or where those
+    instants were not read."""
+    mine = [row for row in rows if row["r_th"] == float(r)]
+    for b in {row["band"] for row in mine}:
+        at_b = {row["z"]: row for row in mine if row["band"] == b}
+        line = next((at_b[z] for z in analysis.LINE_AT if z in at_b and at_b[z]["band_line"]), None)
+        for row in at_b.values():
+            row["line_at"] = None if line is None else line["z"]
+            row["alpha_line_deg"] = None if line is None else line["alpha_deg"]
 
 
 def _base_row(
@@ -126,6 +141,8 @@ def _base_row(
         "slope_stderr_pct": None,
         "alpha_orthogonal_deg": None,
         "band_line": None,
+        "line_at": None,
+        "alpha_line_deg": None,
         "missing": "",
     }
 
@@ -150,6 +167,8 @@ _SCHEMA = {
     "slope_stderr_pct": pl.Float64,
     "alpha_orthogonal_deg": pl.Float64,
     "band_line": pl.Boolean,
+    "line_at": pl.Int64,
+    "alpha_line_deg": pl.Float64,
     "missing": pl.String,
 }
 
@@ -167,7 +186,8 @@ def sensitivity_table(
     tz_T, dur_m80_T = (t80 - tm)/T, dur_mz_T = (tz - tm)/T, n_band, alpha_deg,
     slope, slope_stderr_pct, alpha_orthogonal_deg and band_line (the band's
     principal axis, and whether it is line-like: :func:`analysis.is_line_like`),
-    missing (reason, empty when complete). Runs are
+    line_at and alpha_line_deg (the failure line of that r_th and band, the
+    same on its rows at every z), missing (reason, empty when complete). Runs are
     analysed one at a time.
     """
     rows: list[dict[str, Any]] = []
@@ -200,13 +220,21 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def robustness(
-    table: pl.DataFrame, band: float = 0.10, z: int = 80, ref_r_th: float = 0.2
+    table: pl.DataFrame,
+    band: float = 0.10,
+    z: int = 80,
+    ref_r_th: float = 0.2,
+    value: str = "alpha_deg",
 ) -> pl.DataFrame:
     """Per r_th: slope d alpha/dB (deg per unit B) of the ensemble means, its sign
     agreement with ``ref_r_th``, the Spearman rank correlation of alpha(B) with the
     reference's, and ``robust`` (same sign and Spearman >= 0.8). Needs >= 2 Bond numbers
-    (>= 3 for a rank correlation; with 2, only the sign is compared)."""
-    ens = _ensemble(table.filter((pl.col("band") == band) & (pl.col("z") == z)), "alpha_deg")
+    (>= 3 for a rank correlation; with 2, only the sign is compared). ``value``
+    is the angle read: the SPEC's ``alpha_deg`` at t_z, or ``alpha_line_deg``,
+    the failure line (the same at every z)."""
+    if value not in ("alpha_deg", "alpha_line_deg"):
+        raise ValueError(f"value must be 'alpha_deg' or 'alpha_line_deg', got {value!r}")
+    ens = _ensemble(table.filter((pl.col("band") == band) & (pl.col("z") == z)), value)
     ref = ens.filter(pl.col("r_th") == ref_r_th).select("bond", pl.col("mean").alias("ref"))
     out = []
     ref_slope = _slope(ref["bond"].to_numpy(), ref["ref"].to_numpy())
@@ -338,18 +366,20 @@ def find_runs(paths: Sequence[PathLike]) -> list[Path]:
     return found
 
 
-def statement(rob: pl.DataFrame, ref_r_th: float = 0.2) -> str:
-    """A one-paragraph statement of the threshold range over which alpha(B) keeps its shape."""
+def statement(rob: pl.DataFrame, ref_r_th: float = 0.2, what: str = "at t_80") -> str:
+    """A one-paragraph statement of the threshold range over which alpha(B)
+    keeps its shape; ``what`` says which angle (the band at t_80, or the
+    failure line)."""
     rng = robust_range(rob, ref_r_th)
     n_bonds = int(rob["n_bonds"].max()) if rob.height else 0
     if n_bonds < 2:
         return "Fewer than two Bond numbers: the shape of alpha(B) cannot be assessed."
     if rng is None:
-        return f"The reference r_th = {ref_r_th:g} d has no measurable alpha(B) shape."
+        return f"The reference r_th = {ref_r_th:g} d has no measurable alpha(B) shape ({what})."
     return (
         f"Over {n_bonds} Bond numbers, the shape of alpha(B) (sign of d alpha/dB and "
         f"Spearman rank correlation >= {SPEARMAN_MIN:g} with r_th = {ref_r_th:g} d, "
-        f"band 10 %, at t_80) is robust for r_th from {rng[0]:g} d to {rng[1]:g} d."
+        f"band 10 %, {what}) is robust for r_th from {rng[0]:g} d to {rng[1]:g} d."
     )
 
 
@@ -382,9 +412,16 @@ def _handler(args: argparse.Namespace) -> int:
     write_parquet_atomic(table, out / "sensitivity.parquet")
     rob = robustness(table)
     write_parquet_atomic(rob, out / "robustness.parquet")
+    # The same criterion on the failure lines (a block at t80 read at t90).
+    rob_line = robustness(table, value="alpha_line_deg")
+    write_parquet_atomic(rob_line, out / "robustness_line.parquet")
     save_figure(fig_alpha_vs_threshold(table), out, "alpha_vs_r_th")
     save_figure(fig_duration_vs_threshold(table), out, "duration_vs_r_th")
     text = statement(rob)
-    write_text_atomic(out / "robustness.md", text + "\n\n" + str(rob) + "\n")
-    print(f"{table.height} rows from {len(dirs)} run(s) -> {out}\n{text}")
+    text_line = statement(rob_line, what="on the failure lines, t_80 else t_90")
+    write_text_atomic(
+        out / "robustness.md",
+        f"{text}\n\n{rob}\n\n{text_line}\n\n{rob_line}\n",
+    )
+    print(f"{table.height} rows from {len(dirs)} run(s) -> {out}\n{text}\n{text_line}")
     return 0

@@ -54,6 +54,54 @@ def test_each_reading_says_whether_its_band_is_line_like() -> None:
         assert by_z[z]["band_line"] is line is m.band_is_line
         assert by_z[z]["alpha_deg"] == pytest.approx(m.alpha_deg, abs=1e-12)
         assert by_z[z]["alpha_orthogonal_deg"] == pytest.approx(m.alpha_orthogonal_deg, abs=1e-12)
+    # The failure line of (0.2 d, 10 %) is the band at t90, on both rows, as
+    # analysis.failure reads it.
+    m = analysis.failure(run, r_th=0.2)
+    for z in (80, 90):
+        assert (by_z[z]["line_at"], by_z[z]["alpha_line_deg"]) == (90, m.alpha_line_deg)
+    assert m.alpha_line_deg == pytest.approx(60.0, abs=1e-9)
+    # Without t90 among the instants read, no line at all.
+    only80 = sensitivity.sensitivity_table([run], r_th=(0.2,), bands=(0.10,), zs=(80,))
+    assert only80["alpha_line_deg"].to_list() == [None]
+
+
+def test_the_failure_lines_robustness_and_the_command(tmp_path: Path) -> None:
+    """On synthetic runs (every band a line at t80) the failure lines'
+    robustness is the SPEC's; `granstep sensitivity` writes both, and says
+    both statements."""
+    runs = synthetic.synthetic_ensemble(bonds=(0, 10, 20), seeds=(0, 1))
+    table = sensitivity.sensitivity_table(runs, r_th=(0.19, 0.2, 0.205), zs=(80, 90))
+    at80 = table.filter(pl.col("z") == 80)
+    read = at80.filter(pl.col("alpha_deg").is_not_null())
+    assert read.height >= 20 and read["band_line"].all()
+    assert read["line_at"].to_list() == [80] * read.height
+    assert read["alpha_line_deg"].to_list() == read["alpha_deg"].to_list()
+    # where the window misses the strip (no grains at t80 or t90), no line either
+    unread = at80.filter(pl.col("alpha_deg").is_null())
+    assert unread.height > 0 and unread["alpha_line_deg"].null_count() == unread.height
+    rob, rob_line = (
+        sensitivity.robustness(table, value=v) for v in ("alpha_deg", "alpha_line_deg")
+    )
+    assert rob_line.equals(rob)
+    with pytest.raises(ValueError, match="value"):
+        sensitivity.robustness(table, value="t0_T")
+    assert "on the failure lines" in sensitivity.statement(rob_line, what="on the failure lines")
+    # The command on a tiny sweep: both tables, both statements.
+    from granstep.cli import main
+    from granstep.config import StepConfig
+    from granstep.sweep import Sweep, run_sweep
+
+    step = StepConfig.demo().replace(grains=120, width=0.05)
+    sw = Sweep(step=step, seeds=(0, 1), bonds=(0.0, 5.0), until=0.05, base="demo", name="s")
+    run_sweep(sw, tmp_path / "sweep", jobs=1, progress=False, log=lambda _: None)
+    out = tmp_path / "sens"
+    assert main(["sensitivity", str(tmp_path / "sweep"), "--out", str(out)]) == 0
+    assert (out / "robustness.parquet").is_file() and (out / "robustness_line.parquet").is_file()
+    md = (out / "robustness.md").read_text()
+    # Each statement, robust or not, ends its criterion with what it read.
+    assert "at t_80)" in md and "on the failure lines, t_80 else t_90)" in md
+    lines = pl.read_parquet(out / "sensitivity.parquet")
+    assert {"line_at", "alpha_line_deg"} <= set(lines.columns)
 
 
 def test_robustness_holds_at_the_reference_and_writes_figures(tmp_path: Path) -> None:
