@@ -129,6 +129,7 @@ def _base_row(
         "r_th": float(r),
         "band": float(b),
         "z": int(z),
+        "failed": m.failed,
         "t0_T": m.t0_T,
         "tm_T": m.tm_T,
         "t80_T": m.t80_T,
@@ -155,6 +156,7 @@ _SCHEMA = {
     "r_th": pl.Float64,
     "band": pl.Float64,
     "z": pl.Int64,
+    "failed": pl.Boolean,
     "t0_T": pl.Float64,
     "tm_T": pl.Float64,
     "t80_T": pl.Float64,
@@ -182,7 +184,7 @@ def sensitivity_table(
 ) -> pl.DataFrame:
     """One row per run x r_th x band x z: instants over T, durations, band size, alpha.
 
-    Columns: run, seed, bond, H_over_d, r_th (d), band, z, t0_T, tm_T, t80_T,
+    Columns: run, seed, bond, H_over_d, r_th (d), band, z, failed (at that r_th), t0_T, tm_T, t80_T,
     tz_T, dur_m80_T = (t80 - tm)/T, dur_mz_T = (tz - tm)/T, n_band, alpha_deg,
     slope, slope_stderr_pct, alpha_orthogonal_deg and band_line (the band's
     principal axis, and whether it is line-like: :func:`analysis.is_line_like`),
@@ -199,6 +201,11 @@ def sensitivity_table(
 
 
 def _ensemble(table: pl.DataFrame, value: str) -> pl.DataFrame:
+    """Mean, std and count of ``value`` per (bond, r_th, band, z) over the
+    runs that failed at that r_th (as the report's means: a standing step's
+    few rolling grains give a band, not a failure)."""
+    if "failed" in table.columns:
+        table = table.filter(pl.col("failed").fill_null(False))
     return (
         table.drop_nulls(value)
         .group_by("bond", "r_th", "band", "z")

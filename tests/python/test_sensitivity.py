@@ -128,3 +128,28 @@ def test_find_runs_keeps_complete_collapses_only(tmp_path: Path) -> None:
         meta = {"kind": "collapse", "status": status}
         (tmp_path / "runs" / name / "run.json").write_text(json.dumps(meta))
     assert sensitivity.find_runs([tmp_path]) == [tmp_path / "runs" / "a"]
+
+
+def test_the_ensembles_take_the_runs_that_failed_only() -> None:
+    """A standing step's band (a few grains rolling off) is no failure: the
+    ensemble means and the robustness leave it out, as the report does."""
+    runs = synthetic.synthetic_ensemble(bonds=(0, 10, 20), seeds=(0, 1))
+    table = sensitivity.sensitivity_table(runs, r_th=(0.2,), bands=(0.10,), zs=(80,))
+    assert table["failed"].all()
+    one = table["run"][0]
+    standing = table.with_columns(
+        failed=pl.col("run") != one,
+        alpha_deg=pl.when(pl.col("run") == one).then(5.0).otherwise(pl.col("alpha_deg")),
+    )
+    ens = sensitivity._ensemble(standing, "alpha_deg")
+    bond = table.filter(pl.col("run") == one)["bond"][0]
+    others = table.filter((pl.col("bond") == bond) & (pl.col("run") != one))["alpha_deg"]
+    row = ens.filter(pl.col("bond") == bond).row(0, named=True)
+    assert row["n_runs"] == others.len() and row["mean"] == pytest.approx(others.mean())
+    # A table from before the column: every run, as then.
+    assert (
+        sensitivity._ensemble(standing.drop("failed"), "alpha_deg").filter(pl.col("bond") == bond)[
+            "n_runs"
+        ][0]
+        == others.len() + 1
+    )
