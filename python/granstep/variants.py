@@ -85,8 +85,10 @@ def compare_solver(
     )
     seeds = list(sweep.seeds if seeds is None else seeds)
     bonds = [float(b) for b in (sweep.bonds if bonds is None else bonds)]
-    # A catalog made before a metric existed has no spread for it (null).
-    spread = cat.group_by("bond").agg(
+    # The yardstick over the runs that failed, as the report's std; a catalog
+    # made before a metric existed has no spread for it (null).
+    failed = cat.filter(pl.col("failed").fill_null(False)) if "failed" in cat.columns else cat
+    spread = failed.group_by("bond").agg(
         [
             (pl.col(m).std() if m in cat.columns else pl.lit(None, dtype=pl.Float64)).alias(m)
             for m in METRICS

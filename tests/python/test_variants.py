@@ -90,3 +90,23 @@ def test_the_variants_command_prints_each_pair_and_the_yardstick(
     assert lines[3] == "seed-to-seed std of the sweep at each B (the yardstick):"
     assert lines[4].startswith("  B = 0: t0_T ") and "alpha_line_deg" in lines[4]
     assert lines[5] == f"wrote {tmp_path / 'variants.parquet'}"
+
+
+def test_the_yardstick_leaves_a_standing_run_out(sweep_dir: Path, tmp_path: Path) -> None:
+    """The sweep's seed-to-seed std at each B is over the runs that failed,
+    as the report's: a run marked standing in the catalog is left out."""
+    import shutil
+
+    import polars as pl
+
+    table = compare_solver(sweep_dir, {"relaxation": 1.4}, tmp_path / "a", seeds=[0], bonds=[0])
+    assert table["sd_t0_T"][0] is not None  # two failed runs at B = 0
+    marked = tmp_path / "marked"
+    shutil.copytree(sweep_dir, marked)
+    cat = pl.read_parquet(marked / "catalog.parquet")
+    standing = (pl.col("kind") == "collapse") & (pl.col("seed") == 1)
+    cat.with_columns(
+        failed=pl.when(standing).then(False).otherwise(pl.col("failed"))
+    ).write_parquet(marked / "catalog.parquet")
+    again = compare_solver(marked, {"relaxation": 1.4}, tmp_path / "b", seeds=[0], bonds=[0])
+    assert again["sd_t0_T"][0] is None  # one failed run left: no spread
