@@ -430,7 +430,7 @@ class FailureMetrics:
         None without a fit."""
         if self.alpha_deg is None or self.alpha_orthogonal_deg is None:
             return None
-        return abs(self.alpha_orthogonal_deg - self.alpha_deg) <= LINE_AGREEMENT_DEG
+        return _lines_agree(self.alpha_deg, self.alpha_orthogonal_deg)
 
     def _over_T(self, t: float | None) -> float | None:
         return None if t is None else t / self.T
@@ -792,7 +792,11 @@ def _why_not_a_line(z: int, fit: LineFit | None, reason: str | None) -> str:
 def is_line_like(fit: LineFit | None) -> bool:
     """Whether a band's fit is line-like: its y-on-x line and its principal
     axis agree within :data:`LINE_AGREEMENT_DEG`; False without a fit."""
-    return fit is not None and abs(fit.alpha_orthogonal_deg - fit.alpha_deg) <= LINE_AGREEMENT_DEG
+    return fit is not None and _lines_agree(fit.alpha_deg, fit.alpha_orthogonal_deg)
+
+
+def _lines_agree(alpha_deg: float, alpha_orthogonal_deg: float) -> bool:
+    return abs(alpha_orthogonal_deg - alpha_deg) <= LINE_AGREEMENT_DEG
 
 
 def _is_scalar_meta(v: Any) -> bool:
@@ -1040,15 +1044,10 @@ def line_like_runs(table: pl.DataFrame) -> pl.DataFrame:
     band at t_80 is line-like (``band_line``), as then; one made before
     ``band_line``, none."""
     table = failed_runs(table)
-    if "alpha_line_deg" in table.columns:
-        line = table.filter(pl.col("alpha_line_deg").is_not_null())
-        read = {"alpha_deg": pl.col("alpha_line_deg")}
-        if "line_stderr_pct" in line.columns:
-            read["slope_stderr_pct"] = pl.col("line_stderr_pct")
-        return line.with_columns(**read)
-    if "band_line" not in table.columns:
-        return table.clear()
-    return table.filter(pl.col("band_line").fill_null(False))
+    read = {"alpha_deg": _line_alpha_expr(table.columns)}
+    if "line_stderr_pct" in table.columns:
+        read["slope_stderr_pct"] = pl.col("line_stderr_pct")
+    return table.with_columns(**read).filter(pl.col("alpha_deg").is_not_null())
 
 
 def line_reading_differs(table: pl.DataFrame) -> bool:
@@ -1130,7 +1129,9 @@ def bond_summary(table: pl.DataFrame) -> pl.DataFrame:
 
 
 def _line_alpha_expr(columns: Sequence[str]) -> pl.Expr:
-    """Each run's failure-line angle (see :func:`line_like_runs` for older tables)."""
+    """Each run's failure-line angle: ``alpha_line_deg``; in a table made
+    before it, alpha where the band at t_80 is line-like; before
+    ``band_line``, none."""
     if "alpha_line_deg" in columns:
         return pl.col("alpha_line_deg")
     if "band_line" in columns:

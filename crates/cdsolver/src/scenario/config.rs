@@ -92,19 +92,29 @@ impl StepConfig {
     /// The config of `table`, whose solver table names `named` (the
     /// acceleration: [`Parameters::choose_acceleration`]).
     fn from_toml_table(table: toml::Table, named: &[String]) -> Result<Self> {
-        // One line naming the field, as from JSON ("`grains`: invalid type
-        // ..."): the crate's own message puts the field on a second line.
-        let mut cfg: StepConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
-            .map_err(|e| {
-                let path = e.path().to_string();
-                let inner = e.into_inner();
-                let message = inner.message();
-                CdError::Config(with_solver_hint(if path == "." {
-                    message.to_string()
-                } else {
-                    format!("`{path}`: {message}")
-                }))
-            })?;
+        // The crate's message alone: its Display puts the field on a second line.
+        Self::deserialize_named(toml::Value::Table(table), named, |e| {
+            e.message().to_string()
+        })
+    }
+
+    /// The config `de` gives, whose solver table names `named`; a type error
+    /// is one line naming the field ("`grains`: invalid type ..."), the
+    /// error's text from `message`.
+    fn deserialize_named<'de, D: serde::Deserializer<'de>>(
+        de: D,
+        named: &[String],
+        message: impl FnOnce(D::Error) -> String,
+    ) -> Result<Self> {
+        let mut cfg: StepConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let text = message(e.into_inner());
+            CdError::Config(with_solver_hint(if path == "." {
+                text
+            } else {
+                format!("`{path}`: {text}")
+            }))
+        })?;
         cfg.solver
             .choose_acceleration(|k| named.iter().any(|n| n == k));
         cfg.validate()?;
@@ -119,20 +129,7 @@ impl StepConfig {
             Some(serde_json::Value::Object(t)) => t.keys().cloned().collect(),
             _ => Vec::new(),
         };
-        // serde_path_to_error names the field of a type error ("`grains`: invalid value ...").
-        let mut cfg: StepConfig = serde_path_to_error::deserialize(value).map_err(|e| {
-            let path = e.path().to_string();
-            let inner = e.into_inner();
-            CdError::Config(with_solver_hint(if path == "." {
-                inner.to_string()
-            } else {
-                format!("`{path}`: {inner}")
-            }))
-        })?;
-        cfg.solver
-            .choose_acceleration(|k| named.iter().any(|n| n == k));
-        cfg.validate()?;
-        Ok(cfg)
+        Self::deserialize_named(value, &named, |e| e.to_string())
     }
 
     /// The config as JSON (what run.json records).
