@@ -15,6 +15,14 @@ alpha(B) agrees with the reference r_th = 0.2 d (band 10 %, t_80) when
 and (2) the Spearman rank correlation of the ensemble means over the Bond
 numbers is at least 0.8. The robust range is the contiguous interval of tested
 thresholds around 0.2 d where both hold.
+
+The ranks suit a rising alpha(B); on a flat one they are half noise. The
+second criterion reads the *values*: each run's angle at r_th less its angle at
+the reference (paired, over the runs that failed at both), averaged per Bond
+number. The values agree with the reference when every such mean shift is
+within the reference's spread between runs at that Bond number (its sample
+std): changing r_th then moves alpha(B) less than another deposit does. The
+agreeing range is the contiguous interval around 0.2 d where that holds.
 """
 
 from __future__ import annotations
@@ -39,12 +47,14 @@ __all__ = [
     "R_TH",
     "ZS",
     "add_sensitivity_parser",
+    "agreeing_range",
     "fig_alpha_vs_threshold",
     "fig_duration_vs_threshold",
     "find_runs",
     "robust_range",
     "robustness",
     "sensitivity_table",
+    "shifts",
 ]
 
 #: Thresholds tested, in units of d.
@@ -204,10 +214,9 @@ def _ensemble(table: pl.DataFrame, value: str) -> pl.DataFrame:
     """Mean, std and count of ``value`` per (bond, r_th, band, z) over the
     runs that failed at that r_th (as the report's means: a standing step's
     few rolling grains give a band, not a failure)."""
-    if "failed" in table.columns:
-        table = table.filter(pl.col("failed").fill_null(False))
     return (
-        table.drop_nulls(value)
+        _failed_only(table)
+        .drop_nulls(value)
         .group_by("bond", "r_th", "band", "z")
         .agg(
             pl.col(value).mean().alias("mean"),
@@ -218,12 +227,65 @@ def _ensemble(table: pl.DataFrame, value: str) -> pl.DataFrame:
     )
 
 
+def _failed_only(table: pl.DataFrame) -> pl.DataFrame:
+    # A table from before the column: every run, as then.
+    if "failed" in table.columns:
+        return table.filter(pl.col("failed").fill_null(False))
+    return table
+
+
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     ra = np.argsort(np.argsort(a)).astype(float)
     rb = np.argsort(np.argsort(b)).astype(float)
     if ra.std() == 0 or rb.std() == 0:
         return math.nan
     return float(np.corrcoef(ra, rb)[0, 1])
+
+
+ANGLES = ("alpha_deg", "alpha_line_deg")
+
+
+def _check_angle(value: str) -> None:
+    if value not in ANGLES:
+        raise ValueError(f"value must be 'alpha_deg' or 'alpha_line_deg', got {value!r}")
+
+
+def _readings(table: pl.DataFrame, value: str, band: float, z: int) -> pl.DataFrame:
+    """The rows of (band, t_z) that read ``value``, over the runs that failed."""
+    return _failed_only(table.filter((pl.col("band") == band) & (pl.col("z") == z))).drop_nulls(
+        value
+    )
+
+
+def shifts(
+    table: pl.DataFrame,
+    band: float = 0.10,
+    z: int = 80,
+    ref_r_th: float = 0.2,
+    value: str = "alpha_deg",
+) -> pl.DataFrame:
+    """Per (r_th, bond): how far the angle moves from ``ref_r_th``, run by run.
+
+    Each run that failed and read ``value`` at both r_th and the reference
+    gives its difference; columns: r_th, bond, n_runs (the pairs), shift_deg
+    (their mean), shift_stderr_deg (its standard error, null with one pair),
+    ref_std_deg (the reference angles' sample std over the same runs: the
+    spread between runs, null with one run)."""
+    _check_angle(value)
+    read = _readings(table, value, band, z).select("run", "bond", "r_th", value)
+    ref = read.filter(pl.col("r_th") == ref_r_th).select("run", pl.col(value).alias("ref"))
+    shift = pl.col(value) - pl.col("ref")
+    return (
+        read.join(ref, on="run", how="inner")
+        .group_by("r_th", "bond")
+        .agg(
+            pl.len().alias("n_runs"),
+            shift.mean().alias("shift_deg"),
+            (shift.std() / pl.len().sqrt()).alias("shift_stderr_deg"),
+            pl.col("ref").std().alias("ref_std_deg"),
+        )
+        .sort("r_th", "bond")
+    )
 
 
 def robustness(
@@ -233,16 +295,26 @@ def robustness(
     ref_r_th: float = 0.2,
     value: str = "alpha_deg",
 ) -> pl.DataFrame:
-    """Per r_th: slope d alpha/dB (deg per unit B) of the ensemble means, its sign
+    """Per r_th, the two criteria against ``ref_r_th`` (module docstring).
+
+    The shape: slope d alpha/dB (deg per unit B) of the ensemble means, its sign
     agreement with ``ref_r_th``, the Spearman rank correlation of alpha(B) with the
     reference's, and ``robust`` (same sign and Spearman >= 0.8). Needs >= 2 Bond numbers
-    (>= 3 for a rank correlation; with 2, only the sign is compared). ``value``
-    is the angle read: the SPEC's ``alpha_deg`` at t_z, or ``alpha_line_deg``,
-    the failure line (the same at every z)."""
-    if value not in ("alpha_deg", "alpha_line_deg"):
-        raise ValueError(f"value must be 'alpha_deg' or 'alpha_line_deg', got {value!r}")
+    (>= 3 for a rank correlation; with 2, only the sign is compared).
+
+    The values (:func:`shifts`): ``max_shift_deg``, the largest |mean shift| over
+    the Bond numbers, ``max_shift_z``, the largest |mean shift| over its standard
+    error (null where no Bond number has two pairs), and ``within_spread``:
+    every Bond number's |mean shift| at most the reference's std between runs
+    there (false where a Bond number has fewer than two runs, or no pair).
+
+    ``value`` is the angle read: the SPEC's ``alpha_deg`` at t_z, or
+    ``alpha_line_deg``, the failure line (the same at every z)."""
+    _check_angle(value)
     ens = _ensemble(table.filter((pl.col("band") == band) & (pl.col("z") == z)), value)
     ref = ens.filter(pl.col("r_th") == ref_r_th).select("bond", pl.col("mean").alias("ref"))
+    moved = shifts(table, band, z, ref_r_th, value)
+    ref_bonds = set(ref["bond"].to_list())
     out = []
     ref_slope = _slope(ref["bond"].to_numpy(), ref["ref"].to_numpy())
     for r in sorted(ens["r_th"].unique().to_list()):
@@ -261,9 +333,29 @@ def robustness(
                 "same_sign": same,
                 "spearman": rho,
                 "robust": ok and b.size >= 2,
+                **_value_agreement(moved.filter(pl.col("r_th") == r), ref_bonds),
             }
         )
     return pl.DataFrame(out)
+
+
+def _value_agreement(moved: pl.DataFrame, ref_bonds: set[float]) -> dict[str, Any]:
+    """The values criterion of one r_th from its rows of :func:`shifts`."""
+    if moved.is_empty():
+        return {"max_shift_deg": None, "max_shift_z": None, "within_spread": False}
+    size = moved["shift_deg"].abs()
+    z = (size / moved["shift_stderr_deg"]).filter(moved["shift_stderr_deg"] > 0)
+    spread = moved["ref_std_deg"]
+    within = (
+        set(moved["bond"].to_list()) == ref_bonds
+        and spread.null_count() == 0
+        and bool((size <= spread).all())
+    )
+    return {
+        "max_shift_deg": float(size.max()),  # type: ignore[arg-type]
+        "max_shift_z": float(z.max()) if z.len() else None,  # type: ignore[arg-type]
+        "within_spread": within,
+    }
 
 
 def _slope(b: np.ndarray, a: np.ndarray) -> float:
@@ -274,8 +366,18 @@ def _slope(b: np.ndarray, a: np.ndarray) -> float:
 
 def robust_range(rob: pl.DataFrame, ref_r_th: float = 0.2) -> tuple[float, float] | None:
     """The contiguous interval of tested r_th around ``ref_r_th`` where ``robust`` holds."""
+    return _range_where(rob, "robust", ref_r_th)
+
+
+def agreeing_range(rob: pl.DataFrame, ref_r_th: float = 0.2) -> tuple[float, float] | None:
+    """The contiguous interval of tested r_th around ``ref_r_th`` where
+    ``within_spread`` holds (the values criterion)."""
+    return _range_where(rob, "within_spread", ref_r_th)
+
+
+def _range_where(rob: pl.DataFrame, column: str, ref_r_th: float) -> tuple[float, float] | None:
     r = rob.sort("r_th")
-    values, ok = r["r_th"].to_list(), r["robust"].to_list()
+    values, ok = r["r_th"].to_list(), r[column].to_list()
     if ref_r_th not in values or not ok[values.index(ref_r_th)]:
         return None
     k = values.index(ref_r_th)
@@ -382,11 +484,32 @@ def statement(rob: pl.DataFrame, ref_r_th: float = 0.2, what: str = "at t_80") -
     if n_bonds < 2:
         return "Fewer than two Bond numbers: the shape of alpha(B) cannot be assessed."
     if rng is None:
-        return f"The reference r_th = {ref_r_th:g} d has no measurable alpha(B) shape ({what})."
+        shape = f"The reference r_th = {ref_r_th:g} d has no measurable alpha(B) shape ({what})."
+    else:
+        shape = (
+            f"Over {n_bonds} Bond numbers, the shape of alpha(B) (sign of d alpha/dB and "
+            f"Spearman rank correlation >= {SPEARMAN_MIN:g} with r_th = {ref_r_th:g} d, "
+            f"band 10 %, {what}) is robust for r_th from {rng[0]:g} d to {rng[1]:g} d."
+        )
+    if "within_spread" not in rob.columns:
+        return shape
+    return f"{shape} {_values_statement(rob, ref_r_th)}"
+
+
+def _values_statement(rob: pl.DataFrame, ref_r_th: float) -> str:
+    crit = (
+        "each run's angle less its own at r_th = "
+        f"{ref_r_th:g} d, the mean per Bond number within the reference's std between runs"
+    )
+    rng = agreeing_range(rob, ref_r_th)
+    if rng is None:
+        return f"Its values ({crit}) cannot be compared: a Bond number has fewer than two runs."
+    inside = rob.filter(pl.col("r_th").is_between(*rng))
+    most = inside["max_shift_deg"].max()
+    everywhere = rob["max_shift_deg"].max()
     return (
-        f"Over {n_bonds} Bond numbers, the shape of alpha(B) (sign of d alpha/dB and "
-        f"Spearman rank correlation >= {SPEARMAN_MIN:g} with r_th = {ref_r_th:g} d, "
-        f"band 10 %, {what}) is robust for r_th from {rng[0]:g} d to {rng[1]:g} d."
+        f"Its values ({crit}) agree for r_th from {rng[0]:g} d to {rng[1]:g} d, "
+        f"moved at most {most:.1f} deg there and {everywhere:.1f} deg over every r_th tested."
     )
 
 
@@ -426,9 +549,12 @@ def _handler(args: argparse.Namespace) -> int:
     save_figure(fig_duration_vs_threshold(table), out, "duration_vs_r_th")
     text = statement(rob)
     text_line = statement(rob_line, what="on the failure lines, t_80 else t_90")
+    # Every column of the criteria, in a width that keeps them on one line.
+    with pl.Config(tbl_cols=-1, tbl_width_chars=160, tbl_hide_dataframe_shape=True):
+        tables = (str(rob), str(rob_line))
     write_text_atomic(
         out / "robustness.md",
-        f"{text}\n\n{rob}\n\n{text_line}\n\n{rob_line}\n",
+        f"{text}\n\n{tables[0]}\n\n{text_line}\n\n{tables[1]}\n",
     )
     print(f"{table.height} rows from {len(dirs)} run(s) -> {out}\n{text}\n{text_line}")
     return 0

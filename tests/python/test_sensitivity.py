@@ -100,6 +100,9 @@ def test_the_failure_lines_robustness_and_the_command(tmp_path: Path) -> None:
     md = (out / "robustness.md").read_text()
     # Each statement, robust or not, ends its criterion with what it read.
     assert "at t_80)" in md and "on the failure lines, t_80 else t_90)" in md
+    # ... and the values criterion, its columns in the tables.
+    assert md.count("Its values (each run's angle less its own") == 2
+    assert md.count("within_spread") == 2 and md.count("max_shift_z") == 2
     lines = pl.read_parquet(out / "sensitivity.parquet")
     assert {"line_at", "alpha_line_deg"} <= set(lines.columns)
 
@@ -153,3 +156,78 @@ def test_the_ensembles_take_the_runs_that_failed_only() -> None:
         ][0]
         == others.len() + 1
     )
+
+
+def _hand_table(angles: dict[tuple[str, float, float], float], failed: set[str]) -> pl.DataFrame:
+    """Rows (run, bond, r_th) -> angle at band 10 %, t80; both angles alike."""
+    rows = [
+        {
+            "run": run,
+            "bond": bond,
+            "r_th": r,
+            "band": 0.10,
+            "z": 80,
+            "failed": run in failed,
+            "alpha_deg": a,
+            "alpha_line_deg": a,
+        }
+        for (run, bond, r), a in angles.items()
+    ]
+    return pl.DataFrame(rows)
+
+
+def test_the_values_criterion_reads_a_flat_curve_the_ranks_cannot() -> None:
+    """A flat alpha(B) = 60 deg +- 2 (the spread between runs) over four Bond
+    numbers, three runs each. At r_th = 0.15 every run's angle moves by a
+    known amount below the spread, in an order that scrambles the means'
+    ranks: the shape criterion fails, the values agree. At 0.3 one Bond
+    number moves by 5 deg, past its 2 deg spread: the values disagree
+    there. A standing run's angles (failed = False) are left out."""
+    bonds = (0.0, 10.0, 20.0, 30.0)
+    # The reference's per-Bond means rise by 0.1 deg a step (their ranks
+    # 0, 1, 2, 3); each run reads 58, 60, 62 (+ that step): std exactly 2.
+    ref = {(f"b{b:g}-s{s}", b): 58.0 + 2.0 * s + 0.01 * b for b in bonds for s in range(3)}
+    moved_15 = {0.0: 1.5, 10.0: -1.0, 20.0: 0.5, 30.0: -1.5}  # ranks now 3, 1, 2, 0
+    angles: dict[tuple[str, float, float], float] = {}
+    for (run, b), a in ref.items():
+        angles[(run, b, 0.2)] = a
+        angles[(run, b, 0.15)] = a + moved_15[b]
+        angles[(run, b, 0.3)] = a + (5.0 if b == 20.0 else 0.0)
+    for r in (0.15, 0.2, 0.3):
+        angles[("standing", 0.0, r)] = 5.0 + 80.0 * (r == 0.3)
+    table = _hand_table(angles, failed={run for run, _ in ref})
+    for value in sensitivity.ANGLES:
+        moved = sensitivity.shifts(table, value=value)
+        at15 = moved.filter(pl.col("r_th") == 0.15).sort("bond")
+        assert at15["n_runs"].to_list() == [3, 3, 3, 3]
+        assert at15["shift_deg"].to_list() == pytest.approx([moved_15[b] for b in bonds])
+        assert at15["ref_std_deg"].to_list() == pytest.approx([2.0] * 4)
+        # every run moved alike: no scatter in the shift
+        assert at15["shift_stderr_deg"].to_list() == pytest.approx([0.0] * 4, abs=1e-12)
+        rob = sensitivity.robustness(table, value=value)
+        by_r = {row["r_th"]: row for row in rob.iter_rows(named=True)}
+        assert by_r[0.15]["spearman"] < sensitivity.SPEARMAN_MIN and not by_r[0.15]["robust"]
+        assert by_r[0.15]["within_spread"] and by_r[0.15]["max_shift_deg"] == pytest.approx(1.5)
+        assert by_r[0.2]["within_spread"] and by_r[0.2]["max_shift_deg"] == 0.0
+        assert not by_r[0.3]["within_spread"] and by_r[0.3]["max_shift_deg"] == pytest.approx(5.0)
+        assert sensitivity.agreeing_range(rob) == (0.15, 0.2)
+        text = sensitivity.statement(rob)
+        assert "agree for r_th from 0.15 d to 0.2 d, moved at most 1.5 deg there" in text
+        assert "5.0 deg over every r_th tested" in text
+
+
+def test_the_values_criterion_needs_two_runs_at_every_bond_number() -> None:
+    """With one run at a Bond number there is no spread to compare with: the
+    values are not said to agree, and the statement says why."""
+    angles = {
+        (run, b, r): 60.0 + s + r
+        for b, seeds in ((0.0, 2), (10.0, 1))
+        for s in range(seeds)
+        for run in [f"b{b:g}-s{s}"]
+        for r in (0.1, 0.2)
+    }
+    table = _hand_table(angles, failed={run for run, _, _ in angles})
+    rob = sensitivity.robustness(table)
+    assert not any(rob["within_spread"].to_list())
+    assert sensitivity.agreeing_range(rob) is None
+    assert "fewer than two runs" in sensitivity.statement(rob)
