@@ -1,4 +1,5 @@
-"""The 13 figures of the study (SPEC.md section 5), drawn with matplotlib (Agg).
+"""The 13 figures of the study (SPEC.md section 5), and a 14th, a block at t80
+beside its failure line at t90 (docs/analysis.md), drawn with matplotlib (Agg).
 
 Each ``fig_*`` function takes runs, frames or analysis results and returns a
 :class:`matplotlib.figure.Figure` on an Agg canvas (built without pyplot, so no
@@ -64,6 +65,8 @@ __all__ = [
     "fig_band",
     "fig_band_centre",
     "fig_band_snapshots",
+    "fig_block_to_line",
+    "is_block_run",
     "fig_bands_by_bond",
     "fig_instants_vs_bond",
     "fig_model",
@@ -478,17 +481,28 @@ def fig_band(metrics: FailureMetrics) -> Figure:
     return fig
 
 
-def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
-    """Figure 6: snapshots at tm, t50, t80 with only the band's grains shaded.
+def fig_band_snapshots(
+    run: Any, metrics: FailureMetrics, instants: Sequence[str] = ("tm", "t50", "t80")
+) -> Figure:
+    """Figure 6: snapshots at tm, t50, t80 (``instants``) with only the band's
+    grains shaded.
 
     At each time the band is the grains with dr in [r_th d, r_th d (1 + band)].
     """
     run = analysis.as_run(run)
+    names = [n for n in instants if getattr(metrics, n) is not None]
+    if not names:
+        raise ValueError(f"metrics: {', '.join(instants)} all missing, nothing to draw")
+    fig, _ = _band_grain_panels(run, metrics, names)
+    return fig
+
+
+def _band_grain_panels(
+    run: RunData, metrics: FailureMetrics, names: Sequence[str]
+) -> tuple[Figure, dict[str, Axes]]:
+    """One snapshot per instant name, the band's grains at that instant shaded."""
     d = run.meta["d"]
-    names = [n for n in ("tm", "t50", "t80") if getattr(metrics, n) is not None]
     times = [getattr(metrics, n) for n in names]
-    if not times:
-        raise ValueError("metrics: tm, t50 and t80 are all missing, nothing to draw")
     field = analysis.displacement_field(run, times, displacement=metrics.displacement)
     lo, hi = metrics.r_th, metrics.r_th * (1 + metrics.band_width)
     fig, axes, xlim, ylim = _snapshot_axes(field, d, len(times))
@@ -512,6 +526,79 @@ def fig_band_snapshots(run: Any, metrics: FailureMetrics) -> Figure:
         f"Band grains, $\\Delta r_i \\in$ [{lo:g}, {hi:.3g}] d ({_run_label(run.meta)})",
         fontsize=10,
     )
+    return fig, dict(zip(names, axes, strict=True))
+
+
+def is_block_run(metrics: FailureMetrics) -> bool:
+    """A failed run whose band at t80 is a block (fitted, not line-like) and
+    whose failure line was read later (its band at t90): the run figure 14
+    draws. A band at t80 too small to fit is no block, though its line is
+    read later too."""
+    return (
+        metrics.failed
+        and metrics.band_is_line is False
+        and metrics.line_fit is not None
+        and metrics.line_at not in (None, metrics.band_at)
+    )
+
+
+def fig_block_to_line(run: Any, metrics: FailureMetrics) -> Figure:
+    """Figure 14: a block at t80 and the failure line a few frames later.
+
+    Two snapshots with the band's grains shaded: at t80 the band, its y-on-x
+    line (solid) and principal axis (dotted), which disagree (a block); at the
+    failure line's instant (t90) the band on the wedge's base and its line
+    (dashed), the angle the line-like summaries read. Coordinates in d, at
+    true angles."""
+    if not is_block_run(metrics):
+        raise ValueError(
+            f"metrics: no block read later as a line (band at t{metrics.band_at}, "
+            f"failure line at {metrics.line_at and f't{metrics.line_at}'})"
+        )
+    run = analysis.as_run(run)
+    d = run.meta["d"]
+    block, line = f"t{metrics.band_at}", f"t{metrics.line_at}"
+    fig, axes = _band_grain_panels(run, metrics, (block, line))
+    ax = axes[block]
+    if metrics.slope is not None and metrics.band.height:
+        bx = metrics.band["x"].to_numpy()
+        xs = np.array([bx.min(), bx.max()])
+        ax.plot(
+            xs / d,
+            (metrics.slope * xs + (metrics.intercept or 0.0)) / d,
+            "-",
+            color="tab:red",
+            lw=1.5,
+            label=f"y-on-x line: $\\alpha$ = {metrics.alpha_deg:.1f}°",
+        )
+    if metrics.alpha_orthogonal_deg is not None and metrics.band.height:
+        px, py = metrics.band["x"].to_numpy(), metrics.band["y"].to_numpy()
+        th = math.radians(metrics.alpha_orthogonal_deg) * (1.0 if (metrics.slope or 0) >= 0 else -1)
+        half = 0.5 * float(np.hypot(np.ptp(px), np.ptp(py)))
+        t = np.array([-half, half])
+        ax.plot(
+            (px.mean() + t * math.cos(th)) / d,
+            (py.mean() + t * math.sin(th)) / d,
+            ":",
+            color="tab:red",
+            lw=1.8,
+            label=f"principal axis: {metrics.alpha_orthogonal_deg:.1f}° (a block)",
+        )
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="lower left")
+    fit, grains = metrics.line_fit, metrics.line_band
+    assert fit is not None and grains is not None  # is_block_run
+    lx = grains["x"].to_numpy()
+    xs = np.array([lx.min(), lx.max()])
+    axes[line].plot(
+        xs / d,
+        (fit.slope * xs + fit.intercept) / d,
+        "--",
+        color="tab:red",
+        lw=1.5,
+        label=f"failure line: $\\alpha$ = {fit.alpha_deg:.1f}° (±{fit.slope_stderr_pct:.1f} %)",
+    )
+    axes[line].legend(fontsize=8, loc="lower left")
     return fig
 
 
@@ -975,6 +1062,7 @@ FIGURES: dict[str, Callable[..., Figure]] = {
     "fig11_bands_by_bond": fig_bands_by_bond,
     "fig12_alpha_vs_bond": fig_alpha_vs_bond,
     "fig13_model": fig_model,
+    "fig14_block_to_line": fig_block_to_line,
 }
 
 
@@ -1007,6 +1095,10 @@ def save_figure(
             )
         )
     return written
+
+
+def _sort_key(value: Any) -> float:
+    return math.inf if value is None else float(value)
 
 
 def make_all_figures(
@@ -1051,8 +1143,10 @@ def make_all_figures(
     from all runs at that Bond number; figures 8, 10, 11 when at least two Bond
     numbers are present (10 averages the failed runs only, as the report's
     tables do); 9 and 12 with any metrics; 13 when B = 0 runs and at
-    least three Bond numbers with a measured alpha exist. A figure whose data are
-    missing (e.g. no t80) is skipped, with the reason logged.
+    least three Bond numbers with a measured alpha exist; 14 from the first
+    run (smallest Bond number, then seed) whose band at t80 is a block and
+    whose failure line was read at t90, when there is one. A figure whose data
+    are missing (e.g. no t80) is skipped, with the reason logged.
     """
     runs = [analysis.as_run(r) for r in sweep_inputs]
     if not runs:
@@ -1111,6 +1205,18 @@ def make_all_figures(
         ]
     if ref.tm is not None and ref.t90 is not None:
         plans.append(("fig07_band_centre", lambda: fig_band_centre(ref_run, ref)))
+    # Figure 14: the first block among the runs (smallest Bond number, then
+    # seed), where a failure line was read after t80.
+    blocks = sorted(
+        (i for i, m in enumerate(results) if is_block_run(m)),
+        key=lambda i: (
+            _sort_key(results[i].meta.get("bond")),
+            _sort_key(results[i].meta.get("seed")),
+        ),
+    )
+    if blocks:
+        block_run, block = runs[blocks[0]], results[blocks[0]]
+        plans.append(("fig14_block_to_line", lambda: fig_block_to_line(block_run, block)))
     if len(bonds) >= 2:
         ens = {b: analysis.propagation_ensemble(p) for b, p in props.items()}
         ens = {b: e for b, e in ens.items() if e.height > 0}

@@ -82,6 +82,10 @@ CAPTIONS: dict[str, str] = {
     "fig13_model": "The wedge model beside the measured alpha(B): small-B expansion and full "
     "root at constant mu, full root with mu = mu_0 − a B, and the full root fitted on the "
     "line-like bands; bars clipped to [0, 90]°, open points from one run.",
+    "fig14_block_to_line": "A block and its failure line (the first run, by Bond number then "
+    "seed, whose band at t_80 is a block): the band's grains at t_80 with its y-on-x line "
+    "and principal axis, which disagree, and at t_90 on the wedge's base with the failure "
+    "line the line-like summaries read.",
 }
 
 

@@ -22,11 +22,15 @@ def written(ensemble, tmp_path_factory):
     return out, figures.make_all_figures(ensemble, out, dpi=80)
 
 
+#: Drawn only where some run's band at t80 is a block (none on the synthetic steps).
+BLOCK_FIGURE = "fig14_block_to_line"
+
+
 def test_make_all_figures_writes_every_figure_as_png_and_pdf(written):
     out, paths = written
     names = {p.stem for p in paths}
-    assert names == set(figures.FIGURES)
-    assert len(paths) == 2 * len(figures.FIGURES)
+    assert names == set(figures.FIGURES) - {BLOCK_FIGURE}
+    assert len(paths) == 2 * (len(figures.FIGURES) - 1)
     for p in paths:
         assert p.parent == out and p.stat().st_size > 1000
         head = p.read_bytes()[:8]
@@ -599,3 +603,79 @@ def test_band_figure_draws_the_failure_line_found_at_t90(results):
         assert list(xs) == pytest.approx([0.1 / R, 0.3 / R])
         assert list(ys) == pytest.approx([(fit.slope * x + fit.intercept) / H for x in (0.1, 0.3)])
         assert math.isclose(fit.alpha_deg, math.degrees(math.atan(0.6)))
+
+
+def _block_run(seed: int, bond: float = 10.0):
+    from conftest import block_then_line_frames
+
+    d = 0.005
+    meta = {"d": d, "T": 0.1, "R": 0.6, "H": 0.3, "bond": bond, "seed": seed, "run": f"b-s{seed}"}
+    return (meta, block_then_line_frames(d))
+
+
+def test_the_block_figure_draws_the_block_and_its_failure_line(tmp_path):
+    """Figure 14 on the hand-made run whose band at t80 is the block of eight
+    grains and at t90 five grains on a 60 deg line (conftest): the t80 panel
+    draws the block's y-on-x line and principal axis, the t90 panel the
+    failure line through exactly those five grains at 60 deg, in d."""
+    import math
+
+    run = _block_run(3)
+    m = analysis.failure(run)
+    assert figures.is_block_run(m) and (m.band_at, m.line_at) == (80, 90)
+    fig = figures.fig_block_to_line(run, m)
+    top, bottom = fig.axes[:2]
+    assert top.get_title(loc="left").startswith("$t_{80}$") and "8 band grains" in top.get_title(
+        loc="left"
+    )
+    assert bottom.get_title(loc="left").startswith("$t_{90}$")
+    assert "5 band grains" in bottom.get_title(loc="left")
+    d = m.d
+    solid = next(ln for ln in top.get_lines() if ln.get_label().startswith("y-on-x"))
+    xs, ys = solid.get_xdata(), solid.get_ydata()
+    assert (ys[1] - ys[0]) / (xs[1] - xs[0]) == pytest.approx(m.slope)
+    axis = next(ln for ln in top.get_lines() if "principal axis" in ln.get_label())
+    assert f"{m.alpha_orthogonal_deg:.1f}° (a block)" in axis.get_label()
+    dashed = next(ln for ln in bottom.get_lines() if "failure line" in ln.get_label())
+    assert dashed.get_linestyle() == "--"
+    xs, ys = dashed.get_xdata(), dashed.get_ydata()
+    assert math.degrees(math.atan(-(ys[1] - ys[0]) / (xs[1] - xs[0]))) == pytest.approx(60.0)
+    line_x = m.line_band["x"].to_numpy() / d
+    assert list(xs) == pytest.approx([line_x.min(), line_x.max()])
+    assert "failure line: $\\alpha$ = 60.0°" in dashed.get_label()
+    # Figure 6's panels at other instants: the same band grains, no lines.
+    six = figures.fig_band_snapshots(run, m, instants=("t80", "t90"))
+    titles = [ax.get_title(loc="left") for ax in six.axes[:2]]
+    assert titles == [top.get_title(loc="left"), bottom.get_title(loc="left")]
+    assert not any(ax.get_lines() for ax in six.axes)
+
+
+def test_the_block_figure_is_drawn_for_the_first_block_and_refused_without_one(
+    ensemble, tmp_path, monkeypatch
+):
+    """make_all_figures draws figure 14 from the block of smallest (Bond
+    number, seed) among the runs; a run whose band at t80 is its line has no
+    figure 14 (ValueError naming both instants)."""
+    runs = [*ensemble[:2], _block_run(7), _block_run(2)]
+    drawn = []
+    real = figures.fig_block_to_line
+
+    def spy(run, metrics):
+        drawn.append(metrics.meta["seed"])
+        return real(run, metrics)
+
+    monkeypatch.setattr(figures, "fig_block_to_line", spy)
+    paths = figures.make_all_figures(runs, tmp_path, formats=("png",), dpi=30)
+    assert drawn == [2]
+    assert BLOCK_FIGURE in {p.stem for p in paths}
+    line_run = analysis.failure(ensemble[0])
+    assert not figures.is_block_run(line_run)
+    # A band at t80 too small to fit is no block, though its line comes later.
+    from dataclasses import replace
+
+    block = analysis.failure(_block_run(2))
+    unfitted = replace(block, slope=None, intercept=None, alpha_deg=None, alpha_orthogonal_deg=None)
+    assert figures.is_block_run(block) and unfitted.band_is_line is None
+    assert not figures.is_block_run(unfitted)
+    with pytest.raises(ValueError, match="band at t80, failure line at t80"):
+        real(ensemble[0], line_run)
