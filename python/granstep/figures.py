@@ -418,13 +418,10 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
     if metrics.alpha_orthogonal_deg is not None and metrics.band_is_line is False and x.size:
         # Not line-like: the band's principal axis beside the SPEC's line,
         # through the band's centre, as long as the band.
-        th = math.radians(metrics.alpha_orthogonal_deg) * (1.0 if (metrics.slope or 0) >= 0 else -1)
-        px, py = x * R, y * H
-        half = 0.5 * float(np.hypot(np.ptp(px), np.ptp(py)))
-        t = np.array([-half, half])
+        ends_x, ends_y = _principal_axis_ends(metrics)
         ax.plot(
-            (px.mean() + t * math.cos(th)) / R,
-            (py.mean() + t * math.sin(th)) / H,
+            ends_x / R,
+            ends_y / H,
             ":",
             color=color,
             lw=1.5,
@@ -444,6 +441,17 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
             lw=1.5,
             label=f"{label}failure line at $t_{{{metrics.line_at}}}$: {fit.alpha_deg:.1f}°",
         )
+
+
+def _principal_axis_ends(metrics: FailureMetrics) -> tuple[np.ndarray, np.ndarray]:
+    """The band's principal axis through its centre, as long as the band: its
+    two end points' x and y (m), leaning as the y-on-x line does."""
+    assert metrics.alpha_orthogonal_deg is not None
+    px, py = metrics.band["x"].to_numpy(), metrics.band["y"].to_numpy()
+    th = math.radians(metrics.alpha_orthogonal_deg) * (1.0 if (metrics.slope or 0) >= 0 else -1)
+    half = 0.5 * float(np.hypot(np.ptp(px), np.ptp(py)))
+    t = np.array([-half, half])
+    return px.mean() + t * math.cos(th), py.mean() + t * math.sin(th)
 
 
 def _band_figure(metrics_list: Sequence[FailureMetrics], extra: float = 0.0) -> tuple[Figure, Axes]:
@@ -572,13 +580,10 @@ def fig_block_to_line(run: Any, metrics: FailureMetrics) -> Figure:
             label=f"y-on-x line: $\\alpha$ = {metrics.alpha_deg:.1f}°",
         )
     if metrics.alpha_orthogonal_deg is not None and metrics.band.height:
-        px, py = metrics.band["x"].to_numpy(), metrics.band["y"].to_numpy()
-        th = math.radians(metrics.alpha_orthogonal_deg) * (1.0 if (metrics.slope or 0) >= 0 else -1)
-        half = 0.5 * float(np.hypot(np.ptp(px), np.ptp(py)))
-        t = np.array([-half, half])
+        ends_x, ends_y = _principal_axis_ends(metrics)
         ax.plot(
-            (px.mean() + t * math.cos(th)) / d,
-            (py.mean() + t * math.sin(th)) / d,
+            ends_x / d,
+            ends_y / d,
             ":",
             color="tab:red",
             lw=1.8,
