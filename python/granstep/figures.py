@@ -919,13 +919,15 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
 
     ``table`` is a metrics table (one row per run, columns bond, alpha_deg).
     Drawn: the small-B expansion and the full root at constant mu (mu from the
-    B = 0 runs, n fitted to each), and the full root with mu = mu_0 - a B (mu_0,
-    a, n fitted); fitted values and standard errors in the legend (below the
-    axes, where it hides no point; an n at its bound said so, without an
-    error). The bars are clipped to [0, 90] deg; a Bond number with one run is
-    an open point without a bar. A fit that cannot be made (too few Bond
-    numbers below its B_c, say) is left out and the legend says why; the
-    figure is skipped only when none can.
+    B = 0 runs, n fitted to each), the full root with mu = mu_0 - a B (mu_0,
+    a, n fitted), and the critical plane alpha = 45 deg + phi/2 over the
+    cohesive Bond numbers (:func:`model.fit_critical_plane`); fitted values
+    and standard errors in the legend (below the axes, where it hides no
+    point; an n at its bound said so, without an error). The bars are
+    clipped to [0, 90] deg; a Bond number with one run is an open point
+    without a bar. A fit that cannot be made (too few Bond numbers below its
+    B_c, say) is left out and the legend says why; the figure is skipped only
+    when none can.
     ``bootstrap`` > 0 (the seeds' column needed) shades where 95 % of the full
     root's curves fall over that many resamples of the deposits
     (:func:`granstep.report.bootstrap_fits`); a resample past its B_c (no
@@ -1013,6 +1015,22 @@ def fig_model(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0, fits: An
         drawn += 1
     if drawn == 0:
         raise ValueError("bond: no wedge-model fit could be made")
+    cp = fits.critical_plane
+    if cp is not None:
+        # One angle over the cohesive Bond numbers it was read on.
+        span = np.array([min(cp.bonds_used), float(bb.max())])
+        ax.plot(
+            span,
+            np.full(2, cp.alpha_deg),
+            ":",
+            color="tab:purple",
+            lw=1.8,
+            label=(
+                "critical plane $\\alpha$ = 45° + $\\varphi$/2 (failure lines, B > 0): "
+                f"$\\varphi$ = {value_pm(cp.phi_deg, cp.phi_stderr)}°, "
+                f"$\\mu$ = {value_pm(cp.mu, cp.mu_stderr)}"
+            ),
+        )
     boot = fits.bootstrap
     if boot is not None and boot.samples:
         with np.errstate(invalid="ignore"):

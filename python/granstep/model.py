@@ -15,16 +15,19 @@ adhesion acts (1 to 10).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import stats
 from scipy.optimize import least_squares
 
 FloatArray = NDArray[np.float64]
 
 __all__ = [
     "ConstantFrictionFit",
+    "CriticalPlaneFit",
     "NFit",
     "WeakeningFrictionFit",
     "cohesion_parameter",
@@ -32,6 +35,7 @@ __all__ = [
     "failure_angle",
     "failure_angle_small_bond",
     "fit_constant_friction",
+    "fit_critical_plane",
     "fit_n_constant_friction",
     "fit_weakening_friction",
     "friction_angle_at_yield",
@@ -218,6 +222,84 @@ def fit_constant_friction(alpha_deg: ArrayLike, bond: ArrayLike) -> ConstantFric
     k = mus.size
     stderr = float(np.std(mus, ddof=1) / np.sqrt(k)) if k > 1 else float("nan")
     return ConstantFrictionFit(mu=float(np.mean(mus)), mu_stderr=stderr, n_runs=int(k))
+
+
+@dataclass(frozen=True)
+class CriticalPlaneFit:
+    """Failure on the wedge's critical plane, alpha = 45 deg + phi/2, at every B > 0.
+
+    The plane of a vertical cut that needs the most cohesion to stand (SPEC
+    section 4: the yield height's minimum over alpha) lies at 45 deg + phi/2
+    whatever the cohesion; steps that fail there give one alpha at every
+    Bond number. ``alpha_deg`` is the per-Bond means' average weighted by
+    their inverse squared standard errors, ``chi2`` (on ``dof`` = Bond numbers
+    - 1) and ``p_value`` test that one alpha against those means."""
+
+    alpha_deg: float
+    alpha_stderr: float
+    phi_deg: float  # 2 (alpha - 45)
+    phi_stderr: float
+    mu: float  # tan(phi)
+    mu_stderr: float
+    chi2: float
+    dof: int
+    p_value: float
+    bonds_used: tuple[float, ...]
+    n_runs: int
+
+
+def fit_critical_plane(alpha_deg: ArrayLike, bond: ArrayLike) -> CriticalPlaneFit:
+    """phi and mu = tan(phi) from the failure angles of the cohesive runs,
+    read as the critical plane alpha = 45 deg + phi/2 (:class:`CriticalPlaneFit`).
+
+    One angle per run; runs at B = 0 (no cohesion, no critical height: the
+    argument does not hold) and NaN angles are skipped. Each Bond number needs
+    two runs (a standard error). Raises ValueError without such a Bond number,
+    or where the mean angle is at most 45 deg (phi <= 0)."""
+    a = np.asarray(alpha_deg, dtype=float).ravel()
+    b = np.asarray(bond, dtype=float).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"alpha_deg and bond must have the same length, got {a.size}, {b.size}")
+    keep = (b > 0) & np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    means, stderrs, bonds, n_runs = [], [], [], 0
+    for bond_value in np.unique(b):
+        at = a[b == bond_value]
+        if at.size < 2:
+            continue
+        means.append(float(at.mean()))
+        stderrs.append(float(at.std(ddof=1) / math.sqrt(at.size)))
+        bonds.append(float(bond_value))
+        n_runs += int(at.size)
+    if not bonds:
+        raise ValueError("bond: no Bond number > 0 with two runs and finite angles")
+    m, se = np.array(means), np.array(stderrs)
+    if np.any(se <= 0):
+        # Identical angles at a Bond number: weigh the Bond numbers alike.
+        se = np.full_like(m, 1.0)
+    w = 1.0 / se**2
+    alpha = float(np.sum(w * m) / np.sum(w))
+    alpha_se = float(1.0 / math.sqrt(np.sum(w)))
+    if alpha <= 45.0:
+        raise ValueError(f"alpha_deg: mean failure angle {alpha:.2f} deg <= 45 deg, phi <= 0")
+    chi2 = float(np.sum(w * (m - alpha) ** 2))
+    dof = len(bonds) - 1
+    phi = 2.0 * (alpha - 45.0)
+    mu = math.tan(math.radians(phi))
+    phi_se = 2.0 * alpha_se
+    return CriticalPlaneFit(
+        alpha_deg=alpha,
+        alpha_stderr=alpha_se,
+        phi_deg=phi,
+        phi_stderr=phi_se,
+        mu=mu,
+        mu_stderr=(1.0 + mu * mu) * math.radians(phi_se),
+        chi2=chi2,
+        dof=dof,
+        p_value=float(stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan,
+        bonds_used=tuple(bonds),
+        n_runs=n_runs,
+    )
 
 
 def _alpha_model_extended(bond: FloatArray, mu: FloatArray, k: float) -> FloatArray:

@@ -20,6 +20,7 @@ The quick and the full study share this code path; only the sweep differs.
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import logging
 import math
@@ -80,8 +81,9 @@ CAPTIONS: dict[str, str] = {
     "and over the line-like bands (t_80, else t_90); bars clipped to [0, 90]°, open points "
     "from one run.",
     "fig13_model": "The wedge model beside the measured alpha(B): small-B expansion and full "
-    "root at constant mu, full root with mu = mu_0 − a B, and the full root fitted on the "
-    "line-like bands; bars clipped to [0, 90]°, open points from one run.",
+    "root at constant mu, full root with mu = mu_0 − a B, the full root fitted on the "
+    "line-like bands, and the critical plane alpha = 45° + phi/2 read on the failure lines "
+    "at B > 0 (dotted); bars clipped to [0, 90]°, open points from one run.",
     "fig14_block_to_line": "A block and its failure line (the first run, by Bond number then "
     "seed, whose band at t_80 is a block): the band's grains at t_80 with its y-on-x line "
     "and principal axis, which disagree, and at t_90 on the wedge's base with the failure "
@@ -124,6 +126,9 @@ class Fits:
     #: mu = mu_0 - a B fitted to the line-like bands' means (None as
     #: ``n_full_line``).
     weakening_line: model.WeakeningFrictionFit | None = None
+    #: The failure lines of the cohesive runs read as the critical plane,
+    #: alpha = 45 deg + phi/2 at every B > 0 (:func:`model.fit_critical_plane`).
+    critical_plane: model.CriticalPlaneFit | None = None
     #: mu, n (full root, constant mu) and B_c refitted on deposits drawn
     #: with replacement (:func:`bootstrap_fits`); None unless asked for.
     bootstrap: Bootstrap | None = None
@@ -177,6 +182,9 @@ class Bootstrap:
     not_fitted: int
     #: (mu, n) of each fitted resample, in drawing order (figure 13's band).
     samples: tuple[tuple[float, float], ...] = ()
+    #: phi of the critical plane (:func:`model.fit_critical_plane`) over the
+    #: resamples where it could be read.
+    phi: Interval | None = None
 
 
 def _per_bond_alpha(
@@ -274,6 +282,13 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
         fits.critical_bond_line, fits.critical_bond_line_stderr = _critical_bond_with_error(
             c.mu, c.mu_stderr, f.n, f.n_stderr, H_over_d
         )
+    line_runs = analysis.line_like_runs(table).select("bond", "alpha_deg").drop_nulls()
+    try:
+        fits.critical_plane = model.fit_critical_plane(
+            line_runs["alpha_deg"].to_numpy(), line_runs["bond"].to_numpy()
+        )
+    except ValueError as e:
+        fits.errors["critical_plane"] = str(e)
     if bootstrap > 0:
         fits.bootstrap = bootstrap_fits(table, H_over_d, bootstrap)
         if fits.n_full_line is not None:
@@ -303,12 +318,15 @@ def bootstrap_fits(
         for k, g in ((k, runs.filter(pl.col("seed") == k)) for k in seeds)
     }
     rng = np.random.default_rng(rng_seed)
-    mus, ns, bcs = [], [], []
+    mus, ns, bcs, phis = [], [], [], []
     at_bound = not_fitted = 0
     for _ in range(resamples):
         drawn = rng.integers(0, len(seeds), len(seeds))
         b = np.concatenate([by_seed[seeds[i]][0] for i in drawn])
         a = np.concatenate([by_seed[seeds[i]][1] for i in drawn])
+        # The critical plane needs no B = 0 run: read apart from the rest.
+        with contextlib.suppress(ValueError):
+            phis.append(model.fit_critical_plane(a, b).phi_deg)
         try:
             mu = model.fit_constant_friction(a, b).mu
             # _per_bond_alpha's means and weights, in numpy (1000 times).
@@ -334,6 +352,7 @@ def bootstrap_fits(
         n_at_bound=at_bound,
         not_fitted=not_fitted,
         samples=tuple(zip(mus, ns, strict=True)),
+        phi=Interval.of(phis),
     )
 
 
@@ -830,6 +849,18 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
             ["a, on the line-like bands", value_pm(wl.a, wl.a_stderr), used],
             ["n (with mu = mu_0 − a B), on the line-like bands", _n_value(wl.n, wl.n_stderr), used],
         ]
+    cp = fits.critical_plane
+    if cp is not None:
+        rows.append(
+            [
+                "phi on the critical plane, alpha = 45° + phi/2 (failure lines, B > 0)",
+                f"{value_pm(cp.phi_deg, cp.phi_stderr)}° (mu = tan phi = "
+                f"{value_pm(cp.mu, cp.mu_stderr)}; alpha = "
+                f"{value_pm(cp.alpha_deg, cp.alpha_stderr)}° at every B: chi² = "
+                f"{cp.chi2:.2f} on {cp.dof} dof, p = {cp.p_value:.2f})",
+                f"{', '.join(f'{x:g}' for x in cp.bonds_used)} ({cp.n_runs} runs)",
+            ]
+        )
     blocks.append(
         (
             "p",
@@ -844,6 +875,17 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 "lines (their band at t80, else at t90, where it is line-like; the section "
                 "above)."
                 if fl is not None
+                else ""
+            )
+            + (
+                " The critical-plane row reads the failure lines at B > 0 as the plane "
+                "of a vertical cut that needs the most cohesion to stand, at 45° + phi/2 "
+                "whatever the cohesion (SPEC section 4, the yield height's minimum): one "
+                "alpha for every Bond number, the per-Bond means weighted by their "
+                "standard errors, and the chi² of that one alpha against them. The runs "
+                "of one deposit are alike at every B, so the chi² flatters the constant; "
+                "the bootstrap over the deposits gives the honest spread of phi."
+                if cp is not None
                 else ""
             ),
         )
@@ -869,7 +911,7 @@ def _few_seeds(seeds: int) -> str:
     )
 
 
-def _bootstrap_rows(boot: Bootstrap, suffix: str = "") -> list[list[str]]:
+def _bootstrap_rows(boot: Bootstrap, suffix: str = "", phi: bool = True) -> list[list[str]]:
     # n at its bound reads "no rise of alpha with B" (model.n_at_bound, as
     # the wedge table decides it): a B_c from such an n is not measured.
     # Its upper end only at the bound: B_c has no upper end worth printing;
@@ -895,16 +937,21 @@ def _bootstrap_rows(boot: Bootstrap, suffix: str = "") -> list[list[str]]:
         bc_text = "not defined (n at its bound)"
     else:
         bc_text = interval(boot.critical_bond, "unbounded" if unbounded else None)
-    return [
+    rows = [
         [f"mu (from B = 0){suffix}", interval(boot.mu)],
         [f"n (full root, constant mu){suffix}", n_text],
         [f"B_c (mu, n){suffix}", bc_text],
     ]
+    if phi and boot.phi is not None:
+        rows.append([f"phi on the critical plane (°){suffix}", interval(boot.phi)])
+    return rows
 
 
 def _bootstrap_blocks(boot: Bootstrap, line: Bootstrap | None = None) -> list[Block]:
     fitted = boot.resamples - boot.not_fitted
-    rows = _bootstrap_rows(boot)
+    # phi is read on the failure lines (Fits.critical_plane): from the
+    # line-like resamples where they differ from the bands at t80.
+    rows = _bootstrap_rows(boot, phi=line is None)
     text = (
         f"Bootstrap over the deposits: {boot.resamples} resamples of the {boot.seeds} "
         "seeds drawn with replacement, each refitted as above (mu from its B = 0 runs, "

@@ -518,3 +518,105 @@ def test_the_weakening_fit_on_the_line_like_bands_recovers_the_law_the_blocks_hi
         assert row in text
     assert "n (with mu = mu_0 − a B), on the line-like bands" in text
     assert report.fit_models(table.with_columns(band_line=True), h).weakening_line is None
+
+
+def test_the_critical_plane_reads_phi_from_one_angle_at_every_cohesive_bond():
+    """Two runs per Bond number at 60 -+ 1 deg (std sqrt 2, standard error
+    1): alpha = 60 exactly, phi = 2 (60 - 45) = 30 deg, mu = tan 30 deg,
+    standard errors 1 / sqrt(k) and twice that, chi2 = 0. The B = 0 runs (no
+    cohesion: no critical plane) and a Bond number with one run are left out."""
+    bonds = [5.0, 5.0, 10.0, 10.0, 20.0, 20.0, 0.0, 0.0, 30.0]
+    alpha = [59.0, 61.0, 61.0, 59.0, 60.0 - 1, 60.0 + 1, 40.0, 41.0, 80.0]
+    fit = model.fit_critical_plane(alpha, bonds)
+    assert fit.bonds_used == (5.0, 10.0, 20.0) and fit.n_runs == 6
+    assert fit.alpha_deg == pytest.approx(60.0, abs=1e-12)
+    assert fit.alpha_stderr == pytest.approx(1 / math.sqrt(3))
+    assert fit.phi_deg == pytest.approx(30.0, abs=1e-12)
+    assert fit.phi_stderr == pytest.approx(2 / math.sqrt(3))
+    assert fit.mu == pytest.approx(math.tan(math.radians(30.0)))
+    # d tan(phi) / d phi = 1 + tan^2 phi, phi in radians
+    assert fit.mu_stderr == pytest.approx((1 + fit.mu**2) * math.radians(fit.phi_stderr))
+    assert fit.chi2 == pytest.approx(0.0, abs=1e-20) and fit.dof == 2
+    assert fit.p_value == pytest.approx(1.0)
+
+
+def test_the_critical_plane_weighs_each_bond_number_by_its_standard_error_and_tests_one_angle():
+    """Means 58 and 62 with standard errors 1 and 2: the weighted alpha is
+    (58 / 1 + 62 / 4) / (1 + 1/4) = 58.8, chi2 = (0.8)^2 + (3.2 / 2)^2 = 3.2
+    on 1 dof, p = P(chi2_1 > 3.2); a rising alpha(B) fails the test."""
+    from scipy import stats
+
+    # std of (a - s, a + s) is s sqrt 2: s = 1 and 2 give standard errors 1, 2
+    fit = model.fit_critical_plane([57.0, 59.0, 60.0, 64.0], [5.0, 5.0, 10.0, 10.0])
+    assert fit.alpha_deg == pytest.approx(58.8)
+    assert fit.alpha_stderr == pytest.approx(1 / math.sqrt(1.25))
+    assert fit.chi2 == pytest.approx(3.2)
+    assert fit.p_value == pytest.approx(stats.chi2.sf(3.2, 1))
+    rising = model.fit_critical_plane(
+        [54.0, 56.0, 59.0, 61.0, 64.0, 66.0], [5.0, 5.0, 10.0, 10.0, 20.0, 20.0]
+    )
+    assert rising.p_value < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("alpha", "bond", "match"),
+    [
+        ([44.0, 46.0, 43.0, 45.0], [5.0, 5.0, 10.0, 10.0], "<= 45 deg"),
+        ([60.0, 61.0, 62.0], [0.0, 0.0, 5.0], "no Bond number > 0 with two runs"),
+        ([60.0, 61.0], [5.0], "same length"),
+    ],
+)
+def test_the_critical_plane_refuses_what_it_cannot_read(alpha, bond, match):
+    with pytest.raises(ValueError, match=match):
+        model.fit_critical_plane(alpha, bond)
+
+
+def test_the_report_reads_the_critical_plane_on_the_failure_lines_and_bootstraps_it():
+    """A block at B = 10 (its band at t80 read 30 deg low, its failure line
+    later at the true angle) scatters alpha but not the lines: the critical
+    plane is read on the lines, its row and its bootstrap row are in the
+    report, and figure 13 draws it flat at that angle over B > 0."""
+    import polars as pl
+
+    from granstep import figures, report
+
+    rng = np.random.default_rng(5)
+    bonds = np.repeat([0.0, 5.0, 10.0, 20.0], 8)
+    seed = np.tile(np.arange(8), 4)
+    true = np.where(bonds == 0, 54.0, 62.0) + rng.normal(0, 1.0, bonds.size)
+    block = (bonds == 10.0) & (seed < 2)
+    table = pl.DataFrame(
+        {
+            "seed": seed,
+            "bond": bonds,
+            "alpha_deg": np.where(block, true - 30.0, true),
+            "failed": True,
+            "band_line": ~block,
+            "line_at": np.where(block, 90, 80),
+            "alpha_line_deg": true,
+        }
+    )
+    fits = report.fit_models(table, 46.0, bootstrap=50)
+    cp = fits.critical_plane
+    cohesive = true[bonds > 0]
+    assert cp is not None and cp.bonds_used == (5.0, 10.0, 20.0) and cp.n_runs == cohesive.size
+    assert abs(cp.alpha_deg - 62.0) < 1.0 and cp.phi_deg == pytest.approx(2 * (cp.alpha_deg - 45))
+    # exactly the lines' reading, not the bands' (whose blocks scatter B = 10)
+    assert cp == model.fit_critical_plane(true, bonds)
+    assert cp != model.fit_critical_plane(table["alpha_deg"], table["bond"])
+    rows = [r for b in report._fit_blocks(fits) if b[0] == "table" for r in b[2]]
+    row = next(r for r in rows if r[0].startswith("phi on the critical plane, alpha = 45°"))
+    from granstep._format import value_pm
+
+    assert row[1].startswith(f"{value_pm(cp.phi_deg, cp.phi_stderr)}° (mu = tan phi = ")
+    assert row[2] == f"5, 10, 20 ({cp.n_runs} runs)"
+    # The bootstrap's phi: on the lines' resamples only (the bands' would
+    # carry the blocks).
+    boot_rows = [r[0] for r in rows if "critical plane (°)" in r[0]]
+    assert boot_rows == ["phi on the critical plane (°), line-like bands"]
+    assert fits.bootstrap_line is not None and fits.bootstrap_line.phi is not None
+    assert fits.bootstrap_line.phi.low < cp.phi_deg < fits.bootstrap_line.phi.high
+    ax = figures.fig_model(table, 46.0, fits=fits).axes[0]
+    flat = next(ln for ln in ax.get_lines() if ln.get_label().startswith("critical plane"))
+    assert list(flat.get_ydata()) == pytest.approx([cp.alpha_deg] * 2)
+    assert flat.get_xdata()[0] == 5.0
