@@ -233,7 +233,16 @@ class CriticalPlaneFit:
     whatever the cohesion; steps that fail there give one alpha at every
     Bond number. ``alpha_deg`` is the per-Bond means' average weighted by
     their inverse squared standard errors, ``chi2`` (on ``dof`` = Bond numbers
-    - 1) and ``p_value`` test that one alpha against those means."""
+    - 1) and ``p_value`` test that one alpha against those means, as if the
+    means were independent.
+
+    The runs of one deposit share its grains at every Bond number, so they
+    are not: the ``trend_*`` fields test flatness over the deposits instead.
+    Each deposit with angles at two or more Bond numbers gives the slope of
+    its own alpha on B (least squares); ``trend_deg_per_B`` is their mean,
+    ``trend_stderr`` its standard error and ``trend_p_value`` the two-sided
+    t-test of a zero mean over ``trend_deposits`` deposits (NaN, and 0
+    deposits, without seeds or with fewer than two such deposits)."""
 
     alpha_deg: float
     alpha_stderr: float
@@ -246,20 +255,29 @@ class CriticalPlaneFit:
     p_value: float
     bonds_used: tuple[float, ...]
     n_runs: int
+    trend_deg_per_B: float = math.nan
+    trend_stderr: float = math.nan
+    trend_p_value: float = math.nan
+    trend_deposits: int = 0
 
 
-def fit_critical_plane(alpha_deg: ArrayLike, bond: ArrayLike) -> CriticalPlaneFit:
+def fit_critical_plane(
+    alpha_deg: ArrayLike, bond: ArrayLike, seed: ArrayLike | None = None
+) -> CriticalPlaneFit:
     """phi and mu = tan(phi) from the failure angles of the cohesive runs,
     read as the critical plane alpha = 45 deg + phi/2 (:class:`CriticalPlaneFit`).
 
     One angle per run; runs at B = 0 (no cohesion, no critical height: the
     argument does not hold) and NaN angles are skipped. Each Bond number needs
-    two runs (a standard error). Raises ValueError without such a Bond number,
-    or where the mean angle is at most 45 deg (phi <= 0)."""
+    two runs (a standard error). ``seed``, each run's deposit, adds the
+    trend test over the deposits. Raises ValueError without such a Bond
+    number, or where the mean angle is at most 45 deg (phi <= 0)."""
     a = np.asarray(alpha_deg, dtype=float).ravel()
     b = np.asarray(bond, dtype=float).ravel()
-    if a.shape != b.shape:
-        raise ValueError(f"alpha_deg and bond must have the same length, got {a.size}, {b.size}")
+    k = None if seed is None else np.asarray(seed).ravel()
+    if a.shape != b.shape or (k is not None and k.shape != a.shape):
+        sizes = ", ".join(str(x.size) for x in (a, b, k) if x is not None)
+        raise ValueError(f"alpha_deg, bond and seed must have the same length, got {sizes}")
     keep = (b > 0) & np.isfinite(a) & np.isfinite(b)
     a, b = a[keep], b[keep]
     means, stderrs, bonds, n_runs = [], [], [], 0
@@ -287,6 +305,7 @@ def fit_critical_plane(alpha_deg: ArrayLike, bond: ArrayLike) -> CriticalPlaneFi
     phi = 2.0 * (alpha - 45.0)
     mu = math.tan(math.radians(phi))
     phi_se = 2.0 * alpha_se
+    trend = _trend_over_deposits(a, b, k[keep]) if k is not None else {}
     return CriticalPlaneFit(
         alpha_deg=alpha,
         alpha_stderr=alpha_se,
@@ -299,7 +318,29 @@ def fit_critical_plane(alpha_deg: ArrayLike, bond: ArrayLike) -> CriticalPlaneFi
         p_value=float(stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan,
         bonds_used=tuple(bonds),
         n_runs=n_runs,
+        **trend,
     )
+
+
+def _trend_over_deposits(a: FloatArray, b: FloatArray, seed: np.ndarray) -> dict[str, float]:
+    """Each deposit's least-squares slope of alpha on B, and the t-test of
+    their mean (:class:`CriticalPlaneFit`'s ``trend_*``)."""
+    slopes = []
+    for k in np.unique(seed):
+        mine = seed == k
+        if np.ptp(b[mine]) > 0:
+            slopes.append(float(np.polyfit(b[mine], a[mine], 1)[0]))
+    if len(slopes) < 2:
+        return {}
+    v = np.array(slopes)
+    se = float(v.std(ddof=1) / math.sqrt(v.size))
+    t = stats.ttest_1samp(v, 0.0)
+    return {
+        "trend_deg_per_B": float(v.mean()),
+        "trend_stderr": se,
+        "trend_p_value": float(t.pvalue) if se > 0 else math.nan,
+        "trend_deposits": int(v.size),
+    }
 
 
 def _alpha_model_extended(bond: FloatArray, mu: FloatArray, k: float) -> FloatArray:

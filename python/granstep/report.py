@@ -282,10 +282,14 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
         fits.critical_bond_line, fits.critical_bond_line_stderr = _critical_bond_with_error(
             c.mu, c.mu_stderr, f.n, f.n_stderr, H_over_d
         )
-    line_runs = analysis.line_like_runs(table).select("bond", "alpha_deg").drop_nulls()
+    lines = analysis.line_like_runs(table)
+    seeds = "seed" in lines.columns
+    line_runs = lines.select("bond", "alpha_deg", *(["seed"] if seeds else [])).drop_nulls()
     try:
         fits.critical_plane = model.fit_critical_plane(
-            line_runs["alpha_deg"].to_numpy(), line_runs["bond"].to_numpy()
+            line_runs["alpha_deg"].to_numpy(),
+            line_runs["bond"].to_numpy(),
+            line_runs["seed"].to_numpy() if seeds else None,
         )
     except ValueError as e:
         fits.errors["critical_plane"] = str(e)
@@ -857,7 +861,14 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 f"{value_pm(cp.phi_deg, cp.phi_stderr)}° (mu = tan phi = "
                 f"{value_pm(cp.mu, cp.mu_stderr)}; alpha = "
                 f"{value_pm(cp.alpha_deg, cp.alpha_stderr)}° at every B: chi² = "
-                f"{cp.chi2:.2f} on {cp.dof} dof, p = {cp.p_value:.2f})",
+                f"{cp.chi2:.2f} on {cp.dof} dof, p = {cp.p_value:.2f}"
+                + (
+                    f"; d alpha / dB over the deposits "
+                    f"{value_pm(cp.trend_deg_per_B, cp.trend_stderr)}° per unit B, "
+                    f"t-test over {cp.trend_deposits} deposits p = {cp.trend_p_value:.2f})"
+                    if cp.trend_deposits
+                    else ")"
+                ),
                 f"{', '.join(f'{x:g}' for x in cp.bonds_used)} ({cp.n_runs} runs)",
             ]
         )
@@ -884,7 +895,9 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 "alpha for every Bond number, the per-Bond means weighted by their "
                 "standard errors, and the chi² of that one alpha against them. The runs "
                 "of one deposit are alike at every B, so the chi² flatters the constant; "
-                "the bootstrap over the deposits gives the honest spread of phi."
+                "the trend over the deposits (each deposit's slope of alpha on B, and the "
+                "t-test of their mean) is the test of flatness that holds, and the "
+                "bootstrap over the deposits gives the honest spread of phi."
                 if cp is not None
                 else ""
             ),

@@ -602,8 +602,10 @@ def test_the_report_reads_the_critical_plane_on_the_failure_lines_and_bootstraps
     assert cp is not None and cp.bonds_used == (5.0, 10.0, 20.0) and cp.n_runs == cohesive.size
     assert abs(cp.alpha_deg - 62.0) < 1.0 and cp.phi_deg == pytest.approx(2 * (cp.alpha_deg - 45))
     # exactly the lines' reading, not the bands' (whose blocks scatter B = 10)
-    assert cp == model.fit_critical_plane(true, bonds)
-    assert cp != model.fit_critical_plane(table["alpha_deg"], table["bond"])
+    assert cp == model.fit_critical_plane(true, bonds, seed)
+    assert cp != model.fit_critical_plane(table["alpha_deg"], table["bond"], seed)
+    assert cp.trend_deposits == 8 and cp.trend_p_value > 0.01  # flat on every deposit
+    assert f"t-test over 8 deposits p = {cp.trend_p_value:.2f})" in str(report._fit_blocks(fits))
     rows = [r for b in report._fit_blocks(fits) if b[0] == "table" for r in b[2]]
     row = next(r for r in rows if r[0].startswith("phi on the critical plane, alpha = 45°"))
     from granstep._format import value_pm
@@ -620,3 +622,29 @@ def test_the_report_reads_the_critical_plane_on_the_failure_lines_and_bootstraps
     flat = next(ln for ln in ax.get_lines() if ln.get_label().startswith("critical plane"))
     assert list(flat.get_ydata()) == pytest.approx([cp.alpha_deg] * 2)
     assert flat.get_xdata()[0] == 5.0
+
+
+def test_the_critical_plane_tests_flatness_over_the_deposits():
+    """Three deposits whose own angles rise by 0.1, 0.2 and 0.3 deg per unit
+    B from offsets 10 deg apart (the deposits' grains): the trend is their
+    mean slope 0.2 ± 0.1 / sqrt 3 with the t-test of a zero mean on 2 dof,
+    where the chi2 of the per-Bond means, blind to the pairing, sees less.
+    Without seeds, no trend; a deposit at one Bond number gives no slope."""
+    from scipy import stats
+
+    bonds = np.tile([5.0, 10.0, 20.0], 3)
+    seed = np.repeat([0, 1, 2], 3)
+    slope = np.repeat([0.1, 0.2, 0.3], 3)
+    offset = np.repeat([50.0, 60.0, 70.0], 3)
+    alpha = offset + slope * bonds
+    fit = model.fit_critical_plane(np.append(alpha, 61.0), np.append(bonds, 5.0), [*seed, 9])
+    assert fit.trend_deposits == 3
+    assert fit.trend_deg_per_B == pytest.approx(0.2)
+    assert fit.trend_stderr == pytest.approx(0.1 / math.sqrt(3))
+    t = 0.2 / (0.1 / math.sqrt(3))
+    assert fit.trend_p_value == pytest.approx(2 * stats.t.sf(t, 2))
+    assert fit.trend_p_value < 0.1 < fit.p_value
+    blind = model.fit_critical_plane(alpha, bonds)
+    assert blind.trend_deposits == 0 and math.isnan(blind.trend_p_value)
+    with pytest.raises(ValueError, match="seed must have the same length"):
+        model.fit_critical_plane(alpha, bonds, seed[:-1])
