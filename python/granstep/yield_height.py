@@ -10,8 +10,13 @@ Procedure (docs/beyond.md):
    ``max_relax`` seconds);
 3. collapse it: right wall removed, cohesion on at B, positions recorded every
    ``frame_interval`` steps for ``by_T`` T (T = sqrt(H/g) of the trial height);
-4. the step *fails* if more than ``fraction`` of its free grains have moved
-   further than ``r_th`` d (path length) by then, else it *stands*;
+4. the step *fails* if more than ``fraction`` of the free grains within one
+   step height of its free face (their x at the collapse's start at least
+   the face's, the rightmost grain's, less H) have moved further than
+   ``r_th`` d (path length) by then, else it *stands*. The region holds any
+   wedge steeper than 45 deg, so the fraction a failure moves does not
+   depend on the step's width: a wedge at 60 deg is 29 % of it, and
+   grains rolling off the face a fraction that falls as 1/H;
 5. :func:`bisect_height` on H between ``lo`` and ``hi`` to ``tol``.
 
 Over seeds: H_y is the mean of the per-seed values, its uncertainty the bracket
@@ -43,6 +48,7 @@ __all__ = [
     "Trial",
     "add_yield_height_parser",
     "bisect_height",
+    "face_moved_fraction",
     "fig_yield_height",
     "model_reading",
     "run_trial",
@@ -51,6 +57,9 @@ __all__ = [
 ]
 
 G = 9.81
+#: The failure criterion's default: a tenth of the grains within one step
+#: height of the face moved past r_th (a wedge at 60 deg is 29 % of them).
+FRACTION = 0.10
 PathLike = str | os.PathLike[str]
 RIGHT_WALL = 2  # scene_from_frame adds floor, left, right in this order
 
@@ -86,6 +95,8 @@ class Trial:
     bond: float
     height: float
     n_free: int
+    #: Of the ``n_face`` free grains within one step height of the free
+    #: face, the fraction moved past r_th (the failure criterion).
     moved_fraction: float
     stands: bool
     relax_time: float
@@ -93,6 +104,7 @@ class Trial:
     #: The failure line's angle (:attr:`analysis.FailureMetrics.alpha_line_deg`:
     #: the band at t80 if line-like, else at t90), None without one.
     alpha_line_deg: float | None = None
+    n_face: int = 0
 
 
 def tall_deposit(cfg: Any, seed: int, out: PathLike, height: float) -> Any:
@@ -132,12 +144,13 @@ def run_trial(
     bond: float,
     *,
     r_th: float = 0.2,
-    fraction: float = 0.05,
+    fraction: float = FRACTION,
     by_T: float = 0.5,
     max_relax: float = 0.5,
 ) -> tuple[Trial, RunData]:
     """Trim ``dep`` at ``height`` (m), relax, collapse at ``bond``; returns the trial and
     its recorded frames (a :class:`analysis.RunData`, T = sqrt(height/g))."""
+    _check_fraction(fraction)
     meta = dep.meta
     cfg = meta["config"]
     d = float(meta["d"])
@@ -172,9 +185,8 @@ def run_trial(
         frames=frames,
         meta={"d": d, "T": T, "H": height, "R": cfg["width"], "bond": bond, "seed": meta["seed"]},
     )
-    counts = analysis.threshold_counts(run, r_th=(r_th,)).per_run
     n_free = int(free.sum())
-    moved = float(counts.sort("t")["N_th"][-1]) / max(n_free, 1)
+    moved, n_face = face_moved_fraction(run, height, r_th)
     stands = moved <= fraction
     m = None if stands else analysis.failure(run, r_th=r_th)
     trial = Trial(
@@ -187,8 +199,28 @@ def run_trial(
         relax_time=t_relax,
         alpha_deg=None if m is None else m.alpha_deg,
         alpha_line_deg=None if m is None else m.alpha_line_deg,
+        n_face=n_face,
     )
     return trial, run
+
+
+def _check_fraction(fraction: float) -> None:
+    if not (isinstance(fraction, (int, float)) and 0.0 < fraction < 1.0):
+        raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
+
+
+def face_moved_fraction(run: RunData, height: float, r_th: float) -> tuple[float, int]:
+    """Of the grains within ``height`` (m) of the free face at the first frame
+    (x at least the rightmost grain's less ``height``), the fraction whose
+    path length at the last frame exceeds ``r_th`` d (as
+    :func:`analysis.threshold_counts` counts), and how many there are."""
+    field = analysis.displacement_field(run)
+    t0, t1 = field["t"].min(), field["t"].max()
+    first = field.filter(pl.col("t") == t0)
+    face = first.filter(pl.col("x") >= first["x"].max() - height)["id"]
+    last = field.filter((pl.col("t") == t1) & pl.col("id").is_in(face.implode()))
+    moved = int((last["dr"] > r_th * run.meta["d"]).sum())
+    return moved / max(face.len(), 1), int(face.len())
 
 
 def seed_yield_height(
@@ -208,7 +240,8 @@ def seed_yield_height(
         trials.append(trial)
         log(
             f"  seed {trial.seed} B={bond:g} H={h / dep.meta['d']:.2f} d: "
-            f"{'stands' if trial.stands else 'fails'} ({100 * trial.moved_fraction:.1f} % moved)"
+            f"{'stands' if trial.stands else 'fails'} ({100 * trial.moved_fraction:.1f} % of "
+            f"the {trial.n_face} grains near the face moved)"
         )
         return trial.stands
 
@@ -329,7 +362,13 @@ def add_yield_height_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--hi", type=float, default=None, help="highest height, in d")
     p.add_argument("--tol", type=float, default=None, help="bisection resolution, in d")
     p.add_argument("--r-th", type=float, default=0.2, help="threshold, in d")
-    p.add_argument("--fraction", type=float, default=0.05, help="moved fraction = failure")
+    p.add_argument(
+        "--fraction",
+        type=float,
+        default=FRACTION,
+        help="failure: this fraction of the grains within one step height of the face "
+        f"moved past r_th (default {FRACTION:g})",
+    )
     p.add_argument("--by-T", type=float, default=0.5, help="detection time, in T")
     p.add_argument("--metrics", default=None, help="a reference sweep's metrics.parquet")
     p.set_defaults(func=_handler)
@@ -341,6 +380,8 @@ def _handler(args: argparse.Namespace) -> int:
     from granstep.figures import save_figure
 
     out = Path(args.out)
+    # Checked before the runs (minutes to hours): bad input fails at once.
+    _check_fraction(args.fraction)
     # Read before the runs (minutes to hours): a bad --metrics fails at once.
     reference = _reference_fit(args.metrics) if args.metrics else None
     base = StepConfig.paper()

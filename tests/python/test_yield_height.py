@@ -95,3 +95,53 @@ def test_the_yield_height_command_writes_its_tables_and_figure(tmp_path: Path) -
         # A reading comes from a failure line at alpha > 45 deg only.
         if r["phi_deg"] is not None:
             assert r["alpha_line_deg"] > 45.0 and r["phi_deg"] > 0 and r["n"] > 0
+
+
+def _sliding_corner(width_d: int, height_d: int = 10, d: float = 0.005):
+    """A square grid of grains width_d x height_d (d apart), whose grains with
+    x >= width - height / 2 move 0.5 d down and out between the two frames:
+    half of the columns within one height of the face."""
+    import numpy as np
+    import polars as pl
+
+    from granstep.analysis import RunData
+
+    xs, ys = np.meshgrid(np.arange(width_d) + 0.5, np.arange(height_d) + 0.5)
+    x, y = xs.ravel() * d, ys.ravel() * d
+    moving = x >= (width_d - height_d / 2) * d
+    step = np.where(moving, 0.5 * d / math.sqrt(2), 0.0)
+    ids = np.arange(x.size)
+    frames = pl.concat(
+        [
+            pl.DataFrame({"t": 0.0, "id": ids, "x": x, "y": y}),
+            pl.DataFrame({"t": 0.01, "id": ids, "x": x + step, "y": y - step}),
+        ]
+    )
+    meta = {"d": d, "T": 0.1, "H": height_d * d, "R": width_d * d}
+    return RunData(frames=frames, meta=meta), int(moving.sum())
+
+
+def test_the_failure_criterion_counts_the_grains_near_the_face_whatever_the_width() -> None:
+    """The same corner sliding off steps 20 d and 60 d wide: half of the 100
+    grains within one height of the face moved past r_th = 0.2 d, at both
+    widths (the fraction of all grains would be 3x smaller on the wider
+    step); a threshold above the move counts none."""
+    for width in (20, 60):
+        run, n_moving = _sliding_corner(width)
+        # (9.5 d: no column on the region's edge, where rounding would decide)
+        h = 9.5 * run.meta["d"]
+        assert n_moving == 50
+        assert yh.face_moved_fraction(run, h, r_th=0.2) == (0.5, 100)
+        assert yh.face_moved_fraction(run, h, r_th=0.6) == (0.0, 100)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 1.0, -0.1, float("nan"), "0.1"])
+def test_a_bad_failure_fraction_is_refused_before_any_run(tmp_path: Path, fraction) -> None:
+    with pytest.raises(ValueError, match="fraction must be in"):
+        yh.run_trial(None, 0.05, 0.0, fraction=fraction)
+    from granstep.cli import main
+
+    if isinstance(fraction, float) and math.isfinite(fraction):
+        argv = ["yield-height", "--quick", "--bond", "0", "--fraction", str(fraction)]
+        assert main([*argv, "--out", str(tmp_path / "yh")]) == 2
+        assert not (tmp_path / "yh").exists()
