@@ -860,8 +860,12 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 "phi on the critical plane, alpha = 45° + phi/2 (failure lines, B > 0)",
                 f"{value_pm(cp.phi_deg, cp.phi_stderr)}° (mu = tan phi = "
                 f"{value_pm(cp.mu, cp.mu_stderr)}; alpha = "
-                f"{value_pm(cp.alpha_deg, cp.alpha_stderr)}° at every B: chi² = "
-                f"{cp.chi2:.2f} on {cp.dof} dof, p = {cp.p_value:.2f}"
+                f"{value_pm(cp.alpha_deg, cp.alpha_stderr)}° "
+                + (
+                    f"at every B: chi² = {cp.chi2:.2f} on {cp.dof} dof, p = {cp.p_value:.2f}"
+                    if cp.dof > 0
+                    else "at one Bond number: no test of one alpha"
+                )
                 + (
                     f"; d alpha / dB over the deposits "
                     f"{value_pm(cp.trend_deg_per_B, cp.trend_stderr)}° per unit B, "

@@ -606,6 +606,11 @@ def test_the_report_reads_the_critical_plane_on_the_failure_lines_and_bootstraps
     assert cp != model.fit_critical_plane(table["alpha_deg"], table["bond"], seed)
     assert cp.trend_deposits == 8 and cp.trend_p_value > 0.01  # flat on every deposit
     assert f"t-test over 8 deposits p = {cp.trend_p_value:.2f})" in str(report._fit_blocks(fits))
+    # One cohesive Bond number: its alpha, but no test of one alpha to print.
+    one = report.fit_models(table.filter(pl.col("bond") <= 5.0), 46.0)
+    assert one.critical_plane is not None and one.critical_plane.dof == 0
+    text = str(report._fit_blocks(one))
+    assert "at one Bond number: no test of one alpha" in text and "nan" not in text
     rows = [r for b in report._fit_blocks(fits) if b[0] == "table" for r in b[2]]
     row = next(r for r in rows if r[0].startswith("phi on the critical plane, alpha = 45°"))
     from granstep._format import value_pm
