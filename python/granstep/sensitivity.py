@@ -48,6 +48,7 @@ __all__ = [
     "ZS",
     "add_sensitivity_parser",
     "agreeing_range",
+    "fig_alpha_line_vs_threshold",
     "fig_alpha_vs_threshold",
     "fig_duration_vs_threshold",
     "find_runs",
@@ -394,7 +395,9 @@ def _range_where(rob: pl.DataFrame, column: str, ref_r_th: float) -> tuple[float
 # ---------------------------------------------------------------------------
 
 
-def _vs_threshold(table: pl.DataFrame, value: str, ylabel: str, band: float, z: int) -> Any:
+def _vs_threshold(
+    table: pl.DataFrame, value: str, ylabel: str, band: float, z: int, at: str = ""
+) -> Any:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -419,7 +422,8 @@ def _vs_threshold(table: pl.DataFrame, value: str, ylabel: str, band: float, z: 
     ax.axvline(REFERENCE["r_th"], color="0.6", ls=":", lw=1)
     ax.set_xlabel("$r_{th}\\,/\\,d$")
     ax.set_ylabel(ylabel)
-    ax.set_title(f"band {100 * band:g} %, at $t_{{{z}}}$; mean ± std over runs", fontsize=9)
+    at = at or f"at $t_{{{z}}}$"
+    ax.set_title(f"band {100 * band:g} %, {at}; mean ± std over the runs that failed", fontsize=9)
     ax.legend(fontsize=8)
     return fig
 
@@ -434,6 +438,14 @@ def _colors(n: int) -> list[Any]:
 def fig_alpha_vs_threshold(table: pl.DataFrame, band: float = 0.10, z: int = 80) -> Any:
     """alpha (degrees) against r_th, one curve per Bond number, ensemble error bars."""
     return _vs_threshold(table, "alpha_deg", "$\\alpha$ (deg)", band, z)
+
+
+def fig_alpha_line_vs_threshold(table: pl.DataFrame, band: float = 0.10) -> Any:
+    """The failure lines' alpha (t80, else t90; the same at every z) against
+    r_th, one curve per Bond number, ensemble error bars."""
+    return _vs_threshold(
+        table, "alpha_line_deg", "$\\alpha$, failure line (deg)", band, 80, "failure lines"
+    )
 
 
 def fig_duration_vs_threshold(table: pl.DataFrame, band: float = 0.10, z: int = 80) -> Any:
@@ -546,6 +558,7 @@ def _handler(args: argparse.Namespace) -> int:
     rob_line = robustness(table, value="alpha_line_deg")
     write_parquet_atomic(rob_line, out / "robustness_line.parquet")
     save_figure(fig_alpha_vs_threshold(table), out, "alpha_vs_r_th")
+    save_figure(fig_alpha_line_vs_threshold(table), out, "alpha_line_vs_r_th")
     save_figure(fig_duration_vs_threshold(table), out, "duration_vs_r_th")
     text = statement(rob)
     text_line = statement(rob_line, what="on the failure lines, t_80 else t_90")

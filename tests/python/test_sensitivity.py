@@ -105,6 +105,8 @@ def test_the_failure_lines_robustness_and_the_command(tmp_path: Path) -> None:
     assert md.count("within_spread") == 2 and md.count("max_shift_z") == 2
     lines = pl.read_parquet(out / "sensitivity.parquet")
     assert {"line_at", "alpha_line_deg"} <= set(lines.columns)
+    for name in ("alpha_vs_r_th", "alpha_line_vs_r_th", "duration_vs_r_th"):
+        assert (out / f"{name}.png").stat().st_size > 0 and (out / f"{name}.pdf").is_file()
 
 
 def test_robustness_holds_at_the_reference_and_writes_figures(tmp_path: Path) -> None:
@@ -123,6 +125,25 @@ def test_robustness_holds_at_the_reference_and_writes_figures(tmp_path: Path) ->
     ):
         paths = save_figure(fig, tmp_path, name)
         assert all(p.stat().st_size > 0 for p in paths)
+    # The failure lines' figure draws their means: lines read 10 deg above
+    # the bands draw 10 deg above the SPEC's figure, point for point.
+    later = table.with_columns(alpha_line_deg=pl.col("alpha_deg") + 10.0)
+    spec, line = (
+        f.axes[0]
+        for f in (
+            sensitivity.fig_alpha_vs_threshold(later),
+            sensitivity.fig_alpha_line_vs_threshold(later),
+        )
+    )
+    assert "failure lines" in line.get_title()
+
+    def means(ax):  # the curves' points, not the bars, caps or the r_th = 0.2 d mark
+        return [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+
+    drawn = list(zip(means(spec), means(line), strict=True))
+    assert len(drawn) == 3  # one curve per Bond number
+    for a, b in drawn:
+        assert list(b.get_ydata()) == pytest.approx([y + 10.0 for y in a.get_ydata()])
 
 
 def test_find_runs_keeps_complete_collapses_only(tmp_path: Path) -> None:
