@@ -404,12 +404,11 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
     x, y, R, H = _band_xy(metrics)
     ax.plot(x, y, "o", ms=3, color=color, alpha=0.7, mec="none")
     if metrics.slope is not None and x.size:
-        xs = np.linspace(x.min(), x.max(), 2)
-        ys = (metrics.slope * xs * R + metrics.intercept) / H
+        ends_x, ends_y = _fit_line_ends(metrics.band, metrics.slope, metrics.intercept)
         err = metrics.slope_stderr_pct or 0.0
         ax.plot(
-            xs,
-            ys,
+            ends_x / R,
+            ends_y / H,
             "-",
             color=color,
             lw=1.5,
@@ -431,16 +430,25 @@ def _draw_band(ax: Axes, metrics: FailureMetrics, color: str = "k", label: str =
     if metrics.line_at not in (None, metrics.band_at) and line is not None and fit is not None:
         # The failure line found later (t90 where the band at t80 is a
         # block), dashed over its own grains' extent; its grains are not drawn.
-        lx = line["x"].to_numpy()
-        xs = np.array([lx.min(), lx.max()])
+        ends_x, ends_y = _fit_line_ends(line, fit.slope, fit.intercept)
         ax.plot(
-            xs / R,
-            (fit.slope * xs + fit.intercept) / H,
+            ends_x / R,
+            ends_y / H,
             "--",
             color=color,
             lw=1.5,
             label=f"{label}failure line at $t_{{{metrics.line_at}}}$: {fit.alpha_deg:.1f}°",
         )
+
+
+def _fit_line_ends(
+    grains: pl.DataFrame, slope: float, intercept: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A fitted line y = slope x + intercept over its grains' x extent: its two
+    end points' x and y (m)."""
+    gx = grains["x"].to_numpy()
+    xs = np.array([gx.min(), gx.max()])
+    return xs, slope * xs + (intercept or 0.0)
 
 
 def _principal_axis_ends(metrics: FailureMetrics) -> tuple[np.ndarray, np.ndarray]:
@@ -569,11 +577,10 @@ def fig_block_to_line(run: Any, metrics: FailureMetrics) -> Figure:
     fig, axes = _band_grain_panels(run, metrics, (block, line))
     ax = axes[block]
     if metrics.slope is not None and metrics.band.height:
-        bx = metrics.band["x"].to_numpy()
-        xs = np.array([bx.min(), bx.max()])
+        ends_x, ends_y = _fit_line_ends(metrics.band, metrics.slope, metrics.intercept)
         ax.plot(
-            xs / d,
-            (metrics.slope * xs + (metrics.intercept or 0.0)) / d,
+            ends_x / d,
+            ends_y / d,
             "-",
             color="tab:red",
             lw=1.5,
@@ -593,11 +600,10 @@ def fig_block_to_line(run: Any, metrics: FailureMetrics) -> Figure:
         ax.legend(fontsize=8, loc="lower left")
     fit, grains = metrics.line_fit, metrics.line_band
     assert fit is not None and grains is not None  # is_block_run
-    lx = grains["x"].to_numpy()
-    xs = np.array([lx.min(), lx.max()])
+    ends_x, ends_y = _fit_line_ends(grains, fit.slope, fit.intercept)
     axes[line].plot(
-        xs / d,
-        (fit.slope * xs + fit.intercept) / d,
+        ends_x / d,
+        ends_y / d,
         "--",
         color="tab:red",
         lw=1.5,

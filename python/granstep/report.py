@@ -223,6 +223,9 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
         raise ValueError(f"bootstrap must be an integer >= 0 (resamples), got {bootstrap!r}")
     fits = Fits(H_over_d=H_over_d)
     table = analysis.failed_runs(table)
+    # Each run's failure line, read once for the line-like fits, the
+    # critical plane and their bootstrap.
+    lines = analysis.line_like_runs(table)
     runs = table.select("bond", "alpha_deg").drop_nulls()
     b, a, s = _per_bond_alpha(table)
     try:
@@ -247,7 +250,6 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
             fits.errors["n_full_median"] = str(e)
         # Only where some run's failure line is not its band at t80: else
         # it is the fit above.
-        lines = analysis.line_like_runs(table)
         line_runs = lines.select("bond", "alpha_deg").drop_nulls()
         if line_runs.height and analysis.line_reading_differs(table):
             bl, al, sl = _per_bond_alpha(lines)
@@ -282,7 +284,6 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
         fits.critical_bond_line, fits.critical_bond_line_stderr = _critical_bond_with_error(
             c.mu, c.mu_stderr, f.n, f.n_stderr, H_over_d
         )
-    lines = analysis.line_like_runs(table)
     seeds = "seed" in lines.columns
     line_runs = lines.select("bond", "alpha_deg", *(["seed"] if seeds else [])).drop_nulls()
     try:
@@ -296,9 +297,7 @@ def fit_models(table: pl.DataFrame, H_over_d: float, bootstrap: int = 0) -> Fits
     if bootstrap > 0:
         fits.bootstrap = bootstrap_fits(table, H_over_d, bootstrap)
         if fits.n_full_line is not None:
-            fits.bootstrap_line = bootstrap_fits(
-                analysis.line_like_runs(table), H_over_d, bootstrap
-            )
+            fits.bootstrap_line = bootstrap_fits(lines, H_over_d, bootstrap)
     return fits
 
 
