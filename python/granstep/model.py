@@ -242,7 +242,18 @@ class CriticalPlaneFit:
     its own alpha on B (least squares); ``trend_deg_per_B`` is their mean,
     ``trend_stderr`` its standard error and ``trend_p_value`` the two-sided
     t-test of a zero mean over ``trend_deposits`` deposits (NaN, and 0
-    deposits, without seeds or with fewer than two such deposits)."""
+    deposits, without seeds or with fewer than two such deposits).
+
+    A slope sees a linear trend only; the ``blocks_*`` fields test one
+    alpha against any dependence on B, the deposits as blocks: each run's
+    angle less its deposit's mean, the statistic the sum over Bond numbers
+    of n_B times the squared mean of those at B, and its null distribution
+    from the Bond numbers permuted among the runs of each deposit (under
+    one alpha they are exchangeable there). ``blocks_p_value`` is the share
+    of ``blocks_permutations`` permutations (a fixed random stream: the same
+    p for the same angles) at or above the observed statistic, counting
+    the observed one; over ``blocks_deposits`` deposits with angles at two
+    or more Bond numbers (NaN and 0 otherwise, as for the trend)."""
 
     alpha_deg: float
     alpha_stderr: float
@@ -259,6 +270,14 @@ class CriticalPlaneFit:
     trend_stderr: float = math.nan
     trend_p_value: float = math.nan
     trend_deposits: int = 0
+    blocks_p_value: float = math.nan
+    blocks_permutations: int = 0
+    blocks_deposits: int = 0
+
+
+#: Permutations of the Bond numbers within deposits in
+#: :func:`fit_critical_plane`'s flatness test (a p-value to about 0.005).
+FLATNESS_PERMUTATIONS = 9999
 
 
 def fit_critical_plane(
@@ -305,7 +324,9 @@ def fit_critical_plane(
     phi = 2.0 * (alpha - 45.0)
     mu = math.tan(math.radians(phi))
     phi_se = 2.0 * alpha_se
-    trend = _trend_over_deposits(a, b, k[keep]) if k is not None else {}
+    trend = {}
+    if k is not None:
+        trend = _trend_over_deposits(a, b, k[keep]) | _flatness_within_deposits(a, b, k[keep])
     return CriticalPlaneFit(
         alpha_deg=alpha,
         alpha_stderr=alpha_se,
@@ -334,12 +355,51 @@ def _trend_over_deposits(a: FloatArray, b: FloatArray, seed: np.ndarray) -> dict
         return {}
     v = np.array(slopes)
     se = float(v.std(ddof=1) / math.sqrt(v.size))
-    t = stats.ttest_1samp(v, 0.0)
+    # Slopes equal to rounding (hand-made angles) have no spread to test.
+    spread = se > 1e-9 * max(float(np.abs(v).max()), 1e-300)
     return {
         "trend_deg_per_B": float(v.mean()),
-        "trend_stderr": se,
-        "trend_p_value": float(t.pvalue) if se > 0 else math.nan,
+        "trend_stderr": se if spread else 0.0,
+        "trend_p_value": float(stats.ttest_1samp(v, 0.0).pvalue) if spread else math.nan,
         "trend_deposits": int(v.size),
+    }
+
+
+def _flatness_within_deposits(
+    a: FloatArray, b: FloatArray, seed: np.ndarray, permutations: int = FLATNESS_PERMUTATIONS
+) -> dict[str, float]:
+    """The permutation test of one alpha at every Bond number, the deposits
+    as blocks (:class:`CriticalPlaneFit`'s ``blocks_*``)."""
+    blocks = [np.flatnonzero(seed == k) for k in np.unique(seed)]
+    blocks = [i for i in blocks if np.unique(b[i]).size >= 2]
+    if len(blocks) < 2:
+        return {}
+    runs = np.concatenate(blocks)
+    deposit = np.repeat(np.arange(len(blocks)), [i.size for i in blocks])
+    # The deposits' own levels (their grains) out; what is left is B's.
+    centred = a[runs] - np.array([a[i].mean() for i in blocks])[deposit]
+    levels, label = np.unique(b[runs], return_inverse=True)
+    n_at = np.bincount(label, minlength=levels.size)
+
+    def statistic(labels: np.ndarray) -> np.ndarray:
+        # labels: (rows, runs); per row, sum over B of (sum of centred at B)^2 / n_B.
+        rows = labels.shape[0]
+        flat = (labels + levels.size * np.arange(rows)[:, None]).ravel()
+        sums = np.bincount(flat, np.tile(centred, rows), minlength=rows * levels.size)
+        return np.sum(sums.reshape(rows, levels.size) ** 2 / n_at, axis=1)
+
+    observed = statistic(label[None, :])[0]
+    rng = np.random.default_rng(20261218)
+    # A random order within each deposit: argsort of deposit + U(0, 1).
+    exceed = 0
+    for lo in range(0, permutations, 1000):
+        rows = min(1000, permutations - lo)
+        order = np.argsort(deposit + rng.random((rows, deposit.size)), axis=1, kind="stable")
+        exceed += int(np.sum(statistic(label[order]) >= observed * (1.0 - 1e-12)))
+    return {
+        "blocks_p_value": (1.0 + exceed) / (1.0 + permutations),
+        "blocks_permutations": permutations,
+        "blocks_deposits": len(blocks),
     }
 
 

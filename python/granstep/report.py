@@ -868,8 +868,14 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
                 + (
                     f"; d alpha / dB over the deposits "
                     f"{value_pm(cp.trend_deg_per_B, cp.trend_stderr)}° per unit B, "
-                    f"t-test over {cp.trend_deposits} deposits p = {cp.trend_p_value:.2f})"
+                    f"t-test over {cp.trend_deposits} deposits p = {cp.trend_p_value:.2f}"
                     if cp.trend_deposits
+                    else ""
+                )
+                + (
+                    f"; alpha against B of any shape, the deposits as blocks: permutation "
+                    f"p = {cp.blocks_p_value:.3f} over {cp.blocks_deposits} deposits)"
+                    if cp.blocks_deposits
                     else ")"
                 ),
                 f"{', '.join(f'{x:g}' for x in cp.bonds_used)} ({cp.n_runs} runs)",

@@ -605,7 +605,10 @@ def test_the_report_reads_the_critical_plane_on_the_failure_lines_and_bootstraps
     assert cp == model.fit_critical_plane(true, bonds, seed)
     assert cp != model.fit_critical_plane(table["alpha_deg"], table["bond"], seed)
     assert cp.trend_deposits == 8 and cp.trend_p_value > 0.01  # flat on every deposit
-    assert f"t-test over 8 deposits p = {cp.trend_p_value:.2f})" in str(report._fit_blocks(fits))
+    assert f"t-test over 8 deposits p = {cp.trend_p_value:.2f};" in str(report._fit_blocks(fits))
+    assert cp.blocks_deposits == 8 and cp.blocks_p_value > 0.01
+    blocks = f"the deposits as blocks: permutation p = {cp.blocks_p_value:.3f} over 8 deposits)"
+    assert blocks in str(report._fit_blocks(fits))
     # One cohesive Bond number: its alpha, but no test of one alpha to print.
     one = report.fit_models(table.filter(pl.col("bond") <= 5.0), 46.0)
     assert one.critical_plane is not None and one.critical_plane.dof == 0
@@ -653,3 +656,39 @@ def test_the_critical_plane_tests_flatness_over_the_deposits():
     assert blind.trend_deposits == 0 and math.isnan(blind.trend_p_value)
     with pytest.raises(ValueError, match="seed must have the same length"):
         model.fit_critical_plane(alpha, bonds, seed[:-1])
+
+
+def test_the_critical_plane_tests_any_shape_of_alpha_over_the_deposits_as_blocks():
+    """Two deposits at B = 5 and 10, their angles 2 and 3 deg apart: of the
+    four labellings within the deposits, two give the observed statistic,
+    so p = 1/2 (to the permutations' 0.005); 2 deg apart in both, the
+    slopes are equal and have no spread for the trend's t-test (NaN). Six deposits 10 deg
+    apart whose angles bump by 2 deg at B = 20 between 10 and 30: no
+    slope, and per-Bond means whose spread the deposits' levels swamp, so
+    the trend test and the chi2 see nothing; the blocks see it. The same
+    deposits without the bump: nothing seen. The same angles again, the
+    same p (a fixed stream)."""
+    two = model.fit_critical_plane([61.0, 63.0, 71.0, 74.0], [5.0, 10.0, 5.0, 10.0], [0, 0, 1, 1])
+    assert two.blocks_deposits == 2
+    assert two.blocks_permutations == model.FLATNESS_PERMUTATIONS
+    assert two.blocks_p_value == pytest.approx(0.5, abs=0.02)
+    same = model.fit_critical_plane([61.0, 63.0, 71.0, 73.0], [5.0, 10.0, 5.0, 10.0], [0, 0, 1, 1])
+    assert same.trend_deg_per_B == pytest.approx(0.4) and same.trend_stderr == 0.0
+    assert math.isnan(same.trend_p_value)
+
+    bonds = np.tile([10.0, 20.0, 30.0], 6)
+    seed = np.repeat(np.arange(6), 3)
+    level = np.repeat(50.0 + 10.0 * np.arange(6), 3)
+    jitter = np.array([0.3, -0.2, 0.1, -0.3, 0.2, 0.0, 0.1, 0.3, -0.1] * 2)
+    bump = np.where(bonds == 20.0, 2.0, 0.0)
+    seen = model.fit_critical_plane(level + bump + jitter, bonds, seed)
+    assert seen.blocks_deposits == 6
+    assert seen.blocks_p_value < 0.01
+    assert seen.p_value > 0.5 and seen.trend_p_value > 0.5
+    flat = model.fit_critical_plane(level + jitter, bonds, seed)
+    assert flat.blocks_p_value > 0.1
+    assert model.fit_critical_plane(level + bump + jitter, bonds, seed) == seen
+    # One deposit with two Bond numbers is no block test; no seeds, none.
+    one = model.fit_critical_plane([61.0, 63.0, 64.0], [5.0, 10.0, 5.0], [0, 0, 1])
+    assert one.blocks_deposits == 0 and math.isnan(one.blocks_p_value)
+    assert model.fit_critical_plane(level + bump, bonds).blocks_permutations == 0
