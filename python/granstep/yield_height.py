@@ -29,6 +29,7 @@ lowest failing trial, and tau_c / (rho g) from H_y by inverting
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 from collections.abc import Callable
@@ -105,18 +106,34 @@ class Trial:
     #: the band at t80 if line-like, else at t90), None without one.
     alpha_line_deg: float | None = None
     n_face: int = 0
+    #: The first recorded instant, in T, at which more than ``fraction`` of
+    #: the grains near the face had moved past r_th; None if the step stood
+    #: to the end. Path lengths only grow, so the trial fails in any window
+    #: of at least this many T and stands in any shorter one: one run at a
+    #: long ``by_T`` gives every trial's verdict at every shorter window.
+    t_fail_T: float | None = None
 
 
 def tall_deposit(cfg: Any, seed: int, out: PathLike, height: float) -> Any:
-    """A deposit of ``cfg``'s width tall enough for trims up to ``height`` (m)."""
-    from granstep.runs import deposit, open_run
+    """A deposit of ``cfg``'s width tall enough for trims up to ``height`` (m).
+
+    A complete one already in ``out`` is reused, an interrupted one resumed;
+    one of another size (made for another ``--hi``) is an error, not reused."""
+    from granstep.runs import deposit, open_run, resume
 
     d = cfg.mean_diameter
     grains = int(math.ceil(1.15 * cfg.width * height / d**2)) + 10
     path = Path(out)
-    if (path / "run.json").is_file() and open_run(path).status == "complete":
-        return open_run(path)
-    return deposit(cfg.replace(grains=grains), seed=seed, out=path)
+    if not (path / "run.json").is_file():
+        return deposit(cfg.replace(grains=grains), seed=seed, out=path)
+    run = open_run(path)
+    theirs = run.meta.get("config", {}).get("grains")
+    if theirs != grains:
+        raise ValueError(
+            f"{path} holds a deposit of {theirs!r} grains where this height needs {grains} "
+            "(made for another --hi or width); use another --out, or remove it"
+        )
+    return run if run.status == "complete" else resume(run)
 
 
 def _max_speed(scene: Any, free: np.ndarray) -> float:
@@ -151,6 +168,8 @@ def run_trial(
     """Trim ``dep`` at ``height`` (m), relax, collapse at ``bond``; returns the trial and
     its recorded frames (a :class:`analysis.RunData`, T = sqrt(height/g))."""
     _check_fraction(fraction)
+    if not (isinstance(by_T, (int, float)) and math.isfinite(by_T) and by_T > 0):
+        raise ValueError(f"invalid value for `by_T`: {by_T!r} (a number of T > 0)")
     meta = dep.meta
     cfg = meta["config"]
     d = float(meta["d"])
@@ -186,8 +205,11 @@ def run_trial(
         meta={"d": d, "T": T, "H": height, "R": cfg["width"], "bond": bond, "seed": meta["seed"]},
     )
     n_free = int(free.sum())
-    moved, n_face = face_moved_fraction(run, height, r_th)
+    history, n_face = face_moved_history(run, height, r_th)
+    moved = float(history["moved_fraction"][-1])
     stands = moved <= fraction
+    failed = history.filter(pl.col("moved_fraction") > fraction)
+    t_fail = None if failed.is_empty() else float(failed["t"][0]) / T
     m = None if stands else analysis.failure(run, r_th=r_th)
     trial = Trial(
         seed=int(meta["seed"]),
@@ -200,6 +222,7 @@ def run_trial(
         alpha_deg=None if m is None else m.alpha_deg,
         alpha_line_deg=None if m is None else m.alpha_line_deg,
         n_face=n_face,
+        t_fail_T=t_fail,
     )
     return trial, run
 
@@ -214,13 +237,27 @@ def face_moved_fraction(run: RunData, height: float, r_th: float) -> tuple[float
     (x at least the rightmost grain's less ``height``), the fraction whose
     path length at the last frame exceeds ``r_th`` d (as
     :func:`analysis.threshold_counts` counts), and how many there are."""
+    history, n_face = face_moved_history(run, height, r_th)
+    return float(history["moved_fraction"][-1]), n_face
+
+
+def face_moved_history(run: RunData, height: float, r_th: float) -> tuple[pl.DataFrame, int]:
+    """:func:`face_moved_fraction` at every recorded frame: columns t (s) and
+    moved_fraction, in time order (non-decreasing: path lengths only grow),
+    and how many grains are near the face."""
     field = analysis.displacement_field(run)
-    t0, t1 = field["t"].min(), field["t"].max()
+    t0 = field["t"].min()
     first = field.filter(pl.col("t") == t0)
     face = first.filter(pl.col("x") >= first["x"].max() - height)["id"]
-    last = field.filter((pl.col("t") == t1) & pl.col("id").is_in(face.implode()))
-    moved = int((last["dr"] > r_th * run.meta["d"]).sum())
-    return moved / max(face.len(), 1), int(face.len())
+    n_face = int(face.len())
+    history = (
+        field.filter(pl.col("id").is_in(face.implode()))
+        .group_by("t")
+        .agg((pl.col("dr") > r_th * run.meta["d"]).sum().alias("moved"))
+        .sort("t")
+        .select("t", (pl.col("moved") / max(n_face, 1)).alias("moved_fraction"))
+    )
+    return history, n_face
 
 
 def seed_yield_height(
@@ -370,9 +407,147 @@ def add_yield_height_parser(subparsers: Any) -> argparse.ArgumentParser:
         f"moved past r_th (default {FRACTION:g})",
     )
     p.add_argument("--by-T", type=float, default=0.5, help="detection time, in T")
+    p.add_argument(
+        "--jobs", type=int, default=None, help="parallel processes (default: one per core)"
+    )
     p.add_argument("--metrics", default=None, help="a reference sweep's metrics.parquet")
     p.set_defaults(func=_handler)
     return p
+
+
+def _check_options(args: argparse.Namespace, hi: float, tol: float) -> None:
+    """Every option a run reads, checked before the first deposit (minutes to
+    hours of work): a bad value fails at once, naming the option."""
+
+    def bad(flag: str, value: object, want: str) -> ValueError:
+        return ValueError(f"invalid value for `{flag}`: {value!r} ({want})")
+
+    _check_fraction(args.fraction)
+    for flag, value in (("--lo", args.lo), ("--tol", tol), ("--r-th", args.r_th)):
+        if not (math.isfinite(value) and value > 0):
+            raise bad(flag, value, "a number of grain diameters > 0")
+    if not (math.isfinite(hi) and hi > args.lo):
+        raise bad("--hi", hi, f"a number of grain diameters > --lo = {args.lo!r}")
+    if not (math.isfinite(args.by_T) and args.by_T > 0):
+        raise bad("--by-T", args.by_T, "a number of T > 0")
+    for bond in args.bond:
+        if not (math.isfinite(bond) and bond >= 0):
+            raise bad("--bond", bond, "Bond numbers >= 0")
+    for seed in args.seeds:
+        if seed < 0:
+            raise bad("--seeds", seed, "integers >= 0")
+    if args.jobs is not None and args.jobs < 1:
+        raise bad("--jobs", args.jobs, "an integer >= 1")
+    repeated = sorted({b for b in args.bond if args.bond.count(b) > 1}) + sorted(
+        {s for s in args.seeds if args.seeds.count(s) > 1}
+    )
+    if repeated:
+        raise ValueError(f"invalid value for `--bond`/`--seeds`: {repeated[0]!r} given twice")
+
+
+#: The folder of a yield-height directory that holds one finished (seed, B)
+#: each, so that an interrupted command goes on where it stopped.
+PARTS = "parts"
+
+
+def _part_path(out: Path, seed: int, bond: float) -> Path:
+    return out / PARTS / f"s{seed}-B{bond!r}.json"
+
+
+def _read_parts(out: Path, options: dict[str, Any]) -> dict[tuple[int, float], dict[str, Any]]:
+    """The finished (seed, B) of an earlier command in ``out``, made with the
+    same ``options``; another command's are an error (its trials would be
+    mixed with these), naming the first option that differs."""
+    done: dict[tuple[int, float], dict[str, Any]] = {}
+    folder = out / PARTS
+    if not folder.is_dir():
+        return done
+    for path in sorted(folder.glob("s*-B*.json")):
+        try:
+            part = json.loads(path.read_text())
+            key = (int(part["row"]["seed"]), float(part["row"]["bond"]))
+            theirs = part["options"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(
+                f"{path}: not a yield-height part ({type(e).__name__}: {e}); "
+                "remove it to compute that seed and Bond number again"
+            ) from None
+        differ = [k for k in options if theirs.get(k) != options[k]]
+        if differ:
+            k = differ[0]
+            raise ValueError(
+                f"{out} holds yield-height trials made with {k} = {theirs.get(k)!r}, "
+                f"where this command has {options[k]!r} ({path.name}); "
+                "use another --out, or the same options to go on with them"
+            )
+        done[key] = part
+    return done
+
+
+def _solve_part(
+    dep_path: str,
+    bond: float,
+    bracket_d: tuple[float, float, float],
+    trial_kw: dict[str, Any],
+    options: dict[str, Any],
+    part_path: str,
+) -> dict[str, Any]:
+    """One seed at one Bond number: the bisection, its reading, written to
+    ``part_path`` atomically (a worker's task; picklable arguments).
+    ``bracket_d``: lo, hi and tol in the deposit's mean diameters."""
+    from granstep.atomic import write_text_atomic
+    from granstep.runs import open_run
+
+    dep = open_run(dep_path)
+    seed, dd = int(dep.meta["seed"]), float(dep.meta["d"])
+    lo, hi, tol = (x * dd for x in bracket_d)
+    h_y, (lo_b, hi_b), trials = seed_yield_height(dep, bond, lo, hi, tol, **trial_kw)
+    # The lowest failing trial's angles; the model reads its failure line
+    # (a block's y-on-x angle is not a failure plane's).
+    failing = [t for t in trials if not t.stands]
+    low = min(failing, key=lambda t: t.height) if failing else None
+    line = None if low is None else low.alpha_line_deg
+    row = (
+        {"seed": seed, "bond": bond, "d": dd, "H_y": h_y, "lo": lo_b, "hi": hi_b}
+        | {"alpha_deg": None if low is None else low.alpha_deg, "alpha_line_deg": line}
+        | {"t_fail_T": None if low is None else low.t_fail_T}
+        | model_reading(h_y, line, bond, dd)
+    )
+    part = {"options": options, "row": row, "trials": [asdict(t) for t in trials]}
+    write_text_atomic(part_path, json.dumps(part, indent=1))
+    return part
+
+
+def _make_deposit(cfg: Any, seed: int, path: str, height: float) -> str:
+    tall_deposit(cfg, seed, path, height)
+    return path
+
+
+def _run_tasks(jobs: int, fn: Callable[..., Any], tasks: list[tuple[Any, ...]]) -> list[Any]:
+    """``fn(*task)`` for each task, ``jobs`` processes at a time (in this
+    process for one job); the results in the tasks' order, whatever the
+    order they finish in."""
+    if jobs <= 1 or len(tasks) <= 1:
+        return [fn(*task) for task in tasks]
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    from granstep.sweep import _die_with_parent
+
+    methods = mp.get_all_start_methods()
+    ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+    pool = cf.ProcessPoolExecutor(
+        max_workers=min(jobs, len(tasks)), mp_context=ctx, initializer=_die_with_parent
+    )
+    interrupted = False
+    try:
+        futures = [pool.submit(fn, *task) for task in tasks]
+        return [f.result() for f in futures]
+    except BaseException:
+        interrupted = True
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=interrupted)
 
 
 def _handler(args: argparse.Namespace) -> int:
@@ -380,45 +555,50 @@ def _handler(args: argparse.Namespace) -> int:
     from granstep.figures import save_figure
 
     out = Path(args.out)
-    # Checked before the runs (minutes to hours): bad input fails at once.
-    _check_fraction(args.fraction)
-    # Read before the runs (minutes to hours): a bad --metrics fails at once.
-    reference = _reference_fit(args.metrics) if args.metrics else None
     base = StepConfig.paper()
     d = base.mean_diameter
-    if args.quick:
-        cfg, hi, tol = base.replace(width=16 * d), args.hi or 20.0, args.tol or 1.0
-    else:
-        cfg, hi, tol = base, args.hi or 80.0, args.tol or 1.0
-    trials: list[Trial] = []
-    rows = []
-    for seed in args.seeds:
-        dep = tall_deposit(cfg, seed, out / f"deposit-s{seed}", (hi + 2) * d)
-        dd = float(dep.meta["d"])
-        for bond in args.bond:
-            h_y, (lo_b, hi_b), tr = seed_yield_height(
-                dep,
-                bond,
-                args.lo * dd,
-                hi * dd,
-                tol * dd,
-                r_th=args.r_th,
-                fraction=args.fraction,
-                by_T=args.by_T,
-            )
-            trials += tr
-            # The lowest failing trial's angles; the model reads its failure
-            # line (a block's y-on-x angle is not a failure plane's).
-            failing = [t for t in tr if not t.stands]
-            low = min(failing, key=lambda t: t.height) if failing else None
-            alpha = None if low is None else low.alpha_deg
-            line = None if low is None else low.alpha_line_deg
-            rows.append(
-                {"seed": seed, "bond": bond, "d": dd, "H_y": h_y, "lo": lo_b, "hi": hi_b}
-                | {"alpha_deg": alpha, "alpha_line_deg": line}
-                | model_reading(h_y, line, bond, dd)
-            )
-    per_seed = pl.DataFrame(rows, infer_schema_length=None)
+    # (`is None`, not `or`: --hi 0 or --tol 0 is an error, not the default.)
+    cfg = base.replace(width=16 * d) if args.quick else base
+    hi = (20.0 if args.quick else 80.0) if args.hi is None else args.hi
+    tol = 1.0 if args.tol is None else args.tol
+    # Checked before the runs (minutes to hours): bad input fails at once.
+    _check_options(args, hi, tol)
+    # Read before the runs (minutes to hours): a bad --metrics fails at once.
+    reference = _reference_fit(args.metrics) if args.metrics else None
+    # What a (seed, B)'s trials depend on beside the seed's deposit.
+    options = {
+        "width_d": cfg.width / d,
+        "lo_d": args.lo,
+        "hi_d": hi,
+        "tol_d": tol,
+        "r_th": args.r_th,
+        "fraction": args.fraction,
+        "by_T": args.by_T,
+    }
+    done = _read_parts(out, options)
+    asked = [(s, b) for s in args.seeds for b in args.bond]
+    todo = [key for key in asked if key not in done]
+    jobs = args.jobs or os.cpu_count() or 1
+    if len(todo) < len(asked):
+        print(
+            f"{len(asked) - len(todo)} (seed, B) already done in {out / PARTS}; {len(todo)} to go"
+        )
+    # The deposits first (one per seed, reused if complete), then every
+    # (seed, B) as a task of its own: 7 Bond numbers of 6 seeds keep two
+    # cores busy to the end, where one task per seed would not.
+    seeds = sorted({s for s, _ in todo})
+    deposit_dir = {s: str(out / f"deposit-s{s}") for s in args.seeds}
+    _run_tasks(jobs, _make_deposit, [(cfg, s, deposit_dir[s], (hi + 2) * d) for s in seeds])
+    trial_kw = {"r_th": args.r_th, "fraction": args.fraction, "by_T": args.by_T}
+    tasks = []
+    for s, b in todo:
+        bracket_d = (args.lo, hi, tol)
+        tasks.append((deposit_dir[s], b, bracket_d, trial_kw, options, str(_part_path(out, s, b))))
+    for (s, b), part in zip(todo, _run_tasks(jobs, _solve_part, tasks), strict=True):
+        done[(s, b)] = part
+    parts = [done[key] for key in asked]
+    trials = [t for part in parts for t in part["trials"]]
+    per_seed = pl.DataFrame([part["row"] for part in parts], infer_schema_length=None)
     summary = (
         per_seed.group_by("bond")
         .agg(
@@ -429,11 +609,12 @@ def _handler(args: argparse.Namespace) -> int:
             pl.col("alpha_line_deg").mean(),
             pl.col("phi_deg").mean(),
             pl.col("n").mean(),
+            pl.col("t_fail_T").mean(),
             pl.len().alias("n_seeds"),
         )
         .sort("bond")
     )
-    write_parquet_atomic(pl.DataFrame([asdict(t) for t in trials]), out / "trials.parquet")
+    write_parquet_atomic(pl.DataFrame(trials, infer_schema_length=None), out / "trials.parquet")
     write_parquet_atomic(per_seed, out / "yield_height_per_seed.parquet")
     write_parquet_atomic(summary, out / "yield_height.parquet")
     save_figure(fig_yield_height(summary, reference), out, "yield_height")

@@ -139,9 +139,139 @@ def test_the_failure_criterion_counts_the_grains_near_the_face_whatever_the_widt
 def test_a_bad_failure_fraction_is_refused_before_any_run(tmp_path: Path, fraction) -> None:
     with pytest.raises(ValueError, match="fraction must be in"):
         yh.run_trial(None, 0.05, 0.0, fraction=fraction)
+    with pytest.raises(ValueError, match="`by_T`: -0.5"):
+        yh.run_trial(None, 0.05, 0.0, by_T=-0.5)
     from granstep.cli import main
 
     if isinstance(fraction, float) and math.isfinite(fraction):
         argv = ["yield-height", "--quick", "--bond", "0", "--fraction", str(fraction)]
         assert main([*argv, "--out", str(tmp_path / "yh")]) == 2
         assert not (tmp_path / "yh").exists()
+
+
+def test_the_failure_time_is_the_first_frame_past_the_fraction() -> None:
+    """The corner of the sliding-corner step moves at the third of four
+    frames: the history is 0, 0, 0.5, 0.5 of the grains near the face, and a
+    trial's failure time would be the third frame's."""
+    import polars as pl
+
+    from granstep.analysis import RunData
+
+    run, _ = _sliding_corner(20)
+    f = run.frames
+    t0, t1 = f.filter(pl.col("t") == 0.0), f.filter(pl.col("t") == 0.01)
+    frames = pl.concat(
+        [t0, t0.with_columns(t=0.01), t1.with_columns(t=0.02), t1.with_columns(t=0.03)]
+    )
+    history, n_face = yh.face_moved_history(
+        RunData(frames=frames, meta=run.meta), 9.5 * run.meta["d"], r_th=0.2
+    )
+    assert n_face == 100
+    assert history["t"].to_list() == [0.0, 0.01, 0.02, 0.03]
+    assert history["moved_fraction"].to_list() == [0.0, 0.0, 0.5, 0.5]
+
+
+def test_a_trial_fails_from_its_failure_time_on(tmp_path: Path) -> None:
+    """A failing trial's failure time lies within its window, and the same
+    trial observed for a shorter window than that stands; a standing trial
+    has none."""
+    cfg = granstep.StepConfig.demo().replace(grains=120, width=0.05)
+    dep = granstep.deposit(cfg, seed=0, out=tmp_path / "dep")
+    d = dep.meta["d"]
+    tall, _ = yh.run_trial(dep, 10 * d, 0.0, by_T=0.6)
+    assert not tall.stands and 0.0 < tall.t_fail_T <= 0.6 + 1e-9
+    if tall.t_fail_T > 0.1:
+        early, _ = yh.run_trial(dep, 10 * d, 0.0, by_T=0.5 * tall.t_fail_T)
+        assert early.stands and early.t_fail_T is None
+    short, _ = yh.run_trial(dep, 8 * d, 40.0, by_T=0.6)
+    assert short.stands and short.t_fail_T is None
+
+
+def _tables(out: Path) -> dict[str, object]:
+    import polars as pl
+
+    names = ("trials.parquet", "yield_height_per_seed.parquet", "yield_height.parquet")
+    return {n: pl.read_parquet(out / n) for n in names}
+
+
+def test_an_interrupted_yield_height_goes_on_and_two_jobs_give_the_same_tables(
+    tmp_path: Path, capsys
+) -> None:
+    """Each finished (seed, B) is kept in parts/: a second command in the same
+    directory computes only what is missing (here one part removed) and
+    writes the same tables; two processes write the same tables as one; a
+    command with another option in that directory is refused before any
+    run, naming the option, and leaves the tables as they were."""
+    from granstep.cli import main
+
+    argv = ["yield-height", "--quick", "--bond", "0", "20", "--seeds", "0", "1", "--tol", "4"]
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert main([*argv, "--out", str(one), "--jobs", "1"]) == 0
+    first = _tables(one)
+    assert sorted(p.name for p in (one / "parts").iterdir()) == [
+        "s0-B0.0.json",
+        "s0-B20.0.json",
+        "s1-B0.0.json",
+        "s1-B20.0.json",
+    ]
+    assert "t_fail_T" in first["trials.parquet"].columns
+    (one / "parts" / "s1-B20.0.json").unlink()
+    (one / "trials.parquet").unlink()
+    capsys.readouterr()
+    assert main([*argv, "--out", str(one), "--jobs", "1"]) == 0
+    assert "3 (seed, B) already done" in capsys.readouterr().out
+    again = _tables(one)
+    for name, table in first.items():
+        assert again[name].equals(table), name
+    assert main([*argv, "--out", str(two), "--jobs", "2"]) == 0
+    for name, table in _tables(two).items():
+        assert table.equals(first[name]), name
+    before = (one / "trials.parquet").read_bytes()
+    assert main([*argv, "--out", str(one), "--by-T", "0.75"]) == 2
+    err = capsys.readouterr().err
+    assert "by_T = 0.5" in err and "0.75" in err
+    assert (one / "trials.parquet").read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"),
+    [
+        ("--by-T", "0"),
+        ("--by-T", "-1"),
+        ("--by-T", "nan"),
+        ("--tol", "0"),
+        ("--hi", "0"),
+        ("--hi", "1"),
+        ("--lo", "-2"),
+        ("--r-th", "0"),
+        ("--bond", "-1"),
+        ("--bond", "inf"),
+        ("--seeds", "-1"),
+        ("--jobs", "0"),
+    ],
+)
+def test_a_bad_yield_height_option_is_refused_before_any_run(
+    tmp_path: Path, capsys, flag: str, value: str
+) -> None:
+    """Each is an error naming the option and its value (`--tol 0` and
+    `--hi 0` were the defaults before session 23), with nothing written."""
+    from granstep.cli import main
+
+    argv = ["yield-height", "--quick", "--bond", "0", "--seeds", "0"]
+    out = tmp_path / "yh"
+    if flag in argv:
+        argv[argv.index(flag) + 1] = value
+    else:
+        argv += [flag, value]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"`{flag}`" in err and value in err
+    assert not out.exists()
+
+
+def test_a_bond_number_given_twice_is_refused(tmp_path: Path, capsys) -> None:
+    from granstep.cli import main
+
+    argv = ["yield-height", "--quick", "--bond", "5", "5", "--out", str(tmp_path / "yh")]
+    assert main(argv) == 2
+    assert "5.0 given twice" in capsys.readouterr().err
