@@ -17,7 +17,9 @@ Running the same command again resumes an interrupted sweep: complete runs are
 skipped, unfinished ones resumed exactly from their checkpoint
 (:func:`granstep.runs.resume`, which restarts a run killed before its first
 checkpoint), and a directory without run.json (killed while being created) is
-started afresh.
+started afresh. A run whose run.json is damaged is never deleted: the catalog
+gives it as failed, its error naming the file and the directory to delete to
+start it again (as for a damaged checkpoint).
 
 Tasks are plain module-level functions (:func:`deposit_task`,
 :func:`collapse_task`) so that the local process pool and a dask.distributed
@@ -462,11 +464,20 @@ def _ensure_run(path: Path, start: Callable[[], Any]) -> tuple[Any, str]:
     Complete: left alone ("skipped"). With run.json but unfinished (running,
     interrupted, failed): resumed exactly from its checkpoint, or restarted by
     the kernel if it has none ("resumed"). A directory without run.json was
-    killed while being created: removed and started again ("started").
+    killed while being created: removed and started again ("started"). A
+    run.json that cannot be read (damaged outside granstep: the kernel writes
+    it atomically) is a ValueError naming it; the directory is kept, as for
+    a damaged checkpoint, and the error says to delete it to start again.
     """
     from granstep import runs
 
-    status = _read_status(path)
+    meta_path = path / "run.json"
+    status = None
+    if meta_path.exists() or meta_path.is_symlink():
+        try:
+            status = str(read_run_meta(path).get("status"))
+        except ValueError as e:
+            raise ValueError(f"{e} (delete {path} to start the run again)") from e
     if status == "complete":
         return runs.open_run(path), "skipped"
     if status is not None:

@@ -511,9 +511,6 @@ def test_a_rerun_resumes_unfinished_runs_and_restarts_half_made_ones(tmp_path: P
     shutil.rmtree(half)
     (half / "frames").mkdir(parents=True)
     (half / "frames" / "part-00000.parquet").write_bytes(b"PAR1 half")
-    # A run.json that is not even text counts as none (it crashed the
-    # sweep with a UnicodeDecodeError before).
-    (half / "run.json").write_bytes(b"\xff\xfe")
     before = SweepState.plan(sw, out.resolve()).catalog()
     assert dict(zip(before["name"], before["status"], strict=True)) == {
         "s0": "complete",
@@ -678,3 +675,38 @@ def test_a_run_whose_checkpoint_is_damaged_says_how_to_start_it_again(tmp_path: 
     shutil.rmtree(run)
     cat = run_sweep(sw, out, jobs=1, progress=False, log=lambda _: None)
     assert cat.filter(pl.col("name") == "b0-s0")["status"].to_list() == ["complete"]
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda meta: b"garbage{",
+        lambda meta: b"\xff\xfe",  # not even text
+        lambda meta: json.dumps({**meta, "status": 3}).encode(),  # one value of a wrong type
+    ],
+    ids=["garbage", "not-text", "wrong-type"],
+)
+def test_a_run_whose_run_json_is_damaged_is_kept_and_reported(tmp_path: Path, damage) -> None:
+    """A damaged run.json is not "no run.json": the rerun deleted the whole
+    directory (and a user's file in it) and made the run again. The directory
+    is kept as it is; the catalog's error names run.json and the directory to
+    delete to start the run again."""
+    out = tmp_path / "s"
+    sw = tiniest_sweep(bonds=(0.0,))
+    run_sweep(sw, out, jobs=1, progress=False, log=lambda _: None)
+    run = out / "runs" / "b0-s0"
+    meta = json.loads((run / "run.json").read_text())
+    damaged = damage(meta)
+    (run / "run.json").write_bytes(damaged)
+    (run / "notes.txt").write_text("mine")
+    before = sorted(p.name for p in run.iterdir())
+    lines: list[str] = []
+    cat = run_sweep(sw, out, jobs=1, progress=False, log=lines.append)
+    assert sorted(p.name for p in run.iterdir()) == before
+    assert (run / "run.json").read_bytes() == damaged
+    assert (run / "notes.txt").read_text() == "mine"
+    row = cat.filter(pl.col("name") == "b0-s0").row(0, named=True)
+    assert row["status"] == "failed"
+    assert f"{run / 'run.json'}: " in row["error"]
+    assert row["error"].endswith(f"(delete {run} to start the run again)")
+    assert any("run.json" in x and "delete" in x for x in lines), lines
