@@ -337,7 +337,23 @@ def robustness(
                 **_value_agreement(moved.filter(pl.col("r_th") == r), ref_bonds),
             }
         )
-    return pl.DataFrame(out)
+    # No run failed (a sweep of standing steps): no row, but its columns.
+    return pl.DataFrame(out, schema=ROBUSTNESS_SCHEMA)
+
+
+#: The columns of :func:`robustness` (also those of an empty table).
+ROBUSTNESS_SCHEMA: dict[str, Any] = {
+    "r_th": pl.Float64,
+    "n_bonds": pl.Int64,
+    "slope_deg_per_B": pl.Float64,
+    "ref_slope_deg_per_B": pl.Float64,
+    "same_sign": pl.Boolean,
+    "spearman": pl.Float64,
+    "robust": pl.Boolean,
+    "max_shift_deg": pl.Float64,
+    "max_shift_z": pl.Float64,
+    "within_spread": pl.Boolean,
+}
 
 
 def _value_agreement(moved: pl.DataFrame, ref_bonds: set[float]) -> dict[str, Any]:
@@ -424,7 +440,10 @@ def _vs_threshold(
     ax.set_ylabel(ylabel)
     at = at or f"at $t_{{{z}}}$"
     ax.set_title(f"band {100 * band:g} %, {at}; mean ± std over the runs that failed", fontsize=9)
-    ax.legend(fontsize=8)
+    if bonds:
+        ax.legend(fontsize=8)
+    else:  # no run failed: an empty plot that says why
+        ax.text(0.5, 0.5, "no run failed", transform=ax.transAxes, ha="center", va="center")
     return fig
 
 
@@ -490,9 +509,15 @@ def find_runs(paths: Sequence[PathLike]) -> list[Path]:
 def statement(rob: pl.DataFrame, ref_r_th: float = 0.2, what: str = "at t_80") -> str:
     """A one-paragraph statement of the threshold range over which alpha(B)
     keeps its shape; ``what`` says which angle (the band at t_80, or the
-    failure line)."""
+    failure line). Where no run failed with an angle (every step standing),
+    it says so: there is no alpha(B) to assess."""
+    if rob.is_empty():
+        return (
+            f"No run failed with a measurable alpha ({what}) at any r_th tested: "
+            "there is no alpha(B) whose shape could be assessed."
+        )
     rng = robust_range(rob, ref_r_th)
-    n_bonds = int(rob["n_bonds"].max()) if rob.height else 0
+    n_bonds = int(rob["n_bonds"].max())
     if n_bonds < 2:
         return "Fewer than two Bond numbers: the shape of alpha(B) cannot be assessed."
     if rng is None:
@@ -542,6 +567,9 @@ def add_sensitivity_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _handler(args: argparse.Namespace) -> int:
+    """``granstep sensitivity``: every output is written even where no run
+    failed (the durations and figures still read the runs); the statements
+    then say that no run failed, and the command exits 0."""
     from granstep.figures import save_figure
     from granstep.runs import open_run
     from granstep.sweep import write_text_atomic

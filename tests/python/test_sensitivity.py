@@ -252,3 +252,34 @@ def test_the_values_criterion_needs_two_runs_at_every_bond_number() -> None:
     assert not any(rob["within_spread"].to_list())
     assert sensitivity.agreeing_range(rob) is None
     assert "fewer than two runs" in sensitivity.statement(rob)
+
+
+def test_no_failed_run_is_said_plainly_and_every_output_is_written(tmp_path: Path) -> None:
+    """Where no run failed (every step standing) the robustness tables have
+    no row: the statement crashed on them (a polars ColumnNotFoundError, after
+    writing some outputs). It now says no run failed, the tables keep their
+    columns, and the command writes every output and exits 0."""
+    angles = {(f"b{b:g}-s0", b, r): 5.0 for b in (0.0, 10.0) for r in (0.1, 0.2)}
+    table = _hand_table(angles, failed=set())
+    for value in sensitivity.ANGLES:
+        rob = sensitivity.robustness(table, value=value)
+        assert rob.is_empty() and "within_spread" in rob.columns and "robust" in rob.columns
+        assert sensitivity.robust_range(rob) is None and sensitivity.agreeing_range(rob) is None
+        assert sensitivity.statement(rob).startswith("No run failed with a measurable alpha")
+    # The command on a real standing run (B = 0 for 0.01 s: nothing fails yet).
+    from granstep.cli import main
+    from granstep.config import StepConfig
+    from granstep.sweep import Sweep, run_sweep
+
+    step = StepConfig.demo().replace(grains=60, width=0.03)
+    sw = Sweep(step=step, seeds=(0,), bonds=(0.0,), until=0.01, base="demo", name="s")
+    run_sweep(sw, tmp_path / "sweep", jobs=1, progress=False, log=lambda _: None)
+    out = tmp_path / "sens"
+    assert main(["sensitivity", str(tmp_path / "sweep"), "--out", str(out)]) == 0
+    md = (out / "robustness.md").read_text()
+    assert md.count("No run failed with a measurable alpha") == 2
+    assert pl.read_parquet(out / "robustness.parquet").columns == list(
+        sensitivity.ROBUSTNESS_SCHEMA
+    )
+    for name in ("alpha_vs_r_th", "alpha_line_vs_r_th", "duration_vs_r_th"):
+        assert (out / f"{name}.png").stat().st_size > 0
