@@ -20,6 +20,18 @@ def is_integer(value: object, minimum: int | None = None) -> bool:
     )
 
 
+#: The largest seed: the kernel's seeds are 64-bit unsigned integers.
+MAX_SEED = 2**64 - 1
+#: How a message says the seeds' range.
+SEED_RANGE = "an integer from 0 to 2**64 - 1"
+
+
+def is_seed(value: object, maximum: int = MAX_SEED) -> bool:
+    """A seed: an ``int`` (not a bool) from 0 to ``maximum`` (a larger one was
+    an OverflowError traceback from the kernel's bridge)."""
+    return is_integer(value, minimum=0) and value <= maximum  # type: ignore[operator]
+
+
 def is_number(value: object) -> bool:
     """A finite ``int`` or ``float`` (not a bool)."""
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)

@@ -18,7 +18,7 @@ from typing import Any
 import polars as pl
 
 from granstep._run_files import FRAME_COLUMNS, read_parquet, read_run_meta, scan_parquet_parts
-from granstep._validate import is_integer, is_number, why_not_a_dir
+from granstep._validate import SEED_RANGE, is_number, is_seed, why_not_a_dir
 from granstep.config import StepConfig
 
 __all__ = ["Run", "deposit", "collapse", "resume", "open_run"]
@@ -174,8 +174,8 @@ def deposit(
 
     if not isinstance(cfg, StepConfig):
         raise TypeError(f"cfg must be a StepConfig, not {type(cfg).__name__}")
-    if not is_integer(seed, minimum=0):
-        raise ValueError(f"invalid value for `seed`: {seed!r} (an integer >= 0)")
+    if not is_seed(seed):
+        raise ValueError(f"invalid value for `seed`: {seed!r} ({SEED_RANGE})")
     return _call(
         _core.run_deposit,
         progress,

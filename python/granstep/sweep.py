@@ -46,7 +46,7 @@ from typing import Any
 import polars as pl
 
 from granstep._run_files import read_parquet, read_run_meta, run_meta_or_none
-from granstep._validate import is_integer, is_number
+from granstep._validate import is_integer, is_number, is_seed
 from granstep.analysis import block_note, write_parquet_atomic
 from granstep.atomic import remove_stale_temps, write_text_atomic
 from granstep.config import StepConfig, toml_dumps
@@ -82,6 +82,8 @@ SWEEP_KEYS = (
     "step",
 )
 AUTO = "auto"
+#: The largest seed of a sweep (the catalog's ``seed`` is an Int64 column).
+MAX_SWEEP_SEED = 2**63 - 1
 MAX_POOL_RESTARTS = 3
 
 # Failure metrics copied from analysis.FailureMetrics.as_row into the catalog.
@@ -138,7 +140,7 @@ class Sweep:
 
     # Fields
     * ``step``: the step configuration (validated by the kernel).
-    * ``seeds``: deposit seeds (distinct integers >= 0).
+    * ``seeds``: deposit seeds (distinct integers from 0 to 2**63 - 1).
     * ``bonds``: granular Bond numbers B (distinct, finite, >= 0).
     * ``until``: collapse duration in seconds, or ``"auto"``, or ``until_T``:
       in units of the deposit's T = sqrt(H/g) (exactly one of the two).
@@ -337,8 +339,13 @@ def _seeds(values: Any) -> tuple[int, ...]:
         raise ValueError(f"invalid value for `seeds`: {values!r} (a non-empty list of integers)")
     out = []
     for s in values:
-        if not is_integer(s, minimum=0):
-            raise ValueError(f"invalid value in `seeds`: {s!r} (an integer >= 0)")
+        # The catalog's seed column is a 64-bit signed integer: a seed past it
+        # (the kernel takes up to 2**64 - 1) stopped the sweep at its first write.
+        if not is_seed(s, maximum=MAX_SWEEP_SEED):
+            raise ValueError(
+                f"invalid value in `seeds`: {s!r} (an integer from 0 to 2**63 - 1, "
+                "the catalog's 64-bit seed column)"
+            )
         out.append(int(s))
     if len(set(out)) != len(out):
         raise ValueError(f"invalid value for `seeds`: {list(values)!r} (seeds repeat)")

@@ -58,6 +58,20 @@ def test_bad_config_exits_2_naming_the_field(
     assert not (tmp_path / "d" / "run.json").exists()
 
 
+def test_a_seed_past_64_bits_exits_2_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "d"
+    code = main(["deposit", "--demo", "--seed", "99999999999999999999999", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert err == (
+        "error: invalid value for `seed`: 99999999999999999999999 "
+        "(an integer from 0 to 2**64 - 1)\n"
+    )
+    assert not out.exists()
+
+
 def test_bad_config_in_a_subprocess_has_no_traceback(tmp_path: Path) -> None:
     cfg = tmp_path / "step.toml"
     cfg.write_text("grains = 0\n")

@@ -221,6 +221,21 @@ def test_bad_run_arguments_name_the_field(deposit_dir: Path, tmp_path: Path) -> 
         granstep.deposit(tiny(), seed=4, out=deposit_dir)
 
 
+def test_a_seed_past_64_bits_is_refused_naming_it(tmp_path: Path) -> None:
+    """The kernel's seeds are u64: 2**64 was an OverflowError traceback from
+    the bridge; 2**64 - 1 is a seed like any other."""
+    for seed in (2**64, 10**23):
+        with pytest.raises(
+            ValueError,
+            match=rf"invalid value for `seed`: {seed} \(an integer from 0 to 2\*\*64 - 1\)",
+        ):
+            granstep.deposit(tiny(), seed=seed, out=tmp_path / "big")
+    assert not (tmp_path / "big").exists()
+    cfg = StepConfig.demo().replace(grains=60, width=0.03)
+    run = granstep.deposit(cfg, seed=2**64 - 1, out=tmp_path / "max")
+    assert run.status == "complete" and run.meta["seed"] == 2**64 - 1
+
+
 def test_interrupt_from_a_progress_callback_checkpoints_the_run(
     deposit_dir: Path, tmp_path: Path
 ) -> None:

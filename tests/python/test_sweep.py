@@ -295,6 +295,12 @@ friction = 0.3
         ("seeds = [0]\nbonds = [0]\nuntil = 0.1\njobs = 0", "`jobs`: 0 "),
         ("seeds = [0]\nbonds = [0]\nuntil = 0.1\njobs = true", "`jobs`: True "),
         ("seeds = [true]\nbonds = [0]\nuntil = 0.1", "`seeds`: True "),
+        # Past the catalog's Int64 column: refused here, not at its first write.
+        (
+            "seeds = [9223372036854775808]\nbonds = [0]\nuntil = 0.1",
+            "`seeds`: 9223372036854775808 ",
+        ),
+        ("seeds = [99999999999999999999999]\nbonds = [0]\nuntil = 0.1", "2\\*\\*63 - 1"),
         ("seeds = [0]\nbonds = [nan]\nuntil = 0.1", "`bonds`: nan "),
         ("seeds = [0]\nbonds = [inf]\nuntil = 0.1", "`bonds`: inf "),
         ("seeds = [0]\nbonds = [0]\nuntil = nan", "`until`: nan "),
