@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -44,6 +45,17 @@ def _refuse_non_finite(data: Mapping[str, Any], prefix: str = "") -> None:
         if (many and any(map(_non_finite, value))) or _non_finite(value):
             expected = "finite numbers" if many else "a finite number"
             raise ValueError(f"invalid value for `{prefix}{key}`: {value!r} ({expected})")
+
+
+def read_toml_text(path: Path, what: str) -> str:
+    """The text of the TOML file ``path``; one that is not UTF-8 (TOML is) is
+    a ValueError naming ``what`` and the file, not a bare codec message."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(
+            f"{what}: {path}: not a TOML file (not UTF-8 text: {e.reason} at byte {e.start})"
+        ) from None
 
 
 def _non_finite(value: object) -> bool:
@@ -98,12 +110,16 @@ class StepConfig:
 
     @classmethod
     def from_toml(cls, source: str | Path, base: str = "paper") -> StepConfig:
-        """A config from a TOML file path (or TOML text) over the ``base`` defaults."""
+        """A config from a TOML file path (or TOML text) over the ``base`` defaults.
+
+        A ``str`` that names an existing file is that file (``"dir/a=b.toml"``
+        too); any other ``str`` holding a newline or ``=`` is TOML text. A file
+        that is not UTF-8 text is a ValueError naming it."""
         looks_like_toml = isinstance(source, str) and ("\n" in source or "=" in source)
-        if looks_like_toml:
+        if looks_like_toml and not os.path.isfile(source):
             text = str(source)
         elif Path(source).is_file():
-            text = Path(source).read_text()
+            text = read_toml_text(Path(source), "config")
         else:
             raise FileNotFoundError(f"no config file {source}")
         try:

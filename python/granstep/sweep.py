@@ -49,7 +49,7 @@ from granstep._run_files import read_parquet, read_run_meta, run_meta_or_none
 from granstep._validate import is_integer, is_number, is_seed
 from granstep.analysis import block_note, write_parquet_atomic
 from granstep.atomic import remove_stale_temps, write_text_atomic
-from granstep.config import StepConfig, toml_dumps
+from granstep.config import StepConfig, read_toml_text, toml_dumps
 
 __all__ = [
     "CATALOG_SCHEMA",
@@ -263,7 +263,7 @@ class Sweep:
         if not path.is_file():
             raise FileNotFoundError(f"no sweep file {path}")
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(read_toml_text(path, "sweep"))
         except tomllib.TOMLDecodeError as e:
             raise ValueError(f"sweep: {path}: {e}") from None
         return cls.from_dict(data)

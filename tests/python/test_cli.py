@@ -72,6 +72,28 @@ def test_a_seed_past_64_bits_exits_2_naming_it(
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    ("cmd", "what"),
+    [
+        (["deposit", "--config"], "config"),
+        (["sweep"], "sweep"),
+        (["reproduce", "--sweep"], "sweep"),
+    ],
+)
+def test_a_toml_file_that_is_not_utf8_exits_2_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], cmd: list[str], what: str
+) -> None:
+    """The error was the codec's alone ('utf-8' codec can't decode byte
+    0xff ...), naming no file."""
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"\xff\xfe")
+    out = tmp_path / "o"
+    assert main([*cmd, str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {what}: {bad}: not a TOML file (not UTF-8 text"), err
+    assert "Traceback" not in err and not out.exists()
+
+
 def test_bad_config_in_a_subprocess_has_no_traceback(tmp_path: Path) -> None:
     cfg = tmp_path / "step.toml"
     cfg.write_text("grains = 0\n")

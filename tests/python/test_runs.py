@@ -329,6 +329,25 @@ def test_step_config_toml_round_trip_and_type_errors_name_the_field(tmp_path: Pa
         assert said in str(info.value), str(info.value)
 
 
+def test_a_str_naming_a_config_file_is_read_as_that_file(tmp_path: Path) -> None:
+    """A str path holding '=' was read as TOML text (an error about the path's
+    characters); a str naming an existing file is the file, any other str
+    with '=' or a newline is still TOML text."""
+    path = tmp_path / "run=1" / "a=b.toml"
+    path.parent.mkdir()
+    path.write_text("grains = 100\n")
+    assert StepConfig.from_toml(str(path), base="demo").grains == 100
+    assert StepConfig.from_toml(path, base="demo").grains == 100
+    assert StepConfig.from_toml("grains = 101", base="demo").grains == 101
+
+
+def test_a_config_file_that_is_not_utf8_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_bytes(b"\xff\xfe")
+    with pytest.raises(ValueError, match=rf"^config: {path}: not a TOML file \(not UTF-8 text"):
+        StepConfig.from_toml(path)
+
+
 def test_the_progress_bar_opens_at_the_first_report(monkeypatch) -> None:
     """A run refused before it reports (bad input) prints no empty bar; the
     bar is drawn on a terminal only (a log gets no carriage returns)."""
