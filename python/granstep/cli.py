@@ -101,9 +101,16 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     why = why_not_a_dir(Path(args.sweep_dir))
     if why is not None:
         raise FileNotFoundError(f"{args.sweep_dir} is not a sweep directory ({why})")
-    runs = sweep.complete_collapses(args.sweep_dir)
+    # A run whose run.json cannot be read is left out with a warning line
+    # naming the file (the figures of the other runs are still drawn); with
+    # no other run, the error names it.
+    damaged: list[str] = []
+    runs = sweep.complete_collapses(args.sweep_dir, on_damaged=damaged.append)
+    for line in damaged:
+        print(f"warning: {line}", file=sys.stderr)
     if not runs:
-        raise ValueError(f"sweep_dir: {args.sweep_dir} has no complete collapse run")
+        why = f"; {len(damaged)} left out, the first: {damaged[0]}" if damaged else ""
+        raise ValueError(f"sweep_dir: {args.sweep_dir} has no complete collapse run{why}")
     from granstep.report import sweep_height_in_d
 
     written = figures.make_all_figures(

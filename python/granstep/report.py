@@ -490,7 +490,7 @@ def reproduce(
         skipped: dict[str, str] = {}
         if metrics is not None:
             say("drawing figures ...")
-            runs = complete_collapses(root)
+            runs = complete_collapses(root, on_damaged=lambda line: say(f"warning: {line}"))
             figs, skipped = _draw_figures(
                 runs, root / FIGURE_DIR, metrics, sweep.r_th, H_over_d, sweep.band, fits
             )

@@ -30,7 +30,8 @@ from __future__ import annotations
 import argparse
 import math
 import os
-from collections.abc import Iterable, Sequence
+import sys
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis
-from granstep._run_files import run_meta_or_none
+from granstep._run_files import read_run_meta
 from granstep._validate import OUT_DIR_HELP
 from granstep.analysis import write_parquet_atomic
 
@@ -477,8 +478,15 @@ def fig_duration_vs_threshold(table: pl.DataFrame, band: float = 0.10, z: int = 
 # ---------------------------------------------------------------------------
 
 
-def find_runs(paths: Sequence[PathLike]) -> list[Path]:
-    """Complete collapse run dirs, from run dirs or sweep dirs (``runs/*/run.json``)."""
+def find_runs(
+    paths: Sequence[PathLike], on_damaged: Callable[[str], None] | None = None
+) -> list[Path]:
+    """Complete collapse run dirs, from run dirs or sweep dirs (``runs/*/run.json``).
+
+    A run named itself must have a readable run.json (else a ValueError
+    naming it); a sweep's run whose run.json cannot be read is left out with
+    a line naming the file, given to ``on_damaged`` (default: a warning), as
+    :func:`granstep.sweep.complete_collapses` does."""
     from granstep._validate import why_not_a_dir
     from granstep.runs import Run
 
@@ -493,9 +501,9 @@ def find_runs(paths: Sequence[PathLike]) -> list[Path]:
             # A run named on the command line: its run.json must be readable.
             metas = [(p, Run(p).meta)]
         else:
-            # A sweep's runs: those without a readable run.json were never
-            # finished (as granstep.sweep.complete_collapses reads them).
-            metas = [(c, run_meta_or_none(c)) for c in sorted(p.glob("runs/*"))]
+            # A sweep's runs: those without run.json were never finished; a
+            # damaged one is named (as granstep.sweep.complete_collapses does).
+            metas = [(c, _meta_or_say(c, on_damaged)) for c in sorted(p.glob("runs/*"))]
         for c, meta in metas:
             if (
                 isinstance(meta, dict)
@@ -504,6 +512,23 @@ def find_runs(paths: Sequence[PathLike]) -> list[Path]:
             ):
                 found.append(c)
     return found
+
+
+def _meta_or_say(run: Path, on_damaged: Callable[[str], None] | None) -> dict[str, Any] | None:
+    """run.json of a sweep's run, or None: without one, or (said) a damaged one."""
+    if not ((run / "run.json").exists() or (run / "run.json").is_symlink()):
+        return None
+    try:
+        return read_run_meta(run)
+    except ValueError as e:
+        line = f"{e} (run {run.name} left out)"
+        if on_damaged is None:
+            import warnings
+
+            warnings.warn(line, stacklevel=3)
+        else:
+            on_damaged(line)
+        return None
 
 
 def statement(rob: pl.DataFrame, ref_r_th: float = 0.2, what: str = "at t_80") -> str:
@@ -574,7 +599,7 @@ def _handler(args: argparse.Namespace) -> int:
     from granstep.runs import open_run
     from granstep.sweep import write_text_atomic
 
-    dirs = find_runs(args.paths)
+    dirs = find_runs(args.paths, on_damaged=lambda line: print(f"warning: {line}", file=sys.stderr))
     if not dirs:
         raise ValueError(f"no complete collapse run in {', '.join(map(str, args.paths))}")
     out = Path(args.out)

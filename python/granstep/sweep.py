@@ -1050,9 +1050,15 @@ def load_catalog(
     return read_parquet(path, require=require, what="not a granstep sweep catalog")
 
 
-def complete_collapses(out: PathLike) -> list[Any]:
+def complete_collapses(out: PathLike, on_damaged: Callable[[str], None] | None = None) -> list[Any]:
     """The complete collapse runs of a sweep directory, as :class:`granstep.runs.Run`,
-    in catalog order (or sorted by directory name without a catalog)."""
+    in catalog order (or sorted by directory name without a catalog).
+
+    A run directory without run.json (not started, or killed while being
+    made) is left out. One whose run.json cannot be read (damaged outside
+    granstep: its status is unknown) is left out too, but not silently:
+    ``on_damaged`` is called with a line naming the file and the damage
+    (default: a ``UserWarning``)."""
     from granstep import runs
 
     root = Path(out)
@@ -1061,4 +1067,22 @@ def complete_collapses(out: PathLike) -> list[Any]:
         paths = [root / p for p in cat["path"].to_list()]
     else:
         paths = sorted(p for p in (root / "runs").glob("*") if p.is_dir())
-    return [runs.open_run(p) for p in paths if _read_status(p) == "complete"]
+    found = []
+    for p in paths:
+        meta_path = p / "run.json"
+        if not (meta_path.exists() or meta_path.is_symlink()):
+            continue
+        try:
+            meta = read_run_meta(p)
+        except ValueError as e:
+            line = f"{e} (run {p.name} left out)"
+            if on_damaged is None:
+                import warnings
+
+                warnings.warn(line, stacklevel=2)
+            else:
+                on_damaged(line)
+            continue
+        if meta.get("status") == "complete":
+            found.append(runs.open_run(p))
+    return found

@@ -134,3 +134,53 @@ def test_what_is_not_a_run_or_sweep_is_refused_in_one_line(
             code = main(argv)
             err = capsys.readouterr().err
             assert code == 2 and err.startswith("error: ") and err.count("\n") == 1, (argv, err)
+
+
+def test_figures_and_sensitivity_name_each_run_they_leave_out(
+    sweep_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch
+) -> None:
+    """A sweep run whose run.json cannot be read was dropped silently (26
+    figure files instead of 30, status 0), and with every run damaged the
+    error said only "has no complete collapse run". Each is now a warning
+    line naming the file; with none left, the error names the first."""
+    from granstep import figures, sensitivity
+    from granstep.sweep import complete_collapses
+
+    sweep = tmp_path / "sweep"
+    shutil.copytree(sweep_dir, sweep)
+    garbage, typed = sweep / "runs" / "b0-s0" / "run.json", sweep / "runs" / "b5-s0" / "run.json"
+    garbage.write_text("garbage{")
+    _json_edit(lambda m: m.update(status=5))(typed.parent)
+    said: list[str] = []
+    left = complete_collapses(sweep, on_damaged=said.append)
+    assert [r.path.name for r in left] == ["b10-s0"]
+    assert said == [
+        f"{garbage}: not valid JSON (Expecting value: line 1 column 1 (char 0)) "
+        "(run b0-s0 left out)",
+        f"{typed}: `status` is 5, not a string (run b5-s0 left out)",
+    ]
+    with pytest.warns(UserWarning) as warned:
+        complete_collapses(sweep)
+    assert [str(w.message) for w in warned] == said
+    assert sensitivity.find_runs([sweep], on_damaged=said.append) == [sweep / "runs" / "b10-s0"]
+    assert said[2:] == said[:2]
+    # The command draws the other runs (stubbed: the drawing is not the point).
+    drawn: list[list[str]] = []
+    monkeypatch.setattr(
+        figures,
+        "make_all_figures",
+        lambda runs, out, **kw: drawn.append([r.path.name for r in runs]) or [],
+    )
+    assert main(["figures", str(sweep), "--out", str(tmp_path / "fig")]) == 0
+    err = capsys.readouterr().err
+    assert drawn == [["b10-s0"]]
+    assert err.splitlines() == [f"warning: {line}" for line in said[:2]]
+    # None left: the error names the first file left out.
+    (sweep / "runs" / "b10-s0" / "run.json").write_bytes(b"\xff")
+    assert main(["figures", str(sweep), "--out", str(tmp_path / "fig")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 4 and err[:3] == [f"warning: {line}" for line in said[:2]] + [err[2]]
+    assert err[3].startswith(
+        f"error: sweep_dir: {sweep} has no complete collapse run; 3 left out, "
+        f"the first: {garbage}: "
+    )
