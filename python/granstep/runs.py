@@ -176,6 +176,7 @@ def deposit(
         raise TypeError(f"cfg must be a StepConfig, not {type(cfg).__name__}")
     if not is_seed(seed):
         raise ValueError(f"invalid value for `seed`: {seed!r} ({SEED_RANGE})")
+    _check_checkpoint_every(checkpoint_every)
     return _call(
         _core.run_deposit,
         progress,
@@ -219,11 +220,25 @@ def collapse(
     # Opened here, not only in the kernel: a missing, empty or unreadable
     # deposit directory is an error naming it (the kernel's is an OSError).
     dep_path = (dep if isinstance(dep, Run) else Run(dep)).path
+    # A bool is a number to Python, not to a run (bond=True ran at B = 1,
+    # until=True for 1 s): every number is checked here, naming its field,
+    # max_time too when until is a time (a bad value is an error, not unused).
+    _check("bond", bond, is_number(bond) and bond >= 0, "a finite number >= 0")
     auto = isinstance(until, str)
     if auto and until != "auto":
         raise ValueError(f"invalid value for `until`: {until!r} (a time in seconds or 'auto')")
-    if auto and not (is_number(max_time) and max_time > 0):
-        raise ValueError(f"invalid value for `max_time`: {max_time!r} (a number of seconds > 0)")
+    if not auto:
+        _check("until", until, is_number(until) and until > 0, "a time in seconds > 0 or 'auto'")
+    _check("max_time", max_time, is_number(max_time) and max_time > 0, "a number of seconds > 0")
+    _check("stop_r_th", stop_r_th, is_number(stop_r_th) and stop_r_th > 0, "a number > 0 (in d)")
+    _check(
+        "stop_margin_T",
+        stop_margin_T,
+        is_number(stop_margin_T) and stop_margin_T >= 0,
+        "a finite number >= 0",
+    )
+    _check_checkpoint_every(checkpoint_every)
+    solver_json = None if solver is None else _solver_json(solver)
     end = max_time if auto else until
     return _call(
         _core.run_collapse,
@@ -238,8 +253,42 @@ def collapse(
         auto_stop=auto,
         stop_r_th=stop_r_th,
         stop_margin_t=stop_margin_T,
-        solver_json=None if solver is None else json.dumps(dict(solver)),
+        solver_json=solver_json,
     )
+
+
+def _check(field: str, value: object, ok: bool, expected: str) -> None:
+    if not ok:
+        raise ValueError(f"invalid value for `{field}`: {value!r} ({expected})")
+
+
+def _check_checkpoint_every(value: object) -> None:
+    """A number (not a bool); its range is the kernel's to check."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    _check("checkpoint_every", value, number, "a number of seconds >= 0")
+
+
+def _solver_json(solver: object) -> str:
+    """``collapse(solver=)`` as the kernel's JSON: a mapping of plain values,
+    each non-finite or non-JSON one named (the kernel's message was a JSON
+    column, or a TypeError of json.dumps)."""
+    from granstep.config import _refuse_non_finite
+
+    if not isinstance(solver, Mapping):
+        raise ValueError(
+            f"invalid value for `solver`: {solver!r} "
+            "(a mapping of solver fields to values, e.g. {'relaxation': 1.4})"
+        )
+    _refuse_non_finite(solver, "solver.")
+    for key, value in solver.items():
+        try:
+            json.dumps(value, allow_nan=False)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"invalid value for `solver.{key}`: {value!r} "
+                "(a number, a string, a boolean or a list of them)"
+            ) from None
+    return json.dumps(dict(solver), allow_nan=False)
 
 
 def resume(

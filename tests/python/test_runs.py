@@ -221,6 +221,38 @@ def test_bad_run_arguments_name_the_field(deposit_dir: Path, tmp_path: Path) -> 
         granstep.deposit(tiny(), seed=4, out=deposit_dir)
 
 
+@pytest.mark.parametrize(
+    ("kw", "said"),
+    [
+        # A bool is not a number (bond=True ran at B = 1, until=True for 1 s).
+        ({"bond": True}, "`bond`: True (a finite number >= 0)"),
+        ({"bond": None}, "`bond`: None (a finite number >= 0)"),
+        ({"until": True}, "`until`: True (a time in seconds > 0 or 'auto')"),
+        ({"until": None}, "`until`: None (a time in seconds > 0 or 'auto')"),
+        # max_time is checked when until is a time too, not ignored.
+        ({"max_time": -1.0}, "`max_time`: -1.0 (a number of seconds > 0)"),
+        ({"max_time": "x"}, "`max_time`: 'x' (a number of seconds > 0)"),
+        ({"stop_r_th": True}, "`stop_r_th`: True (a number > 0 (in d))"),
+        ({"checkpoint_every": True}, "`checkpoint_every`: True (a number of seconds >= 0)"),
+        ({"checkpoint_every": "x"}, "`checkpoint_every`: 'x' (a number of seconds >= 0)"),
+        # The solver's field and value, not "solver: not JSON (... column 8)".
+        ({"solver": {"dt": float("nan")}}, "`solver.dt`: nan (a finite number)"),
+        ({"solver": {"gravity": [0.0, float("inf")]}}, "`solver.gravity`: [0.0, inf] (finite"),
+        ({"solver": {"dt": {1, 2}}}, "`solver.dt`: {1, 2} (a number, a string, a boolean or"),
+        ({"solver": [1, 2]}, "`solver`: [1, 2] (a mapping of solver fields to values"),
+    ],
+    ids=lambda v: repr(v) if isinstance(v, dict) else "",
+)
+def test_a_bad_collapse_argument_is_named_with_its_value(
+    deposit_dir: Path, tmp_path: Path, kw: dict, said: str
+) -> None:
+    args = {"bond": 5.0, "until": 0.01, **kw}
+    with pytest.raises(ValueError) as info:
+        granstep.collapse(deposit_dir, out=tmp_path / "c", **args)
+    assert str(info.value).startswith(f"invalid value for {said}"), str(info.value)
+    assert not (tmp_path / "c").exists()
+
+
 def test_a_seed_past_64_bits_is_refused_naming_it(tmp_path: Path) -> None:
     """The kernel's seeds are u64: 2**64 was an OverflowError traceback from
     the bridge; 2**64 - 1 is a seed like any other."""
