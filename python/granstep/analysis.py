@@ -144,6 +144,11 @@ def as_run(obj: Any, d: float | None = None, T: float | None = None) -> RunData:
     if T is not None:
         run.meta["T"] = T
     if run.meta.get("T") is None and run.meta.get("H"):
+        if not float(run.meta["H"]) > 0:  # a hand edit: "math domain error" before
+            where = f"{run.meta['path']}: " if run.meta.get("path") else ""
+            raise ValueError(
+                f"{where}H must be > 0 (T = sqrt(H / g) is not given), got {run.meta['H']!r}"
+            )
         run.meta["T"] = math.sqrt(float(run.meta["H"]) / G)  # SPEC: T = sqrt(H / g)
     for key in ("d", "T"):
         if key not in run.meta or run.meta[key] is None:
@@ -1183,6 +1188,15 @@ def _configure_parser(parser: argparse.ArgumentParser) -> None:
 
 def _analyze_handler(args: argparse.Namespace) -> int:
     runs = [_open_any(p) for p in args.run_dirs]
+    # The metrics are a collapse's: a deposit (or any other kind) was
+    # analysed as one. A run.json without `kind` is read as a collapse.
+    for path, run in zip(args.run_dirs, runs, strict=True):
+        kind = run.meta.get("kind", "collapse")
+        if kind != "collapse":
+            raise ValueError(
+                f"{path}: a {kind} run, not a collapse (`kind` in its run.json is {kind!r}; "
+                "analyze reads collapse runs)"
+            )
     table = metrics_table(
         runs,
         r_th=args.r_th,

@@ -184,3 +184,25 @@ def test_figures_and_sensitivity_name_each_run_they_leave_out(
         f"error: sweep_dir: {sweep} has no complete collapse run; 3 left out, "
         f"the first: {garbage}: "
     )
+
+
+def test_analyze_refuses_a_deposit_and_a_height_that_gives_no_time_scale(
+    sweep_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A deposit was analysed as a collapse (status 0, a metrics row); a
+    run.json with H = -1 and no T was "error: math domain error"."""
+    dep, out = sweep_dir / "deposits" / "s0", tmp_path / "m.parquet"
+    assert main(["analyze", str(sweep_dir / "runs" / "b0-s0"), str(dep), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: {dep}: a deposit run, not a collapse (`kind` in its run.json is 'deposit'; "
+        "analyze reads collapse runs)\n"
+    )
+    assert not out.exists()
+    run = tmp_path / "run"
+    shutil.copytree(sweep_dir / "runs" / "b0-s0", run)
+    _json_edit(lambda m: m.update(H=-1, T=None))(run)
+    assert main(["analyze", str(run), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: {run}: H must be > 0 (T = sqrt(H / g) is not given), got -1\n"
+    )
+    assert not out.exists()
