@@ -709,14 +709,26 @@ class DaskExecutor:
         return f"dask ({self.scheduler}, {self.client.scheduler.address})"
 
 
-def make_executor(jobs: int, scheduler: str | None) -> LocalExecutor | DaskExecutor:
-    """The local process pool (``scheduler`` None) or a dask client."""
+def check_scheduler(scheduler: object) -> None:
+    """A ``scheduler`` :func:`make_executor` can use: None, ``"local"`` or a
+    scheduler address; else a ValueError naming it. Cheap, so that a sweep
+    checks it before it writes anything (a bad one left sweep.toml, the
+    catalog and the lock behind)."""
     if scheduler is None:
-        return LocalExecutor(jobs)
-    if scheduler != "local" and not scheduler.startswith(("tcp://", "tls://", "inproc://")):
+        return
+    if not isinstance(scheduler, str) or (
+        scheduler != "local" and not scheduler.startswith(("tcp://", "tls://", "inproc://"))
+    ):
         raise ValueError(
             f"invalid value for `--scheduler`: {scheduler!r} (tcp://HOST:PORT or 'local')"
         )
+
+
+def make_executor(jobs: int, scheduler: str | None) -> LocalExecutor | DaskExecutor:
+    """The local process pool (``scheduler`` None) or a dask client."""
+    check_scheduler(scheduler)
+    if scheduler is None:
+        return LocalExecutor(jobs)
     return DaskExecutor(scheduler, jobs)
 
 
@@ -914,6 +926,7 @@ def run_sweep(
     # Checked before anything is written; 0 is an error, not "the default".
     if jobs is not None and not is_integer(jobs, minimum=1):
         raise ValueError(f"invalid value for `jobs`: {jobs!r} (an integer >= 1)")
+    check_scheduler(scheduler)
     root = Path(out).resolve()
     root.mkdir(parents=True, exist_ok=True)
     n_jobs = jobs or sweep.jobs or os.cpu_count() or 1

@@ -117,6 +117,15 @@ def test_missing_sweep_file_and_bad_scheduler(
     spec.write_text('seeds = [0]\nbonds = [0]\nuntil = 0.01\n[step]\nbase = "demo"\ngrains = 60\n')
     code = main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--scheduler", "http://x"])
     assert code == 2 and "--scheduler" in capsys.readouterr().err
+    # Refused before anything is written (sweep.toml, the catalog and the
+    # lock were left behind).
+    for cmd in (["sweep", str(spec)], ["reproduce", "--sweep", str(spec)]):
+        out = tmp_path / f"sched-{cmd[0]}"
+        assert main([*cmd, "--out", str(out), "--scheduler", "foo"]) == 2
+        assert capsys.readouterr().err == (
+            "error: invalid value for `--scheduler`: 'foo' (tcp://HOST:PORT or 'local')\n"
+        )
+        assert not out.exists()
     # --jobs 0 (or less) is an error naming it, not the default, and writes nothing.
     for cmd in (["sweep", str(spec)], ["reproduce", "--sweep", str(spec)]):
         for jobs in ("0", "-2"):
