@@ -59,6 +59,8 @@ def test_stale_temps_of_killed_writers_are_removed_and_nothing_else(tmp_path: Pa
     kept = ["catalog.parquet", ".catalog.parquet.notes", ".catalog.parquet.ab_9xk2q.bak"]
     kept += ["fig07.png", ".fig07.png.q1w2e3r4.pdf.tmp"]
     kept += [".other.parquet.ab_9xk2q.tmp", ".sweep.toml.toolong123.tmp"]
+    # The kernel's temp form, or a user's file named like it: never ours.
+    kept += ["data.tmp-1", "catalog.parquet.tmp-1"]
     for name in stale + kept:
         (tmp_path / name).write_text("x")
     removed = remove_stale_temps(tmp_path, ["catalog.parquet", "sweep.toml", "fig07.png"])
