@@ -67,10 +67,15 @@ pub enum CdError {
     /// A scenario did not reach its goal (a deposit that never came to rest).
     #[error("{0}")]
     Scenario(String),
-    /// A run file could not be written or read (the message names the
-    /// file); an OS call's failure is [`CdError::Io`] instead.
+    /// A run file could not be written (the message names the file); an
+    /// OS call's failure is [`CdError::Io`] instead.
     #[error("{0}")]
     Record(String),
+    /// A run directory's file is not what the run format says (truncated,
+    /// garbage, a wrong column, a missing part, a run.json value of the
+    /// wrong type): the input is damaged. The message names the file.
+    #[error("{0}")]
+    Damaged(String),
     /// The run was interrupted (Ctrl-C); its checkpoint was written.
     #[error("interrupted at t = {time} s; resume with the checkpoint in {dir}")]
     Interrupted { time: f64, dir: String },
@@ -113,7 +118,8 @@ impl CdError {
             | CdError::InitialOverlap { .. }
             | CdError::InitialWallOverlap { .. }
             | CdError::Config(_)
-            | CdError::Checkpoint { .. } => true,
+            | CdError::Checkpoint { .. }
+            | CdError::Damaged(_) => true,
             CdError::Io {
                 errno: Some(errno), ..
             } => matches!(

@@ -32,10 +32,23 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
 
 impl From<RecordError> for CdError {
     /// An OS call's failure keeps its path and error number ([`CdError::Io`]);
-    /// the rest (a corrupt file, a wrong column) is [`CdError::Record`].
+    /// a file on disk that is not what the format says (corrupt, a wrong
+    /// column, a missing part) is [`CdError::Damaged`], the caller's input;
+    /// a writer refusing what it was handed is [`CdError::Record`].
     fn from(e: RecordError) -> Self {
+        use RecordError as R;
         match e {
-            RecordError::Io { path, source } => CdError::io(&path, source),
+            R::Io { path, source } => CdError::io(&path, source),
+            R::Corrupt { .. }
+            | R::MissingColumn { .. }
+            | R::WrongType { .. }
+            | R::NullValues { .. }
+            | R::Json { .. }
+            | R::NotAnObject { .. }
+            | R::PartsExist { .. }
+            | R::MissingPart { .. }
+            | R::FrameOrder { path: Some(_), .. }
+            | R::StepOrder { path: Some(_), .. } => CdError::Damaged(e.to_string()),
             other => CdError::Record(other.to_string()),
         }
     }
@@ -87,6 +100,20 @@ impl Default for RunOptions<'_> {
             progress: None,
             stop_after_steps: None,
         }
+    }
+}
+
+/// The wall time between two checkpoints, from a number of seconds: finite,
+/// at least 0 (0: at every step) and within a [`Duration`] (about 5.8e11
+/// years), else an error naming `field`.
+pub fn checkpoint_interval(field: &str, seconds: f64) -> Result<Duration> {
+    match Duration::try_from_secs_f64(seconds) {
+        Ok(d) if seconds.is_finite() => Ok(d),
+        _ => Err(CdError::invalid(
+            field,
+            seconds,
+            "a number of seconds >= 0 and below 1.8e19",
+        )),
     }
 }
 
@@ -207,12 +234,27 @@ pub fn deposit(
     out: &Path,
     opts: &mut RunOptions,
 ) -> Result<RunSummary> {
-    config.validate()?;
+    let (scenario, meta) = build_deposit(config, seed)?;
     prepare_dir(out)?;
+    start_run(out, scenario, meta, opts)
+}
+
+/// `GRANSTEP_MAX_THREADS` checked before a run writes anything: the world
+/// reads it at every step, and a bad value found at the first one would
+/// leave a failed run directory behind that only deleting it clears.
+fn check_thread_cap() -> Result<()> {
+    crate::world::max_threads_from_env(std::env::var(crate::world::MAX_THREADS_ENV).ok().as_deref())
+        .map(|_| ())
+}
+
+/// A deposit's scenario and run.json, checked, before anything is written.
+fn build_deposit(config: &StepConfig, seed: u64) -> Result<(Scenario, Value)> {
+    check_thread_cap()?;
+    config.validate()?;
     let run = DepositRun::new(config, seed)?;
     let mut meta = base_meta("deposit", config, &run.info);
     meta["seed"] = json!(seed);
-    start_run(out, Scenario::Deposit(run), meta, opts)
+    Ok((Scenario::Deposit(run), meta))
 }
 
 /// Reads a run directory's run.json; a path that is no run directory is
@@ -321,6 +363,21 @@ pub fn collapse_with_solver(
     out: &Path,
     opts: &mut RunOptions,
 ) -> Result<RunSummary> {
+    let (scenario, meta) = build_collapse(deposit_dir, bond, until, auto_stop, solver)?;
+    prepare_dir(out)?;
+    start_run(out, scenario, meta, opts)
+}
+
+/// A collapse's scenario and run.json, checked (the deposit read, the
+/// parameters validated), before anything is written.
+fn build_collapse(
+    deposit_dir: &Path,
+    bond: f64,
+    until: f64,
+    auto_stop: Option<AutoStop>,
+    solver: &Value,
+) -> Result<(Scenario, Value)> {
+    check_thread_cap()?;
     let (mut world, config, info) = load_deposit(deposit_dir)?;
     if !solver.is_null() {
         let params = override_parameters(world.params(), solver)?;
@@ -331,8 +388,11 @@ pub fn collapse_with_solver(
     if let Some(a) = auto_stop {
         run = run.with_auto_stop(a)?;
     }
-    prepare_dir(out)?;
     let mut meta = base_meta("collapse", &config, &info);
+    // The step the collapse takes, which a solver override may change.
+    let dt = run.world.params().dt;
+    meta["dt"] = json!(dt);
+    meta["frame_dt"] = json!(dt * config.frame_interval as f64);
     meta["seed"] = json!(info.seed);
     meta["bond"] = json!(bond);
     meta["until"] = json!(until);
@@ -350,7 +410,7 @@ pub fn collapse_with_solver(
         .unwrap_or(deposit_dir.to_path_buf())
         .display()
         .to_string());
-    start_run(out, Scenario::Collapse(run), meta, opts)
+    Ok((Scenario::Collapse(run), meta))
 }
 
 fn base_meta(kind: &str, config: &StepConfig, info: &DepositInfo) -> Value {
@@ -401,6 +461,7 @@ fn start_run(
 
 /// Continues an interrupted or killed run from its checkpoint.
 pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
+    check_thread_cap()?;
     let meta = read_run_meta(out, "run")?;
     // The killed session's half-written files (run.json, steps.parquet,
     // the checkpoint): never read, as their targets were never replaced.
@@ -415,6 +476,19 @@ pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
     let path = out.join(CHECKPOINT_FILE);
     if !path.exists() {
         // Killed before its first checkpoint: nothing to keep, start again.
+        // But a run.json that counts steps written at a checkpoint says
+        // there was one, and that it is lost: the frames on disk are not
+        // thrown away for a run from t = 0.
+        let kept = meta_u64(&meta, out, "steps_written")?;
+        if kept > 0 {
+            return Err(CdError::Damaged(format!(
+                "{}: missing, where {} counts {kept} steps written at a checkpoint: the run's \
+                 checkpoint was lost (delete {} to start the run again)",
+                path.display(),
+                out.join(recording::META_FILE).display(),
+                out.display()
+            )));
+        }
         return restart(out, &meta, opts);
     }
     let ckpt = checkpoint::load(&path)?;
@@ -423,6 +497,23 @@ pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
             path: path.display().to_string(),
             reason: e.to_string(),
         })?;
+    check_meta_matches(out, &meta, &rc)?;
+    // Every file the run goes on from is read before anything is changed
+    // on disk (FrameWriter::resume drops the parts past the checkpoint).
+    let grains = recording::read_grains(out)?;
+    let bodies = ckpt.world.bodies.len();
+    if grains.len() != bodies {
+        return Err(CdError::Damaged(format!(
+            "{}: {} grains, where the run's checkpoint has {bodies}",
+            out.join(recording::GRAINS_FILE).display(),
+            grains.len(),
+        )));
+    }
+    let steps = if rc.steps > 0 {
+        StepLog::read(out, rc.steps as i64)?
+    } else {
+        StepLog::new()
+    };
     let world = World::from_state(ckpt.world);
     let scenario = match (rc.kind.as_str(), rc.deposit, rc.collapse) {
         ("deposit", Some(p), _) => {
@@ -439,11 +530,6 @@ pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
         }
     };
     let frames = FrameWriter::resume(out, opts.frames_per_part, rc.parts)?;
-    let steps = if rc.steps > 0 {
-        StepLog::read(out, rc.steps as i64)?
-    } else {
-        StepLog::new()
-    };
     let mut meta = meta;
     meta["status"] = json!("running");
     meta["error"] = Value::Null;
@@ -451,47 +537,144 @@ pub fn resume(out: &Path, opts: &mut RunOptions) -> Result<RunSummary> {
     drive(out, scenario, meta, frames, steps, rc.wall_time_s, opts)
 }
 
+/// The run.json of `out` names `key` wrongly: missing, or not `what`.
+fn bad_meta(out: &Path, meta: &Value, key: &str, what: &str) -> CdError {
+    let found = meta
+        .get(key)
+        .map_or("missing".to_string(), |v| format!("{v}"));
+    CdError::Damaged(format!(
+        "{}: `{key}` is {found}, not {what}",
+        out.join(recording::META_FILE).display()
+    ))
+}
+
+fn meta_f64(meta: &Value, out: &Path, key: &str) -> Result<f64> {
+    meta[key]
+        .as_f64()
+        .ok_or_else(|| bad_meta(out, meta, key, "a number"))
+}
+
+fn meta_u64(meta: &Value, out: &Path, key: &str) -> Result<u64> {
+    meta[key]
+        .as_u64()
+        .ok_or_else(|| bad_meta(out, meta, key, "an integer >= 0"))
+}
+
+fn meta_str<'a>(meta: &'a Value, out: &Path, key: &str) -> Result<&'a str> {
+    meta[key]
+        .as_str()
+        .ok_or_else(|| bad_meta(out, meta, key, "a string"))
+}
+
+/// An optional run.json key: absent or null is `None`, another type an error.
+fn meta_opt<T>(
+    meta: &Value,
+    out: &Path,
+    key: &str,
+    what: &str,
+    get: impl Fn(&Value) -> Option<T>,
+) -> Result<Option<T>> {
+    match meta.get(key) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => get(v)
+            .map(Some)
+            .ok_or_else(|| bad_meta(out, meta, key, what)),
+    }
+}
+
+/// The run.json a resume goes on with says what the checkpoint holds: a
+/// file edited or damaged since is refused by key, rather than carried
+/// into the finished run (which the Python reader would then refuse).
+fn check_meta_matches(out: &Path, meta: &Value, rc: &RunCheckpoint) -> Result<()> {
+    let kind = meta_str(meta, out, "kind")?;
+    if kind != rc.kind {
+        return Err(bad_meta(
+            out,
+            meta,
+            "kind",
+            &format!("{:?} (its checkpoint's)", rc.kind),
+        ));
+    }
+    let seed = meta_u64(meta, out, "seed")?;
+    if seed != rc.info.seed {
+        return Err(bad_meta(
+            out,
+            meta,
+            "seed",
+            &format!("{} (its checkpoint's)", rc.info.seed),
+        ));
+    }
+    if let Some(p) = &rc.collapse {
+        for (key, value) in [("bond", p.bond), ("until", p.until)] {
+            if meta_f64(meta, out, key)? != value {
+                return Err(bad_meta(
+                    out,
+                    meta,
+                    key,
+                    &format!("{value} (its checkpoint's)"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A run killed before its first checkpoint, started again from its
+/// run.json. Everything is read and checked (the deposit opened, the
+/// collapse built) before the killed session's files are removed: a
+/// restart that cannot happen changes nothing on disk.
 fn restart(out: &Path, meta: &Value, opts: &mut RunOptions) -> Result<RunSummary> {
-    let config: StepConfig = serde_json::from_value(meta["config"].clone())
-        .map_err(|e| CdError::Config(e.to_string()))?;
+    let config: StepConfig = serde_json::from_value(meta["config"].clone()).map_err(|e| {
+        CdError::Damaged(format!(
+            "{}: `config`: {e}",
+            out.join(recording::META_FILE).display()
+        ))
+    })?;
+    let seed = meta_u64(meta, out, "seed")?;
+    let (scenario, new_meta) = match meta_str(meta, out, "kind")? {
+        "deposit" => build_deposit(&config, seed)?,
+        "collapse" => {
+            let dep = PathBuf::from(meta_str(meta, out, "deposit")?);
+            let bond = meta_f64(meta, out, "bond")?;
+            let until = meta_f64(meta, out, "until")?;
+            let auto_stop = meta_opt(meta, out, "auto_stop", "a boolean", Value::as_bool)?;
+            let auto = if auto_stop.unwrap_or(false) {
+                let d = AutoStop::default();
+                let num = |key| meta_opt(meta, out, key, "a number", Value::as_f64);
+                let min_peak = meta_opt(meta, out, "auto_stop_min_peak", "an integer >= 0", |v| {
+                    v.as_u64().and_then(|n| u32::try_from(n).ok())
+                })?;
+                Some(AutoStop::new(
+                    num("auto_stop_r_th")?.unwrap_or(d.r_th),
+                    num("auto_stop_margin_T")?.unwrap_or(d.margin),
+                    min_peak.unwrap_or(d.min_peak),
+                ))
+            } else {
+                None
+            };
+            let solver = match meta.get("solver_overrides") {
+                None => Value::Null,
+                Some(v @ (Value::Null | Value::Object(_))) => v.clone(),
+                Some(_) => return Err(bad_meta(out, meta, "solver_overrides", "a table or null")),
+            };
+            build_collapse(&dep, bond, until, auto, &solver)?
+        }
+        other => {
+            return Err(bad_meta(
+                out,
+                meta,
+                "kind",
+                &format!("\"deposit\" or \"collapse\" (found {other:?})"),
+            ))
+        }
+    };
     // Clear what the killed session wrote, then start it again.
-    for f in ["run.json", "grains.parquet", "steps.parquet"] {
+    for f in [recording::META_FILE, "grains.parquet", "steps.parquet"] {
         let _ = std::fs::remove_file(out.join(f));
     }
     let _ = std::fs::remove_dir_all(out.join("frames"));
-    let seed = meta["seed"].as_u64().unwrap_or(0);
-    match meta["kind"].as_str() {
-        Some("deposit") => deposit(&config, seed, out, opts),
-        Some("collapse") => {
-            let dep = PathBuf::from(meta["deposit"].as_str().unwrap_or_default());
-            let bond = meta["bond"].as_f64().unwrap_or(0.0);
-            let until = meta["until"].as_f64().unwrap_or(0.0);
-            let auto = meta["auto_stop"].as_bool().unwrap_or(false).then(|| {
-                let d = AutoStop::default();
-                AutoStop::new(
-                    meta["auto_stop_r_th"].as_f64().unwrap_or(d.r_th),
-                    meta["auto_stop_margin_T"].as_f64().unwrap_or(d.margin),
-                    meta["auto_stop_min_peak"]
-                        .as_u64()
-                        .map_or(d.min_peak, |v| v as u32),
-                )
-            });
-            collapse_with_solver(
-                &dep,
-                bond,
-                until,
-                auto,
-                &meta["solver_overrides"],
-                out,
-                opts,
-            )
-        }
-        other => Err(CdError::invalid(
-            "kind",
-            format!("{other:?}"),
-            "\"deposit\" or \"collapse\"",
-        )),
-    }
+    prepare_dir(out)?;
+    start_run(out, scenario, new_meta, opts)
 }
 
 fn push_frame(frames: &mut FrameWriter, s: &Scenario, index: i64) -> Result<()> {

@@ -293,4 +293,9 @@ fn an_os_failure_keeps_its_path_and_error_number() {
     .into();
     assert_eq!(corrupt.os_errno(), None);
     assert!(corrupt.to_string().contains("radius"), "{corrupt}");
+    // A damaged run file is the caller's input (exit 2, a ValueError).
+    assert!(
+        matches!(corrupt, CdError::Damaged(_)) && corrupt.is_bad_input(),
+        "{corrupt:?}"
+    );
 }

@@ -26,13 +26,8 @@ fn drive(
     checkpoint_every: f64,
     job: impl FnOnce(&mut RunOptions) -> cdsolver::Result<RunSummary> + Send,
 ) -> PyResult<Py<PyDict>> {
-    if !(checkpoint_every.is_finite() && checkpoint_every >= 0.0) {
-        return Err(crate::errors::invalid(
-            "checkpoint_every",
-            checkpoint_every,
-            "a number of seconds >= 0",
-        ));
-    }
+    let checkpoint_interval =
+        cdsolver::runs::checkpoint_interval("checkpoint_every", checkpoint_every).or_raise()?;
     // The Python error that stopped the run, re-raised after the checkpoint.
     let stopped_by: Mutex<Option<PyErr>> = Mutex::new(None);
     let result = py.detach(|| {
@@ -67,7 +62,7 @@ fn drive(
             })
         };
         let mut opts = RunOptions {
-            checkpoint_interval: Duration::from_secs_f64(checkpoint_every),
+            checkpoint_interval,
             progress: Some(&mut callback),
             ..RunOptions::default()
         };

@@ -57,8 +57,9 @@ enum Command {
         /// Use the reduced demo step instead of the paper's as defaults.
         #[arg(long)]
         demo: bool,
-        /// Seed of the grain sizes and the initial lattice's jitter.
-        #[arg(long, default_value_t = 0)]
+        /// Seed of the grain sizes and the initial lattice's jitter
+        /// (an integer from 0 to 2^64 - 1).
+        #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
         seed: u64,
         /// The run directory to write (created with its missing parents).
         #[arg(long)]
@@ -119,7 +120,15 @@ fn load_config(path: Option<&Path>, demo: bool) -> Result<StepConfig, CdError> {
         StepConfig::paper()
     };
     let Some(path) = path else { return Ok(base) };
-    let text = std::fs::read_to_string(path).map_err(|e| CdError::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| CdError::io(path, e))?;
+    // Not UTF-8 is the file's content, the caller's input (exit 2), where
+    // read_to_string's InvalidData would be an I/O failure.
+    let text = String::from_utf8(bytes).map_err(|e| {
+        CdError::Config(format!(
+            "{}: not UTF-8 text (TOML is UTF-8): {e}",
+            path.display()
+        ))
+    })?;
     if demo {
         // The demo values are the defaults under the file's keys.
         return StepConfig::from_toml_over(&base, &text).map_err(|e| in_file(path, e));
@@ -143,13 +152,14 @@ fn main() -> ExitCode {
         // A second Ctrl-C while the checkpoint is written is ignored: nothing may be damaged.
         let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
     }
-    if !(cli.checkpoint_every.is_finite() && cli.checkpoint_every >= 0.0) {
-        eprintln!(
-            "error: invalid value for `--checkpoint-every`: {}",
-            cli.checkpoint_every
-        );
-        return ExitCode::from(2);
-    }
+    let checkpoint_interval =
+        match cdsolver::runs::checkpoint_interval("--checkpoint-every", cli.checkpoint_every) {
+            Ok(d) => d,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        };
     let bar = if cli.quiet {
         ProgressBar::hidden()
     } else {
@@ -188,7 +198,7 @@ fn main() -> ExitCode {
         Ok(())
     };
     let mut opts = RunOptions {
-        checkpoint_interval: Duration::from_secs_f64(cli.checkpoint_every),
+        checkpoint_interval,
         interrupt: Some(interrupt.clone()),
         progress: Some(&mut on_progress),
         ..RunOptions::default()

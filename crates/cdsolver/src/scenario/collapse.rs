@@ -148,6 +148,16 @@ impl CollapseRun {
     ) -> Result<Self> {
         non_negative("bond", bond)?;
         positive("until", until)?;
+        // Shorter than a step, the run would end at t = 0 "complete" with
+        // no step done.
+        let dt = world.params().dt;
+        if until < dt {
+            return Err(crate::CdError::invalid(
+                "until",
+                until,
+                format!("a time of at least one time step, dt = {dt} s"),
+            ));
+        }
         world.set_bond_number(bond)?;
         world.remove_wall(info.right_wall)?;
         world.set_time(0.0)?;
