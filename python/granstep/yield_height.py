@@ -406,7 +406,13 @@ def add_yield_height_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="failure: this fraction of the grains within one step height of the face "
         f"moved past r_th (default {FRACTION:g})",
     )
-    p.add_argument("--by-T", type=float, default=0.5, help="detection time, in T")
+    p.add_argument(
+        "--by-T",
+        type=float,
+        default=0.5,
+        help="detection time, in T (some marginal steps fail later: at the paper's width "
+        "H_y is 0.4-1.9 d lower at 2 T, docs/beyond.md)",
+    )
     p.add_argument(
         "--jobs", type=int, default=None, help="parallel processes (default: one per core)"
     )
