@@ -33,7 +33,12 @@ def write_atomic(
     file's ending (writers that pick a format from it need the real one)."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
+    except OSError as e:
+        # A directory that refuses the file: the error is the output's, not
+        # that of mkstemp's random name (which the user never gave).
+        raise type(e)(e.errno, e.strerror, os.fspath(target)) from None
     os.close(fd)
     try:
         fill(tmp)

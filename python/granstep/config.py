@@ -58,6 +58,40 @@ def read_toml_text(path: Path, what: str) -> str:
         ) from None
 
 
+#: The defaults a config is written over.
+BASES = ("paper", "demo")
+
+
+def _refuse_non_json(data: Mapping[str, Any], prefix: str = "") -> None:
+    """A value JSON cannot hold (an object, a set) is named with its field
+    (json.dumps said only "Object of type object is not JSON serializable")."""
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            _refuse_non_json(value, f"{prefix}{key}.")
+            continue
+        try:
+            json.dumps(value, allow_nan=False)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"invalid value for `{prefix}{key}`: {value!r} "
+                "(a number, a string, a boolean or a list of them)"
+            ) from None
+
+
+def config_fields_error(config: Mapping[str, Any]) -> str | None:
+    """What is wrong with the keys of a run.json ``config`` table (a hand
+    edit: StepConfig(**config) said "got an unexpected keyword argument"),
+    or None when they are exactly a StepConfig's fields."""
+    names = set(StepConfig.__dataclass_fields__)
+    unknown = sorted(set(config) - names)
+    if unknown:
+        return f"`config.{unknown[0]}` is not a field of a step config (known: {sorted(names)})"
+    missing = sorted(names - set(config))
+    if missing:
+        return f"`config` has no `{missing[0]}`"
+    return None
+
+
 def _non_finite(value: object) -> bool:
     return isinstance(value, float) and not math.isfinite(value)
 
@@ -102,9 +136,12 @@ class StepConfig:
         """
         if not isinstance(data, Mapping):
             raise TypeError(f"config must be a mapping, not {type(data).__name__}")
+        if base not in BASES:  # the kernel's message named its own `name`
+            raise ValueError(f"invalid value for `base`: {base!r} (one of {BASES})")
         defaults = json.loads(_core().default_config(base))
         merged = _merge(defaults, data)
         _refuse_non_finite(merged)
+        _refuse_non_json(merged)
         checked = json.loads(_core().validate_config(json.dumps(merged)))
         return cls(**checked)
 

@@ -80,7 +80,15 @@ class Run:
 
     @property
     def config(self) -> StepConfig:
-        return StepConfig(**self.meta["config"])
+        """The step config run.json records; a key of it that is not a
+        field, or a field missing, is a ValueError naming run.json."""
+        from granstep.config import config_fields_error
+
+        config = self.meta.get("config")
+        why = "no `config`" if not isinstance(config, dict) else config_fields_error(config)
+        if why is not None:
+            raise ValueError(f"{self.path / 'run.json'}: {why}")
+        return StepConfig(**config)
 
     def to_vtk(self, out_dir: PathLike, every: int = 1) -> Path:
         """Writes a ``.vtp`` per frame and a ``.pvd`` series for ParaView; returns the ``.pvd``."""

@@ -241,7 +241,14 @@ class Sweep:
         base = step_data.pop("base", "paper")
         if base not in BASES:
             raise ValueError(f"invalid value for `step.base`: {base!r} (one of {BASES})")
-        step = StepConfig.from_dict(step_data, base=base)
+        try:
+            step = StepConfig.from_dict(step_data, base=base)
+        except ValueError as e:
+            # The step's fields are `step.X` in a sweep file (the config's
+            # own message says `X`).
+            text = str(e)
+            named = re.sub(r"`([^`]+)`", r"`step.\1`", text, count=1)
+            raise ValueError(named if named != text else f"step: {text}") from None
         return cls(
             step=step,
             seeds=data["seeds"],

@@ -93,3 +93,23 @@ def test_the_new_file_is_a_new_inode_written_beside_the_old(tmp_path: Path) -> N
 
     write_atomic(tmp_path / "sub" / "f.txt", fill)
     assert seen[0].parent == tmp_path / "sub" and seen[0].name.startswith(".f.txt.")
+
+
+def test_a_directory_that_refuses_the_file_names_the_output_not_the_temporary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`granstep analyze --out ro/m.parquet` in a read-only directory said
+    "ro/.m.parquet.k3j4h5g6.tmp: Permission denied", a name the user never
+    gave. (As root a mode does not refuse, so mkstemp is made to.)"""
+    import tempfile
+
+    from granstep.cli import _os_error_text
+
+    def refuse(prefix: str, suffix: str, dir: Path) -> None:
+        raise PermissionError(13, "Permission denied", str(Path(dir) / f"{prefix}abcdefgh{suffix}"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    target = tmp_path / "ro" / "m.parquet"
+    with pytest.raises(PermissionError) as info:
+        write_parquet_atomic(pl.DataFrame({"x": [1]}), target)
+    assert _os_error_text(info.value) == f"{target}: Permission denied"

@@ -398,6 +398,33 @@ def test_step_config_toml_round_trip_and_type_errors_name_the_field(tmp_path: Pa
         assert said in str(info.value), str(info.value)
 
 
+def test_config_errors_name_the_field_the_caller_gave(tmp_path: Path) -> None:
+    """base= was named `name` (the kernel's word); a value JSON cannot hold
+    was "Object of type object is not JSON serializable"; a run.json whose
+    config has a key too many (or one too few) was a StepConfig.__init__
+    TypeError."""
+    with pytest.raises(ValueError, match=r"^invalid value for `base`: 'x' \(one of"):
+        StepConfig.from_dict({}, base="x")
+    for data, field in (({"grains": object()}, "grains"), ({"solver": {"dt": {1}}}, "solver.dt")):
+        with pytest.raises(ValueError, match=rf"^invalid value for `{field}`: .* \(a number, a"):
+            StepConfig.from_dict(data)
+    run = tmp_path / "run"
+    run.mkdir()
+    meta = {"kind": "collapse", "status": "complete", "config": tiny().to_dict()}
+    (run / "run.json").write_text(json.dumps(meta))
+    assert granstep.open_run(run).config == tiny()
+    for change, said in (
+        (lambda c: c.update(extra=1), "`config.extra` is not a field of a step config"),
+        (lambda c: c.pop("width"), "`config` has no `width`"),
+    ):
+        config = tiny().to_dict()
+        change(config)
+        (run / "run.json").write_text(json.dumps({**meta, "config": config}))
+        with pytest.raises(ValueError) as info:
+            _ = granstep.open_run(run).config
+        assert str(info.value).startswith(f"{run / 'run.json'}: {said}"), str(info.value)
+
+
 def test_a_str_naming_a_config_file_is_read_as_that_file(tmp_path: Path) -> None:
     """A str path holding '=' was read as TOML text (an error about the path's
     characters); a str naming an existing file is the file, any other str

@@ -290,7 +290,10 @@ friction = 0.3
         ("seeds = [0]\nbonds = [0]", "until"),
         ('seeds = [0]\nbonds = [0]\nuntil = "soon"', "until"),
         ('seeds = [0]\nbonds = [0]\nuntil = "auto"\nmax_until_T = 0', "max_until_T"),
-        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\n[step]\nwidth = -1.0", "width"),
+        # A step field is `step.X` in a sweep file, as the file spells it.
+        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\n[step]\nwidth = -1.0", "`step.width`: -1 "),
+        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\n[step]\nfoo = 1", "`step.foo`: unknown"),
+        ("seeds = [0]\nbonds = [0]\nuntil = 0.1\n[step.solver]\ndt = nan", "`step.solver.dt`"),
         # The field and the value, never a default in their place.
         ("seeds = [0]\nbonds = [0]\nuntil = 0.1\njobs = 0", "`jobs`: 0 "),
         ("seeds = [0]\nbonds = [0]\nuntil = 0.1\njobs = true", "`jobs`: True "),
