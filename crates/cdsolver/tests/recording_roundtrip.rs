@@ -663,12 +663,17 @@ fn stale_temp_files_are_removed() {
     fs::write(dir.join(&own), b"in progress").unwrap();
     let frames = dir.join(FRAMES_DIR);
     fs::write(frames.join("part-00002.parquet.tmp-4000000000"), b"half").unwrap();
+    // A user's files that look like temporaries are not the kernel's.
+    for name in ["data.tmp-1", "notes.json.tmp-4000000000"] {
+        fs::write(dir.join(name), b"keep").unwrap();
+    }
 
     assert_eq!(remove_stale_temps(&dir).unwrap(), 1);
     assert!(
         dir.join(&own).exists(),
         "the current process's temp files are kept"
     );
+    assert!(dir.join("data.tmp-1").exists() && dir.join("notes.json.tmp-4000000000").exists());
     // Resume clears frames/ and ignores the temp file as a part.
     let writer = FrameWriter::resume(&dir, 2, 2).unwrap();
     assert_eq!(writer.parts_written(), 2);

@@ -66,9 +66,12 @@ where
     result
 }
 
-/// Removes the temp files (`*.tmp-<pid>`) that interrupted writers left in
+/// Removes the temp files (`<name>.tmp-<pid>`) that interrupted writers left in
 /// `dir`, except those of the current process (which may belong to a write in
-/// progress on another thread).
+/// progress on another thread). Only a run file's temporaries go: `<name>`
+/// is run.json, grains.parquet, steps.parquet, checkpoint.bin or a frame
+/// part (optionally behind a dot); a user's `data.tmp-1` in the directory
+/// is not the kernel's to delete.
 ///
 /// Call it when resuming a run, with no other process writing to `dir`.
 ///
@@ -85,8 +88,9 @@ pub fn remove_stale_temps(dir: &Path) -> Result<usize, RecordError> {
     for entry in entries {
         let entry = entry.map_err(|e| RecordError::io(dir, e))?;
         let name = entry.file_name();
-        match temp_pid(&name.to_string_lossy()) {
-            Some(pid) if pid != own_pid => {}
+        let name = name.to_string_lossy();
+        match temp_pid(&name) {
+            Some(pid) if pid != own_pid && is_run_file_temp(&name) => {}
             _ => continue,
         }
         let is_file = entry
@@ -141,6 +145,26 @@ pub(crate) fn temp_pid(name: &str) -> Option<u32> {
         return None;
     }
     pid.parse().ok()
+}
+
+/// Whether `name` (`<stem>.tmp-<pid>`) is the temporary of a file a run
+/// writes.
+fn is_run_file_temp(name: &str) -> bool {
+    let Some((stem, _)) = name.rsplit_once(TEMP_MARK) else {
+        return false;
+    };
+    let stem = stem.strip_prefix('.').unwrap_or(stem);
+    let part = stem
+        .strip_prefix("part-")
+        .and_then(|s| s.strip_suffix(".parquet"))
+        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+    part || [
+        super::META_FILE,
+        super::GRAINS_FILE,
+        super::STEPS_FILE,
+        "checkpoint.bin",
+    ]
+    .contains(&stem)
 }
 
 /// The directory holding `path` (`.` for a bare file name).
