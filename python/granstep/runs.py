@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -149,37 +148,6 @@ def _progress_bar(desc: str, until: float | None) -> Callable[[dict[str, Any]], 
     return update
 
 
-#: What the kernel removes as a killed writer's temporary file (any
-#: ``<name>.tmp-<pid>``, ``cdsolver::recording::remove_stale_temps``) when it
-#: starts or resumes a run in a directory, and frames/ ...
-_TEMP_NAME = re.compile(r".+\.tmp-(\d+)")
-#: ... and the names its own writers give them (docs/run-format.md).
-_OWN_TEMPS = {
-    "": re.compile(r"(run\.json|checkpoint\.bin|grains\.parquet|steps\.parquet)\.tmp-\d+"),
-    "frames": re.compile(r"part-\d+\.parquet\.tmp-\d+"),
-}
-
-
-def _refuse_foreign_temps(out: PathLike) -> None:
-    """A file of the user's in ``out`` (or ``out/frames``) named like a
-    temporary file (``data.tmp-1``) would be deleted by the kernel as a
-    killed writer's: refused here, naming it, before the kernel runs. The
-    kernel's own temporaries (``run.json.tmp-<pid>``, ...) are its to remove."""
-    root = Path(out)
-    for sub, own in _OWN_TEMPS.items():
-        folder = root / sub if sub else root
-        if not folder.is_dir():
-            continue
-        for p in sorted(folder.iterdir()):
-            m = _TEMP_NAME.fullmatch(p.name)
-            if m and int(m.group(1)) < 2**32 and not own.fullmatch(p.name) and p.is_file():
-                raise ValueError(
-                    f"invalid value for `out`: {root} holds {p}, a file granstep did not "
-                    "write that its run would delete as a stale temporary file "
-                    "(move it, or choose another directory)"
-                )
-
-
 def _call(
     fn: Callable[..., dict[str, Any]],
     progress: Any,
@@ -217,7 +185,6 @@ def deposit(
     if not is_seed(seed):
         raise ValueError(f"invalid value for `seed`: {seed!r} ({SEED_RANGE})")
     _check_checkpoint_every(checkpoint_every)
-    _refuse_foreign_temps(out)
     return _call(
         _core.run_deposit,
         progress,
@@ -280,7 +247,6 @@ def collapse(
     )
     _check_checkpoint_every(checkpoint_every)
     solver_json = None if solver is None else _solver_json(solver)
-    _refuse_foreign_temps(out)
     end = max_time if auto else until
     return _call(
         _core.run_collapse,
@@ -349,7 +315,6 @@ def resume(
             f"{path / 'run.json'}: not a granstep run description "
             f'(`kind` is {meta.get("kind")!r}, not "deposit" or "collapse")'
         )
-    _refuse_foreign_temps(path)
     return _call(
         _core.resume_run,
         progress,

@@ -253,41 +253,34 @@ def test_a_bad_collapse_argument_is_named_with_its_value(
     assert not (tmp_path / "c").exists()
 
 
-def test_a_users_file_named_like_a_kernel_temp_is_refused_not_deleted(
-    deposit_dir: Path, tmp_path: Path
-) -> None:
-    """The kernel removes every `<name>.tmp-<pid>` in a run directory (and
-    its frames/) when a run starts or resumes: a user's data.tmp-1 in --out
-    was deleted. The run is refused naming it; the kernel's own temps (a
-    killed session's run.json.tmp-77) are still its to remove."""
+def test_a_users_file_named_like_a_kernel_temp_is_kept(deposit_dir: Path, tmp_path: Path) -> None:
+    """The kernel removed every `<name>.tmp-<pid>` in a run directory (and
+    its frames/) when a run started or resumed: a user's data.tmp-1 in --out
+    was deleted. Now only a run file's temporaries go (a killed session's
+    run.json.tmp-77); the user's files stay, and the runs go on."""
     out = tmp_path / "userdir"
     out.mkdir()
     (out / "data.tmp-1").write_text("mine")
-    for start in (
-        lambda: granstep.deposit(tiny(), seed=0, out=out),
-        lambda: granstep.collapse(deposit_dir, bond=0.0, until=0.01, out=out),
-    ):
-        with pytest.raises(ValueError) as info:
-            start()
-        assert str(info.value) == (
-            f"invalid value for `out`: {out} holds {out / 'data.tmp-1'}, a file granstep did "
-            "not write that its run would delete as a stale temporary file (move it, or "
-            "choose another directory)"
-        )
-    assert sorted(p.name for p in out.iterdir()) == ["data.tmp-1"]
+    (out / "run.json.tmp-77").write_text("half")
+    run = granstep.collapse(deposit_dir, bond=0.0, until=0.01, out=out)
+    assert run.status == "complete"
+    assert (out / "data.tmp-1").read_text() == "mine"
+    assert not (out / "run.json.tmp-77").exists()
+    dep = tmp_path / "dep"
+    dep.mkdir()
+    (dep / "data.tmp-1").write_text("mine")
+    assert granstep.deposit(tiny(), seed=0, out=dep).status == "complete"
+    assert (dep / "data.tmp-1").read_text() == "mine"
+    # A resume sweeps frames/ too.
     run = tmp_path / "run"
     shutil.copytree(deposit_dir, run)
     meta = json.loads((run / "run.json").read_text())
     (run / "run.json").write_text(json.dumps({**meta, "status": "interrupted"}))
     (run / "frames" / "notes.tmp-2").write_text("mine")
-    with pytest.raises(ValueError, match=r"holds .*frames/notes\.tmp-2, a file granstep"):
-        granstep.resume(run)
+    (run / "frames" / "part-00009.parquet.tmp-3").write_text("half")
+    granstep.resume(run)
     assert (run / "frames" / "notes.tmp-2").read_text() == "mine"
-    ok = tmp_path / "ok"
-    ok.mkdir()
-    (ok / "run.json.tmp-77").write_text("half")
-    run = granstep.collapse(deposit_dir, bond=0.0, until=0.01, out=ok)
-    assert run.status == "complete" and not (ok / "run.json.tmp-77").exists()
+    assert not (run / "frames" / "part-00009.parquet.tmp-3").exists()
 
 
 def test_a_seed_past_64_bits_is_refused_naming_it(tmp_path: Path) -> None:

@@ -514,6 +514,10 @@ def test_a_rerun_resumes_unfinished_runs_and_restarts_half_made_ones(tmp_path: P
         meta_path = out / "runs" / name / "run.json"
         meta = json.loads(meta_path.read_text())
         meta["status"] = "running"  # as SIGKILL leaves it
+        if name == "b5-s0":
+            # Killed before its first checkpoint, run.json counts nothing
+            # written at one (a count with no checkpoint is a lost one).
+            meta["steps_written"] = meta["frames_written"] = 0
         meta_path.write_text(json.dumps(meta))
     (out / "runs" / "b5-s0" / "checkpoint.bin").unlink()
     half = out / "runs" / "b10-s0"

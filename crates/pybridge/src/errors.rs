@@ -169,8 +169,9 @@ fn short_repr(obj: &Bound<'_, PyAny>) -> String {
 }
 
 fn range_text(lo: i128, hi: i128) -> String {
+    // A value past 2^64 - 1 is >= lo too: the bound it broke is said.
     if hi == u64::MAX as i128 || hi == usize::MAX as i128 {
-        format!("an integer >= {lo}")
+        format!("an integer from {lo} to 2^64 - 1")
     } else {
         format!("an integer in [{lo}, {hi}]")
     }
