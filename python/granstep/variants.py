@@ -26,7 +26,7 @@ from typing import Any
 import polars as pl
 
 from granstep import analysis
-from granstep._run_files import read_parquet, run_meta_or_none
+from granstep._run_files import read_parquet, read_run_meta
 from granstep._validate import OUT_DIR_HELP
 from granstep.analysis import write_parquet_atomic
 
@@ -108,7 +108,9 @@ def compare_solver(
             ref_dir = root / ref_row["path"]
             dep = deposit_dir(root, seed)
             var_dir = out_root / "runs" / name / run_name(bond, seed)
-            meta = run_meta_or_none(var_dir) or {}
+            # A damaged run.json is named, not taken for a missing run (the
+            # kernel would then refuse the directory as holding one).
+            meta = read_run_meta(var_dir) if (var_dir / "run.json").is_file() else {}
             if meta.get("status") == "complete":
                 run = runs.open_run(var_dir)
             elif meta:

@@ -41,7 +41,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis, model
-from granstep._validate import OUT_DIR_HELP, why_not_a_dir
+from granstep._validate import OUT_DIR_HELP, SEED_RANGE, is_seed, why_not_a_dir
 from granstep.analysis import RunData, write_parquet_atomic
 from granstep.views import scene_from_frame
 
@@ -440,8 +440,8 @@ def _check_options(args: argparse.Namespace, hi: float, tol: float) -> None:
         if not (math.isfinite(bond) and bond >= 0):
             raise bad("--bond", bond, "Bond numbers >= 0")
     for seed in args.seeds:
-        if seed < 0:
-            raise bad("--seeds", seed, "integers >= 0")
+        if not is_seed(seed):
+            raise bad("--seeds", seed, SEED_RANGE)
     if args.jobs is not None and args.jobs < 1:
         raise bad("--jobs", args.jobs, "an integer >= 1")
     repeated = sorted({b for b in args.bond if args.bond.count(b) > 1}) + sorted(

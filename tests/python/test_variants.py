@@ -110,3 +110,17 @@ def test_the_yardstick_leaves_a_standing_run_out(sweep_dir: Path, tmp_path: Path
     ).write_parquet(marked / "catalog.parquet")
     again = compare_solver(marked, {"relaxation": 1.4}, tmp_path / "b", seeds=[0], bonds=[0])
     assert again["sd_t0_T"][0] is None  # one failed run left: no spread
+
+
+def test_a_damaged_variant_run_is_named_not_taken_for_a_missing_one(
+    sweep_dir: Path, tmp_path: Path
+) -> None:
+    """A variant run whose run.json is garbage was read as no run, and the
+    collapse then refused its directory as holding one: the error names the
+    damaged run.json, and the directory is left as it was."""
+    compare_solver(sweep_dir, {"relaxation": 1.4}, tmp_path, seeds=[0], bonds=[0])
+    run = tmp_path / "runs" / "relaxation1.4" / "b0-s0"
+    (run / "run.json").write_text("garbage{")
+    with pytest.raises(ValueError, match=r"b0-s0/run.json"):
+        compare_solver(sweep_dir, {"relaxation": 1.4}, tmp_path, seeds=[0], bonds=[0])
+    assert (run / "run.json").read_text() == "garbage{"

@@ -275,3 +275,12 @@ def test_a_bond_number_given_twice_is_refused(tmp_path: Path, capsys) -> None:
     argv = ["yield-height", "--quick", "--bond", "5", "5", "--out", str(tmp_path / "yh")]
     assert main(argv) == 2
     assert "5.0 given twice" in capsys.readouterr().err
+
+
+def test_a_seed_past_64_bits_is_refused_before_any_run(tmp_path: Path, capsys) -> None:
+    from granstep.cli import main
+
+    argv = ["yield-height", "--quick", "--bond", "0", "--seeds", str(2**64)]
+    assert main([*argv, "--out", str(tmp_path / "yh")]) == 2
+    assert "`--seeds`: 18446744073709551616" in capsys.readouterr().err
+    assert not (tmp_path / "yh").exists()
