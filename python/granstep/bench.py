@@ -1062,6 +1062,10 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     base.remove_wall(_right_wall(dep))
     _single_thread(base)
     lead, block, rounds = (10, 5, 2) if quick else (100, 20, 5)
+    # Each copy's first steps untimed: at two threads they are the world's
+    # trial of its stages in parts and on one thread (16 steps, cdsolver's
+    # fork::StagePlan), which a run makes once in thousands of steps.
+    settle = 2 if quick else 20
     base.step(lead)
     # (threads, sweep order): None keeps the run's own order.
     runs: tuple[tuple[int, str | None], ...] = ((1, None), (1, "banded"), (2, None))
@@ -1086,6 +1090,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
             s.set_params(threads=k)
             if order is not None:
                 s.set_params(sweep_order=order)
+            s.step(settle)
             t = time.perf_counter()
             for _ in range(block):
                 s.step()
@@ -1107,6 +1112,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
         "available": True,
         "grains": int(dep.meta["grains"]),
         "lead_steps": lead,
+        "settle_steps": settle,
         "block_steps": block,
         "rounds": rounds,
         "nproc": os.cpu_count(),

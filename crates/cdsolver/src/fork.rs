@@ -94,6 +94,88 @@ pub fn set_parted_stages(on: bool) {
     PARTED.store(on, Ordering::Relaxed);
 }
 
+/// Steps of each kind in a trial of [`StagePlan`].
+pub const STAGE_TRIAL_STEPS: usize = 8;
+/// Steps between two trials of [`StagePlan`]: a host's speed and the
+/// cores' distance change within minutes (BENCHMARKS.md, sessions 9-23).
+pub const STAGE_RETRY_STEPS: u64 = 2000;
+
+/// Whether the stages around the NLGS run in parts on the pool or all on
+/// the calling thread, chosen by timing both: where the two cores are far
+/// apart (a cache line's round trip of 115-140 ns, session 23) the parts
+/// cost more in traffic than they save, and the stages of a 2-thread step
+/// took 0.93-1.34 ms in parts against 0.65-1.05 on one thread; where they
+/// are close the parts save a third. The parts never change a result
+/// (see the module doc), so neither does the choice, only the speed.
+///
+/// A trial alternates the two over [`STAGE_TRIAL_STEPS`] steps each and
+/// keeps the one of the lower median; a trial is made again every
+/// [`STAGE_RETRY_STEPS`] steps. No allocation.
+#[derive(Debug, Clone)]
+pub struct StagePlan {
+    /// The choice outside the trials: the calling thread alone.
+    serial: bool,
+    /// The trial's step times: even entries in parts, odd ones serial.
+    trial: [f64; 2 * STAGE_TRIAL_STEPS],
+    /// Trial steps done; a trial is on while it is below the trial's length.
+    tried: usize,
+    /// Steps since the last trial ended.
+    since: u64,
+}
+
+impl Default for StagePlan {
+    fn default() -> Self {
+        StagePlan {
+            serial: false,
+            trial: [0.0; 2 * STAGE_TRIAL_STEPS],
+            tried: 0,
+            since: 0,
+        }
+    }
+}
+
+impl StagePlan {
+    /// Whether this step's stages run on the calling thread alone.
+    pub fn serial_now(&self) -> bool {
+        if self.tried < self.trial.len() {
+            self.tried % 2 == 1
+        } else {
+            self.serial
+        }
+    }
+
+    /// The choice outside the trials (for diagnostics).
+    pub fn serial(&self) -> bool {
+        self.serial
+    }
+
+    /// Records the stages' wall time of the step just done, run as
+    /// [`StagePlan::serial_now`] said.
+    pub fn record(&mut self, seconds: f64) {
+        if self.tried < self.trial.len() {
+            self.trial[self.tried] = seconds;
+            self.tried += 1;
+            if self.tried == self.trial.len() {
+                let median = |first: usize| {
+                    let mut v = [0.0f64; STAGE_TRIAL_STEPS];
+                    for (k, x) in v.iter_mut().enumerate() {
+                        *x = self.trial[2 * k + first];
+                    }
+                    v.sort_unstable_by(f64::total_cmp);
+                    0.5 * (v[STAGE_TRIAL_STEPS / 2 - 1] + v[STAGE_TRIAL_STEPS / 2])
+                };
+                self.serial = median(1) < median(0);
+                self.since = 0;
+            }
+        } else {
+            self.since += 1;
+            if self.since >= STAGE_RETRY_STEPS {
+                self.tried = 0;
+            }
+        }
+    }
+}
+
 /// The round trip of a cache line between two threads, in nanoseconds:
 /// one thread writes an atomic, the other answers, `round_trips` times;
 /// the best of three blocks. What a barrier or a body shared between two
@@ -183,6 +265,32 @@ mod tests {
         assert_eq!(part_count(Some(&pool), 2 * MIN_PART - 1), 1);
         assert_eq!(part_count(Some(&pool), 2 * MIN_PART), 2);
         assert_eq!(part_count(Some(&pool), 1_000_000), 3);
+    }
+
+    /// A trial alternates in parts and serial, keeps the faster by its
+    /// median (one outlier step does not decide), and is made again after
+    /// the retry interval.
+    #[test]
+    fn the_stage_plan_keeps_the_faster_way_and_tries_again() {
+        let mut plan = StagePlan::default();
+        let trial = |plan: &mut StagePlan, parted: f64, serial: f64| {
+            for k in 0..2 * STAGE_TRIAL_STEPS {
+                assert_eq!(plan.serial_now(), k % 2 == 1, "step {k} of the trial");
+                // One step of the faster way hit by a burst of load.
+                let burst = if k == 2 { 10.0 } else { 1.0 };
+                plan.record(burst * if plan.serial_now() { serial } else { parted });
+            }
+        };
+        trial(&mut plan, 1.0e-3, 0.7e-3);
+        assert!(plan.serial() && plan.serial_now());
+        for _ in 0..STAGE_RETRY_STEPS - 1 {
+            plan.record(0.7e-3);
+            assert!(plan.serial_now());
+        }
+        plan.record(0.7e-3);
+        // A new trial, where the parts are the faster now.
+        trial(&mut plan, 0.6e-3, 0.9e-3);
+        assert!(!plan.serial() && !plan.serial_now());
     }
 
     #[test]

@@ -207,6 +207,11 @@ pub struct World {
     /// The most threads the parallel NLGS may use ([`World::set_max_threads`]);
     /// None: `GRANSTEP_MAX_THREADS`, else the `threads` parameter.
     max_threads: Option<u32>,
+    /// At more than one thread: the stages around the NLGS in parts or on
+    /// the calling thread, whichever is faster here (the same bits).
+    stage_plan: fork::StagePlan,
+    /// This step's choice of `stage_plan`.
+    stages_serial: bool,
 }
 
 /// The environment variable that caps the threads a run uses (see
@@ -282,6 +287,8 @@ impl World {
             validated: true,
             mean_diameter,
             max_threads: None,
+            stage_plan: fork::StagePlan::default(),
+            stages_serial: false,
         }
     }
 
@@ -513,6 +520,8 @@ impl World {
         let executing = self.executing_threads()?;
         let start = Instant::now();
         self.keep_pool(executing);
+        self.stages_serial = self.nlgs.pool.is_some() && self.stage_plan.serial_now();
+        self.nlgs.serial_setup = self.stages_serial;
         integrator::predict(&self.state.bodies, &self.state.params, &mut self.scratch);
         self.detect_contacts();
         self.prepare_solver();
@@ -535,6 +544,11 @@ impl World {
         self.check_finite()?;
         let max_overlap = self.max_overlap();
         let total = start.elapsed().as_secs_f64();
+        if self.nlgs.pool.is_some() {
+            // The stages it chooses for: all but the sweeps.
+            self.stage_plan
+                .record(total - solve_seconds + self.nlgs.setup_seconds);
+        }
         Ok(StepReport {
             step: self.state.step_index,
             time: self.state.time,
@@ -567,7 +581,7 @@ impl World {
             .update(&s.pred_x, &s.pred_y, &b.radius, &b.fixed, p.alert_distance);
         // One part per thread, each a range of disks of near-equal
         // candidate pairs, inheriting from the whole of last step's store.
-        let pool = self.nlgs.pool.as_ref();
+        let pool = self.nlgs.pool.as_ref().filter(|_| !self.stages_serial);
         let k = fork::part_count(pool, b.len());
         let parts = &mut self.narrow_parts;
         parts.resize_with(k, NarrowPart::default);
@@ -674,7 +688,7 @@ impl World {
         let (cohesion, keep_distance, cohesion_range, restitution) =
             (p.cohesion, p.keep_distance, p.cohesion_range, p.restitution);
         let n = c.len();
-        let pool = nlgs.pool.as_ref();
+        let pool = nlgs.pool.as_ref().filter(|_| !self.stages_serial);
         let per = fork::part_len(pool, n);
         let slot_of_body = &nlgs.slot_of_body;
         let v_begin = &self.scratch.v_begin;
@@ -801,11 +815,27 @@ impl World {
             .as_ref()
             .is_none_or(|p| p.current_num_threads() != executing - 1);
         if rebuild {
+            // Another pool: what its parts cost is to be found again.
+            self.stage_plan = fork::StagePlan::default();
             self.nlgs.pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(executing - 1)
                 .build()
                 .ok();
         }
+    }
+
+    /// The pool the stages around the NLGS split their parts on: none at
+    /// one thread, or when running them on the calling thread is faster
+    /// here ([`fork::StagePlan`]).
+    fn stage_pool(&self) -> Option<&rayon::ThreadPool> {
+        self.nlgs.pool.as_ref().filter(|_| !self.stages_serial)
+    }
+
+    /// Whether the stages around the NLGS run on the calling thread alone
+    /// at this world's threads, as the last timing of both ways found
+    /// faster ([`fork::StagePlan`]; false at one thread).
+    pub fn stages_on_one_thread(&self) -> bool {
+        self.nlgs.pool.is_some() && self.stage_plan.serial()
     }
 
     /// Stage 3: warm start, then the NLGS loop.
@@ -864,7 +894,7 @@ impl World {
             (1, broken)
         };
         let c = &mut self.state.contacts;
-        let pool = nlgs.pool.as_ref();
+        let pool = nlgs.pool.as_ref().filter(|_| !self.stages_serial);
         let k = fork::part_count(pool, n);
         let add = |(c, b): (usize, usize), (ct, bt): (usize, usize)| (c + ct, b + bt);
         if k == 1 {
@@ -945,7 +975,7 @@ impl World {
         };
         // In parts on the run's threads: a maximum is the same in any order.
         let n = c.len();
-        let pool = self.nlgs.pool.as_ref();
+        let pool = self.stage_pool();
         let mut worst = [0.0f64; 8];
         let per = n
             .div_ceil(fork::part_count(pool, n).min(worst.len()))

@@ -167,6 +167,13 @@ pub struct Nlgs {
     /// The pool of the parallel sweep's other threads: `threads - 1`, as
     /// the calling thread sweeps bands 0 and 1 (None: sequential).
     pub pool: Option<rayon::ThreadPool>,
+    /// Run the solve's set-up (row arrays, pair marks) on the calling
+    /// thread alone, not in parts on the pool: the same bits (the world's
+    /// [`crate::fork::StagePlan`] decides).
+    pub serial_setup: bool,
+    /// The wall time of the last solve's set-up, before the sweeps, in
+    /// seconds: what the world's stage plan weighs with its own stages.
+    pub setup_seconds: f64,
 }
 
 impl Nlgs {
@@ -192,7 +199,9 @@ impl Nlgs {
     /// Runs the NLGS loop on the solver bodies, from the rows' impulses
     /// (pushed to the bodies first, the warm start).
     pub fn solve(&mut self, s: &SolveSettings) -> SolveStats {
-        let pool = self.pool.as_ref();
+        let setup = std::time::Instant::now();
+        self.setup_seconds = 0.0;
+        let pool = self.pool.as_ref().filter(|_| !self.serial_setup);
         let vel = &mut self.bodies[..];
         let mut stats = SolveStats {
             converged: true,
@@ -228,6 +237,7 @@ impl Nlgs {
             let (a, vel) = (&self.arrays, &*vel);
             self.anderson.start(s.anderson_depth, &a.rn, &a.rt, vel);
         }
+        self.setup_seconds = setup.elapsed().as_secs_f64();
         let anderson = &mut self.anderson;
         let energy = &mut self.energy;
         if self.band_ends.len() >= 2 {
