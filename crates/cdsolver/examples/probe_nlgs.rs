@@ -80,7 +80,9 @@ fn main() {
     // (both the same bits), a seventh 0 for mixings that give up at their
     // first stall (the rule before session 10: other bits), an eighth 0 for
     // parallel sweeps that meet at a barrier after each phase (the schedule
-    // before session 15: the same bits). PROBE_TOL sets
+    // before session 15: the same bits), a ninth 0 for the stages around
+    // the NLGS always in parts, without the timed choice of session 23
+    // (fork::StagePlan; the same bits). PROBE_TOL sets
     // the tolerance. A depth of "e" is the energy step every `interval`
     // sweeps instead of mixing ("e,4"); a leading "b" sweeps in the banded
     // order (the 2-thread layout) at any thread count ("be,5,0,1"), so that
@@ -94,6 +96,7 @@ fn main() {
         bool,
         bool,
         u32,
+        bool,
         bool,
         bool,
     );
@@ -121,6 +124,7 @@ fn main() {
                 v.get(6).copied().unwrap_or(1),
                 energy,
                 v.get(7) != Some(&0),
+                v.get(8) != Some(&0),
             )
         })
         .collect();
@@ -146,7 +150,7 @@ fn main() {
                 .iter()
                 .enumerate()
                 .map(
-                    |(si, &(depth, interval, check, threads, _, _, _, energy, _))| {
+                    |(si, &(depth, interval, check, threads, _, _, _, energy, _, _))| {
                         let mut state = ck.world.clone();
                         if banded[si] {
                             state.params.sweep_order = cdsolver::SweepOrder::Banded;
@@ -186,6 +190,7 @@ fn main() {
                     cdsolver::fork::set_parted_stages(settings[si].5);
                     cdsolver::anderson::set_give_up_at_first_stall(settings[si].6 == 0);
                     cdsolver::nlgs::set_two_barriers_per_sweep(!settings[si].8);
+                    cdsolver::fork::set_stage_plan(settings[si].9);
                     let t0 = Instant::now();
                     for _ in 0..chunk {
                         let (r, _) = run.step().unwrap();
@@ -200,8 +205,10 @@ fn main() {
                     ratios[si].push(dt[0] / dt[si]);
                 }
             }
-            for (si, &(depth, interval, check, threads, quads, parted, rule, energy, pipelined)) in
-                settings.iter().enumerate()
+            for (
+                si,
+                &(depth, interval, check, threads, quads, parted, rule, energy, pipelined, planned),
+            ) in settings.iter().enumerate()
             {
                 let check = check.map_or(String::new(), |c| format!(" check {c}"));
                 let check = if quads { check } else { check + " pairs only" };
@@ -215,6 +222,11 @@ fn main() {
                     check
                 } else {
                     check + " two barriers per sweep"
+                };
+                let check = if planned {
+                    check
+                } else {
+                    check + " stages in parts"
                 };
                 let check = if rule == 0 {
                     check + " giving up at the first stall"

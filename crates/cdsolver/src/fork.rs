@@ -134,10 +134,22 @@ impl Default for StagePlan {
     }
 }
 
+static PLANNED: AtomicBool = AtomicBool::new(true);
+
+/// Lets the worlds choose how their stages run by timing (true, the
+/// default) or keeps them in parts, the schedule before session 23: the
+/// same bits either way, an A/B switch for measuring the plan
+/// (`probe_nlgs`). Process-wide.
+pub fn set_stage_plan(on: bool) {
+    PLANNED.store(on, Ordering::Relaxed);
+}
+
 impl StagePlan {
     /// Whether this step's stages run on the calling thread alone.
     pub fn serial_now(&self) -> bool {
-        if self.tried < self.trial.len() {
+        if !PLANNED.load(Ordering::Relaxed) {
+            false
+        } else if self.tried < self.trial.len() {
             self.tried % 2 == 1
         } else {
             self.serial
