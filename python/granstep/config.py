@@ -47,6 +47,19 @@ def _refuse_non_finite(data: Mapping[str, Any], prefix: str = "") -> None:
             raise ValueError(f"invalid value for `{prefix}{key}`: {value!r} ({expected})")
 
 
+def _refuse_huge_ints(data: Mapping[str, Any], prefix: str = "") -> None:
+    """An integer past 64 bits reaches the kernel's JSON parser as a float
+    ("invalid type: floating point 1.18e21, expected usize"): named here
+    with its value, as Python holds it."""
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            _refuse_huge_ints(value, f"{prefix}{key}.")
+        elif isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 2**64:
+            raise ValueError(
+                f"invalid value for `{prefix}{key}`: {value} (past 64 bits: no field holds it)"
+            )
+
+
 def read_toml_text(path: Path, what: str) -> str:
     """The text of the TOML file ``path``; one that is not UTF-8 (TOML is) is
     a ValueError naming ``what`` and the file, not a bare codec message."""
@@ -141,6 +154,7 @@ class StepConfig:
         defaults = json.loads(_core().default_config(base))
         merged = _merge(defaults, data)
         _refuse_non_finite(merged)
+        _refuse_huge_ints(merged)
         _refuse_non_json(merged)
         checked = json.loads(_core().validate_config(json.dumps(merged)))
         return cls(**checked)

@@ -462,3 +462,33 @@ def test_the_progress_bar_opens_at_the_first_report(monkeypatch) -> None:
             assert "collapse B=5.0" in stream.getvalue()
         else:
             assert stream.getvalue() == ""
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ({"grains": 2**70}, "grains"),
+        ({"frame_interval": -(2**64)}, "frame_interval"),
+        ({"solver": {"max_iterations": 10**23}}, "solver.max_iterations"),
+    ],
+)
+def test_a_config_integer_past_64_bits_is_named_with_its_value(data, field) -> None:
+    """It reached the kernel's JSON as a float: 'invalid type: floating
+    point 1.18e21, expected usize'."""
+    value = next(iter(data.values()))
+    value = value if isinstance(value, int) else next(iter(value.values()))
+    with pytest.raises(ValueError) as info:
+        StepConfig.from_dict(data)
+    assert str(info.value) == (
+        f"invalid value for `{field}`: {value} (past 64 bits: no field holds it)"
+    )
+    with pytest.raises(ValueError, match=f"`{field}`: {value} "):
+        StepConfig.from_toml("\n".join(_toml_lines(data)))
+
+
+def _toml_lines(data: dict) -> list[str]:
+    flat = [f"{k} = {v}" for k, v in data.items() if not isinstance(v, dict)]
+    tables = [
+        line for k, v in data.items() if isinstance(v, dict) for line in [f"[{k}]", *_toml_lines(v)]
+    ]
+    return flat + tables
