@@ -52,6 +52,11 @@ pub struct StepReport {
     pub detect_seconds: f64,
     /// Wall time of the NLGS, in seconds.
     pub solve_seconds: f64,
+    /// At more than one thread: whether this step's stages around the
+    /// NLGS ran on the calling thread alone ([`fork::StagePlan`]'s trial
+    /// or choice), not in parts on the pool.
+    #[serde(default)]
+    pub stages_on_one_thread: bool,
 }
 
 /// The exact, serialisable state of a world: what a checkpoint holds.
@@ -567,6 +572,7 @@ impl World {
             bonds_broken: broken,
             detect_seconds: total - solve_seconds,
             solve_seconds,
+            stages_on_one_thread: self.stages_serial,
         })
     }
 

@@ -107,8 +107,10 @@ fn collapse_of(
     let mut reports = Vec::new();
     let mut counts = Vec::new();
     let mut shared = 0;
+    let mut stages_on_one_thread = Vec::new();
     c.run(|w, r, _| {
         reports.push((r.converged, r.residual, r.iterations));
+        stages_on_one_thread.push(r.stages_on_one_thread);
         counts.extend([r.contacts, r.cohesive, r.bonds_broken].map(|n| n as u64));
         counts.push(r.max_overlap.to_bits());
         // No body slot is touched by two bands swept at once, and the grains
@@ -132,6 +134,10 @@ fn collapse_of(
     .unwrap();
     if threads > 1 {
         assert!(shared > 0, "the two threads' bands share grains");
+    }
+    // One executing thread has no parts to choose between.
+    if sweeping <= 1 {
+        assert!(stages_on_one_thread.iter().all(|&s| !s));
     }
     // The positions, the contact store (impulses, thresholds, bonds), the
     // per-step counts of contacts, cohesive pairs and broken bonds and the
@@ -360,4 +366,38 @@ fn narrow_bands_sweep_a_seam_and_odd_thread_counts_converge() {
         );
         assert_eq!(bits, column(threads).0, "{threads} threads: bit-identical");
     }
+}
+
+/// The stage plan's trial runs the stages around the sweeps in parts and
+/// on one thread in turn, then as it chose; a world whose stages always
+/// run in parts (the plan off) ends with the same bits.
+#[test]
+fn the_stage_plan_changes_the_speed_only() {
+    let cfg = small_step(2, SweepOrder::Interleaved);
+    let mut dep = DepositRun::new(&cfg, 3).unwrap();
+    dep.run(|_, _, _| Ok(())).unwrap();
+    let (world, info) = (dep.world, dep.info);
+    let trial = 2 * cdsolver::fork::STAGE_TRIAL_STEPS;
+    let run = |planned: bool| {
+        // Process-wide, but the plan never changes a bit: the other tests
+        // of this binary keep theirs whatever it is.
+        cdsolver::fork::set_stage_plan(planned);
+        cdsolver::fork::set_min_part(1);
+        let fresh = World::from_state(world.state().clone());
+        let mut c = CollapseRun::new(fresh, cfg.clone(), info.clone(), 5.0, 1.0).unwrap();
+        let mut flags = Vec::new();
+        for _ in 0..trial + 8 {
+            flags.push(c.step().unwrap().0.stages_on_one_thread);
+        }
+        cdsolver::fork::set_stage_plan(true);
+        let b = c.world.bodies();
+        let bits: Vec<u64> = b.x.iter().chain(&b.y).map(|v| v.to_bits()).collect();
+        (flags, bits)
+    };
+    let (planned, planned_bits) = run(true);
+    let (parts, parts_bits) = run(false);
+    let alternate: Vec<bool> = (0..trial).map(|k| k % 2 == 1).collect();
+    assert_eq!(planned[..trial], alternate[..]);
+    assert!(parts.iter().all(|&s| !s));
+    assert!(planned_bits == parts_bits, "the plan changed a result");
 }

@@ -259,6 +259,7 @@ fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, PyDi
     d.set_item("bonds_broken", r.bonds_broken)?;
     d.set_item("detect_seconds", r.detect_seconds)?;
     d.set_item("solve_seconds", r.solve_seconds)?;
+    d.set_item("stages_on_one_thread", r.stages_on_one_thread)?;
     Ok(d)
 }
 
