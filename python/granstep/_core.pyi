@@ -58,6 +58,7 @@ class _StepReport(TypedDict):
     detect_seconds: float
     solve_seconds: float
     stages_on_one_thread: bool
+    sweeps_on_one_thread: bool
 
 class Scene:
     """A 2D world of rigid disks and half-plane walls in contact dynamics."""

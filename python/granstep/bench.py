@@ -1077,6 +1077,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     rest: dict[int, list[float]] = {i: [] for i in range(len(runs))}
     # Timed steps whose stages ran on one thread (the world's choice).
     serial: dict[int, int] = {i: 0 for i in range(len(runs))}
+    in_turn: dict[int, int] = {i: 0 for i in range(len(runs))}
     # The cores' distance is measured at every round: on a virtual machine
     # it can change within seconds (30-520 ns in session 9), and with it
     # what a second thread gives.
@@ -1100,6 +1101,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
                 solve[i].append(float(s.last_step["solve_seconds"]))
                 rest[i].append(float(s.last_step["detect_seconds"]))
                 serial[i] += bool(s.last_step.get("stages_on_one_thread", False))
+                in_turn[i] += bool(s.last_step.get("sweeps_on_one_thread", False))
             times[i].append((time.perf_counter() - t) / block)
             finals.append(s.positions.copy())
         same_bits.append(bool(np.array_equal(finals[1], finals[2])))
@@ -1136,6 +1138,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
                 "rest_ms": 1e3 * statistics.median(rest[i]),
                 "mean_iterations": statistics.fmean(iters[i]),
                 "stages_on_one_thread": serial[i] / len(iters[i]),
+                "sweeps_on_one_thread": in_turn[i] / len(iters[i]),
                 "speedup": statistics.median(over(0, i)),
             }
             for i, (k, order) in enumerate(runs)
@@ -1392,11 +1395,12 @@ def format_table(res: dict[str, Any]) -> str:
                     f"({ratio(one['rest_ms'], two['rest_ms'])})"
                 )
                 if "stages_on_one_thread" in two:
-                    # The world's timed choice (fork::StagePlan, the same bits).
+                    # The world's timed choices (fork::StagePlan, the same bits).
                     lines.append(
-                        "  at 2 threads the stages around the NLGS ran on one thread in "
-                        f"{100 * two['stages_on_one_thread']:.0f} % of the timed steps "
-                        "(a timed trial's choice, the same bits)"
+                        "  at 2 threads, of the timed steps: the stages around the NLGS on one "
+                        f"thread in {100 * two['stages_on_one_thread']:.0f} %, the bands swept "
+                        f"in turn in {100 * two.get('sweeps_on_one_thread', 0.0):.0f} % "
+                        "(timed trials' choices, the same bits)"
                     )
             trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
             if trips:

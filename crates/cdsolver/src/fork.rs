@@ -115,7 +115,11 @@ pub const STAGE_RETRY_STEPS: u64 = 2000;
 pub struct StagePlan {
     /// The choice outside the trials: the calling thread alone.
     serial: bool,
-    /// The trial's step times: even entries in parts, odd ones serial.
+    /// The trial's pattern: `stride` steps one way, then `stride` the
+    /// other (two plans of one world, of strides 1 and 2, see every
+    /// combination of their ways equally often).
+    stride: usize,
+    /// The trial's step times, in the order of the steps.
     trial: [f64; 2 * STAGE_TRIAL_STEPS],
     /// Trial steps done; a trial is on while it is below the trial's length.
     tried: usize,
@@ -127,6 +131,7 @@ impl Default for StagePlan {
     fn default() -> Self {
         StagePlan {
             serial: false,
+            stride: 1,
             trial: [0.0; 2 * STAGE_TRIAL_STEPS],
             tried: 0,
             since: 0,
@@ -145,12 +150,27 @@ pub fn set_stage_plan(on: bool) {
 }
 
 impl StagePlan {
+    /// A plan whose trial goes `stride` steps one way, then `stride` the
+    /// other (1 or 2; the default is 1).
+    pub fn with_stride(stride: usize) -> Self {
+        assert!(matches!(stride, 1 | 2), "a trial stride of 1 or 2");
+        StagePlan {
+            stride,
+            ..StagePlan::default()
+        }
+    }
+
+    /// Whether step `k` of a trial goes the serial way.
+    fn serial_at(&self, k: usize) -> bool {
+        (k / self.stride) % 2 == 1
+    }
+
     /// Whether this step's stages run on the calling thread alone.
     pub fn serial_now(&self) -> bool {
         if !PLANNED.load(Ordering::Relaxed) {
             false
         } else if self.tried < self.trial.len() {
-            self.tried % 2 == 1
+            self.serial_at(self.tried)
         } else {
             self.serial
         }
@@ -168,15 +188,16 @@ impl StagePlan {
             self.trial[self.tried] = seconds;
             self.tried += 1;
             if self.tried == self.trial.len() {
-                let median = |first: usize| {
+                let median = |serial: bool| {
                     let mut v = [0.0f64; STAGE_TRIAL_STEPS];
-                    for (k, x) in v.iter_mut().enumerate() {
-                        *x = self.trial[2 * k + first];
+                    let steps = (0..self.trial.len()).filter(|&k| self.serial_at(k) == serial);
+                    for (x, k) in v.iter_mut().zip(steps) {
+                        *x = self.trial[k];
                     }
                     v.sort_unstable_by(f64::total_cmp);
                     0.5 * (v[STAGE_TRIAL_STEPS / 2 - 1] + v[STAGE_TRIAL_STEPS / 2])
                 };
-                self.serial = median(1) < median(0);
+                self.serial = median(true) < median(false);
                 self.since = 0;
             }
         } else {
@@ -302,6 +323,18 @@ mod tests {
         plan.record(0.7e-3);
         // A new trial, where the parts are the faster now.
         trial(&mut plan, 0.6e-3, 0.9e-3);
+        assert!(!plan.serial() && !plan.serial_now());
+    }
+
+    /// A plan of stride 2 goes two steps each way, and judges each way by
+    /// its own steps.
+    #[test]
+    fn a_plan_of_stride_two_alternates_by_pairs() {
+        let mut plan = StagePlan::with_stride(2);
+        for k in 0..2 * STAGE_TRIAL_STEPS {
+            assert_eq!(plan.serial_now(), (k / 2) % 2 == 1, "step {k}");
+            plan.record(if plan.serial_now() { 2.0 } else { 1.0 });
+        }
         assert!(!plan.serial() && !plan.serial_now());
     }
 

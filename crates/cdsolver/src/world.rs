@@ -57,6 +57,10 @@ pub struct StepReport {
     /// or choice), not in parts on the pool.
     #[serde(default)]
     pub stages_on_one_thread: bool,
+    /// At more than one thread: whether this step's bands were swept in
+    /// turn on the calling thread (the sweep plan's trial or choice).
+    #[serde(default)]
+    pub sweeps_on_one_thread: bool,
 }
 
 /// The exact, serialisable state of a world: what a checkpoint holds.
@@ -217,6 +221,11 @@ pub struct World {
     stage_plan: fork::StagePlan,
     /// This step's choice of `stage_plan`.
     stages_serial: bool,
+    /// At more than one thread: the bands swept by the threads or in turn
+    /// on the calling thread (the same bits), whichever sweeps faster
+    /// here. Its trial goes by pairs of steps, the stage plan's by single
+    /// steps, so that each sees the other's two ways equally often.
+    sweep_plan: fork::StagePlan,
 }
 
 /// The environment variable that caps the threads a run uses (see
@@ -294,6 +303,7 @@ impl World {
             max_threads: None,
             stage_plan: fork::StagePlan::default(),
             stages_serial: false,
+            sweep_plan: fork::StagePlan::with_stride(2),
         }
     }
 
@@ -527,6 +537,7 @@ impl World {
         self.keep_pool(executing);
         self.stages_serial = self.nlgs.pool.is_some() && self.stage_plan.serial_now();
         self.nlgs.serial_setup = self.stages_serial;
+        self.nlgs.serial_sweeps = self.nlgs.pool.is_some() && self.sweep_plan.serial_now();
         integrator::predict(&self.state.bodies, &self.state.params, &mut self.scratch);
         self.detect_contacts();
         self.prepare_solver();
@@ -553,6 +564,10 @@ impl World {
             // The stages it chooses for: all but the sweeps.
             self.stage_plan
                 .record(total - solve_seconds + self.nlgs.setup_seconds);
+            // The sweeps by the sweep: their count changes from step to step.
+            let sweeps = (solve_seconds - self.nlgs.setup_seconds).max(0.0);
+            self.sweep_plan
+                .record(sweeps / f64::from(stats.iterations.max(1)));
         }
         Ok(StepReport {
             step: self.state.step_index,
@@ -573,6 +588,7 @@ impl World {
             detect_seconds: total - solve_seconds,
             solve_seconds,
             stages_on_one_thread: self.stages_serial,
+            sweeps_on_one_thread: self.nlgs.serial_sweeps,
         })
     }
 
@@ -823,6 +839,7 @@ impl World {
         if rebuild {
             // Another pool: what its parts cost is to be found again.
             self.stage_plan = fork::StagePlan::default();
+            self.sweep_plan = fork::StagePlan::with_stride(2);
             self.nlgs.pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(executing - 1)
                 .build()
@@ -842,6 +859,13 @@ impl World {
     /// faster ([`fork::StagePlan`]; false at one thread).
     pub fn stages_on_one_thread(&self) -> bool {
         self.nlgs.pool.is_some() && self.stage_plan.serial()
+    }
+
+    /// Whether the bands are swept in turn on the calling thread at this
+    /// world's threads, as the last timing of both ways found faster (the
+    /// same bits; false at one thread).
+    pub fn sweeps_on_one_thread(&self) -> bool {
+        self.nlgs.pool.is_some() && self.sweep_plan.serial()
     }
 
     /// Stage 3: warm start, then the NLGS loop.
@@ -1077,11 +1101,10 @@ impl World {
                 let (shared, shared_unprefetched) = self.nlgs.shared_bodies();
                 ParallelLayout {
                     bands: self.nlgs.band_ends.len(),
-                    threads: self
-                        .nlgs
-                        .pool
-                        .as_ref()
-                        .map_or(1, |p| p.current_num_threads() + 1),
+                    threads: match self.nlgs.pool.as_ref() {
+                        Some(p) if !self.nlgs.serial_sweeps => p.current_num_threads() + 1,
+                        _ => 1,
+                    },
                     seam_rows: self.nlgs.rows.len() - end,
                     conflicts: self.nlgs.phase_conflicts(),
                     shared,

@@ -128,7 +128,9 @@ fn collapse_of(
             _ => 2 * threads as usize,
         };
         assert_eq!(layout.bands, bands);
-        assert_eq!(layout.threads, if bands > 0 { sweeping } else { 0 });
+        // (A step whose bands the sweep plan swept in turn: one thread.)
+        let swept_by = if r.sweeps_on_one_thread { 1 } else { sweeping };
+        assert_eq!(layout.threads, if bands > 0 { swept_by } else { 0 });
         Ok(())
     })
     .unwrap();
@@ -369,10 +371,12 @@ fn narrow_bands_sweep_a_seam_and_odd_thread_counts_converge() {
 }
 
 /// The stage plan's trial runs the stages around the sweeps in parts and
-/// on one thread in turn, then as it chose; a world whose stages always
-/// run in parts (the plan off) ends with the same bits.
+/// on one thread in turn, and the sweep plan's the bands on the threads
+/// and in turn by pairs of steps, then each as it chose; a world whose
+/// stages and sweeps always run on the threads (the plans off) ends with
+/// the same bits.
 #[test]
-fn the_stage_plan_changes_the_speed_only() {
+fn the_stage_and_sweep_plans_change_the_speed_only() {
     let cfg = small_step(2, SweepOrder::Interleaved);
     let mut dep = DepositRun::new(&cfg, 3).unwrap();
     dep.run(|_, _, _| Ok(())).unwrap();
@@ -387,7 +391,8 @@ fn the_stage_plan_changes_the_speed_only() {
         let mut c = CollapseRun::new(fresh, cfg.clone(), info.clone(), 5.0, 1.0).unwrap();
         let mut flags = Vec::new();
         for _ in 0..trial + 8 {
-            flags.push(c.step().unwrap().0.stages_on_one_thread);
+            let r = c.step().unwrap().0;
+            flags.push((r.stages_on_one_thread, r.sweeps_on_one_thread));
         }
         cdsolver::fork::set_stage_plan(true);
         let b = c.world.bodies();
@@ -396,8 +401,8 @@ fn the_stage_plan_changes_the_speed_only() {
     };
     let (planned, planned_bits) = run(true);
     let (parts, parts_bits) = run(false);
-    let alternate: Vec<bool> = (0..trial).map(|k| k % 2 == 1).collect();
+    let alternate: Vec<(bool, bool)> = (0..trial).map(|k| (k % 2 == 1, (k / 2) % 2 == 1)).collect();
     assert_eq!(planned[..trial], alternate[..]);
-    assert!(parts.iter().all(|&s| !s));
+    assert!(parts.iter().all(|&s| s == (false, false)));
     assert!(planned_bits == parts_bits, "the plan changed a result");
 }

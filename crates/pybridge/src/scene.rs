@@ -260,6 +260,7 @@ fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, PyDi
     d.set_item("detect_seconds", r.detect_seconds)?;
     d.set_item("solve_seconds", r.solve_seconds)?;
     d.set_item("stages_on_one_thread", r.stages_on_one_thread)?;
+    d.set_item("sweeps_on_one_thread", r.sweeps_on_one_thread)?;
     Ok(d)
 }
 

@@ -174,6 +174,10 @@ pub struct Nlgs {
     /// The wall time of the last solve's set-up, before the sweeps, in
     /// seconds: what the world's stage plan weighs with its own stages.
     pub setup_seconds: f64,
+    /// Sweep the bands in turn on the calling thread, though a pool is
+    /// there: the same bits as the band threads (the world's sweep plan,
+    /// a [`crate::fork::StagePlan`], decides).
+    pub serial_sweeps: bool,
 }
 
 impl Nlgs {
@@ -241,7 +245,7 @@ impl Nlgs {
         let anderson = &mut self.anderson;
         let energy = &mut self.energy;
         if self.band_ends.len() >= 2 {
-            let stats = match &self.pool {
+            let stats = match self.pool.as_ref().filter(|_| !self.serial_sweeps) {
                 Some(pool) => {
                     let layout = BandLayout {
                         ends: &self.band_ends,
