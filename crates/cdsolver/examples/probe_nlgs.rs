@@ -81,8 +81,9 @@ fn main() {
     // first stall (the rule before session 10: other bits), an eighth 0 for
     // parallel sweeps that meet at a barrier after each phase (the schedule
     // before session 15: the same bits), a ninth 0 for the stages around
-    // the NLGS always in parts, without the timed choice of session 23
-    // (fork::StagePlan; the same bits). PROBE_TOL sets
+    // the NLGS always in parts and the bands always on the threads, without
+    // the timed choices of session 23 (fork::StagePlan; the same bits).
+    // PROBE_TOL sets
     // the tolerance. A depth of "e" is the energy step every `interval`
     // sweeps instead of mixing ("e,4"); a leading "b" sweeps in the banded
     // order (the 2-thread layout) at any thread count ("be,5,0,1"), so that

@@ -141,10 +141,10 @@ impl Default for StagePlan {
 
 static PLANNED: AtomicBool = AtomicBool::new(true);
 
-/// Lets the worlds choose how their stages run by timing (true, the
-/// default) or keeps them in parts, the schedule before session 23: the
-/// same bits either way, an A/B switch for measuring the plan
-/// (`probe_nlgs`). Process-wide.
+/// Lets the worlds choose how their stages and sweeps run by timing (true,
+/// the default) or keeps the stages in parts and the bands on the threads,
+/// the schedule before session 23: the same bits either way, an A/B switch
+/// for measuring the plans (`probe_nlgs`). Process-wide.
 pub fn set_stage_plan(on: bool) {
     PLANNED.store(on, Ordering::Relaxed);
 }
