@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import errno
 import json
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +73,28 @@ def run_meta_or_none(run_dir: Path) -> dict[str, Any] | None:
     try:
         return read_run_meta(run_dir)
     except ValueError:
+        return None
+
+
+def run_meta_or_report(
+    run_dir: Path, on_damaged: Callable[[str], None] | None, stacklevel: int = 2
+) -> dict[str, Any] | None:
+    """run.json of a run a listing goes over, or None: without one (not
+    started, or killed while being made), or a damaged one, which is not
+    left out silently: ``on_damaged`` gets a line naming the file and the
+    damage (default: a ``UserWarning`` at ``stacklevel`` above the caller)."""
+    if not ((run_dir / "run.json").exists() or (run_dir / "run.json").is_symlink()):
+        return None
+    try:
+        return read_run_meta(run_dir)
+    except ValueError as e:
+        line = f"{e} (run {run_dir.name} left out)"
+        if on_damaged is None:
+            import warnings
+
+            warnings.warn(line, stacklevel=stacklevel + 1)
+        else:
+            on_damaged(line)
         return None
 
 

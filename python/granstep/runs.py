@@ -280,7 +280,7 @@ def _solver_json(solver: object) -> str:
     """``collapse(solver=)`` as the kernel's JSON: a mapping of plain values,
     each non-finite or non-JSON one named (the kernel's message was a JSON
     column, or a TypeError of json.dumps)."""
-    from granstep.config import _refuse_non_finite
+    from granstep.config import _refuse_non_finite, _refuse_non_json
 
     if not isinstance(solver, Mapping):
         raise ValueError(
@@ -288,14 +288,7 @@ def _solver_json(solver: object) -> str:
             "(a mapping of solver fields to values, e.g. {'relaxation': 1.4})"
         )
     _refuse_non_finite(solver, "solver.")
-    for key, value in solver.items():
-        try:
-            json.dumps(value, allow_nan=False)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"invalid value for `solver.{key}`: {value!r} "
-                "(a number, a string, a boolean or a list of them)"
-            ) from None
+    _refuse_non_json(solver, "solver.")
     return json.dumps(dict(solver), allow_nan=False)
 
 

@@ -39,7 +39,7 @@ import numpy as np
 import polars as pl
 
 from granstep import analysis
-from granstep._run_files import read_run_meta
+from granstep._run_files import run_meta_or_report
 from granstep._validate import OUT_DIR_HELP
 from granstep.analysis import write_parquet_atomic
 
@@ -503,7 +503,7 @@ def find_runs(
         else:
             # A sweep's runs: those without run.json were never finished; a
             # damaged one is named (as granstep.sweep.complete_collapses does).
-            metas = [(c, _meta_or_say(c, on_damaged)) for c in sorted(p.glob("runs/*"))]
+            metas = [(c, run_meta_or_report(c, on_damaged)) for c in sorted(p.glob("runs/*"))]
         for c, meta in metas:
             if (
                 isinstance(meta, dict)
@@ -512,23 +512,6 @@ def find_runs(
             ):
                 found.append(c)
     return found
-
-
-def _meta_or_say(run: Path, on_damaged: Callable[[str], None] | None) -> dict[str, Any] | None:
-    """run.json of a sweep's run, or None: without one, or (said) a damaged one."""
-    if not ((run / "run.json").exists() or (run / "run.json").is_symlink()):
-        return None
-    try:
-        return read_run_meta(run)
-    except ValueError as e:
-        line = f"{e} (run {run.name} left out)"
-        if on_damaged is None:
-            import warnings
-
-            warnings.warn(line, stacklevel=3)
-        else:
-            on_damaged(line)
-        return None
 
 
 def statement(rob: pl.DataFrame, ref_r_th: float = 0.2, what: str = "at t_80") -> str:

@@ -45,7 +45,12 @@ from typing import Any
 
 import polars as pl
 
-from granstep._run_files import read_parquet, read_run_meta, run_meta_or_none
+from granstep._run_files import (
+    read_parquet,
+    read_run_meta,
+    run_meta_or_none,
+    run_meta_or_report,
+)
 from granstep._validate import is_integer, is_number, is_seed
 from granstep.analysis import block_note, write_parquet_atomic
 from granstep.atomic import remove_stale_temps, write_text_atomic
@@ -1089,20 +1094,7 @@ def complete_collapses(out: PathLike, on_damaged: Callable[[str], None] | None =
         paths = sorted(p for p in (root / "runs").glob("*") if p.is_dir())
     found = []
     for p in paths:
-        meta_path = p / "run.json"
-        if not (meta_path.exists() or meta_path.is_symlink()):
-            continue
-        try:
-            meta = read_run_meta(p)
-        except ValueError as e:
-            line = f"{e} (run {p.name} left out)"
-            if on_damaged is None:
-                import warnings
-
-                warnings.warn(line, stacklevel=2)
-            else:
-                on_damaged(line)
-            continue
-        if meta.get("status") == "complete":
+        meta = run_meta_or_report(p, on_damaged)
+        if meta is not None and meta.get("status") == "complete":
             found.append(runs.open_run(p))
     return found

@@ -535,25 +535,19 @@ def _run_tasks(jobs: int, fn: Callable[..., Any], tasks: list[tuple[Any, ...]]) 
     order they finish in."""
     if jobs <= 1 or len(tasks) <= 1:
         return [fn(*task) for task in tasks]
-    import concurrent.futures as cf
-    import multiprocessing as mp
+    from granstep.sweep import LocalExecutor
 
-    from granstep.sweep import _die_with_parent
-
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
-    pool = cf.ProcessPoolExecutor(
-        max_workers=min(jobs, len(tasks)), mp_context=ctx, initializer=_die_with_parent
-    )
+    # The sweep's pool: workers die with this process, none left writing.
+    pool = LocalExecutor(min(jobs, len(tasks)))
     interrupted = False
     try:
-        futures = [pool.submit(fn, *task) for task in tasks]
+        futures = [pool.submit(f"task-{k}", fn, *task) for k, task in enumerate(tasks)]
         return [f.result() for f in futures]
     except BaseException:
         interrupted = True
         raise
     finally:
-        pool.shutdown(wait=True, cancel_futures=interrupted)
+        pool.close(cancel=interrupted)
 
 
 def _handler(args: argparse.Namespace) -> int:
