@@ -218,9 +218,9 @@ pub struct World {
     max_threads: Option<u32>,
     /// At more than one thread: the stages around the NLGS in parts or on
     /// the calling thread, whichever is faster here (the same bits).
+    /// (This step's choice is `nlgs.serial_setup`, which the solve's set-up
+    /// reads too.)
     stage_plan: fork::StagePlan,
-    /// This step's choice of `stage_plan`.
-    stages_serial: bool,
     /// At more than one thread: the bands swept by the threads or in turn
     /// on the calling thread (the same bits), whichever sweeps faster
     /// here. Its trial goes by pairs of steps, the stage plan's by single
@@ -302,7 +302,6 @@ impl World {
             mean_diameter,
             max_threads: None,
             stage_plan: fork::StagePlan::default(),
-            stages_serial: false,
             sweep_plan: fork::StagePlan::with_stride(2),
         }
     }
@@ -535,8 +534,7 @@ impl World {
         let executing = self.executing_threads()?;
         let start = Instant::now();
         self.keep_pool(executing);
-        self.stages_serial = self.nlgs.pool.is_some() && self.stage_plan.serial_now();
-        self.nlgs.serial_setup = self.stages_serial;
+        self.nlgs.serial_setup = self.nlgs.pool.is_some() && self.stage_plan.serial_now();
         self.nlgs.serial_sweeps = self.nlgs.pool.is_some() && self.sweep_plan.serial_now();
         integrator::predict(&self.state.bodies, &self.state.params, &mut self.scratch);
         self.detect_contacts();
@@ -587,7 +585,7 @@ impl World {
             bonds_broken: broken,
             detect_seconds: total - solve_seconds,
             solve_seconds,
-            stages_on_one_thread: self.stages_serial,
+            stages_on_one_thread: self.nlgs.serial_setup,
             sweeps_on_one_thread: self.nlgs.serial_sweeps,
         })
     }
@@ -603,7 +601,7 @@ impl World {
             .update(&s.pred_x, &s.pred_y, &b.radius, &b.fixed, p.alert_distance);
         // One part per thread, each a range of disks of near-equal
         // candidate pairs, inheriting from the whole of last step's store.
-        let pool = self.nlgs.pool.as_ref().filter(|_| !self.stages_serial);
+        let pool = self.nlgs.stage_pool();
         let k = fork::part_count(pool, b.len());
         let parts = &mut self.narrow_parts;
         parts.resize_with(k, NarrowPart::default);
@@ -710,7 +708,7 @@ impl World {
         let (cohesion, keep_distance, cohesion_range, restitution) =
             (p.cohesion, p.keep_distance, p.cohesion_range, p.restitution);
         let n = c.len();
-        let pool = nlgs.pool.as_ref().filter(|_| !self.stages_serial);
+        let pool = nlgs.pool.as_ref().filter(|_| !nlgs.serial_setup);
         let per = fork::part_len(pool, n);
         let slot_of_body = &nlgs.slot_of_body;
         let v_begin = &self.scratch.v_begin;
@@ -847,13 +845,6 @@ impl World {
         }
     }
 
-    /// The pool the stages around the NLGS split their parts on: none at
-    /// one thread, or when running them on the calling thread is faster
-    /// here ([`fork::StagePlan`]).
-    fn stage_pool(&self) -> Option<&rayon::ThreadPool> {
-        self.nlgs.pool.as_ref().filter(|_| !self.stages_serial)
-    }
-
     /// Whether the stages around the NLGS run on the calling thread alone
     /// at this world's threads, as the last timing of both ways found
     /// faster ([`fork::StagePlan`]; false at one thread).
@@ -924,7 +915,7 @@ impl World {
             (1, broken)
         };
         let c = &mut self.state.contacts;
-        let pool = nlgs.pool.as_ref().filter(|_| !self.stages_serial);
+        let pool = nlgs.pool.as_ref().filter(|_| !nlgs.serial_setup);
         let k = fork::part_count(pool, n);
         let add = |(c, b): (usize, usize), (ct, bt): (usize, usize)| (c + ct, b + bt);
         if k == 1 {
@@ -1005,7 +996,7 @@ impl World {
         };
         // In parts on the run's threads: a maximum is the same in any order.
         let n = c.len();
-        let pool = self.stage_pool();
+        let pool = self.nlgs.stage_pool();
         let mut worst = [0.0f64; 8];
         let per = n
             .div_ceil(fork::part_count(pool, n).min(worst.len()))

@@ -200,6 +200,13 @@ impl Nlgs {
         }
     }
 
+    /// The pool the stages around the sweeps split their parts on: none
+    /// at one thread, or when running them on the calling thread is faster
+    /// here (`serial_setup`, the world's [`crate::fork::StagePlan`]).
+    pub(crate) fn stage_pool(&self) -> Option<&rayon::ThreadPool> {
+        self.pool.as_ref().filter(|_| !self.serial_setup)
+    }
+
     /// Runs the NLGS loop on the solver bodies, from the rows' impulses
     /// (pushed to the bodies first, the warm start).
     pub fn solve(&mut self, s: &SolveSettings) -> SolveStats {
