@@ -196,6 +196,16 @@ mod imp4 {
         }
     }
 
+    /// [`F64x4::load_transposed`] as bare registers, for passes written
+    /// with the intrinsics themselves (the energy step's).
+    ///
+    /// # Safety
+    /// As for [`F64x4::load_transposed`].
+    #[inline(always)]
+    pub unsafe fn load_fields(p: [*const f64; 4]) -> [__m256d; 4] {
+        unsafe { transpose(p.map(|q| _mm256_loadu_pd(q))) }
+    }
+
     impl F64x4 {
         /// Four records of four `f64` (at `p[l]`, lane l) as four vectors of
         /// their fields: `out[f]` holds field `f` of each record.
@@ -204,10 +214,7 @@ mod imp4 {
         /// AVX must be available; each `p[l]` valid for reading 4 `f64`.
         #[inline(always)]
         pub unsafe fn load_transposed(p: [*const f64; 4]) -> [Self; 4] {
-            unsafe {
-                let r = p.map(|q| _mm256_loadu_pd(q));
-                transpose(r).map(F64x4)
-            }
+            unsafe { load_fields(p).map(F64x4) }
         }
 
         /// The inverse of [`F64x4::load_transposed`]: field f of record l
@@ -266,7 +273,7 @@ mod imp4 {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub use imp4::F64x4;
+pub use imp4::{load_fields, F64x4};
 
 #[cfg(not(target_arch = "x86_64"))]
 mod imp {

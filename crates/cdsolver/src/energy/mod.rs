@@ -47,6 +47,9 @@
 use crate::nlgs::SolverBody;
 use crate::params::FrictionCone;
 
+#[cfg(target_arch = "x86_64")]
+mod avx;
+
 /// The impulses and body velocities after one sweep.
 #[derive(Default)]
 struct Snapshot {
@@ -89,23 +92,52 @@ const MAX_COEFFICIENT: f64 = 100.0;
 /// Independent partial sums of the step's passes (see [`sum_lanes`]).
 const LANES: usize = 4;
 
-/// Item k of `0..n` into lane k % LANES, in steps of LANES so that each
-/// lane stays in registers.
+/// Item k of `from..n` (`from` a multiple of LANES) into lane k % LANES,
+/// in steps of LANES so that each lane stays in registers.
 #[inline(always)]
 fn in_lanes<const F: usize>(
+    from: usize,
     n: usize,
     lanes: &mut [[f64; F]; LANES],
     mut item: impl FnMut(&mut [f64; F], usize),
 ) {
+    debug_assert!(from.is_multiple_of(LANES) && from <= n);
     let whole = n - n % LANES;
-    for k0 in (0..whole).step_by(LANES) {
+    for k0 in (from..whole).step_by(LANES) {
         for (l, lane) in lanes.iter_mut().enumerate() {
             item(lane, k0 + l);
         }
     }
-    for (lane, k) in lanes.iter_mut().zip(whole..n) {
+    for (lane, k) in lanes.iter_mut().zip(whole.max(from)..n) {
         item(lane, k);
     }
+}
+
+/// Whether this thread must take the scalar passes (a test's switch).
+#[cfg(not(test))]
+#[inline(always)]
+fn scalar_here() -> bool {
+    false
+}
+#[cfg(test)]
+use tests::scalar_here;
+
+/// `$avx` (an unsafe call into [`avx`]) where the processor has AVX and
+/// four-row updates are on ([`crate::nlgs::four_row_updates`]), `$scalar`
+/// otherwise: the same bits either way.
+macro_rules! avx_or {
+    ($avx:expr, $scalar:expr) => {{
+        #[cfg(target_arch = "x86_64")]
+        let value = if crate::nlgs::four_row_updates() && !scalar_here() {
+            // SAFETY: AVX is available.
+            unsafe { $avx }
+        } else {
+            $scalar
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let value = $scalar;
+        value
+    }};
 }
 
 /// The lanes' partial sums, added in one fixed order.
@@ -401,7 +433,8 @@ impl StepPass {
             lane[3] += dot(d0, vel);
             lane[4] += dot(d1, vel);
         };
-        in_lanes(m, &mut lanes, body);
+        let from = avx_or!(avx::body_lanes(bodies, b, a, &mut lanes), 0);
+        in_lanes(from, m, &mut lanes, body);
         let t = sum_lanes(&lanes);
         let (g, h) = (&mut sums.g, &mut sums.h);
         g[0][0] += t[0];
@@ -455,7 +488,11 @@ impl StepPass {
             lane[2] = lane[2].max(rn[k].abs()).max(rt[k].abs());
             lane[3] = lane[3].max(dn[0].abs()).max((rt[k] - b_rt[k]).abs());
         };
-        in_lanes(n, &mut lanes, row);
+        let from = avx_or!(
+            avx::row_lanes([rn, rt], [b_rn, b_rt], a_rn, rows.shift_n, &mut lanes),
+            0
+        );
+        in_lanes(from, n, &mut lanes, row);
         let t = sum_lanes(&lanes);
         sums.h[0] += t[0];
         sums.h[1] += t[1];
@@ -477,7 +514,14 @@ impl StepPass {
         // sliding rows lie at random), then those rows one by one.
         for first in (0..n).step_by(64) {
             let block = first..(first + 64).min(n);
-            let mut mask = block.fold(0u64, |m, k| m | (sliding(k) as u64) << (k - first));
+            let mut mask = if block.len() == 64 {
+                avx_or!(
+                    avx::sliding_block(rn, rt, rows.cohesion, friction, cone, first),
+                    block.fold(0u64, |m, k| m | (sliding(k) as u64) << (k - first))
+                )
+            } else {
+                block.fold(0u64, |m, k| m | (sliding(k) as u64) << (k - first))
+            };
             while mask != 0 {
                 let k = first + mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -514,7 +558,9 @@ impl StepPass {
             )
         };
         for ((r, rb), ra) in [rn, rt].into_iter().zip(newer).zip(older) {
-            for ((x, &xb), &xa) in r.iter_mut().zip(rb).zip(ra) {
+            let from = avx_or!(avx::update_lanes(c, r, rb, ra), 0);
+            let rest = r[from..].iter_mut().zip(&rb[from..]).zip(&ra[from..]);
+            for ((x, &xb), &xa) in rest {
                 *x += c[0] * (*x - xb) + c[1] * (xb - xa);
             }
         }
@@ -529,10 +575,198 @@ impl StepPass {
         let m = bodies.len();
         assert!(lo + m <= self.n_bodies);
         let (a, b) = unsafe { (part(self.older.2, lo, m), part(self.newer.2, lo, m)) };
+        if avx_or!(
+            {
+                avx::update_body_lanes(c, bodies, b, a);
+                true
+            },
+            false
+        ) {
+            return;
+        }
         for ((v, vb), va) in bodies.iter_mut().zip(b).zip(a) {
             v.vx += c[0] * (v.vx - vb.vx) + c[1] * (vb.vx - va.vx);
             v.vy += c[0] * (v.vy - vb.vy) + c[1] * (vb.vy - va.vy);
             v.rim += c[0] * (v.rim - vb.rim) + c[1] * (vb.rim - va.rim);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+
+    thread_local! {
+        /// The scalar passes on this test's thread alone (the process-wide
+        /// switch would reach the tests running beside it).
+        static SCALAR: Cell<bool> = const { Cell::new(false) };
+    }
+
+    pub(super) fn scalar_here() -> bool {
+        SCALAR.with(Cell::get)
+    }
+
+    /// A solve's state after a few sweeps, made up: `n` rows on `m` body
+    /// slots (every seventh immovable), a third of the pressed rows on
+    /// their cone, some rows open, some at -0.
+    /// bi, bj, nx, ny, shift_n, cohesion.
+    type Rows = (Vec<u32>, Vec<u32>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
+
+    struct Made {
+        rows: Rows,
+        states: [(Vec<f64>, Vec<f64>, Vec<SolverBody>); 3],
+    }
+
+    fn made(n: usize, m: usize, seed: u64) -> Made {
+        let mut x = seed;
+        let mut next = move || {
+            // xorshift64*: reproducible, no dependency.
+            x ^= x >> 12;
+            x ^= x << 25;
+            x ^= x >> 27;
+            (x.wrapping_mul(0x2545F4914F6CDD1D) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut bi = Vec::new();
+        let mut bj = Vec::new();
+        let (mut nx, mut ny, mut shift, mut cohesion) = (vec![], vec![], vec![], vec![]);
+        for k in 0..n {
+            let i = (next() * m as f64) as u32 % m as u32;
+            bi.push(i);
+            bj.push((i + 1 + (next() * (m - 1) as f64) as u32) % m as u32);
+            let a = next() * std::f64::consts::TAU;
+            nx.push(a.cos());
+            ny.push(a.sin());
+            shift.push(if k % 5 == 0 { 0.0 } else { next() - 0.5 });
+            cohesion.push(if k % 3 == 0 { 0.0 } else { 0.2 * next() });
+        }
+        let mut state = |scale: f64| {
+            let mut rn = Vec::new();
+            let mut rt = Vec::new();
+            for k in 0..n {
+                let r = match k % 11 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    2 => -0.1 * next(),
+                    _ => scale * next(),
+                };
+                rn.push(r);
+                // On the cone of friction 0.5 for a third of the rows.
+                rt.push(if k % 3 == 1 {
+                    0.5 * r
+                } else {
+                    (next() - 0.5) * r
+                });
+            }
+            let bodies = (0..m)
+                .map(|k| SolverBody {
+                    vx: scale * (next() - 0.5),
+                    vy: scale * (next() - 0.5),
+                    rim: scale * (next() - 0.5),
+                    inv_mass: if k % 7 == 3 { 0.0 } else { 1.0 + next() },
+                })
+                .collect::<Vec<_>>();
+            (rn, rt, bodies)
+        };
+        let states = [state(1.0), state(1.1), state(1.25)];
+        Made {
+            rows: (bi, bj, nx, ny, shift, cohesion),
+            states,
+        }
+    }
+
+    /// The sums and the moved state of one energy step on `made`.
+    fn step_on(made: &Made, cone: FrictionCone, scalar: bool) -> (String, Made) {
+        SCALAR.with(|s| s.set(scalar));
+        let (bi, bj, nx, ny, shift_n, cohesion) = &made.rows;
+        let rows = StepRows {
+            bi,
+            bj,
+            nx,
+            ny,
+            shift_n,
+            cohesion,
+        };
+        let [older, newer, now] = &made.states;
+        let mut energy = EnergyStep::default();
+        energy.keep(Slot::Older, &older.0, &older.1, &older.2);
+        energy.keep(Slot::Newer, &newer.0, &newer.1, &newer.2);
+        let (mut rn, mut rt, mut bodies) = now.clone();
+        let pass = energy.pass(rn.len(), bodies.len());
+        let mut sums = StepSums::default();
+        // SAFETY: this thread's own states.
+        unsafe {
+            pass.body_sums(&bodies, 0, &mut sums);
+            pass.row_sums(&rows, &rn, &rt, 0, &bodies, 0.5, cone, &mut sums);
+        }
+        energy.step(&rows, &mut rn, &mut rt, &mut bodies, 0.5, cone);
+        SCALAR.with(|s| s.set(false));
+        let moved = Made {
+            rows: made.rows.clone(),
+            states: [older.clone(), newer.clone(), (rn, rt, bodies)],
+        };
+        (format!("{sums:?}"), moved)
+    }
+
+    fn bits(made: &Made) -> Vec<u64> {
+        let (rn, rt, bodies) = &made.states[2];
+        let body = bodies.iter().flat_map(|b| [b.vx, b.vy, b.rim, b.inv_mass]);
+        rn.iter()
+            .chain(rt)
+            .copied()
+            .chain(body)
+            .map(f64::to_bits)
+            .collect()
+    }
+
+    #[test]
+    fn the_passes_in_four_lanes_give_the_scalar_bits() {
+        if !crate::nlgs::four_row_updates() {
+            eprintln!("no AVX here: only the scalar passes run");
+        }
+        // Row and body counts off and on the lanes' and the blocks' sizes.
+        for (n, m) in [(1003, 257), (1024, 256), (61, 9), (3, 2)] {
+            for cone in [FrictionCone::Shifted, FrictionCone::Unshifted] {
+                let made = made(n, m, 7 + n as u64);
+                let (sums, scalar) = step_on(&made, cone, true);
+                let (sums4, lanes) = step_on(&made, cone, false);
+                assert_eq!(sums, sums4, "n = {n}, m = {m}, {cone:?}");
+                assert_eq!(bits(&scalar), bits(&lanes), "n = {n}, m = {m}, {cone:?}");
+                // The step moved the state, so the comparison compared
+                // something.
+                assert_ne!(bits(&scalar), bits(&made), "n = {n}, {cone:?}: no step");
+            }
+        }
+    }
+
+    #[test]
+    fn the_sliding_rows_are_found_alike() {
+        // Both kinds of rows in every block, so the mask is not all ones
+        // or all zeros, and the two tests agree row by row.
+        let made = made(640, 100, 3);
+        let (rn, rt, _) = &made.states[2];
+        let cohesion = &made.rows.5;
+        for cone in [FrictionCone::Shifted, FrictionCone::Unshifted] {
+            for first in (0..640).step_by(64) {
+                let scalar = (first..first + 64).fold(0u64, |mask, k| {
+                    let bound = match cone {
+                        FrictionCone::Shifted => 0.5 * rn[k],
+                        FrictionCone::Unshifted => 0.5 * (rn[k] - cohesion[k]).max(0.0),
+                    };
+                    let sliding = (rn[k] > 0.0) & (rt[k].abs() >= bound * (1.0 - 1e-12));
+                    mask | (sliding as u64) << (k - first)
+                });
+                assert!(
+                    scalar != 0 && scalar != u64::MAX,
+                    "block {first}: {scalar:x}"
+                );
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx") {
+                    // SAFETY: AVX is available.
+                    let lanes = unsafe { avx::sliding_block(rn, rt, cohesion, 0.5, cone, first) };
+                    assert_eq!(lanes, scalar, "block {first}, {cone:?}");
+                }
+            }
         }
     }
 }
