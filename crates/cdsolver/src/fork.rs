@@ -99,6 +99,15 @@ pub const STAGE_TRIAL_STEPS: usize = 8;
 /// Steps between two trials of [`StagePlan`]: a host's speed and the
 /// cores' distance change within minutes (BENCHMARKS.md, sessions 9-23).
 pub const STAGE_RETRY_STEPS: u64 = 2000;
+/// A plan tries again before [`STAGE_RETRY_STEPS`] once this many steps in
+/// a row took more than [`WATCH_FACTOR`] times its way's trial median: a
+/// second process that takes a core makes the band threads wait for each
+/// other's time slices, and two threads that spin for their partner then
+/// run 1.6x slower than they do with a short spin (session 24), several
+/// times slower than one thread.
+pub const WATCH_STEPS: u32 = 8;
+/// See [`WATCH_STEPS`].
+pub const WATCH_FACTOR: f64 = 2.0;
 
 /// Whether the stages around the NLGS run in parts on the pool or all on
 /// the calling thread, chosen by timing both: where the two cores are far
@@ -110,7 +119,8 @@ pub const STAGE_RETRY_STEPS: u64 = 2000;
 ///
 /// A trial alternates the two over [`STAGE_TRIAL_STEPS`] steps each and
 /// keeps the one of the lower median; a trial is made again every
-/// [`STAGE_RETRY_STEPS`] steps. No allocation.
+/// [`STAGE_RETRY_STEPS`] steps, or sooner when the way kept slows down
+/// ([`WATCH_STEPS`]). No allocation.
 #[derive(Debug, Clone)]
 pub struct StagePlan {
     /// The choice outside the trials: the calling thread alone.
@@ -125,6 +135,10 @@ pub struct StagePlan {
     tried: usize,
     /// Steps since the last trial ended.
     since: u64,
+    /// The trial median of the way kept.
+    kept: f64,
+    /// Steps in a row since then slower than [`WATCH_FACTOR`] times `kept`.
+    slow: u32,
 }
 
 impl Default for StagePlan {
@@ -135,6 +149,8 @@ impl Default for StagePlan {
             trial: [0.0; 2 * STAGE_TRIAL_STEPS],
             tried: 0,
             since: 0,
+            kept: f64::INFINITY,
+            slow: 0,
         }
     }
 }
@@ -197,12 +213,19 @@ impl StagePlan {
                     v.sort_unstable_by(f64::total_cmp);
                     0.5 * (v[STAGE_TRIAL_STEPS / 2 - 1] + v[STAGE_TRIAL_STEPS / 2])
                 };
-                self.serial = median(true) < median(false);
-                self.since = 0;
+                let (serial, parted) = (median(true), median(false));
+                self.serial = serial < parted;
+                self.kept = serial.min(parted);
+                (self.since, self.slow) = (0, 0);
             }
         } else {
             self.since += 1;
-            if self.since >= STAGE_RETRY_STEPS {
+            self.slow = if seconds > WATCH_FACTOR * self.kept {
+                self.slow + 1
+            } else {
+                0
+            };
+            if self.since >= STAGE_RETRY_STEPS || self.slow >= WATCH_STEPS {
                 self.tried = 0;
             }
         }
@@ -324,6 +347,49 @@ mod tests {
         // A new trial, where the parts are the faster now.
         trial(&mut plan, 0.6e-3, 0.9e-3);
         assert!(!plan.serial() && !plan.serial_now());
+    }
+
+    /// A way kept that turns slow (another process took a core) is tried
+    /// again after `WATCH_STEPS` slow steps in a row, not at the retry
+    /// interval; slow steps with a normal one between them do not count.
+    #[test]
+    fn a_plan_tries_again_when_its_way_slows_down() {
+        let mut plan = StagePlan::default();
+        for k in 0..2 * STAGE_TRIAL_STEPS {
+            plan.record(if k % 2 == 1 { 2.0 } else { 1.0 });
+        }
+        assert!(!plan.serial());
+        // Bursts, each shorter than the watch: no trial.
+        for _ in 0..10 {
+            for _ in 0..WATCH_STEPS - 1 {
+                plan.record(5.0);
+            }
+            plan.record(1.0);
+        }
+        assert_eq!(plan.tried, 2 * STAGE_TRIAL_STEPS, "a trial on bursts");
+        // Slower by less than the factor for long: no trial.
+        for _ in 0..100 {
+            plan.record(0.99 * WATCH_FACTOR);
+        }
+        assert_eq!(
+            plan.tried,
+            2 * STAGE_TRIAL_STEPS,
+            "a trial on a slower host"
+        );
+        for k in 0..WATCH_STEPS {
+            assert_eq!(
+                plan.tried,
+                2 * STAGE_TRIAL_STEPS,
+                "a trial after {k} slow steps"
+            );
+            plan.record(5.0);
+        }
+        // A new trial, at once: the threads are now the slower way.
+        assert_eq!(plan.tried, 0);
+        for k in 0..2 * STAGE_TRIAL_STEPS {
+            plan.record(if k % 2 == 1 { 2.0 } else { 5.0 });
+        }
+        assert!(plan.serial());
     }
 
     /// A plan of stride 2 goes two steps each way, and judges each way by

@@ -5,14 +5,20 @@
 
 use super::*;
 
-/// How long a band thread spins at a barrier before it sleeps. Waits are
-/// a few microseconds when every thread has its core; oversubscribed, a
-/// longer spin holds the core the awaited thread needs: two 2-thread runs
-/// side by side on 2 cores took 240 ms per collapse step each with 20,000
-/// spins then yields, 29.5 ms with a 10 us spin then sleep (27.4 ms at
-/// 5 us, 48.8 at 50 us); alone, 13.2-13.4 ms at any of these.
+/// How long a band thread spins at a barrier before it sleeps. Where the
+/// two cores are far apart (session 24: a round trip of 110-130 ns), a
+/// quarter of the waits of a 2-thread collapse step outlast a 10 us spin
+/// and sleep, and each sleeper's wake-up (20-130 us) makes its partner
+/// wait in turn: with 10 us, 1.07-1.11x over one thread on the banded
+/// order; 30 us 1.26-1.33x, 50 us 1.33-1.37x, 100 us 1.37-1.40x, 200 us
+/// 1.32-1.37x (in lockstep, three rounds; BENCHMARKS.md, "Session 24").
+/// Oversubscribed, a longer spin holds the core the awaited thread needs
+/// (two 2-thread runs side by side, the sweeps always on the threads:
+/// 8.2 ms per step at 10 us, 13.3 at 50, 36 at 200); the sweep plan then
+/// sweeps the bands in turn (no waits at all), and tries again as soon as
+/// its way turns slow ([`crate::fork::WATCH_STEPS`]).
 pub(super) const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(SPIN_US);
-pub(super) const SPIN_US: u64 = 10;
+pub(super) const SPIN_US: u64 = 50;
 
 /// Threads waiting for a condition that another thread makes true: they
 /// spin [`SPIN_LIMIT`], then sleep until woken (the waits of
