@@ -126,7 +126,7 @@ pub struct Parameters {
     /// The energy step instead of Anderson mixing: every `energy_interval`
     /// sweeps the impulses move along the last two sweeps' increments by
     /// the combination that makes the contact velocities orthogonal to
-    /// them (see `energy.rs`). 0 turns it off; otherwise at least 2, and
+    /// them (see `energy/`). 0 turns it off; otherwise at least 2, and
     /// `anderson_depth` must be 0 (one acceleration at a time). Default 5:
     /// against mixing, 38 % fewer sweeps over the study's collapses and
     /// 1.22x less time (session 14), the deposits as many steps to rest

@@ -1,5 +1,5 @@
 //! The accelerations of the NLGS: Anderson mixing (`anderson.rs`, on by
-//! default) and the energy step (`energy.rs`). Each keeps the momentum
+//! default) and the energy step (`energy/`). Each keeps the momentum
 //! balance of every grain exactly, converges to the same tolerance in
 //! fewer sweeps, stays near the plain solve's answer, and is bit-identical
 //! for a fixed thread count whatever the number of threads executing it;
