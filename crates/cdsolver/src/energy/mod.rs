@@ -114,12 +114,12 @@ fn in_lanes<const F: usize>(
 }
 
 /// Whether this thread must take the scalar passes (a test's switch).
-#[cfg(not(test))]
+#[cfg(all(not(test), target_arch = "x86_64"))]
 #[inline(always)]
 fn scalar_here() -> bool {
     false
 }
-#[cfg(test)]
+#[cfg(all(test, target_arch = "x86_64"))]
 use tests::scalar_here;
 
 /// `$avx` (an unsafe call into [`avx`]) where the processor has AVX and
@@ -603,6 +603,7 @@ mod tests {
         static SCALAR: Cell<bool> = const { Cell::new(false) };
     }
 
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     pub(super) fn scalar_here() -> bool {
         SCALAR.with(Cell::get)
     }
