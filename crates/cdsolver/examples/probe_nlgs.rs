@@ -78,7 +78,9 @@ fn main() {
     // can run in lockstep too, a fifth 0 to update rows two at a time, not
     // four, a sixth 0 to run the stages around the NLGS on one thread
     // (both the same bits), a seventh 0 for mixings that give up at their
-    // first stall (the rule before session 10: other bits), an eighth 0 for
+    // first stall (the rule before session 10: other bits) or 3 for forks
+    // that let rayon's threads sleep (fork::set_warm_forks, the schedule
+    // before session 24: the same bits), an eighth 0 for
     // parallel sweeps that meet at a barrier after each phase (the schedule
     // before session 15: the same bits), a ninth 0 for the stages around
     // the NLGS always in parts and the bands always on the threads, without
@@ -192,6 +194,7 @@ fn main() {
                     cdsolver::anderson::set_give_up_at_first_stall(settings[si].6 == 0);
                     cdsolver::nlgs::set_two_barriers_per_sweep(!settings[si].8);
                     cdsolver::fork::set_stage_plan(settings[si].9);
+                    cdsolver::fork::set_warm_forks(settings[si].6 != 3);
                     let t0 = Instant::now();
                     for _ in 0..chunk {
                         let (r, _) = run.step().unwrap();
@@ -229,10 +232,10 @@ fn main() {
                 } else {
                     check + " stages in parts"
                 };
-                let check = if rule == 0 {
-                    check + " giving up at the first stall"
-                } else {
-                    check
+                let check = match rule {
+                    0 => check + " giving up at the first stall",
+                    3 => check + " sleepy forks",
+                    _ => check,
                 };
                 // A fingerprint of the final positions' bits (FNV-1a), to
                 // check that a change keeps the answer bit for bit.

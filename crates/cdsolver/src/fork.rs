@@ -8,8 +8,100 @@
 //! order, so the results are the same bits for any number of parts: the
 //! thread count of these stages never changes a result (tested through
 //! the thread cap in `tests/parallel_nlgs.rs`, and below).
+//!
+//! A fork is cheap only while the pool's threads are awake: after each
+//! one they spin until the next (at most [`WARM`]), and the calling
+//! thread spins for the other parts before the scope can put it to sleep
+//! (at most [`AWAIT`]); the banded solve (`nlgs/parallel.rs`) forks the
+//! same way. The plans ([`StagePlan`]) choose by timing whether a step
+//! forks at all.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+/// How long a pool's threads stay awake, spinning, after a fork (see
+/// `keep_warm`).
+pub const WARM: Duration = Duration::from_micros(200);
+
+/// How long the calling thread spins for the other parts of a fork before
+/// it lets the scope put it to sleep (see `await_parts`).
+pub const AWAIT: Duration = Duration::from_micros(50);
+
+static WARM_FORKS: AtomicBool = AtomicBool::new(true);
+
+/// Keeps the pool's threads awake between forks and the calling thread
+/// spinning for the parts (true, the default; `keep_warm`,
+/// `await_parts`) or lets rayon put them to sleep, as before session 24:
+/// the same bits either way, an A/B switch for measuring it
+/// (`probe_nlgs`). Process-wide.
+pub fn set_warm_forks(on: bool) {
+    WARM_FORKS.store(on, Ordering::Relaxed);
+}
+
+/// Forks begun in this process: a warm pool thread spins until the next.
+static FORKS: AtomicU64 = AtomicU64::new(0);
+
+/// Marks the start of a fork: the pool threads kept warm by the last one
+/// let go of their spin and take the new tasks at once.
+pub(crate) fn begin_fork() {
+    FORKS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Keeps every thread of `pool` awake for [`WARM`] after a fork, or until
+/// the next fork begins. A rayon thread without work falls asleep within
+/// tens of microseconds, and waking it took 33-40 us on session 24's
+/// machine (a fork-join of nothing: 1.3 us with the thread awake, 33-40 us
+/// after 50-300 us without a fork), while the serial work between two
+/// forks of a step is mostly under 200 us: a 2-thread step forks up to
+/// eight times. The spin gives up the core after [`WARM`]; a machine
+/// short of cores makes the plans choose the ways that do not fork.
+pub(crate) fn keep_warm(pool: &rayon::ThreadPool) {
+    if !WARM_FORKS.load(Ordering::Relaxed) {
+        return;
+    }
+    let fork = FORKS.load(Ordering::Relaxed);
+    pool.spawn_broadcast(move |_| {
+        let start = Instant::now();
+        let mut spins = 0u32;
+        while FORKS.load(Ordering::Relaxed) == fork {
+            spins += 1;
+            if spins.is_multiple_of(64) && start.elapsed() > WARM {
+                break;
+            }
+            std::hint::spin_loop();
+        }
+    });
+}
+
+/// Counts a part of a fork out of its `pending` when dropped: at the end of
+/// the part, or when it unwinds from a panic (which the scope then
+/// carries to the caller).
+pub(crate) struct PartDone<'a>(pub(crate) &'a AtomicUsize);
+
+impl Drop for PartDone<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Release);
+    }
+}
+
+/// Spins until `pending` (the other parts still running) is 0, at most
+/// [`AWAIT`]: the calling thread of an in-place scope that reaches its end
+/// before the pool's parts sleeps on a latch, and its wake-up cost 20-35
+/// us on session 24's machine.
+pub(crate) fn await_parts(pending: &AtomicUsize) {
+    if !WARM_FORKS.load(Ordering::Relaxed) {
+        return;
+    }
+    let start = Instant::now();
+    let mut spins = 0u32;
+    while pending.load(Ordering::Acquire) != 0 {
+        spins += 1;
+        if spins.is_multiple_of(64) && start.elapsed() > AWAIT {
+            return;
+        }
+        std::hint::spin_loop();
+    }
+}
 
 /// Runs `work(t, part)` for every part `t` of `parts`, the last on the
 /// calling thread and the others on the pool's threads (one task each),
@@ -30,6 +122,8 @@ where
     match pool {
         Some(pool) if PARTED.load(Ordering::Relaxed) => {
             let work = &work;
+            let pending = &AtomicUsize::new(0);
+            begin_fork();
             // The caller takes the last part (an in-place scope: it does not
             // sleep while the pool works, see nlgs::solve_parallel): that is
             // the part a join copies, then in the caller's cache.
@@ -37,11 +131,17 @@ where
                 while let Some((t, part)) = parts.next() {
                     if parts.peek().is_none() {
                         work(t, part);
+                        await_parts(pending);
                     } else {
-                        scope.spawn(move |_| work(t, part));
+                        pending.fetch_add(1, Ordering::Relaxed);
+                        scope.spawn(move |_| {
+                            let _done = PartDone(pending);
+                            work(t, part);
+                        });
                     }
                 }
             });
+            keep_warm(pool);
         }
         _ => {
             for (t, part) in parts {
@@ -402,6 +502,42 @@ mod tests {
             plan.record(if plan.serial_now() { 2.0 } else { 1.0 });
         }
         assert!(!plan.serial() && !plan.serial_now());
+    }
+
+    /// A pool kept warm lets its threads go at the next fork (which runs
+    /// every part) or after its window (the pool takes other work), and a
+    /// part that panics reaches the caller without the caller waiting for
+    /// it for ever.
+    #[test]
+    fn a_warm_pool_lets_go_and_a_panicking_part_is_not_awaited() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for _ in 0..50 {
+            keep_warm(&pool);
+            let hits: Vec<AtomicUsize> = (0..3).map(|_| AtomicUsize::new(0)).collect();
+            for_each_part(Some(&pool), hits.iter(), |_, h| {
+                h.fetch_add(1, Ordering::Relaxed);
+            });
+            assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
+        }
+        keep_warm(&pool);
+        std::thread::sleep(2 * WARM);
+        assert_eq!(pool.install(|| 7), 7, "the warm spin never ended");
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            for_each_part(Some(&pool), 0..3, |t, _| {
+                if t == 0 {
+                    panic!("a part fails");
+                }
+            });
+        }));
+        assert!(caught.is_err(), "the part's panic reaches the caller");
+        let pending = AtomicUsize::new(1);
+        {
+            let _done = PartDone(&pending);
+        }
+        assert_eq!(pending.load(Ordering::Relaxed), 0);
     }
 
     #[test]

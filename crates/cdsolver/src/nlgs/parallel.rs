@@ -609,12 +609,22 @@ pub(super) fn solve_parallel(
             *result.lock().unwrap() = stats;
         }
     };
+    // The pool's threads were kept awake by the last stage's fork, and
+    // thread 0 waits for them to return before the scope's latch would put
+    // it to sleep (crate::fork::keep_warm, await_parts).
+    let pending = AtomicUsize::new(threads - 1);
+    crate::fork::begin_fork();
     pool.in_place_scope(|scope| {
         for t in 1..threads {
-            let worker = &worker;
-            scope.spawn(move |_| worker(t));
+            let (worker, pending) = (&worker, &pending);
+            scope.spawn(move |_| {
+                let _done = crate::fork::PartDone(pending);
+                worker(t)
+            });
         }
         worker(0);
+        crate::fork::await_parts(&pending);
     });
+    crate::fork::keep_warm(pool);
     result.into_inner().unwrap()
 }
