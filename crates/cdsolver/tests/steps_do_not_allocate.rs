@@ -3,9 +3,10 @@
 //! per step"). Counted by a global allocator, so this file holds one test.
 //!
 //! At two threads and more, rayon boxes each task it is given (`Scope::spawn`,
-//! about eight small allocations a step at reference size) and the parallel
-//! solve its per-band sums (two) and its threads' progress counters (one):
-//! not counted here.
+//! about eight small allocations a step at reference size, and as many
+//! broadcast tasks that keep the pool awake, `fork::keep_warm`) and the
+//! parallel solve its per-band sums (two) and its threads' progress
+//! counters (one): not counted here.
 
 use cdsolver::scenario::{CollapseRun, DepositRun, StepConfig};
 use cdsolver::{BroadPhaseKind, World};
