@@ -123,6 +123,7 @@ where
         Some(pool) if PARTED.load(Ordering::Relaxed) => {
             let work = &work;
             let pending = &AtomicUsize::new(0);
+            let mut spawned = false;
             begin_fork();
             // The caller takes the last part (an in-place scope: it does not
             // sleep while the pool works, see nlgs::solve_parallel): that is
@@ -134,6 +135,7 @@ where
                         await_parts(pending);
                     } else {
                         pending.fetch_add(1, Ordering::Relaxed);
+                        spawned = true;
                         scope.spawn(move |_| {
                             let _done = PartDone(pending);
                             work(t, part);
@@ -141,7 +143,10 @@ where
                     }
                 }
             });
-            keep_warm(pool);
+            // A stage too small for parts of its own woke no thread.
+            if spawned {
+                keep_warm(pool);
+            }
         }
         _ => {
             for (t, part) in parts {
