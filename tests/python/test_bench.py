@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import statistics
 from pathlib import Path
 
@@ -329,6 +330,25 @@ def test_the_round_trip_probe_names_a_bad_count(bad: object) -> None:
         ValueError, match=r"invalid value for `round_trips`: .* \(an integer from 1"
     ):
         _core.core_round_trip_ns(bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2**32, True, 1.5, "20"])
+def test_the_fork_join_probe_names_a_bad_count(bad: object) -> None:
+    from granstep import _core
+
+    with pytest.raises(ValueError, match=r"invalid value for `samples`: .* \(an integer from 1"):
+        _core.fork_join_us(bad)  # type: ignore[arg-type]
+
+
+def test_the_fork_join_probe_times_both_ways() -> None:
+    from granstep import _core
+
+    cost = _core.fork_join_us(10)
+    if (os.cpu_count() or 1) < 2:
+        assert cost is None
+        return
+    assert cost is not None and set(cost) == {"asleep_us", "warm_us"}
+    assert all(0.0 < v < 1e6 for v in cost.values()), cost
 
 
 def test_only_the_sections_asked_for_run_and_print(tmp_path: Path) -> None:

@@ -56,9 +56,13 @@ pub(crate) fn begin_fork() {
 /// eight times. The spin gives up the core after [`WARM`]; a machine
 /// short of cores makes the plans choose the ways that do not fork.
 pub(crate) fn keep_warm(pool: &rayon::ThreadPool) {
-    if !WARM_FORKS.load(Ordering::Relaxed) {
-        return;
+    if WARM_FORKS.load(Ordering::Relaxed) {
+        spin_until_next_fork(pool);
     }
+}
+
+/// [`keep_warm`]'s broadcast task, whatever the switch.
+fn spin_until_next_fork(pool: &rayon::ThreadPool) {
     let fork = FORKS.load(Ordering::Relaxed);
     pool.spawn_broadcast(move |_| {
         let start = Instant::now();
@@ -89,9 +93,13 @@ impl Drop for PartDone<'_> {
 /// before the pool's parts sleeps on a latch, and its wake-up cost 20-35
 /// us on session 24's machine.
 pub(crate) fn await_parts(pending: &AtomicUsize) {
-    if !WARM_FORKS.load(Ordering::Relaxed) {
-        return;
+    if WARM_FORKS.load(Ordering::Relaxed) {
+        await_any(pending);
     }
+}
+
+/// [`await_parts`]' spin, whatever the switch.
+fn await_any(pending: &AtomicUsize) {
     let start = Instant::now();
     let mut spins = 0u32;
     while pending.load(Ordering::Acquire) != 0 {
@@ -337,6 +345,63 @@ impl StagePlan {
     }
 }
 
+/// What a fork-join of nothing on a pool of one thread costs here, in
+/// microseconds: the median of `samples` after 300 us without a fork (the
+/// pool's thread asleep, as rayon leaves it), and the median with the
+/// thread kept awake as the stages' forks keep it (`keep_warm`, 100 us
+/// apart). 40 and 1.3 us on session 24's machine: what each of a
+/// 2-thread step's forks cost there before and after. `None` with fewer
+/// than two cores or no samples.
+pub fn fork_join_us(samples: u32) -> Option<ForkJoinCost> {
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) < 2 || samples == 0 {
+        return None;
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .ok()?;
+    let busy = |us: u64| {
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_micros(us) {
+            std::hint::spin_loop();
+        }
+    };
+    let median = |warm: bool| {
+        let mut times: Vec<f64> = (0..samples)
+            .map(|_| {
+                busy(if warm { 100 } else { 300 });
+                let start = Instant::now();
+                let pending = &AtomicUsize::new(1);
+                begin_fork();
+                pool.in_place_scope(|scope| {
+                    scope.spawn(move |_| drop(PartDone(pending)));
+                    await_any(pending);
+                });
+                let t = start.elapsed().as_secs_f64() * 1e6;
+                if warm {
+                    spin_until_next_fork(&pool);
+                }
+                t
+            })
+            .collect();
+        times.sort_by(f64::total_cmp);
+        times[times.len() / 2]
+    };
+    let asleep_us = median(false);
+    let warm_us = median(true);
+    begin_fork();
+    Some(ForkJoinCost { asleep_us, warm_us })
+}
+
+/// See [`fork_join_us`].
+#[derive(Debug, Clone, Copy)]
+pub struct ForkJoinCost {
+    /// After 300 us without a fork.
+    pub asleep_us: f64,
+    /// With the pool's thread kept awake.
+    pub warm_us: f64,
+}
+
 /// The round trip of a cache line between two threads, in nanoseconds:
 /// one thread writes an atomic, the other answers, `round_trips` times;
 /// the best of three blocks. What a barrier or a body shared between two
@@ -543,6 +608,18 @@ mod tests {
             let _done = PartDone(&pending);
         }
         assert_eq!(pending.load(Ordering::Relaxed), 0);
+    }
+
+    #[test]
+    fn a_fork_join_is_timed_asleep_and_warm() {
+        match fork_join_us(20) {
+            None => assert!(std::thread::available_parallelism().map_or(1, |n| n.get()) < 2),
+            Some(c) => {
+                assert!(c.asleep_us.is_finite() && c.asleep_us > 0.0, "{c:?}");
+                assert!(c.warm_us.is_finite() && c.warm_us > 0.0, "{c:?}");
+            }
+        }
+        assert!(fork_join_us(0).is_none());
     }
 
     #[test]

@@ -197,23 +197,49 @@ fn core_round_trip_ns(
     py: Python<'_>,
     round_trips: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Option<f64>> {
-    let n = match round_trips {
-        None => 20_000,
-        Some(v) => v
-            .extract::<i64>()
-            .ok()
-            .filter(|_| !v.is_instance_of::<pyo3::types::PyBool>())
-            .and_then(|n| u32::try_from(n).ok())
-            .filter(|&n| n >= 1)
-            .ok_or_else(|| {
-                pyo3::exceptions::PyValueError::new_err(format!(
-                    "invalid value for `round_trips`: {} (an integer from 1 to {})",
-                    v.repr().map_or_else(|_| "?".into(), |r| r.to_string()),
-                    u32::MAX
-                ))
-            })?,
-    };
+    let n = count_or(round_trips, "round_trips", 20_000)?;
     Ok(py.detach(|| cdsolver::fork::core_round_trip_ns(n)))
+}
+
+/// A count argument: `default` when absent, else an integer from 1 to
+/// u32::MAX (not a bool), or an error naming `field` and the value.
+fn count_or(value: Option<&Bound<'_, PyAny>>, field: &str, default: u32) -> PyResult<u32> {
+    let Some(v) = value else {
+        return Ok(default);
+    };
+    v.extract::<i64>()
+        .ok()
+        .filter(|_| !v.is_instance_of::<pyo3::types::PyBool>())
+        .and_then(|n| u32::try_from(n).ok())
+        .filter(|&n| n >= 1)
+        .ok_or_else(|| {
+            pyo3::exceptions::PyValueError::new_err(format!(
+                "invalid value for `{field}`: {} (an integer from 1 to {})",
+                v.repr().map_or_else(|_| "?".into(), |r| r.to_string()),
+                u32::MAX
+            ))
+        })
+}
+
+/// What a fork-join of nothing on a pool of one thread costs here, in
+/// microseconds: `{"asleep_us": ..., "warm_us": ...}`, the medians of
+/// `samples` after 300 us without a fork and with the thread kept awake
+/// as the stages' forks keep it (`None` on one core). Recorded with the
+/// threads benchmark: what each fork of a 2-thread step pays.
+#[pyfunction]
+#[pyo3(signature = (samples = None))]
+fn fork_join_us<'py>(
+    py: Python<'py>,
+    samples: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Option<Bound<'py, pyo3::types::PyDict>>> {
+    let n = count_or(samples, "samples", 200)?;
+    let Some(cost) = py.detach(|| cdsolver::fork::fork_join_us(n)) else {
+        return Ok(None);
+    };
+    let d = pyo3::types::PyDict::new(py);
+    d.set_item("asleep_us", cost.asleep_us)?;
+    d.set_item("warm_us", cost.warm_us)?;
+    Ok(Some(d))
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -225,5 +251,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(software, m)?)?;
     m.add_function(wrap_pyfunction!(four_row_updates, m)?)?;
     m.add_function(wrap_pyfunction!(core_round_trip_ns, m)?)?;
+    m.add_function(wrap_pyfunction!(fork_join_us, m)?)?;
     Ok(())
 }
