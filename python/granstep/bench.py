@@ -1046,14 +1046,6 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
 THREADS_PAY_FROM_GRAINS = 2000
 
 
-def _fork_join_us(quick: bool) -> dict[str, float] | None:
-    """The kernel's fork-join cost probe, or None where the kernel has none."""
-    from granstep import _core
-
-    probe = getattr(_core, "fork_join_us", None)
-    return None if probe is None else probe(20 if quick else 200)
-
-
 def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     """Collapse steps at 1 and 2 threads from the same state, alternating blocks:
     ms per step (medians of the blocks) and the speed-up (the median of the
@@ -1133,7 +1125,7 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
         # What each fork of a 2-thread step pays (its stages in parts, the
         # banded solve): with the pool's thread asleep, and kept awake as
         # the kernel keeps it (33-40 and 1.3 us on session 24's machine).
-        "fork_join_us": _fork_join_us(quick),
+        "fork_join_us": _core.fork_join_us(20 if quick else 200),
         # Each round's ratio (2 threads over 1) beside the round trip
         # measured just before it.
         "round_speedups": over(0, 2),

@@ -16,6 +16,7 @@
 //! same way. The plans ([`StagePlan`]) choose by timing whether a step
 //! forks at all.
 
+use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
@@ -24,14 +25,14 @@ use std::time::{Duration, Instant};
 pub const WARM: Duration = Duration::from_micros(200);
 
 /// How long the calling thread spins for the other parts of a fork before
-/// it lets the scope put it to sleep (see `await_parts`).
+/// it lets the scope put it to sleep (see `WarmFork::await_parts`).
 pub const AWAIT: Duration = Duration::from_micros(50);
 
 static WARM_FORKS: AtomicBool = AtomicBool::new(true);
 
 /// Keeps the pool's threads awake between forks and the calling thread
 /// spinning for the parts (true, the default; `keep_warm`,
-/// `await_parts`) or lets rayon put them to sleep, as before session 24:
+/// `WarmFork`) or lets rayon put them to sleep, as before session 24:
 /// the same bits either way, an A/B switch for measuring it
 /// (`probe_nlgs`). Process-wide.
 pub fn set_warm_forks(on: bool) {
@@ -41,73 +42,93 @@ pub fn set_warm_forks(on: bool) {
 /// Forks begun in this process: a warm pool thread spins until the next.
 static FORKS: AtomicU64 = AtomicU64::new(0);
 
-/// Marks the start of a fork: the pool threads kept warm by the last one
-/// let go of their spin and take the new tasks at once.
-pub(crate) fn begin_fork() {
-    FORKS.fetch_add(1, Ordering::Relaxed);
-}
-
-/// Keeps every thread of `pool` awake for [`WARM`] after a fork, or until
-/// the next fork begins. A rayon thread without work falls asleep within
-/// tens of microseconds, and waking it took 33-40 us on session 24's
-/// machine (a fork-join of nothing: 1.3 us with the thread awake, 33-40 us
-/// after 50-300 us without a fork), while the serial work between two
-/// forks of a step is mostly under 200 us: a 2-thread step forks up to
-/// eight times. The spin gives up the core after [`WARM`]; a machine
-/// short of cores makes the plans choose the ways that do not fork.
-pub(crate) fn keep_warm(pool: &rayon::ThreadPool) {
-    if WARM_FORKS.load(Ordering::Relaxed) {
-        spin_until_next_fork(pool);
+/// Spins while `busy()` holds, at most `limit`.
+fn spin_while(mut busy: impl FnMut() -> bool, limit: Duration) {
+    let start = Instant::now();
+    let mut spins = 0u32;
+    while busy() {
+        spins += 1;
+        if spins.is_multiple_of(64) && start.elapsed() > limit {
+            return;
+        }
+        std::hint::spin_loop();
     }
 }
 
-/// [`keep_warm`]'s broadcast task, whatever the switch.
-fn spin_until_next_fork(pool: &rayon::ThreadPool) {
+/// Keeps every thread of `pool` awake for [`WARM`], or until the next fork
+/// begins. A rayon thread without work falls asleep within tens of
+/// microseconds, and waking it took 33-40 us on session 24's machine (a
+/// fork-join of nothing: 1.3 us with the thread awake, 33-40 us after
+/// 50-300 us without a fork), while the serial work between two forks of
+/// a step is mostly under 200 us: a 2-thread step forks up to eight times.
+/// The spin gives up the core after [`WARM`]; a machine short of cores
+/// makes the plans choose the ways that do not fork.
+pub(crate) fn keep_warm(pool: &rayon::ThreadPool) {
     let fork = FORKS.load(Ordering::Relaxed);
-    pool.spawn_broadcast(move |_| {
-        let start = Instant::now();
-        let mut spins = 0u32;
-        while FORKS.load(Ordering::Relaxed) == fork {
-            spins += 1;
-            if spins.is_multiple_of(64) && start.elapsed() > WARM {
-                break;
-            }
-            std::hint::spin_loop();
-        }
-    });
+    pool.spawn_broadcast(move |_| spin_while(|| FORKS.load(Ordering::Relaxed) == fork, WARM));
 }
 
-/// Counts a part of a fork out of its `pending` when dropped: at the end of
-/// the part, or when it unwinds from a panic (which the scope then
-/// carries to the caller).
-pub(crate) struct PartDone<'a>(pub(crate) &'a AtomicUsize);
+/// One fork on a pool (the parts of a stage, the band threads of a solve):
+/// it counts the tasks it spawns, lets the calling thread spin for them
+/// before the scope's end ([`WarmFork::await_parts`]) and keeps the pool
+/// awake after it ([`WarmFork::end`]); with [`set_warm_forks`] off, rayon's
+/// way: neither.
+pub(crate) struct WarmFork {
+    pending: AtomicUsize,
+    spawned: Cell<bool>,
+    warm: bool,
+}
+
+impl WarmFork {
+    /// Begins a fork: the pool threads kept warm by the last one let go of
+    /// their spin and take the new tasks at once.
+    pub(crate) fn begin() -> Self {
+        Self::begin_with(WARM_FORKS.load(Ordering::Relaxed))
+    }
+
+    fn begin_with(warm: bool) -> Self {
+        FORKS.fetch_add(1, Ordering::Relaxed);
+        WarmFork {
+            pending: AtomicUsize::new(0),
+            spawned: Cell::new(false),
+            warm,
+        }
+    }
+
+    /// A task about to be spawned: the guard, moved into it, counts it out
+    /// when dropped, at its end or when it unwinds from a panic (which the
+    /// scope then carries to the caller).
+    pub(crate) fn part(&self) -> PartDone<'_> {
+        self.pending.fetch_add(1, Ordering::Relaxed);
+        self.spawned.set(true);
+        PartDone(&self.pending)
+    }
+
+    /// On the calling thread, after its own part: spins until the spawned
+    /// tasks are done, at most [`AWAIT`]. The calling thread of an in-place
+    /// scope that reaches its end before them sleeps on a latch, and its
+    /// wake-up cost 20-35 us on session 24's machine.
+    pub(crate) fn await_parts(&self) {
+        if self.warm {
+            spin_while(|| self.pending.load(Ordering::Acquire) != 0, AWAIT);
+        }
+    }
+
+    /// After the scope: keeps `pool` awake for the next fork, if this one
+    /// woke it (a stage too small for a second part spawned nothing).
+    pub(crate) fn end(self, pool: &rayon::ThreadPool) {
+        if self.warm && self.spawned.get() {
+            keep_warm(pool);
+        }
+    }
+}
+
+/// See [`WarmFork::part`].
+pub(crate) struct PartDone<'a>(&'a AtomicUsize);
 
 impl Drop for PartDone<'_> {
     fn drop(&mut self) {
         self.0.fetch_sub(1, Ordering::Release);
-    }
-}
-
-/// Spins until `pending` (the other parts still running) is 0, at most
-/// [`AWAIT`]: the calling thread of an in-place scope that reaches its end
-/// before the pool's parts sleeps on a latch, and its wake-up cost 20-35
-/// us on session 24's machine.
-pub(crate) fn await_parts(pending: &AtomicUsize) {
-    if WARM_FORKS.load(Ordering::Relaxed) {
-        await_any(pending);
-    }
-}
-
-/// [`await_parts`]' spin, whatever the switch.
-fn await_any(pending: &AtomicUsize) {
-    let start = Instant::now();
-    let mut spins = 0u32;
-    while pending.load(Ordering::Acquire) != 0 {
-        spins += 1;
-        if spins.is_multiple_of(64) && start.elapsed() > AWAIT {
-            return;
-        }
-        std::hint::spin_loop();
     }
 }
 
@@ -130,9 +151,7 @@ where
     match pool {
         Some(pool) if PARTED.load(Ordering::Relaxed) => {
             let work = &work;
-            let pending = &AtomicUsize::new(0);
-            let mut spawned = false;
-            begin_fork();
+            let fork = WarmFork::begin();
             // The caller takes the last part (an in-place scope: it does not
             // sleep while the pool works, see nlgs::solve_parallel): that is
             // the part a join copies, then in the caller's cache.
@@ -140,21 +159,17 @@ where
                 while let Some((t, part)) = parts.next() {
                     if parts.peek().is_none() {
                         work(t, part);
-                        await_parts(pending);
+                        fork.await_parts();
                     } else {
-                        pending.fetch_add(1, Ordering::Relaxed);
-                        spawned = true;
+                        let done = fork.part();
                         scope.spawn(move |_| {
-                            let _done = PartDone(pending);
+                            let _done = done;
                             work(t, part);
                         });
                     }
                 }
             });
-            // A stage too small for parts of its own woke no thread.
-            if spawned {
-                keep_warm(pool);
-            }
+            fork.end(pool);
         }
         _ => {
             for (t, part) in parts {
@@ -360,26 +375,21 @@ pub fn fork_join_us(samples: u32) -> Option<ForkJoinCost> {
         .num_threads(1)
         .build()
         .ok()?;
-    let busy = |us: u64| {
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_micros(us) {
-            std::hint::spin_loop();
-        }
-    };
     let median = |warm: bool| {
         let mut times: Vec<f64> = (0..samples)
             .map(|_| {
-                busy(if warm { 100 } else { 300 });
+                let gap = Duration::from_micros(if warm { 100 } else { 300 });
+                spin_while(|| true, gap);
                 let start = Instant::now();
-                let pending = &AtomicUsize::new(1);
-                begin_fork();
+                let fork = WarmFork::begin_with(true);
                 pool.in_place_scope(|scope| {
-                    scope.spawn(move |_| drop(PartDone(pending)));
-                    await_any(pending);
+                    let done = fork.part();
+                    scope.spawn(move |_| drop(done));
+                    fork.await_parts();
                 });
                 let t = start.elapsed().as_secs_f64() * 1e6;
                 if warm {
-                    spin_until_next_fork(&pool);
+                    fork.end(&pool);
                 }
                 t
             })
@@ -389,7 +399,8 @@ pub fn fork_join_us(samples: u32) -> Option<ForkJoinCost> {
     };
     let asleep_us = median(false);
     let warm_us = median(true);
-    begin_fork();
+    // The last sample's warm spin lets go.
+    let _ = WarmFork::begin_with(false);
     Some(ForkJoinCost { asleep_us, warm_us })
 }
 
@@ -603,11 +614,9 @@ mod tests {
             });
         }));
         assert!(caught.is_err(), "the part's panic reaches the caller");
-        let pending = AtomicUsize::new(1);
-        {
-            let _done = PartDone(&pending);
-        }
-        assert_eq!(pending.load(Ordering::Relaxed), 0);
+        let fork = WarmFork::begin();
+        drop(fork.part());
+        assert_eq!(fork.pending.load(Ordering::Relaxed), 0);
     }
 
     #[test]

@@ -188,6 +188,19 @@ pub(super) unsafe fn sliding_block(
     mask
 }
 
+/// `v + (c0 (v - b) + c1 (b - a))` lane by lane, in the scalar order: a
+/// state moved by the step `c`.
+#[inline(always)]
+unsafe fn moved([c0, c1]: [__m256d; 2], v: __m256d, b: __m256d, a: __m256d) -> __m256d {
+    unsafe {
+        let d = _mm256_add_pd(
+            _mm256_mul_pd(c0, _mm256_sub_pd(v, b)),
+            _mm256_mul_pd(c1, _mm256_sub_pd(b, a)),
+        );
+        _mm256_add_pd(v, d)
+    }
+}
+
 /// `x += c0 (x - xb) + c1 (xb - xa)` for elements `0..n - n % 4` of `x`;
 /// returns where the scalar pass goes on.
 ///
@@ -204,17 +217,13 @@ pub(super) unsafe fn update_lanes(
     assert!(newer.len() == n && older.len() == n);
     let whole = n - n % LANES;
     unsafe {
-        let (c0, c1) = (_mm256_set1_pd(c[0]), _mm256_set1_pd(c[1]));
+        let c = c.map(|x| _mm256_set1_pd(x));
         for k in (0..whole).step_by(LANES) {
             let p = x.as_mut_ptr().add(k);
             let v = _mm256_loadu_pd(p);
             let b = _mm256_loadu_pd(newer.as_ptr().add(k));
             let a = _mm256_loadu_pd(older.as_ptr().add(k));
-            let d = _mm256_add_pd(
-                _mm256_mul_pd(c0, _mm256_sub_pd(v, b)),
-                _mm256_mul_pd(c1, _mm256_sub_pd(b, a)),
-            );
-            _mm256_storeu_pd(p, _mm256_add_pd(v, d));
+            _mm256_storeu_pd(p, moved(c, v, b, a));
         }
     }
     whole
@@ -235,18 +244,14 @@ pub(super) unsafe fn update_body_lanes(
     let m = bodies.len();
     assert!(newer.len() == m && older.len() == m);
     unsafe {
-        let (c0, c1) = (_mm256_set1_pd(c[0]), _mm256_set1_pd(c[1]));
+        let c = c.map(|x| _mm256_set1_pd(x));
         for k in 0..m {
             let p = &mut bodies[k] as *mut SolverBody as *mut f64;
             let v = _mm256_loadu_pd(p);
             let b = _mm256_loadu_pd(&newer[k] as *const SolverBody as *const f64);
             let a = _mm256_loadu_pd(&older[k] as *const SolverBody as *const f64);
-            let d = _mm256_add_pd(
-                _mm256_mul_pd(c0, _mm256_sub_pd(v, b)),
-                _mm256_mul_pd(c1, _mm256_sub_pd(b, a)),
-            );
             // Lanes vx, vy, rim moved; lane 3 (1/m) from v unchanged.
-            _mm256_storeu_pd(p, _mm256_blend_pd::<0b0111>(v, _mm256_add_pd(v, d)));
+            _mm256_storeu_pd(p, _mm256_blend_pd::<0b0111>(v, moved(c, v, b, a)));
         }
     }
 }

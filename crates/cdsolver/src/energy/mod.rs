@@ -513,14 +513,15 @@ impl StepPass {
         // Which rows of a block of 64 slide, without a branch per row (the
         // sliding rows lie at random), then those rows one by one.
         for first in (0..n).step_by(64) {
-            let block = first..(first + 64).min(n);
-            let mut mask = if block.len() == 64 {
+            let end = (first + 64).min(n);
+            let scalar = || (first..end).fold(0u64, |m, k| m | (sliding(k) as u64) << (k - first));
+            let mut mask = if end - first == 64 {
                 avx_or!(
                     avx::sliding_block(rn, rt, rows.cohesion, friction, cone, first),
-                    block.fold(0u64, |m, k| m | (sliding(k) as u64) << (k - first))
+                    scalar()
                 )
             } else {
-                block.fold(0u64, |m, k| m | (sliding(k) as u64) << (k - first))
+                scalar()
             };
             while mask != 0 {
                 let k = first + mask.trailing_zeros() as usize;
@@ -575,20 +576,13 @@ impl StepPass {
         let m = bodies.len();
         assert!(lo + m <= self.n_bodies);
         let (a, b) = unsafe { (part(self.older.2, lo, m), part(self.newer.2, lo, m)) };
-        if avx_or!(
-            {
-                avx::update_body_lanes(c, bodies, b, a);
-                true
-            },
-            false
-        ) {
-            return;
-        }
-        for ((v, vb), va) in bodies.iter_mut().zip(b).zip(a) {
-            v.vx += c[0] * (v.vx - vb.vx) + c[1] * (vb.vx - va.vx);
-            v.vy += c[0] * (v.vy - vb.vy) + c[1] * (vb.vy - va.vy);
-            v.rim += c[0] * (v.rim - vb.rim) + c[1] * (vb.rim - va.rim);
-        }
+        avx_or!(avx::update_body_lanes(c, bodies, b, a), {
+            for ((v, vb), va) in bodies.iter_mut().zip(b).zip(a) {
+                v.vx += c[0] * (v.vx - vb.vx) + c[1] * (vb.vx - va.vx);
+                v.vy += c[0] * (v.vy - vb.vy) + c[1] * (vb.vy - va.vy);
+                v.rim += c[0] * (v.rim - vb.rim) + c[1] * (vb.rim - va.rim);
+            }
+        })
     }
 }
 
@@ -608,12 +602,12 @@ mod tests {
         SCALAR.with(Cell::get)
     }
 
-    /// A solve's state after a few sweeps, made up: `n` rows on `m` body
-    /// slots (every seventh immovable), a third of the pressed rows on
-    /// their cone, some rows open, some at -0.
     /// bi, bj, nx, ny, shift_n, cohesion.
     type Rows = (Vec<u32>, Vec<u32>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
 
+    /// A solve's state after a few sweeps, made up: `n` rows on `m` body
+    /// slots (every seventh immovable), a third of the pressed rows on
+    /// their cone, some rows open, some at -0.
     struct Made {
         rows: Rows,
         states: [(Vec<f64>, Vec<f64>, Vec<SolverBody>); 3],

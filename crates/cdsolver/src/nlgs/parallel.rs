@@ -611,20 +611,19 @@ pub(super) fn solve_parallel(
     };
     // The pool's threads were kept awake by the last stage's fork, and
     // thread 0 waits for them to return before the scope's latch would put
-    // it to sleep (crate::fork::keep_warm, await_parts).
-    let pending = AtomicUsize::new(threads - 1);
-    crate::fork::begin_fork();
+    // it to sleep (crate::fork::WarmFork).
+    let fork = crate::fork::WarmFork::begin();
     pool.in_place_scope(|scope| {
         for t in 1..threads {
-            let (worker, pending) = (&worker, &pending);
+            let (worker, done) = (&worker, fork.part());
             scope.spawn(move |_| {
-                let _done = crate::fork::PartDone(pending);
+                let _done = done;
                 worker(t)
             });
         }
         worker(0);
-        crate::fork::await_parts(&pending);
+        fork.await_parts();
     });
-    crate::fork::keep_warm(pool);
+    fork.end(pool);
     result.into_inner().unwrap()
 }
