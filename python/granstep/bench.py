@@ -20,7 +20,8 @@ times from different runs are not comparable, ratios within a run mostly are.
   reproduce --quick`` when that command exists.
 * **sweep orders, relaxation and Anderson mixing**: mean NLGS iterations per
   collapse step.
-* **threads**: collapse steps of one run at 1 and 2 threads from one state.
+* **threads**: collapse steps of one run at 1 and 2 threads from one state,
+  and whole collapses to 2T at 1 and 2 threads in turn.
 
 With ``--full`` the comparisons are made on the reference (5572-grain)
 deposit, the size of the calibration figures of docs/performance.md.
@@ -1046,7 +1047,60 @@ def bench_sweep_orders(dep: Any, quick: bool) -> dict[str, Any]:
 THREADS_PAY_FROM_GRAINS = 2000
 
 
-def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
+def _whole_runs(dep: Any, work: Path, pairs: int) -> dict[str, Any]:
+    """Whole collapses of ``dep`` to 2T at B = 0, frames recorded, through
+    :func:`granstep.collapse` at 1 and 2 threads in turn (``pairs`` of each):
+    the speed-up a user gets on one run, its recording included, where the
+    blocks above time steps alone. Each run's wall time is split as the
+    kernel times its steps: the NLGS, the rest of the steps (detection,
+    set-up, store) and what the run adds between steps (frames, log,
+    checkpoints)."""
+    import polars as pl
+
+    import granstep
+
+    until = 2.0 * float(dep.meta["T"])
+    runs: list[dict[str, Any]] = []
+    last_frames: dict[int, list[Any]] = {1: [], 2: []}
+    for p in range(pairs):
+        for k in (1, 2):
+            out = work / f"whole-{k}-{p}"
+            if out.exists():
+                shutil.rmtree(out)
+            t = time.perf_counter()
+            run = granstep.collapse(dep, bond=0.0, until=until, out=out, solver={"threads": k})
+            wall = time.perf_counter() - t
+            steps = run.steps
+            nlgs, rest = float(steps["solve_s"].sum()), float(steps["detect_s"].sum())
+            runs.append(
+                {
+                    "threads": k,
+                    "pair": p,
+                    "wall_s": wall,
+                    "steps": steps.height,
+                    "mean_iterations": float(steps["iterations"].mean()),
+                    "nlgs_s": nlgs,
+                    "rest_s": rest,
+                    "between_steps_s": wall - nlgs - rest,
+                }
+            )
+            n_frames = int(run.frames.select(pl.col("frame").max()).collect().item())
+            last_frames[k].append(run.frame(n_frames).select("x", "y").to_numpy())
+            shutil.rmtree(out)
+    wall = {k: [r["wall_s"] for r in runs if r["threads"] == k] for k in (1, 2)}
+    ratios = [a / b for a, b in zip(wall[1], wall[2], strict=True)]
+    return {
+        "until_s": until,
+        "pairs": pairs,
+        "runs": runs,
+        "speedups": ratios,
+        "speedup": statistics.median(ratios),
+        # The same thread count gives the same bits, run after run.
+        "repeatable": all(np.array_equal(f, fs[0]) for fs in last_frames.values() for f in fs[1:]),
+    }
+
+
+def bench_threads(dep: Any, quick: bool, work: Path | None = None) -> dict[str, Any]:
     """Collapse steps at 1 and 2 threads from the same state, alternating blocks:
     ms per step (medians of the blocks) and the speed-up (the median of the
     rounds' block ratios).
@@ -1055,7 +1109,8 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     swept band after band, the same bits as 2 threads (checked on each
     round's final positions). Two threads over it is the threading alone;
     over the default order, what a user gets (the bands take a few more
-    sweeps)."""
+    sweeps). With ``work``, also whole collapses at 1 and 2 threads
+    (:func:`_whole_runs`, two pairs)."""
     base = _load_scene(dep)
     if "threads" not in base.params:
         return {"available": False, "note": "this kernel has no threads parameter"}
@@ -1113,9 +1168,11 @@ def bench_threads(dep: Any, quick: bool) -> dict[str, Any]:
     def over(a: int, b: int) -> list[float]:
         return [x / y for x, y in zip(times[a], times[b], strict=True)]
 
+    whole = None if work is None else _whole_runs(dep, work, 2)
     return {
         "available": True,
         "grains": int(dep.meta["grains"]),
+        "whole_runs": whole,
         "lead_steps": lead,
         "settle_steps": settle,
         "block_steps": block,
@@ -1219,7 +1276,7 @@ def run_benchmarks(
     if "sweep_orders" in wanted:
         results["sweep_orders"] = bench_sweep_orders(compared, quick)
     if "threads" in wanted:
-        results["threads"] = bench_threads(compared, quick)
+        results["threads"] = bench_threads(compared, quick, work)
     write_text_atomic(out / "bench.json", json.dumps(results, indent=2, default=float) + "\n")
     return results
 
@@ -1406,6 +1463,29 @@ def format_table(res: dict[str, Any]) -> str:
                         f"in turn in {100 * two.get('sweeps_on_one_thread', 0.0):.0f} % "
                         "(timed trials' choices, the same bits)"
                     )
+            whole = th.get("whole_runs")
+            if whole:
+                one_t = [r for r in whole["runs"] if r["threads"] == 1]
+                two_t = [r for r in whole["runs"] if r["threads"] == 2]
+
+                def spans(rows: list[dict[str, Any]], key: str) -> str:
+                    lo, hi = (f"{f(r[key] for r in rows):.2f}" for f in (min, max))
+                    return lo if lo == hi else f"{lo}-{hi}"
+
+                sp = whole["speedups"]
+                lines.append(
+                    f"  a whole collapse to 2T, frames recorded ({whole['pairs']} pair(s) in "
+                    f"turn): 1 thread {spans(one_t, 'wall_s')} s, 2 threads "
+                    f"{spans(two_t, 'wall_s')} s, speed-up {whole['speedup']:.2f}"
+                    + (f" (pairs {min(sp):.2f}-{max(sp):.2f})" if len(sp) > 1 else "")
+                    + ("" if whole["repeatable"] else ", NOT repeatable")
+                )
+                lines.append(
+                    f"    of which the NLGS {spans(one_t, 'nlgs_s')} / {spans(two_t, 'nlgs_s')} s,"
+                    f" the rest of the steps {spans(one_t, 'rest_s')} / "
+                    f"{spans(two_t, 'rest_s')} s, between steps (frames, log) "
+                    f"{spans(one_t, 'between_steps_s')} / {spans(two_t, 'between_steps_s')} s"
+                )
             trips = [t for t in th.get("core_round_trip_ns") or [] if t is not None]
             if trips:
                 lines.append(

@@ -164,6 +164,35 @@ def test_quick_bench_threads_section(quick_bench: tuple[Path, dict]) -> None:
     assert "(the median of rounds 1.31-1.72)" in bench.format_table(spread)
 
 
+def test_quick_bench_whole_runs_at_one_and_two_threads(quick_bench: tuple[Path, dict]) -> None:
+    whole = quick_bench[1]["threads"]["whole_runs"]
+    assert whole["pairs"] == 2
+    assert [(r["threads"], r["pair"]) for r in whole["runs"]] == [(1, 0), (2, 0), (1, 1), (2, 1)]
+    for r in whole["runs"]:
+        # The steps' NLGS and rest are parts of the run's wall time.
+        assert r["steps"] > 0 and 0 < r["nlgs_s"] and 0 < r["rest_s"]
+        assert r["nlgs_s"] + r["rest_s"] + r["between_steps_s"] == pytest.approx(r["wall_s"])
+        assert r["between_steps_s"] > 0
+    # Each pair's ratio, 1 thread's wall over 2 threads', and their median.
+    runs = whole["runs"]
+    assert whole["speedups"] == pytest.approx(
+        [runs[0]["wall_s"] / runs[1]["wall_s"], runs[2]["wall_s"] / runs[3]["wall_s"]]
+    )
+    assert whole["speedup"] == pytest.approx(statistics.median(whole["speedups"]))
+    # The same thread count gives the same bits (the last frames of two runs).
+    assert whole["repeatable"] is True
+    # Both thread counts run to the same end (2T), the runs' frames removed.
+    assert len({r["steps"] for r in runs}) == 1
+    assert not list((quick_bench[0] / "runs").glob("whole-*"))
+    text = bench.format_table(quick_bench[1])
+    assert "a whole collapse to 2T, frames recorded (2 pair(s) in turn)" in text
+    assert f"speed-up {whole['speedup']:.2f} (pairs " in text
+    assert "between steps (frames, log)" in text and "NOT repeatable" not in text
+    th = quick_bench[1]["threads"]
+    broken = {**quick_bench[1], "threads": {**th, "whole_runs": {**whole, "repeatable": False}}}
+    assert "NOT repeatable" in bench.format_table(broken)
+
+
 def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
     # Synthetic errors falling below the tolerance at sweep 23: at granstep's
     # check points (1 and every 10th) the first within it is sweep 30.

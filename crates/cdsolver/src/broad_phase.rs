@@ -11,12 +11,20 @@
 //! against each other. The narrow phase keeps contacts in key order, so the
 //! results of a run do not depend on which finder is used or when it
 //! rebuilds.
+//!
+//! At `threads > 1` the BVH is one tree per part of the disks (contiguous
+//! id ranges), each refitted and traversed against itself by its part on
+//! the pool, the pairs across two trees found tree against tree after: a
+//! rebuild (1.4 ms on one thread at reference size, in one collapse step
+//! out of five during the failure) was the largest serial piece of a
+//! 2-thread step.
 
 use std::ops::Range;
 
 use parry2d_f64::bounding_volume::Aabb;
 use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy, BvhWorkspace};
 
+use crate::fork;
 use crate::math::Point2;
 use crate::params::BroadPhaseKind;
 
@@ -41,13 +49,8 @@ pub struct BroadPhase {
     /// without repeats), kept so that a rebuild allocates nothing.
     cursors: Vec<u32>,
     deduped: Vec<u32>,
-    aabbs: Vec<Aabb>,
-    workspace: BvhWorkspace,
-    /// The BVH of the last rebuild, refitted to the new boxes at the next
-    /// ones (same leaves, same topology) and built afresh every
-    /// `BVH_REBUILD_EVERY` rebuilds (in place: no allocation), and as a
-    /// new tree when the disks change or the first time.
-    bvh: Option<Bvh>,
+    /// The BVH's trees, one per part of the disks (one on one thread).
+    trees: Vec<PartTree>,
     refits: u32,
     grid: CellGrid,
     /// Number of rebuilds since creation (diagnostics).
@@ -67,13 +70,29 @@ impl BroadPhase {
     /// Forces a rebuild at the next update (bodies added, teleported, ...).
     pub fn invalidate(&mut self) {
         self.valid = false;
-        self.bvh = None;
+        self.trees.clear();
     }
 
     /// Refreshes the candidate pairs for disks at `(x, y)` and an alert
     /// distance `alert`. Returns true when the list was rebuilt.
     pub fn update(
         &mut self,
+        x: &[f64],
+        y: &[f64],
+        radius: &[f64],
+        fixed: &[bool],
+        alert: f64,
+    ) -> bool {
+        self.update_on(None, x, y, radius, fixed, alert)
+    }
+
+    /// [`update`](Self::update) with a rebuild of the BVH in parts on
+    /// `pool`'s threads and the caller (one part without a pool, or below
+    /// [`fork::set_min_part`] disks a part). The pairs are the same
+    /// whatever the parts.
+    pub fn update_on(
+        &mut self,
+        pool: Option<&rayon::ThreadPool>,
         x: &[f64],
         y: &[f64],
         radius: &[f64],
@@ -88,7 +107,7 @@ impl BroadPhase {
         {
             return false;
         }
-        self.rebuild(x, y, radius, fixed, alert);
+        self.rebuild(pool, x, y, radius, fixed, alert);
         true
     }
 
@@ -101,7 +120,15 @@ impl BroadPhase {
         })
     }
 
-    fn rebuild(&mut self, x: &[f64], y: &[f64], radius: &[f64], fixed: &[bool], alert: f64) {
+    fn rebuild(
+        &mut self,
+        pool: Option<&rayon::ThreadPool>,
+        x: &[f64],
+        y: &[f64],
+        radius: &[f64],
+        fixed: &[bool],
+        alert: f64,
+    ) {
         let n = x.len();
         self.reach = alert;
         self.ref_x.clear();
@@ -112,52 +139,9 @@ impl BroadPhase {
         self.rebuilds += 1;
         let grow = 0.5 * alert + self.margin;
         self.raw_pairs.clear();
-        match self.kind {
-            BroadPhaseKind::Bvh => {
-                self.aabbs.clear();
-                self.aabbs.extend((0..n).map(|i| {
-                    let e = radius[i] + grow;
-                    Aabb::new(
-                        Point2::new(x[i] - e, y[i] - e),
-                        Point2::new(x[i] + e, y[i] + e),
-                    )
-                }));
-                // Refitting keeps the pairs exact (every pair of overlapping
-                // boxes is found whatever the tree); only the traversal's
-                // speed depends on the tree's quality, hence the fresh
-                // builds from time to time, in place (no allocation) while
-                // the leaves are the same disks.
-                match &mut self.bvh {
-                    Some(tree) if tree.leaf_count() as usize == n => {
-                        for (i, aabb) in self.aabbs.iter().enumerate() {
-                            tree.insert_or_update_partially(*aabb, i as u32, 0.0);
-                        }
-                        if self.refits < BVH_REBUILD_EVERY {
-                            tree.refit(&mut self.workspace);
-                            self.refits += 1;
-                        } else {
-                            tree.rebuild(&mut self.workspace, BvhBuildStrategy::Binned);
-                            self.refits = 0;
-                        }
-                    }
-                    _ => {
-                        self.bvh = Some(Bvh::from_leaves(BvhBuildStrategy::Binned, &self.aabbs));
-                        self.refits = 0;
-                    }
-                }
-                let bvh = self.bvh.as_ref().expect("built above");
-                let pairs = &mut self.raw_pairs;
-                bvh.traverse_bvtt_single_tree::<false>(&mut self.workspace, &mut |a, b| {
-                    pairs.push((a.min(b), a.max(b)));
-                });
-            }
-            BroadPhaseKind::Grid => self
-                .grid
-                .find_pairs(x, y, radius, grow, &mut self.raw_pairs),
-        }
-        // Keep pairs whose enlarged disks (not just boxes) overlap, and never
+        // Pairs whose enlarged disks (not just boxes) overlap, and never
         // two fixed disks.
-        self.raw_pairs.retain(|&(a, b)| {
+        let keeps = |a: u32, b: u32| {
             let (a, b) = (a as usize, b as usize);
             if a == b || (fixed[a] && fixed[b]) {
                 return false;
@@ -166,25 +150,66 @@ impl BroadPhase {
             let dx = x[a] - x[b];
             let dy = y[a] - y[b];
             dx * dx + dy * dy < reach * reach
-        });
+        };
+        match self.kind {
+            BroadPhaseKind::Bvh => {
+                let k = fork::part_count(pool, n);
+                if self.trees.len() != k || self.trees.last().map(|t| t.ids.end) != Some(n) {
+                    // New trees over k id ranges of equal counts.
+                    self.trees.clear();
+                    self.trees.extend((0..k).map(|t| PartTree {
+                        ids: n * t / k..n * (t + 1) / k,
+                        ..Default::default()
+                    }));
+                    self.refits = 0;
+                }
+                let fresh = self.refits >= BVH_REBUILD_EVERY;
+                self.refits = if fresh { 0 } else { self.refits + 1 };
+                fork::for_each_part(pool, self.trees.iter_mut(), |_, tree| {
+                    tree.refit_and_find(x, y, radius, grow, fresh, &keeps);
+                });
+                // The pairs across two trees (a strip along each cut).
+                for (t, a) in self.trees.iter().enumerate() {
+                    for b in &self.trees[t + 1..] {
+                        a.pairs_with(b, &keeps, &mut self.raw_pairs);
+                    }
+                }
+            }
+            BroadPhaseKind::Grid => {
+                self.grid
+                    .find_pairs(x, y, radius, grow, &mut self.raw_pairs);
+                self.raw_pairs.retain(|&(a, b)| keeps(a, b));
+            }
+        }
         self.build_rows(n);
     }
 
+    /// The CSR rows of the pairs found: the trees' (BVH) and `raw_pairs`
+    /// (the grid's, or the BVH's across trees).
     fn build_rows(&mut self, n: usize) {
+        let found = || {
+            self.trees
+                .iter()
+                .map(|t| &t.pairs[..])
+                .chain(std::iter::once(&self.raw_pairs[..]))
+                .flatten()
+        };
         self.offsets.clear();
         self.offsets.resize(n + 1, 0);
-        for &(a, _) in &self.raw_pairs {
+        let mut count = 0;
+        for &(a, _) in found() {
             self.offsets[a as usize + 1] += 1;
+            count += 1;
         }
         for i in 0..n {
             self.offsets[i + 1] += self.offsets[i];
         }
         self.partners.clear();
-        self.partners.resize(self.raw_pairs.len(), 0);
+        self.partners.resize(count, 0);
         let fill = &mut self.cursors;
         fill.clear();
         fill.extend_from_slice(&self.offsets[..n]);
-        for &(a, b) in &self.raw_pairs {
+        for &(a, b) in found() {
             let k = &mut fill[a as usize];
             self.partners[*k as usize] = b;
             *k += 1;
@@ -255,6 +280,91 @@ impl BroadPhase {
         (0..n)
             .flat_map(|i| self.partners(i).iter().map(move |&j| (i as u32, j)))
             .collect()
+    }
+}
+
+/// One tree of the BVH: the disks `ids` (leaf `l` is disk `ids.start +
+/// l`), the boxes of the last rebuild, and the pairs found within it.
+#[derive(Default)]
+struct PartTree {
+    ids: Range<usize>,
+    /// Refitted to the new boxes at each rebuild (same leaves, same
+    /// topology) and built afresh every `BVH_REBUILD_EVERY` rebuilds (in
+    /// place: no allocation), and as a new tree the first time.
+    bvh: Option<Bvh>,
+    workspace: BvhWorkspace,
+    aabbs: Vec<Aabb>,
+    /// Pairs `(i, j)`, `i < j`, in disk ids.
+    pairs: Vec<(u32, u32)>,
+}
+
+impl PartTree {
+    /// Boxes the disks enlarged by `grow`, refits (or builds) the tree and
+    /// finds the pairs within it that `keeps`.
+    fn refit_and_find(
+        &mut self,
+        x: &[f64],
+        y: &[f64],
+        radius: &[f64],
+        grow: f64,
+        fresh: bool,
+        keeps: &(impl Fn(u32, u32) -> bool + Sync),
+    ) {
+        let ids = self.ids.clone();
+        self.aabbs.clear();
+        self.aabbs.extend(ids.clone().map(|i| {
+            let e = radius[i] + grow;
+            Aabb::new(
+                Point2::new(x[i] - e, y[i] - e),
+                Point2::new(x[i] + e, y[i] + e),
+            )
+        }));
+        // Refitting keeps the pairs exact (every pair of overlapping boxes
+        // is found whatever the tree); only the traversal's speed depends
+        // on the tree's quality, hence the fresh builds from time to time,
+        // in place (no allocation) while the leaves are the same disks.
+        match &mut self.bvh {
+            Some(tree) if tree.leaf_count() as usize == ids.len() => {
+                for (l, aabb) in self.aabbs.iter().enumerate() {
+                    tree.insert_or_update_partially(*aabb, l as u32, 0.0);
+                }
+                if fresh {
+                    tree.rebuild(&mut self.workspace, BvhBuildStrategy::Binned);
+                } else {
+                    tree.refit(&mut self.workspace);
+                }
+            }
+            _ => self.bvh = Some(Bvh::from_leaves(BvhBuildStrategy::Binned, &self.aabbs)),
+        }
+        let bvh = self.bvh.as_ref().expect("built above");
+        let (pairs, first) = (&mut self.pairs, ids.start as u32);
+        pairs.clear();
+        bvh.traverse_bvtt_single_tree::<false>(&mut self.workspace, &mut |a, b| {
+            let (a, b) = (first + a.min(b), first + a.max(b));
+            if keeps(a, b) {
+                pairs.push((a, b));
+            }
+        });
+    }
+
+    /// Appends to `out` the pairs between this tree's disks and `other`'s
+    /// (higher ids) that `keeps`.
+    fn pairs_with(
+        &self,
+        other: &PartTree,
+        keeps: &impl Fn(u32, u32) -> bool,
+        out: &mut Vec<(u32, u32)>,
+    ) {
+        let (Some(a), Some(b)) = (&self.bvh, &other.bvh) else {
+            return;
+        };
+        let (fa, fb) = (self.ids.start as u32, other.ids.start as u32);
+        for (i, j) in a.leaf_pairs(b, |p, q| p.intersects(q)) {
+            let (i, j) = (fa + i, fb + j);
+            if keeps(i, j) {
+                out.push((i, j));
+            }
+        }
     }
 }
 

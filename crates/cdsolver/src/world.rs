@@ -597,11 +597,17 @@ impl World {
         let p = &self.state.params;
         let b = &self.state.bodies;
         let s = &self.scratch;
-        self.broad
-            .update(&s.pred_x, &s.pred_y, &b.radius, &b.fixed, p.alert_distance);
+        let pool = self.nlgs.stage_pool();
+        self.broad.update_on(
+            pool,
+            &s.pred_x,
+            &s.pred_y,
+            &b.radius,
+            &b.fixed,
+            p.alert_distance,
+        );
         // One part per thread, each a range of disks of near-equal
         // candidate pairs, inheriting from the whole of last step's store.
-        let pool = self.nlgs.stage_pool();
         let k = fork::part_count(pool, b.len());
         let parts = &mut self.narrow_parts;
         parts.resize_with(k, NarrowPart::default);

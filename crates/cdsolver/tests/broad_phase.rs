@@ -181,6 +181,66 @@ fn refitted_bvh_finds_the_same_pairs_as_a_fresh_one_and_as_the_grid() {
     assert_eq!(bvh.rebuilds, 40);
 }
 
+#[test]
+fn bvh_rebuilt_in_parts_finds_the_same_pairs_as_one_tree() {
+    // One tree per part of the disks (2 and 3 parts, on pools of 1 and 2
+    // threads), refitted and traversed by its part, the pairs across the
+    // trees found tree against tree: the pairs are exactly those of one
+    // tree and of the grid, while the disks drift through rebuilds (the
+    // trees' boxes, fixed to their id ranges, come to overlap more and
+    // more) and through the fresh builds every 16 rebuilds.
+    cdsolver::fork::set_min_part(1);
+    let (mut x, mut y, r, fixed) = random_packing(1200, 0.002, 0.003, 0.25, 11);
+    let (alert, margin) = (5e-4, 5e-4);
+    let mut rng = Pcg64::seed_from_u64(5);
+    let pools: Vec<rayon::ThreadPool> = (1..=2)
+        .map(|k| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(k)
+                .build()
+                .unwrap()
+        })
+        .collect();
+    let mut one = BroadPhase::new(BroadPhaseKind::Bvh, margin);
+    let mut parted: Vec<BroadPhase> = pools
+        .iter()
+        .map(|_| BroadPhase::new(BroadPhaseKind::Bvh, margin))
+        .collect();
+    let mut across = 0;
+    for round in 0..40 {
+        assert!(one.update(&x, &y, &r, &fixed, alert));
+        let mut grid = BroadPhase::new(BroadPhaseKind::Grid, margin);
+        grid.update(&x, &y, &r, &fixed, alert);
+        assert_eq!(one.pairs(), grid.pairs(), "round {round}");
+        for (bp, pool) in parted.iter_mut().zip(&pools) {
+            assert!(bp.update_on(Some(pool), &x, &y, &r, &fixed, alert));
+            assert_eq!(
+                bp.pairs(),
+                one.pairs(),
+                "round {round}, {} threads",
+                pool.current_num_threads()
+            );
+        }
+        // Pairs between the halves of the ids exist (the trees' seam is crossed).
+        let half = x.len() as u32 / 2;
+        across += one
+            .pairs()
+            .iter()
+            .filter(|&&(i, j)| i < half && j >= half)
+            .count();
+        for i in 0..x.len() {
+            if !fixed[i] {
+                x[i] += 1.2 * margin + rng.random_range(-2e-4..2e-4);
+                y[i] += rng.random_range(-6e-4..6e-4);
+            }
+        }
+    }
+    assert!(
+        across > 0,
+        "no pair across two trees: the test would not see a missed one"
+    );
+}
+
 /// The broad phase's kind and Verlet margin change the speed only: a
 /// deposit's first steps (grains falling, then piling up) give the same
 /// bits with a BVH or a grid, with no margin, the default one, or a wide one.
