@@ -851,6 +851,16 @@ impl World {
         }
     }
 
+    /// The threads the stages around the NLGS ran on at the last step: the
+    /// pool's and the caller's, or 1 (one thread, or the stages on one
+    /// thread by the plan's timing). What a run's recording may use
+    /// between steps.
+    pub fn stage_threads(&self) -> usize {
+        self.nlgs
+            .stage_pool()
+            .map_or(1, |p| p.current_num_threads() + 1)
+    }
+
     /// Whether the stages around the NLGS run on the calling thread alone
     /// at this world's threads, as the last timing of both ways found
     /// faster ([`fork::StagePlan`]; false at one thread).

@@ -728,3 +728,52 @@ fn meta_round_trips_and_refuses_non_objects() {
     fs::remove_file(dir.join("run.json")).unwrap();
     assert!(matches!(read_meta(&dir), Err(RecordError::Io { .. })));
 }
+
+/// A part encoded on 2 or 3 threads is the file one thread writes, byte
+/// for byte, with parts of one row group and of several (here 3 x 60,000
+/// grains x 2 frames over the 131,072 rows of a row group), and it reads
+/// back bit for bit.
+#[test]
+fn frame_parts_encoded_on_threads_are_the_same_files() {
+    let grains = 60_000;
+    let id: Vec<i32> = (0..grains as i32).collect();
+    let cols: Vec<[Vec<f64>; 6]> = (0..6i64)
+        .map(|f| std::array::from_fn(|c| (0..grains).map(|i| value(f, i, c as u64)).collect()))
+        .collect();
+    let write = |threads: usize, frames_per_part: usize| {
+        let dir = run_dir(&format!("threads-{threads}-{frames_per_part}"));
+        let mut writer = FrameWriter::create(&dir, frames_per_part).unwrap();
+        writer.set_encoding_threads(threads);
+        for (f, [x, y, theta, vx, vy, omega]) in cols.iter().enumerate() {
+            writer
+                .push_frame(f as i64, f as f64 * 1e-3, &id, x, y, theta, vx, vy, omega)
+                .unwrap();
+        }
+        assert_eq!(writer.finish().unwrap().1, 6);
+        dir
+    };
+    for frames_per_part in [1, 3] {
+        let one = write(1, frames_per_part);
+        let parts = fs::read_dir(one.join(FRAMES_DIR)).unwrap().count();
+        assert_eq!(parts, 6 / frames_per_part);
+        for threads in [2, 3] {
+            let other = write(threads, frames_per_part);
+            for k in 0..parts as u32 {
+                let name = part_file_name(k);
+                let a = fs::read(one.join(FRAMES_DIR).join(&name)).unwrap();
+                let b = fs::read(other.join(FRAMES_DIR).join(&name)).unwrap();
+                assert!(
+                    a == b,
+                    "{name} at {threads} threads, {frames_per_part} frames a part"
+                );
+            }
+            let back = read_frames(&other).unwrap();
+            assert_eq!(back.len(), 6 * grains);
+            let last = &cols[5][3];
+            assert!(back.vx[5 * grains..]
+                .iter()
+                .zip(last)
+                .all(|(p, q)| p.to_bits() == q.to_bits()));
+        }
+    }
+}

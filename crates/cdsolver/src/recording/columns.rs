@@ -12,10 +12,15 @@ use arrow_array::{
 };
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
-use parquet::arrow::{ArrowWriter, ProjectionMask};
+use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnChunk, ArrowRowGroupWriterFactory};
+use parquet::arrow::{
+    add_encoded_arrow_schema_to_metadata, ArrowSchemaConverter, ArrowWriter, ProjectionMask,
+};
 use parquet::basic::{Compression, ZstdLevel};
+use parquet::errors::ParquetError;
 use parquet::file::metadata::SortingColumn;
 use parquet::file::properties::WriterProperties;
+use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::types::ColumnPath;
 
 use super::atomic::write_atomic_with;
@@ -89,6 +94,101 @@ pub(crate) fn write_batch_atomic(
         writer.close().map_err(parquet_err)?;
         Ok(())
     })
+}
+
+/// [`write_batch_atomic`] with the column chunks (each column of each row
+/// group) encoded on `threads` threads, the calling one and scoped others,
+/// then written in file order: the same file, byte for byte, as
+/// [`ArrowWriter`] writes (tested). A frame part of the reference step
+/// takes 44-59 ms to encode on one thread, most of what a run does between
+/// its steps; a 2-thread run's second core is idle then.
+pub(crate) fn write_batch_atomic_on(
+    path: &Path,
+    batch: &RecordBatch,
+    props: WriterProperties,
+    threads: usize,
+) -> Result<(), RecordError> {
+    if threads <= 1 {
+        return write_batch_atomic(path, batch, props);
+    }
+    let parquet_err = |source| RecordError::ParquetWrite {
+        path: path.to_path_buf(),
+        source,
+    };
+    write_atomic_with(path, |file| {
+        encode_in_parts(file, batch, props, threads).map_err(parquet_err)
+    })
+}
+
+/// What [`ArrowWriter::write`] and `close` do for one batch, with the
+/// column chunks encoded on `threads` threads.
+fn encode_in_parts(
+    file: &mut File,
+    batch: &RecordBatch,
+    mut props: WriterProperties,
+    threads: usize,
+) -> Result<(), ParquetError> {
+    let schema = batch.schema();
+    let descr = ArrowSchemaConverter::new()
+        .with_coerce_types(props.coerce_types())
+        .convert(&schema)?;
+    add_encoded_arrow_schema_to_metadata(&schema, &mut props);
+    let group_rows = props.max_row_group_row_count().unwrap_or(usize::MAX).max(1);
+    let props = Arc::new(props);
+    let mut writer = SerializedFileWriter::new(file, descr.root_schema_ptr(), props)?;
+    let factory = ArrowRowGroupWriterFactory::try_new(&writer, Arc::clone(&schema))?;
+    // One job per column of each row group, in file order.
+    let mut jobs = Vec::new();
+    for (g, start) in (0..batch.num_rows()).step_by(group_rows).enumerate() {
+        let rows = batch.slice(start, group_rows.min(batch.num_rows() - start));
+        let mut leaves = Vec::new();
+        for (field, column) in schema.fields().iter().zip(rows.columns()) {
+            leaves.extend(compute_leaves(field, column)?);
+        }
+        let writers = factory.create_column_writers(g)?;
+        assert_eq!(writers.len(), leaves.len(), "one writer per leaf column");
+        jobs.push(writers.into_iter().zip(leaves).collect::<Vec<_>>());
+    }
+    let groups = jobs.len();
+    // Each job taken once (the counter below), out of its slot.
+    let flat: Vec<_> = jobs
+        .into_iter()
+        .flatten()
+        .map(|job| std::sync::Mutex::new(Some(job)))
+        .collect();
+    let per_group = flat.len() / groups.max(1);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let encode = || {
+        let mut done: Vec<(usize, Result<ArrowColumnChunk, ParquetError>)> = Vec::new();
+        loop {
+            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let Some(job) = flat.get(k) else { break };
+            let taken = job.lock().expect("no encoder panicked").take();
+            let (mut column, leaf) = taken.expect("each job taken once");
+            let chunk = column.write(&leaf).and_then(|()| column.close());
+            done.push((k, chunk));
+        }
+        done
+    };
+    let mut chunks: Vec<_> = std::thread::scope(|scope| {
+        let others: Vec<_> = (1..threads).map(|_| scope.spawn(encode)).collect();
+        let mut all = encode();
+        for other in others {
+            all.extend(other.join().expect("a column encoder panicked"));
+        }
+        all
+    });
+    chunks.sort_by_key(|&(k, _)| k);
+    let mut chunks = chunks.into_iter().map(|(_, chunk)| chunk);
+    for _ in 0..groups {
+        let mut group = writer.next_row_group()?;
+        for chunk in chunks.by_ref().take(per_group) {
+            chunk?.append_to_row_group(&mut group)?;
+        }
+        group.close()?;
+    }
+    writer.close()?;
+    Ok(())
 }
 
 /// Builds a record batch from `columns` (already of the types of `spec`).

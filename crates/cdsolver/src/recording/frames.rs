@@ -139,6 +139,8 @@ pub struct FrameWriter {
     /// The last frame number pushed (buffered or on disk).
     last_frame: Option<i64>,
     buf: FrameTable,
+    /// Threads that encode a part ([`FrameWriter::set_encoding_threads`]).
+    encoding_threads: usize,
 }
 
 impl FrameWriter {
@@ -341,7 +343,7 @@ impl FrameWriter {
         ];
         let batch = columns::batch(&path, SPEC, arrays)?;
         let props = columns::writer_properties(&[0, 2], &["frame", "t", "id"]);
-        columns::write_batch_atomic(&path, &batch, props)?;
+        columns::write_batch_atomic_on(&path, &batch, props, self.encoding_threads)?;
         self.parts_written += 1;
         self.frames_written += frames as u64;
         Ok(self.parts_written)
@@ -420,7 +422,16 @@ impl FrameWriter {
             frames_buffered: 0,
             last_frame,
             buf: FrameTable::default(),
+            encoding_threads: 1,
         }
+    }
+
+    /// Encodes the next parts on `threads` threads (the calling one and
+    /// scoped others; 1 by default, 0 is taken as 1): the same files. A
+    /// run sets the threads its steps use, whose second core is idle while
+    /// it records.
+    pub fn set_encoding_threads(&mut self, threads: usize) {
+        self.encoding_threads = threads.max(1);
     }
 }
 
