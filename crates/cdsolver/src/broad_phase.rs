@@ -168,48 +168,95 @@ impl BroadPhase {
                 fork::for_each_part(pool, self.trees.iter_mut(), |_, tree| {
                     tree.refit_and_find(x, y, radius, grow, fresh, &keeps);
                 });
-                // The pairs across two trees (a strip along each cut).
-                for (t, a) in self.trees.iter().enumerate() {
-                    for b in &self.trees[t + 1..] {
-                        a.pairs_with(b, &keeps, &mut self.raw_pairs);
+                // The pairs across two trees (a strip along each cut), kept
+                // by the lower tree: its disk is the pair's first.
+                for t in 0..self.trees.len() {
+                    let (lower, higher) = self.trees.split_at_mut(t + 1);
+                    let a = &mut lower[t];
+                    a.across.clear();
+                    for b in higher.iter() {
+                        a.pairs_with(b, &keeps);
                     }
                 }
+                self.build_rows_by_tree(pool, n);
             }
             BroadPhaseKind::Grid => {
                 self.grid
                     .find_pairs(x, y, radius, grow, &mut self.raw_pairs);
                 self.raw_pairs.retain(|&(a, b)| keeps(a, b));
+                self.build_rows(n);
             }
         }
-        self.build_rows(n);
     }
 
-    /// The CSR rows of the pairs found: the trees' (BVH) and `raw_pairs`
-    /// (the grid's, or the BVH's across trees).
-    fn build_rows(&mut self, n: usize) {
-        let found = || {
-            self.trees
-                .iter()
-                .map(|t| &t.pairs[..])
-                .chain(std::iter::once(&self.raw_pairs[..]))
-                .flatten()
-        };
+    /// The CSR rows from the trees' pairs, the rows of each tree's disks
+    /// by its part: the pairs of a row are all in its tree (`pairs` and
+    /// `across`), and a traversal reports a pair of leaves once, so there
+    /// are no repeats to drop.
+    fn build_rows_by_tree(&mut self, pool: Option<&rayon::ThreadPool>, n: usize) {
         self.offsets.clear();
         self.offsets.resize(n + 1, 0);
-        let mut count = 0;
-        for &(a, _) in found() {
+        // Row i's count at offsets[i + 1], each part its disks' slots.
+        let mut rest = &mut self.offsets[1..];
+        let counts = self.trees.iter().map(|tree| {
+            let (mine, others) = std::mem::take(&mut rest).split_at_mut(tree.ids.len());
+            rest = others;
+            (tree, mine)
+        });
+        fork::for_each_part(pool, counts, |_, (tree, count)| {
+            let first = tree.ids.start as u32;
+            for &(a, _) in tree.pairs.iter().chain(&tree.across) {
+                count[(a - first) as usize] += 1;
+            }
+        });
+        for i in 0..n {
+            self.offsets[i + 1] += self.offsets[i];
+        }
+        self.partners.clear();
+        self.partners.resize(self.offsets[n] as usize, 0);
+        let offsets = &self.offsets;
+        let mut rest = &mut self.partners[..];
+        let rows = self.trees.iter_mut().map(|tree| {
+            let ids = tree.ids.clone();
+            let len = (offsets[ids.end] - offsets[ids.start]) as usize;
+            let (mine, others) = std::mem::take(&mut rest).split_at_mut(len);
+            rest = others;
+            (tree, &offsets[ids.start..=ids.end], mine)
+        });
+        fork::for_each_part(pool, rows, |_, (tree, ends, partners)| {
+            let (first, base) = (tree.ids.start as u32, ends[0]);
+            let cursor = &mut tree.cursors;
+            cursor.clear();
+            cursor.extend(ends[..ends.len() - 1].iter().map(|&e| e - base));
+            for &(a, b) in tree.pairs.iter().chain(&tree.across) {
+                let k = &mut cursor[(a - first) as usize];
+                partners[*k as usize] = b;
+                *k += 1;
+            }
+            for w in ends.windows(2) {
+                let row = &mut partners[(w[0] - base) as usize..(w[1] - base) as usize];
+                row.sort_unstable();
+                debug_assert!(row.windows(2).all(|p| p[0] < p[1]), "a pair reported twice");
+            }
+        });
+    }
+
+    /// The CSR rows of the grid's pairs (`raw_pairs`).
+    fn build_rows(&mut self, n: usize) {
+        self.offsets.clear();
+        self.offsets.resize(n + 1, 0);
+        for &(a, _) in &self.raw_pairs {
             self.offsets[a as usize + 1] += 1;
-            count += 1;
         }
         for i in 0..n {
             self.offsets[i + 1] += self.offsets[i];
         }
         self.partners.clear();
-        self.partners.resize(count, 0);
+        self.partners.resize(self.raw_pairs.len(), 0);
         let fill = &mut self.cursors;
         fill.clear();
         fill.extend_from_slice(&self.offsets[..n]);
-        for &(a, b) in found() {
+        for &(a, b) in &self.raw_pairs {
             let k = &mut fill[a as usize];
             self.partners[*k as usize] = b;
             *k += 1;
@@ -294,8 +341,12 @@ struct PartTree {
     bvh: Option<Bvh>,
     workspace: BvhWorkspace,
     aabbs: Vec<Aabb>,
-    /// Pairs `(i, j)`, `i < j`, in disk ids.
+    /// Pairs `(i, j)`, `i < j`, in disk ids: within the tree, and with a
+    /// later tree's disks.
     pairs: Vec<(u32, u32)>,
+    across: Vec<(u32, u32)>,
+    /// The rows' write cursors (scratch of `build_rows_by_tree`).
+    cursors: Vec<u32>,
 }
 
 impl PartTree {
@@ -347,14 +398,10 @@ impl PartTree {
         });
     }
 
-    /// Appends to `out` the pairs between this tree's disks and `other`'s
-    /// (higher ids) that `keeps`.
-    fn pairs_with(
-        &self,
-        other: &PartTree,
-        keeps: &impl Fn(u32, u32) -> bool,
-        out: &mut Vec<(u32, u32)>,
-    ) {
+    /// Appends to `across` the pairs between this tree's disks and
+    /// `other`'s (higher ids) that `keeps`.
+    fn pairs_with(&mut self, other: &PartTree, keeps: &impl Fn(u32, u32) -> bool) {
+        let out = &mut self.across;
         let (Some(a), Some(b)) = (&self.bvh, &other.bvh) else {
             return;
         };
