@@ -317,6 +317,40 @@ def test_interrupt_from_a_progress_callback_checkpoints_the_run(
     assert os.path.exists(tmp_path / "x" / "checkpoint.bin")
 
 
+def test_two_thread_run_interrupted_and_resumed_has_the_frames_of_one_that_never_stopped(
+    deposit_dir: Path, tmp_path: Path
+) -> None:
+    # At two threads a run encodes its frame parts on the threads its
+    # stages use (both, unless the world's timed plan keeps the stages on
+    # one); the parts flushed early at the interruption's checkpoint and
+    # the rest after the resume read back as the straight run's, bit for
+    # bit. (That the encoding on threads writes the same bytes is tested
+    # in cdsolver's recording_roundtrip.)
+    solver = {"threads": 2}
+    until = 1.0
+    straight = granstep.collapse(
+        deposit_dir, bond=0.0, until=until, out=tmp_path / "straight", solver=solver
+    )
+
+    def stop(p: dict) -> None:
+        # The first callback (200 ms of wall time in): mid-run.
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        granstep.collapse(
+            deposit_dir, bond=0.0, until=until, out=tmp_path / "x", solver=solver, progress=stop
+        )
+    meta = json.loads((tmp_path / "x" / "run.json").read_text())
+    assert meta["status"] == "interrupted" and meta["frames_written"] > 0
+    resumed = granstep.resume(tmp_path / "x")
+    assert resumed.status == "complete"
+    a, b = frames_of(straight.path), frames_of(tmp_path / "x")
+    assert a.height > 0 and b["frame"].unique().len() == b["frame"].max() + 1
+    assert a.equals(b)
+    # More than one part on each side (the encoding ran more than once).
+    assert len(list((tmp_path / "x" / "frames").glob("part-*.parquet"))) > 1
+
+
 def test_until_auto_records_why_the_run_stopped(deposit_dir: Path, tmp_path: Path) -> None:
     run = granstep.collapse(
         deposit_dir, bond=0.0, until="auto", max_time=0.3, out=tmp_path / "auto"
