@@ -881,16 +881,22 @@ def bench_siconos(dep: Any, quick: bool, workdir: Path) -> dict[str, Any]:
 # --------------------------------------------------------------------------- granstep itself
 
 
-def _collapse(dep: Any, out: Path, bond: float = 0.0) -> dict[str, Any]:
+def _collapse(
+    dep: Any, out: Path, bond: float = 0.0, solver: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """A collapse of ``dep`` to 2T into ``out``, timed: its wall time split
+    as the kernel times its steps (the NLGS, the rest of the steps) and
+    what the run adds between them (frames, log, checkpoints)."""
     import granstep
 
     if out.exists():
         shutil.rmtree(out)
     until = 2.0 * float(dep.meta["T"])
     t = time.perf_counter()
-    run = granstep.collapse(dep, bond=bond, until=until, out=out)
+    run = granstep.collapse(dep, bond=bond, until=until, out=out, solver=solver)
     wall = time.perf_counter() - t
     steps = run.steps
+    nlgs, rest = float(steps["solve_s"].sum()), float(steps["detect_s"].sum())
     return {
         "bond": bond,
         "until_s": until,
@@ -900,6 +906,9 @@ def _collapse(dep: Any, out: Path, bond: float = 0.0) -> dict[str, Any]:
         "mean_iterations": float(steps["iterations"].mean()),
         "max_iterations": int(steps["iterations"].max()),
         "max_overlap_d": float(steps["max_overlap_d"].max()),
+        "nlgs_s": nlgs,
+        "rest_s": rest,
+        "between_steps_s": wall - nlgs - rest,
     }
 
 
@@ -1059,38 +1068,20 @@ def _whole_runs(dep: Any, work: Path, pairs: int) -> dict[str, Any]:
 
     import granstep
 
-    until = 2.0 * float(dep.meta["T"])
     runs: list[dict[str, Any]] = []
     last_frames: dict[int, list[Any]] = {1: [], 2: []}
     for p in range(pairs):
         for k in (1, 2):
             out = work / f"whole-{k}-{p}"
-            if out.exists():
-                shutil.rmtree(out)
-            t = time.perf_counter()
-            run = granstep.collapse(dep, bond=0.0, until=until, out=out, solver={"threads": k})
-            wall = time.perf_counter() - t
-            steps = run.steps
-            nlgs, rest = float(steps["solve_s"].sum()), float(steps["detect_s"].sum())
-            runs.append(
-                {
-                    "threads": k,
-                    "pair": p,
-                    "wall_s": wall,
-                    "steps": steps.height,
-                    "mean_iterations": float(steps["iterations"].mean()),
-                    "nlgs_s": nlgs,
-                    "rest_s": rest,
-                    "between_steps_s": wall - nlgs - rest,
-                }
-            )
+            runs.append({"threads": k, "pair": p, **_collapse(dep, out, solver={"threads": k})})
+            run = granstep.open_run(out)
             n_frames = int(run.frames.select(pl.col("frame").max()).collect().item())
             last_frames[k].append(run.frame(n_frames).select("x", "y").to_numpy())
             shutil.rmtree(out)
     wall = {k: [r["wall_s"] for r in runs if r["threads"] == k] for k in (1, 2)}
     ratios = [a / b for a, b in zip(wall[1], wall[2], strict=True)]
     return {
-        "until_s": until,
+        "until_s": runs[0]["until_s"],
         "pairs": pairs,
         "runs": runs,
         "speedups": ratios,

@@ -679,7 +679,7 @@ fn restart(out: &Path, meta: &Value, opts: &mut RunOptions) -> Result<RunSummary
 
 fn push_frame(frames: &mut FrameWriter, s: &Scenario, index: i64) -> Result<()> {
     let w = s.world();
-    frames.set_encoding_threads(w.stage_threads());
+    frames.set_encoding_threads(w.stage_threads())?;
     let b = w.bodies();
     let n = s.info().grains;
     let ids: Vec<i32> = (0..n as i32).collect();
@@ -704,7 +704,7 @@ fn save_checkpoint(
     steps: &StepLog,
     wall: f64,
 ) -> Result<()> {
-    frames.set_encoding_threads(s.world().stage_threads());
+    frames.set_encoding_threads(s.world().stage_threads())?;
     frames.flush()?;
     steps.write(out)?;
     let rc = RunCheckpoint {

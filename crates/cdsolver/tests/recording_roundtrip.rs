@@ -743,7 +743,7 @@ fn frame_parts_encoded_on_threads_are_the_same_files() {
     let write = |threads: usize, frames_per_part: usize| {
         let dir = run_dir(&format!("threads-{threads}-{frames_per_part}"));
         let mut writer = FrameWriter::create(&dir, frames_per_part).unwrap();
-        writer.set_encoding_threads(threads);
+        writer.set_encoding_threads(threads).unwrap();
         for (f, [x, y, theta, vx, vy, omega]) in cols.iter().enumerate() {
             writer
                 .push_frame(f as i64, f as f64 * 1e-3, &id, x, y, theta, vx, vy, omega)
@@ -776,4 +776,23 @@ fn frame_parts_encoded_on_threads_are_the_same_files() {
                 .all(|(p, q)| p.to_bits() == q.to_bits()));
         }
     }
+}
+
+#[test]
+fn zero_encoding_threads_are_refused_by_name() {
+    let dir = run_dir("zero-threads");
+    let mut writer = FrameWriter::create(&dir, 2).unwrap();
+    let err = writer.set_encoding_threads(0).unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains("threads") && text.contains('0'), "{text}");
+    assert!(matches!(
+        err,
+        RecordError::InvalidArgument {
+            name: "threads",
+            ..
+        }
+    ));
+    // The writer still works, on its one thread.
+    push(&mut writer, &frame(0)).unwrap();
+    assert_eq!(writer.finish().unwrap(), (1, 1));
 }

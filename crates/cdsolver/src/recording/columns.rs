@@ -150,23 +150,17 @@ fn encode_in_parts(
         jobs.push(writers.into_iter().zip(leaves).collect::<Vec<_>>());
     }
     let groups = jobs.len();
-    // Each job taken once (the counter below), out of its slot.
-    let flat: Vec<_> = jobs
-        .into_iter()
-        .flatten()
-        .map(|job| std::sync::Mutex::new(Some(job)))
-        .collect();
-    let per_group = flat.len() / groups.max(1);
-    let next = std::sync::atomic::AtomicUsize::new(0);
+    let per_group = jobs.first().map_or(0, Vec::len);
+    // The threads take the next job from one queue, numbered in file order.
+    let queue = std::sync::Mutex::new(jobs.into_iter().flatten().enumerate());
     let encode = || {
         let mut done: Vec<(usize, Result<ArrowColumnChunk, ParquetError>)> = Vec::new();
         loop {
-            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            let Some(job) = flat.get(k) else { break };
-            let taken = job.lock().expect("no encoder panicked").take();
-            let (mut column, leaf) = taken.expect("each job taken once");
-            let chunk = column.write(&leaf).and_then(|()| column.close());
-            done.push((k, chunk));
+            let next = queue.lock().expect("no encoder panicked").next();
+            let Some((k, (mut column, leaf))) = next else {
+                break;
+            };
+            done.push((k, column.write(&leaf).and_then(|()| column.close())));
         }
         done
     };

@@ -427,11 +427,22 @@ impl FrameWriter {
     }
 
     /// Encodes the next parts on `threads` threads (the calling one and
-    /// scoped others; 1 by default, 0 is taken as 1): the same files. A
-    /// run sets the threads its steps use, whose second core is idle while
-    /// it records.
-    pub fn set_encoding_threads(&mut self, threads: usize) {
-        self.encoding_threads = threads.max(1);
+    /// scoped others; 1 by default): the same files. A run sets the threads
+    /// its steps use, whose second core is idle while it records.
+    ///
+    /// # Errors
+    /// [`RecordError::InvalidArgument`] if `threads` is 0 (the setting is
+    /// then unchanged).
+    pub fn set_encoding_threads(&mut self, threads: usize) -> Result<(), RecordError> {
+        if threads == 0 {
+            return Err(RecordError::InvalidArgument {
+                name: "threads",
+                value: "0".into(),
+                reason: "a part is encoded on at least one thread",
+            });
+        }
+        self.encoding_threads = threads;
+        Ok(())
     }
 }
 
