@@ -75,6 +75,35 @@ pub(crate) fn owner_band(bi: u32, bj: u32, n_bands: usize) -> u32 {
         _ => n_bands as u32,
     }
 }
+/// The share of thread t's grains (of k) in its first band: from
+/// `1 - CHAIN_SHARE` at the first thread down to `CHAIN_SHARE` at the
+/// last, evenly (one half at one pair of bands).
+///
+/// Why not halves: thread t's last band and thread t + 1's first band
+/// touch the same grains, so the one waits for the other, sweep after
+/// sweep: a chain of the two bands through the whole solve. With halves
+/// the chain is as long as a thread's sweep, and every hiccup of one
+/// thread stalls the other (per collapse step at 2 threads each thread
+/// waited 0.12-0.19 ms of 3.2). The chain at the boundary of t and t + 1
+/// is `(1 - share(t)) + share(t + 1)` of a thread's sweep, so a share that
+/// falls with t leaves each thread some slack: at 2 threads 0.9 and 0.1,
+/// a chain of 0.2 sweeps, the threads' waits half what they were and a
+/// sweep 3-5 % faster (BENCHMARKS.md, session 26).
+pub(crate) fn first_band_share(t: usize, k: usize) -> f64 {
+    if k < 2 {
+        return 0.5;
+    }
+    let falls = (1.0 - 2.0 * CHAIN_SHARE) / (k - 1) as f64;
+    1.0 - CHAIN_SHARE - t as f64 * falls
+}
+
+/// The smallest share of a thread's grains in a band at a boundary
+/// between threads (see [`first_band_share`]). A band narrower than a
+/// grain puts contacts two bands apart in the seam, swept by one thread
+/// after the others: at the reference size a tenth of a thread's grains
+/// is five to six columns.
+pub(crate) const CHAIN_SHARE: f64 = 0.1;
+
 /// `count[key] += 1` for each key of `keys` but [`NO_BAND`], by runs of
 /// one key: the keys (bands of rows or bodies in id order) come in runs
 /// along a row of grains, and a run's count stays in a register instead of
@@ -141,7 +170,8 @@ pub(crate) struct BandPartition {
 
 impl BandPartition {
     /// For the parallel NLGS on `k` threads: splits the movable grains into
-    /// `2k` vertical bands of equal counts (by x), and reorders the sweep
+    /// `2k` vertical bands (by x; each thread's pair of bands equal counts,
+    /// see [`first_band_share`]), and reorders the sweep
     /// band by band: band `b` takes the contacts within it and those
     /// between it and band `b + 1`, then come the rest (the seam, empty
     /// unless bands are narrower than a grain). Immovable bodies and walls
@@ -173,21 +203,25 @@ impl BandPartition {
         self.order_rows_by_band(n_bands, interleave_bands, rows_in_key_order, nlgs);
     }
 
-    /// `band_of_body`: the movable grains in `n_bands` bands of equal
-    /// counts by x ([`NO_BAND`] for the immovable bodies): band `b` holds
-    /// the grains of ranks `b * per..(b + 1) * per` in the total order
-    /// (x, then id).
+    /// `band_of_body`: the movable grains in `n_bands` bands by x ([`NO_BAND`]
+    /// for the immovable bodies): thread t's pair of bands `2t, 2t + 1`
+    /// holds the grains of ranks `t n / k..(t + 1) n / k` in the total
+    /// order (x, then id), equal counts per thread, split between its two
+    /// bands at [`first_band_share`].
     fn assign_bands(&mut self, n_bands: usize, b: &BodySet) {
         sort_movable_by_x(&mut self.keys, &b.x, &b.inv_mass);
         let keys = &self.keys;
-        let per = keys.len().div_ceil(n_bands).max(1);
         let band = &mut self.band_of_body;
         band.clear();
         band.resize(b.len(), NO_BAND);
-        // Band b: ranks b * per.. (by chunks: no division per grain).
-        for (b, chunk) in keys.chunks(per).enumerate() {
-            for &(_, i) in chunk {
-                band[i as usize] = b as u32;
+        let (k, n) = (n_bands / 2, keys.len());
+        for t in 0..k {
+            let (first, end) = (t * n / k, (t + 1) * n / k);
+            let split = first + ((end - first) as f64 * first_band_share(t, k)).round() as usize;
+            for (ranks, b) in [(first..split, 2 * t), (split..end, 2 * t + 1)] {
+                for &(_, i) in &keys[ranks] {
+                    band[i as usize] = b as u32;
+                }
             }
         }
     }
@@ -403,6 +437,64 @@ mod tests {
             })
             .collect();
         assert_eq!(out, expected);
+    }
+
+    /// Each thread's pair of bands holds an equal share of the movable
+    /// grains, split at `first_band_share`, which falls from thread to
+    /// thread (each boundary between threads a chain shorter than a
+    /// thread's sweep); the bands follow each other in x.
+    #[test]
+    fn threads_hold_equal_grains_and_the_bands_at_their_boundaries_are_narrow() {
+        let mut rng = Pcg64::seed_from_u64(11);
+        let mut bodies = BodySet::default();
+        for i in 0..1203 {
+            let fixed = i % 100 == 0;
+            let x = rng.random_range(0.0..1.0);
+            bodies
+                .add_disk(x, rng.random_range(0.0..0.3), 0.005, 1.0, fixed)
+                .unwrap();
+        }
+        let movable = bodies.inv_mass.iter().filter(|&&m| m > 0.0).count();
+        for k in [2usize, 3, 4] {
+            let shares: Vec<f64> = (0..k).map(|t| first_band_share(t, k)).collect();
+            assert!(
+                (shares[0] - (1.0 - CHAIN_SHARE)).abs() < 1e-12,
+                "{shares:?}"
+            );
+            assert!((shares[k - 1] - CHAIN_SHARE).abs() < 1e-12, "{shares:?}");
+            // Slack at every boundary: the chain (1 - share t) + share t+1 < 1.
+            assert!(shares.windows(2).all(|w| w[1] < w[0]), "{shares:?}");
+            let mut p = BandPartition::default();
+            p.assign_bands(2 * k, &bodies);
+            let mut count = vec![0usize; 2 * k];
+            count_by_runs(&p.band_of_body, &mut count);
+            for t in 0..k {
+                let held = count[2 * t] + count[2 * t + 1];
+                assert!(
+                    held.abs_diff(movable / k) <= 1,
+                    "k {k} thread {t}: {count:?}"
+                );
+                let first = count[2 * t] as f64 / held as f64;
+                assert!(
+                    (first - shares[t]).abs() < 2.0 / held as f64,
+                    "k {k} thread {t}: {count:?}"
+                );
+            }
+            let band = &p.band_of_body;
+            assert!((0..bodies.len()).all(|i| bodies.fixed[i] == (band[i] == NO_BAND)));
+            // Band b's grains lie left of band b + 1's.
+            for b in 0..2 * k - 1 {
+                let (bodies, band) = (&bodies, band);
+                let xs = |of: usize| {
+                    (0..bodies.len())
+                        .filter(move |&i| band[i] == of as u32)
+                        .map(move |i| bodies.x[i])
+                };
+                let right_edge = xs(b).fold(f64::MIN, f64::max);
+                let left_edge = xs(b + 1).fold(f64::MAX, f64::min);
+                assert!(right_edge <= left_edge, "k {k} bands {b}, {}", b + 1);
+            }
+        }
     }
 
     #[test]
