@@ -142,8 +142,9 @@ pub struct Parameters {
     /// Areal density of new disks, in kg/m^2: m = rho pi r^2. Default 0.1.
     pub density: f64,
     /// Threads of the NLGS: 1 is the sequential sweep; k > 1 sweeps 2k
-    /// vertical bands of grains, the even ones in parallel then the odd
-    /// ones, which is deterministic for a given k (and, with the banded
+    /// vertical bands of grains (each thread's pair an equal share of the
+    /// grains, narrow where two threads meet), the even ones in parallel
+    /// then the odd ones, which is deterministic for a given k (and, with the banded
     /// sweep order, the same at 1 and 2 threads). `GRANSTEP_MAX_THREADS`
     /// (or `World::set_max_threads`) caps the threads that execute it
     /// without changing the bands or any bit. Default 1 (sweeps use one
