@@ -620,3 +620,36 @@ fn cohesion_does_not_reach_across_an_open_gap() {
         assert_eq!(w.contacts().bonded_count(), 0, "{model:?}: no bond");
     }
 }
+
+/// A state that leaves the floats stops the run at the step it happens,
+/// naming the field and the disk (`CdError::NonFinite`), rather than
+/// carrying NaN or infinity into the next step and the frames.
+#[test]
+fn a_state_gone_non_finite_is_refused_naming_the_field_and_the_disk() {
+    for threads in [1, 2] {
+        let mut w = World::new(Parameters {
+            threads,
+            ..Parameters::default()
+        })
+        .unwrap();
+        w.add_disk(0.0, 0.0, R, false).unwrap();
+        // Disk 1 far below and falling as fast as a double allows: its
+        // height overflows to -inf within the step.
+        let i = w.add_disk(1.0, -f64::MAX, R, false).unwrap();
+        w.set_velocity(i, 0.0, -f64::MAX, 0.0).unwrap();
+        let e = w.step().err().unwrap();
+        match e {
+            CdError::NonFinite {
+                step,
+                what,
+                index,
+                value,
+            } => {
+                assert_eq!((step, what, index), (1, "y", 1), "{e}");
+                assert!(value.is_infinite() && value < 0.0, "{e}");
+            }
+            other => panic!("threads {threads}: {other}"),
+        }
+        assert!(e.to_string().contains("y of disk 1"), "{e}");
+    }
+}
