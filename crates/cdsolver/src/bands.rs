@@ -75,9 +75,10 @@ pub(crate) fn owner_band(bi: u32, bj: u32, n_bands: usize) -> u32 {
         _ => n_bands as u32,
     }
 }
+
 /// The share of thread t's grains (of k) in its first band: from
 /// `1 - CHAIN_SHARE` at the first thread down to `CHAIN_SHARE` at the
-/// last, evenly (one half at one pair of bands).
+/// last, evenly (a half if there is one pair of bands).
 ///
 /// Why not halves: thread t's last band and thread t + 1's first band
 /// touch the same grains, so the one waits for the other, sweep after
