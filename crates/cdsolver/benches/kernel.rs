@@ -1,5 +1,6 @@
 //! Kernel benchmarks (issue 6): the broad phase alone, bare NLGS sweeps,
-//! one quasi-static step, one collapse step, and that step's solve at 1 and
+//! one quasi-static step (from the state, and stepped on as a run steps),
+//! one collapse step, and that step's solve at 1 and
 //! 2 threads, all restarted from the same
 //! settled deposit with `World::from_state(state.clone())` so every sample
 //! sees the same contact problem.
@@ -33,6 +34,9 @@ const FIXED_SWEEPS: u32 = 100;
 /// step is measured while the grains flow (not in the first, quasi-static
 /// step after the wall goes).
 const COLLAPSE_WARMUP_STEPS: u64 = 150;
+/// Steps of the settled deposit before its steady quasi-static step is
+/// timed (the contact set and the broad phase settle into reuse).
+const STEADY_WARMUP_STEPS: u64 = 20;
 
 /// A settled deposit and what built it.
 struct Fixture {
@@ -249,6 +253,34 @@ fn bench_step(c: &mut Criterion, group: &str, f: &Fixture, state: &WorldState) {
     g.finish();
 }
 
+/// The quasi-static step a run takes: one world stepped on from the settled
+/// deposit, so that the broad phase is reused within its Verlet margin and
+/// the warm start is the last step's (`quasi_static_step` above restarts
+/// from the state each time, so it pays a broad-phase rebuild and a cold
+/// contact set). At rest the problem stays the same from step to step.
+fn bench_steady_step(c: &mut Criterion, f: &Fixture) {
+    let mut w = World::from_state(f.state.clone());
+    for _ in 0..STEADY_WARMUP_STEPS {
+        w.step().expect("step");
+    }
+    let r = w.step().expect("step");
+    eprintln!(
+        "context quasi_static_step/{}/steady: {} contacts, {} iterations (converged: {}), \
+         detect {:.3} ms + solve {:.3} ms",
+        f.label,
+        r.contacts,
+        r.iterations,
+        r.converged,
+        r.detect_seconds * 1e3,
+        r.solve_seconds * 1e3,
+    );
+    let mut g = c.benchmark_group("quasi_static_step");
+    g.bench_function(format!("{}/steady", f.label), |bench| {
+        bench.iter(|| black_box(w.step().expect("step")))
+    });
+    g.finish();
+}
+
 /// The solve of one collapse step (warm start and sweeps to the default
 /// tolerance, as the step reports it) at 1 and 2 threads, from the same
 /// state: the parallel NLGS's speed-up. The rayon pool is made in the
@@ -294,6 +326,7 @@ fn kernel(c: &mut Criterion) {
     bench_broad_phase(c, &f);
     bench_nlgs_sweeps(c, &f);
     bench_step(c, "quasi_static_step", &f, &f.state);
+    bench_steady_step(c, &f);
     bench_step(c, "collapse_step", &f, &f.flowing);
     bench_solve_threads(c, &f);
 }
