@@ -210,13 +210,11 @@ fn bench_nlgs_sweeps(c: &mut Criterion, f: &Fixture) {
     }
 }
 
-/// Times whole steps from `state` (default parameters), not the clone.
-fn bench_step(c: &mut Criterion, group: &str, f: &Fixture, state: &WorldState) {
-    let r = one_step(state, |_| {});
+/// What one step of a benchmark solves, once on stderr.
+fn print_step_context(name: &str, r: &cdsolver::StepReport) {
     eprintln!(
-        "context {group}/{}: {} contacts, {} iterations (converged: {}), \
+        "context {name}: {} contacts, {} iterations (converged: {}), \
          detect {:.3} ms + solve {:.3} ms, max overlap {:.2e} d",
-        f.label,
         r.contacts,
         r.iterations,
         r.converged,
@@ -224,6 +222,11 @@ fn bench_step(c: &mut Criterion, group: &str, f: &Fixture, state: &WorldState) {
         r.solve_seconds * 1e3,
         r.max_overlap_d
     );
+}
+
+/// Times whole steps from `state` (default parameters), not the clone.
+fn bench_step(c: &mut Criterion, group: &str, f: &Fixture, state: &WorldState) {
+    print_step_context(&format!("{group}/{}", f.label), &one_step(state, |_| {}));
     let mut g = c.benchmark_group(group);
     g.bench_function(f.label, |bench| {
         bench.iter_custom(|n| {
@@ -264,16 +267,7 @@ fn bench_steady_step(c: &mut Criterion, f: &Fixture) {
         w.step().expect("step");
     }
     let r = w.step().expect("step");
-    eprintln!(
-        "context quasi_static_step/{}/steady: {} contacts, {} iterations (converged: {}), \
-         detect {:.3} ms + solve {:.3} ms",
-        f.label,
-        r.contacts,
-        r.iterations,
-        r.converged,
-        r.detect_seconds * 1e3,
-        r.solve_seconds * 1e3,
-    );
+    print_step_context(&format!("quasi_static_step/{}/steady", f.label), &r);
     let mut g = c.benchmark_group("quasi_static_step");
     g.bench_function(format!("{}/steady", f.label), |bench| {
         bench.iter(|| black_box(w.step().expect("step")))
