@@ -1268,8 +1268,104 @@ def run_benchmarks(
         results["sweep_orders"] = bench_sweep_orders(compared, quick)
     if "threads" in wanted:
         results["threads"] = bench_threads(compared, quick, work)
+    results["targets"] = targets(results)
     write_text_atomic(out / "bench.json", json.dumps(results, indent=2, default=float) + "\n")
     return results
+
+
+#: The targets of issue 6 the bench measures, as (name, bound, "min" or
+#: "max", the section that measures it): a measurement meets a "min" target
+#: at or above its bound, a "max" target at or below it. They hold for the
+#: reference deposit (``--full``).
+TARGETS = (
+    ("NLGS contact updates/s per thread (the least over the long solves)", 1.2e8, "min", "siconos"),
+    ("Siconos / granstep, warm collapse step, each to its own test", 100.0, "min", "siconos"),
+    ("Siconos / granstep, warm collapse step, at granstep's accuracy", 100.0, "min", "siconos"),
+    (
+        "Siconos / granstep, warm collapse step, at the tolerance in Siconos' error",
+        100.0,
+        "min",
+        "siconos",
+    ),
+    ("pymunk / granstep at equal iterations (the least)", 2.5, "min", "pymunk"),
+    ("outside the NLGS, ms per collapse step, 1 thread", 1.0, "max", "threads"),
+    ("quasi-static step, ms", 5.0, "max", "pymunk"),
+    ("two threads over one, a whole collapse", 1.7, "min", "threads"),
+)
+
+
+def _target_values(res: dict[str, Any]) -> dict[str, float | None]:
+    """Each target's measurement in a bench.json (None: not measured)."""
+    values: dict[str, float | None] = dict.fromkeys(name for name, *_ in TARGETS)
+
+    def put(index: int, value: Any) -> None:
+        if value is not None:
+            values[TARGETS[index][0]] = float(value)
+
+    sic = res.get("siconos") or {}
+    problems = {p["name"]: p for p in sic.get("problems", []) if "error" not in p}
+    updates = [
+        p[run]["updates_per_s"]
+        for p in problems.values()
+        for run in ("granstep_cold", "granstep_warm")
+        if p.get(run, {}).get("iterations", 0) >= 100
+    ]
+    # Solves of 100 sweeps or more (a one-sweep solve is mostly its set-up),
+    # the energy steps' passes counted as time and not as updates.
+    put(0, min(updates, default=None))
+    collapse = problems.get("collapse")
+    if collapse is not None:
+        put(1, collapse.get("time_ratio_warm"))
+        warm = (collapse.get("accuracy") or {}).get("warm") or {}
+        at_solution = next(
+            (r for r in warm.get("rows", []) if r["tol"] == warm.get("granstep_solution_error")),
+            None,
+        )
+        put(2, None if at_solution is None else at_solution.get("time_ratio"))
+        put(3, ((collapse.get("common_measure") or {}).get("warm") or {}).get("time_ratio"))
+    pm = res.get("pymunk") or {}
+    if pm.get("available"):
+        put(4, min((r["pymunk_over_granstep"] for r in pm["fixed_iterations"]), default=None))
+        put(6, pm["default"]["granstep_ms"])
+    th = res.get("threads") or {}
+    one = next((r for r in th.get("rows", []) if r["threads"] == 1), None)
+    put(5, None if one is None else one.get("rest_ms"))
+    put(7, (th.get("whole_runs") or {}).get("speedup"))
+    return values
+
+
+def targets(res: dict[str, Any]) -> list[dict[str, Any]]:
+    """The targets of issue 6 against a bench.json, those of the sections it
+    ran: name, bound, the measurement (None when the section could not make
+    it, pymunk or Siconos missing) and whether it is met."""
+    values = _target_values(res)
+    rows = []
+    for name, bound, kind, section in TARGETS:
+        if section not in res:
+            continue
+        v = values[name]
+        met = None if v is None else (v >= bound if kind == "min" else v <= bound)
+        rows.append({"target": name, "bound": bound, "kind": kind, "measured": v, "met": met})
+    return rows
+
+
+def _format_targets(res: dict[str, Any]) -> list[str]:
+    rows = targets(res)
+    if not rows:
+        return []
+    lines = ["\nagainst the targets of issue 6 (BENCHMARKS.md has the history)"]
+    if not res["meta"].get("full"):
+        lines.append("  (the targets are for the reference deposit: run with --full)")
+    for row in rows:
+        v, bound = row["measured"], row["bound"]
+        sign = ">=" if row["kind"] == "min" else "<="
+        text = "not measured" if v is None else f"{v:.4g}"
+        verdict = "" if row["met"] is None else ("met" if row["met"] else "MISSED")
+        lines.append(f"  {row['target']:<75} {text:>10} ({sign} {bound:g}) {verdict}")
+    lines.append(
+        "  (the whole reference study in 30 min is `granstep reproduce`'s, not the bench's)"
+    )
+    return lines
 
 
 def format_table(res: dict[str, Any]) -> str:
@@ -1496,6 +1592,7 @@ def format_table(res: dict[str, Any]) -> str:
                     f"  ({grains} grains: too few for a second thread to pay; it does at the "
                     "reference size, see --full and docs/performance.md)"
                 )
+    lines.extend(_format_targets(res))
     return "\n".join(lines)
 
 

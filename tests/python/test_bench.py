@@ -193,6 +193,116 @@ def test_quick_bench_whole_runs_at_one_and_two_threads(quick_bench: tuple[Path, 
     assert "NOT repeatable" in bench.format_table(broken)
 
 
+def test_quick_bench_reports_the_targets_and_says_they_are_for_the_reference_size(
+    quick_bench: tuple[Path, dict],
+) -> None:
+    res = quick_bench[1]
+    assert [t["target"] for t in res["targets"]] == [name for name, *_ in bench.TARGETS]
+    text = bench.format_table(res)
+    assert "against the targets of issue 6" in text and "run with --full" in text
+    # Every measurement the quick bench makes is there and finite.
+    measured = {t["target"]: t["measured"] for t in res["targets"]}
+    assert measured["quasi-static step, ms"] > 0
+    assert measured["outside the NLGS, ms per collapse step, 1 thread"] > 0
+    assert all(v is None or math.isfinite(v) for v in measured.values())
+
+
+def _bench_results(**over: float) -> dict:
+    """A bench.json with every measured target, at the values given."""
+    v = {
+        "cold_ups": 1.9e8,
+        "warm_ups": 2.8e8,
+        "own": 91.7,
+        "at_solution": 111.9,
+        "common": 30.6,
+        "pymunk": (5.9, 6.6, 7.0),
+        "qs_ms": 0.70,
+        "rest_ms": 0.54,
+        "two": 1.76,
+    } | over
+    solution = 2.48e-5
+    collapse = {
+        "name": "collapse",
+        "granstep_cold": {"iterations": 1840, "updates_per_s": v["cold_ups"]},
+        "granstep_warm": {"iterations": 50, "updates_per_s": 1.0},
+        "time_ratio_warm": v["own"],
+        "common_measure": {"warm": {"time_ratio": v["common"]}},
+        "accuracy": {
+            "warm": {
+                "granstep_solution_error": solution,
+                "rows": [
+                    {"tol": 1e-4, "time_ratio": 58.0},
+                    {"tol": solution, "time_ratio": v["at_solution"]},
+                ],
+            }
+        },
+    }
+    settled = {
+        "name": "settled",
+        "granstep_cold": {"iterations": 550, "updates_per_s": v["warm_ups"]},
+        "granstep_warm": {"iterations": 1, "updates_per_s": 5e7},
+    }
+    return {
+        "meta": {"full": True},
+        "siconos": {"problems": [settled, collapse]},
+        "pymunk": {
+            "available": True,
+            "fixed_iterations": [{"pymunk_over_granstep": x} for x in v["pymunk"]],
+            "default": {"granstep_ms": v["qs_ms"]},
+        },
+        "threads": {
+            "rows": [{"threads": 1, "rest_ms": v["rest_ms"]}, {"threads": 2, "rest_ms": 0.4}],
+            "whole_runs": {"speedup": v["two"]},
+        },
+    }
+
+
+def test_the_targets_read_the_right_numbers_and_bounds() -> None:
+    rows = {t["target"]: t for t in bench.targets(_bench_results())}
+    got = {name: (t["measured"], t["met"]) for name, t in rows.items()}
+    names = [name for name, *_ in bench.TARGETS]
+    # The least of the long solves (a one-sweep solve is its set-up).
+    assert got[names[0]] == (pytest.approx(1.9e8), True)
+    assert got[names[1]] == (pytest.approx(91.7), False)
+    assert got[names[2]] == (pytest.approx(111.9), True)  # the row at granstep's own error
+    assert got[names[3]] == (pytest.approx(30.6), False)
+    assert got[names[4]] == (pytest.approx(5.9), True)  # the least ratio
+    assert got[names[5]] == (pytest.approx(0.54), True)  # one thread's rest of the step
+    assert got[names[6]] == (pytest.approx(0.70), True)
+    assert got[names[7]] == (pytest.approx(1.76), True)
+    # Each bound is a bound: just past it the verdict turns.
+    worse = bench.targets(
+        _bench_results(
+            cold_ups=1.1e8, own=100.0, pymunk=(2.4, 9.0), rest_ms=1.01, qs_ms=5.0, two=1.69
+        )
+    )
+    met = {t["target"]: t["met"] for t in worse}
+    assert met[names[0]] is False and met[names[1]] is True and met[names[4]] is False
+    assert met[names[5]] is False and met[names[6]] is True and met[names[7]] is False
+
+
+def test_targets_a_bench_did_not_measure_are_said_so() -> None:
+    # The sections ran, but pymunk and Siconos were not installed and the
+    # threads section made no whole runs: nothing to judge, nothing missed.
+    res = {
+        "meta": {"full": False},
+        "pymunk": {"available": False},
+        "siconos": {"available": False},
+        "threads": {"rows": []},
+    }
+    rows = bench.targets(res)
+    assert len(rows) == len(bench.TARGETS)
+    assert all(t["measured"] is None and t["met"] is None for t in rows)
+    text = "\n".join(bench._format_targets(res))
+    assert text.count("not measured") == len(bench.TARGETS) and "MISSED" not in text
+    assert "run with --full" in text
+    # A section that did not run has no targets in the report.
+    assert bench.targets({"meta": {}, "pymunk": {"available": False}}) == [
+        t for t in rows if t["target"] in {n for n, *_, sec in bench.TARGETS if sec == "pymunk"}
+    ]
+    assert bench._format_targets({"meta": {}}) == []
+
+
 def test_common_measure_finds_the_first_iterate_within_tolerance() -> None:
     # Synthetic errors falling below the tolerance at sweep 23: at granstep's
     # check points (1 and every 10th) the first within it is sweep 30.
