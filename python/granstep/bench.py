@@ -48,7 +48,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -1273,79 +1273,129 @@ def run_benchmarks(
     return results
 
 
-#: The targets of issue 6 the bench measures, as (name, bound, "min" or
-#: "max", the section that measures it): a measurement meets a "min" target
-#: at or above its bound, a "max" target at or below it. They hold for the
-#: reference deposit (``--full``).
+class Target(NamedTuple):
+    """A target of issue 6 that the bench measures: ``key`` names it in
+    :func:`targets`' rows; a measurement meets it at or above ``bound``
+    (``at_least``) or at or below it (not ``at_least``). ``section`` is the
+    bench section that measures it."""
+
+    key: str
+    name: str
+    bound: float
+    at_least: bool
+    section: str
+
+
+#: The targets the bench measures. They hold for the reference deposit
+#: (``--full``); the whole-study target is ``granstep reproduce``'s.
 TARGETS = (
-    ("NLGS contact updates/s per thread (the least over the long solves)", 1.2e8, "min", "siconos"),
-    ("Siconos / granstep, warm collapse step, each to its own test", 100.0, "min", "siconos"),
-    ("Siconos / granstep, warm collapse step, at granstep's accuracy", 100.0, "min", "siconos"),
-    (
-        "Siconos / granstep, warm collapse step, at the tolerance in Siconos' error",
-        100.0,
-        "min",
+    Target(
+        "nlgs_updates",
+        "NLGS contact updates/s per thread (the least over the long solves)",
+        1.2e8,
+        True,
         "siconos",
     ),
-    ("pymunk / granstep at equal iterations (the least)", 2.5, "min", "pymunk"),
-    ("outside the NLGS, ms per collapse step, 1 thread", 1.0, "max", "threads"),
-    ("quasi-static step, ms", 5.0, "max", "pymunk"),
-    ("two threads over one, a whole collapse", 1.7, "min", "threads"),
+    Target(
+        "siconos_own_tests",
+        "Siconos / granstep, warm collapse step, each to its own test",
+        100.0,
+        True,
+        "siconos",
+    ),
+    Target(
+        "siconos_at_granstep_accuracy",
+        "Siconos / granstep, warm collapse step, at granstep's accuracy",
+        100.0,
+        True,
+        "siconos",
+    ),
+    Target(
+        "siconos_at_tolerance",
+        "Siconos / granstep, warm collapse step, at the tolerance in Siconos' error",
+        100.0,
+        True,
+        "siconos",
+    ),
+    Target(
+        "pymunk_equal_iterations",
+        "pymunk / granstep at equal iterations (the least)",
+        2.5,
+        True,
+        "pymunk",
+    ),
+    Target(
+        "outside_nlgs_ms",
+        "outside the NLGS, ms per collapse step, 1 thread",
+        1.0,
+        False,
+        "threads",
+    ),
+    Target("quasi_static_ms", "quasi-static step, ms", 5.0, False, "pymunk"),
+    Target("two_threads", "two threads over one, a whole collapse", 1.7, True, "threads"),
 )
 
 
 def _target_values(res: dict[str, Any]) -> dict[str, float | None]:
-    """Each target's measurement in a bench.json (None: not measured)."""
-    values: dict[str, float | None] = dict.fromkeys(name for name, *_ in TARGETS)
-
-    def put(index: int, value: Any) -> None:
-        if value is not None:
-            values[TARGETS[index][0]] = float(value)
-
+    """Each target's measurement in a bench.json, by key (None: not measured)."""
+    found: dict[str, Any] = {}
     sic = res.get("siconos") or {}
     problems = {p["name"]: p for p in sic.get("problems", []) if "error" not in p}
-    updates = [
-        p[run]["updates_per_s"]
-        for p in problems.values()
-        for run in ("granstep_cold", "granstep_warm")
-        if p.get(run, {}).get("iterations", 0) >= 100
-    ]
     # Solves of 100 sweeps or more (a one-sweep solve is mostly its set-up),
     # the energy steps' passes counted as time and not as updates.
-    put(0, min(updates, default=None))
+    found["nlgs_updates"] = min(
+        (
+            p[run]["updates_per_s"]
+            for p in problems.values()
+            for run in ("granstep_cold", "granstep_warm")
+            if p.get(run, {}).get("iterations", 0) >= 100
+        ),
+        default=None,
+    )
     collapse = problems.get("collapse")
     if collapse is not None:
-        put(1, collapse.get("time_ratio_warm"))
+        found["siconos_own_tests"] = collapse.get("time_ratio_warm")
         warm = (collapse.get("accuracy") or {}).get("warm") or {}
         at_solution = next(
             (r for r in warm.get("rows", []) if r["tol"] == warm.get("granstep_solution_error")),
-            None,
+            {},
         )
-        put(2, None if at_solution is None else at_solution.get("time_ratio"))
-        put(3, ((collapse.get("common_measure") or {}).get("warm") or {}).get("time_ratio"))
+        found["siconos_at_granstep_accuracy"] = at_solution.get("time_ratio")
+        common = (collapse.get("common_measure") or {}).get("warm") or {}
+        found["siconos_at_tolerance"] = common.get("time_ratio")
     pm = res.get("pymunk") or {}
     if pm.get("available"):
-        put(4, min((r["pymunk_over_granstep"] for r in pm["fixed_iterations"]), default=None))
-        put(6, pm["default"]["granstep_ms"])
+        ratios = [r["pymunk_over_granstep"] for r in pm["fixed_iterations"]]
+        found["pymunk_equal_iterations"] = min(ratios, default=None)
+        found["quasi_static_ms"] = pm["default"]["granstep_ms"]
     th = res.get("threads") or {}
-    one = next((r for r in th.get("rows", []) if r["threads"] == 1), None)
-    put(5, None if one is None else one.get("rest_ms"))
-    put(7, (th.get("whole_runs") or {}).get("speedup"))
-    return values
+    one = next((r for r in th.get("rows", []) if r["threads"] == 1), {})
+    found["outside_nlgs_ms"] = one.get("rest_ms")
+    found["two_threads"] = (th.get("whole_runs") or {}).get("speedup")
+    return {t.key: None if found.get(t.key) is None else float(found[t.key]) for t in TARGETS}
 
 
 def targets(res: dict[str, Any]) -> list[dict[str, Any]]:
     """The targets of issue 6 against a bench.json, those of the sections it
-    ran: name, bound, the measurement (None when the section could not make
-    it, pymunk or Siconos missing) and whether it is met."""
+    ran: key, name, bound, the measurement (None when the section could not
+    make it, pymunk or Siconos missing) and whether it is met."""
     values = _target_values(res)
     rows = []
-    for name, bound, kind, section in TARGETS:
-        if section not in res:
+    for t in TARGETS:
+        if t.section not in res:
             continue
-        v = values[name]
-        met = None if v is None else (v >= bound if kind == "min" else v <= bound)
-        rows.append({"target": name, "bound": bound, "kind": kind, "measured": v, "met": met})
+        v = values[t.key]
+        met = None if v is None else (v >= t.bound if t.at_least else v <= t.bound)
+        rows.append(
+            {
+                "key": t.key,
+                "target": t.name,
+                "bound": t.bound,
+                "at_least": t.at_least,
+                "measured": v,
+                "met": met,
+            }
+        )
     return rows
 
 
@@ -1358,7 +1408,7 @@ def _format_targets(res: dict[str, Any]) -> list[str]:
         lines.append("  (the targets are for the reference deposit: run with --full)")
     for row in rows:
         v, bound = row["measured"], row["bound"]
-        sign = ">=" if row["kind"] == "min" else "<="
+        sign = ">=" if row["at_least"] else "<="
         text = "not measured" if v is None else f"{v:.4g}"
         verdict = "" if row["met"] is None else ("met" if row["met"] else "MISSED")
         lines.append(f"  {row['target']:<75} {text:>10} ({sign} {bound:g}) {verdict}")

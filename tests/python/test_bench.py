@@ -197,13 +197,12 @@ def test_quick_bench_reports_the_targets_and_says_they_are_for_the_reference_siz
     quick_bench: tuple[Path, dict],
 ) -> None:
     res = quick_bench[1]
-    assert [t["target"] for t in res["targets"]] == [name for name, *_ in bench.TARGETS]
+    assert [t["key"] for t in res["targets"]] == [t.key for t in bench.TARGETS]
     text = bench.format_table(res)
     assert "against the targets of issue 6" in text and "run with --full" in text
     # Every measurement the quick bench makes is there and finite.
-    measured = {t["target"]: t["measured"] for t in res["targets"]}
-    assert measured["quasi-static step, ms"] > 0
-    assert measured["outside the NLGS, ms per collapse step, 1 thread"] > 0
+    measured = {t["key"]: t["measured"] for t in res["targets"]}
+    assert measured["quasi_static_ms"] > 0 and measured["outside_nlgs_ms"] > 0
     assert all(v is None or math.isfinite(v) for v in measured.values())
 
 
@@ -258,27 +257,34 @@ def _bench_results(**over: float) -> dict:
 
 
 def test_the_targets_read_the_right_numbers_and_bounds() -> None:
-    rows = {t["target"]: t for t in bench.targets(_bench_results())}
-    got = {name: (t["measured"], t["met"]) for name, t in rows.items()}
-    names = [name for name, *_ in bench.TARGETS]
-    # The least of the long solves (a one-sweep solve is its set-up).
-    assert got[names[0]] == (pytest.approx(1.9e8), True)
-    assert got[names[1]] == (pytest.approx(91.7), False)
-    assert got[names[2]] == (pytest.approx(111.9), True)  # the row at granstep's own error
-    assert got[names[3]] == (pytest.approx(30.6), False)
-    assert got[names[4]] == (pytest.approx(5.9), True)  # the least ratio
-    assert got[names[5]] == (pytest.approx(0.54), True)  # one thread's rest of the step
-    assert got[names[6]] == (pytest.approx(0.70), True)
-    assert got[names[7]] == (pytest.approx(1.76), True)
-    # Each bound is a bound: just past it the verdict turns.
-    worse = bench.targets(
-        _bench_results(
-            cold_ups=1.1e8, own=100.0, pymunk=(2.4, 9.0), rest_ms=1.01, qs_ms=5.0, two=1.69
-        )
+    got = {t["key"]: (t["measured"], t["met"]) for t in bench.targets(_bench_results())}
+    assert got == {
+        # The least of the long solves (a one-sweep solve is its set-up).
+        "nlgs_updates": (pytest.approx(1.9e8), True),
+        "siconos_own_tests": (pytest.approx(91.7), False),
+        # The row at granstep's own solution error.
+        "siconos_at_granstep_accuracy": (pytest.approx(111.9), True),
+        "siconos_at_tolerance": (pytest.approx(30.6), False),
+        "pymunk_equal_iterations": (pytest.approx(5.9), True),  # the least ratio
+        "outside_nlgs_ms": (pytest.approx(0.54), True),  # one thread's rest of the step
+        "quasi_static_ms": (pytest.approx(0.70), True),
+        "two_threads": (pytest.approx(1.76), True),
+    }
+    # Each bound is a bound: at it a target is met, just past it not.
+    worse = _bench_results(
+        cold_ups=1.1e8, own=100.0, pymunk=(2.4, 9.0), rest_ms=1.01, qs_ms=5.0, two=1.69
     )
-    met = {t["target"]: t["met"] for t in worse}
-    assert met[names[0]] is False and met[names[1]] is True and met[names[4]] is False
-    assert met[names[5]] is False and met[names[6]] is True and met[names[7]] is False
+    met = {t["key"]: t["met"] for t in bench.targets(worse)}
+    assert met == {
+        "nlgs_updates": False,
+        "siconos_own_tests": True,
+        "siconos_at_granstep_accuracy": True,
+        "siconos_at_tolerance": False,
+        "pymunk_equal_iterations": False,
+        "outside_nlgs_ms": False,
+        "quasi_static_ms": True,
+        "two_threads": False,
+    }
 
 
 def test_targets_a_bench_did_not_measure_are_said_so() -> None:
@@ -298,7 +304,7 @@ def test_targets_a_bench_did_not_measure_are_said_so() -> None:
     assert "run with --full" in text
     # A section that did not run has no targets in the report.
     assert bench.targets({"meta": {}, "pymunk": {"available": False}}) == [
-        t for t in rows if t["target"] in {n for n, *_, sec in bench.TARGETS if sec == "pymunk"}
+        t for t in rows if t["key"] in {t.key for t in bench.TARGETS if t.section == "pymunk"}
     ]
     assert bench._format_targets({"meta": {}}) == []
 
