@@ -236,13 +236,51 @@ def _load(run: RunData, with_velocity: bool = True) -> pl.DataFrame:
         if fixed_ids.len() > 0:
             lf = lf.filter(~pl.col("id").is_in(fixed_ids.implode()))
     df = lf.select(cols).collect()
-    # numpy's lexsort then a gather is several times faster than polars' two-key sort here
-    order = np.lexsort((df["t"].to_numpy(), df["id"].to_numpy()))
+    t, ids = df["t"].to_numpy(), df["id"].to_numpy()
+    frames = _frame_major_grains(t, ids)
+    if frames is not None:
+        # Every frame lists the same grains in increasing id: (id, t) order
+        # is the frames' table transposed (what the sort below gives).
+        order = np.arange(t.size).reshape(frames, -1).T.ravel()
+    else:
+        # numpy's lexsort then a gather is several times faster than polars' two-key sort here
+        order = np.lexsort((t, ids))
     return df.select(pl.all().gather(order))
+
+
+def _frame_major_grains(t: np.ndarray, ids: np.ndarray) -> int | None:
+    """The number of frames when rows come frame by frame (t non-decreasing)
+    and every frame lists the same grains in increasing id, as runs record
+    them; None otherwise."""
+    if t.size == 0 or np.any(t[1:] < t[:-1]):
+        return None
+    frames = 1 + int(np.count_nonzero(t[1:] != t[:-1]))
+    if t.size % frames:
+        return None
+    per = t.size // frames
+    first = ids[:per]
+    if np.any(first[1:] <= first[:-1]) or not np.array_equal(
+        ids.reshape(frames, per), np.broadcast_to(first, (frames, per))
+    ):
+        return None
+    # One time per frame (a frame's rows share its t).
+    tt = t.reshape(frames, per)
+    return frames if np.all(tt == tt[:, :1]) else None
 
 
 _FIRST_OF_GRAIN = pl.col("id") != pl.col("id").shift(1)
 _LAST_OF_GRAIN = pl.col("id") != pl.col("id").shift(-1)
+
+
+def _rows_per_grain(ids: np.ndarray) -> int | None:
+    """The rows of each grain when ``ids`` (sorted) gives every grain as many; else None."""
+    if ids.size == 0:
+        return None
+    starts = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    per = int(starts[0]) if starts.size else ids.size
+    if ids.size % per or not np.array_equal(starts, np.arange(per, ids.size, per)):
+        return None
+    return per
 
 
 def _add_displacement(df: pl.DataFrame, displacement: str) -> pl.DataFrame:
@@ -256,6 +294,14 @@ def _add_displacement(df: pl.DataFrame, displacement: str) -> pl.DataFrame:
         dx = pl.when(first).then(0.0).otherwise(pl.col("x").diff())
         dy = pl.when(first).then(0.0).otherwise(pl.col("y").diff())
         step = (dx * dx + dy * dy).sqrt()
+        per = _rows_per_grain(df["id"].to_numpy())
+        if per is not None:
+            # Every grain has as many rows: the sums along the rows of a
+            # (grains, frames) table are the per-grain sums, added in the
+            # same order (20 ms against 70 for the window below, 635,000 rows).
+            steps = df.select(step.alias("s"))["s"].to_numpy()
+            dr = np.cumsum(steps.reshape(-1, per), axis=1).ravel()
+            return df.with_columns(pl.Series("dr", dr))
         return df.with_columns(step.cum_sum().over("id").alias("dr"))
     ex = pl.col("x") - pl.when(first).then(pl.col("x")).forward_fill()
     ey = pl.col("y") - pl.when(first).then(pl.col("y")).forward_fill()

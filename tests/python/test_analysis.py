@@ -428,6 +428,63 @@ def test_fixed_grains_are_excluded(step):
     assert with_floor.counts["V_over_sqrt_gd"][50] < m.counts["V_over_sqrt_gd"][50]
 
 
+def _general_displacement(df: pl.DataFrame, displacement: str) -> pl.DataFrame:
+    """``dr`` by a per-grain window over (id, t)-sorted rows: the general path."""
+    first = (pl.col("id") != pl.col("id").shift(1)).fill_null(True)
+    if displacement == "path":
+        dx = pl.when(first).then(0.0).otherwise(pl.col("x").diff())
+        dy = pl.when(first).then(0.0).otherwise(pl.col("y").diff())
+        return df.with_columns((dx * dx + dy * dy).sqrt().cum_sum().over("id").alias("dr"))
+    ex = pl.col("x") - pl.when(first).then(pl.col("x")).forward_fill()
+    ey = pl.col("y") - pl.when(first).then(pl.col("y")).forward_fill()
+    return df.with_columns((ex * ex + ey * ey).sqrt().alias("dr"))
+
+
+def test_frames_as_runs_record_them_take_the_fast_paths_with_the_same_bits(step):
+    # A run's frames come frame by frame, every frame the same grains in
+    # increasing id: the (id, t) order is a transpose and the path sums run
+    # along the rows of a (grains, frames) table. Shuffled rows take the
+    # sort; both must give the same table, bit for bit.
+    run = analysis.as_run(step)
+    frames = step.frames
+    t, ids = frames["t"].to_numpy(), frames["id"].to_numpy()
+    assert analysis._frame_major_grains(t, ids) == frames["t"].n_unique()
+    shuffled = frames.sample(fraction=1.0, shuffle=True, seed=3)
+    assert analysis._frame_major_grains(shuffled["t"].to_numpy(), shuffled["id"].to_numpy()) is None
+    fast = analysis._load(run)
+    sorted_ = analysis._load(analysis.RunData(shuffled, run.meta, run.grains))
+    assert fast.equals(sorted_)
+    per = analysis._rows_per_grain(fast["id"].to_numpy())
+    assert per == frames["t"].n_unique()
+    for displacement in ("path", "net"):
+        got = analysis._add_displacement(fast, displacement)["dr"].to_numpy()
+        want = _general_displacement(fast, displacement)["dr"].to_numpy()
+        assert np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
+def test_frames_missing_a_grain_or_out_of_order_take_the_general_paths(step):
+    frames = step.frames
+    last_t = frames["t"].max()
+    # One grain missing from the last frame: neither fast path applies.
+    gone = frames["id"].min()
+    holed = frames.filter(~((pl.col("t") == last_t) & (pl.col("id") == gone)))
+    t, ids = holed["t"].to_numpy(), holed["id"].to_numpy()
+    assert analysis._frame_major_grains(t, ids) is None
+    run = analysis.RunData(holed, step.meta, step.grains)
+    df = analysis._load(run)
+    assert analysis._rows_per_grain(df["id"].to_numpy()) is None
+    got = analysis._add_displacement(df, "path")["dr"].to_numpy()
+    assert np.array_equal(got, _general_displacement(df, "path")["dr"].to_numpy())
+    # Grains in decreasing id within each frame: the sort, not the transpose.
+    backwards = frames.sort("t", "id", descending=[False, True])
+    t, ids = backwards["t"].to_numpy(), backwards["id"].to_numpy()
+    assert analysis._frame_major_grains(t, ids) is None
+    assert analysis._load(analysis.RunData(backwards, step.meta, step.grains)).equals(
+        analysis._load(analysis.as_run(step))
+    )
+    assert failure(run).n_grains == failure(step).n_grains
+
+
 def test_lazy_and_eager_frames_give_the_same_metrics(step):
     eager = failure(step)
     lazy = failure(analysis.RunData(step.frames.lazy(), step.meta, step.grains))
