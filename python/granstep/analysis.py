@@ -219,8 +219,8 @@ def _check_args(r_th: float | Sequence[float], displacement: str) -> None:
         raise ValueError(f"displacement must be 'path' or 'net', got {displacement!r}")
 
 
-def _load(run: RunData, with_velocity: bool = True) -> pl.DataFrame:
-    """Collect the needed columns of the free grains, sorted by (id, t)."""
+def _free_grains(run: RunData, with_velocity: bool = True) -> pl.LazyFrame:
+    """The needed columns of the free grains, in the frames' own order."""
     lf = run.frames.lazy()
     names = lf.collect_schema().names()
     missing = [c for c in REQUIRED_COLUMNS if c not in names]
@@ -235,7 +235,12 @@ def _load(run: RunData, with_velocity: bool = True) -> pl.DataFrame:
         fixed_ids = run.grains.filter(pl.col("fixed"))["id"]
         if fixed_ids.len() > 0:
             lf = lf.filter(~pl.col("id").is_in(fixed_ids.implode()))
-    df = lf.select(cols).collect()
+    return lf.select(cols)
+
+
+def _load(run: RunData, with_velocity: bool = True) -> pl.DataFrame:
+    """Collect the needed columns of the free grains, sorted by (id, t)."""
+    df = _free_grains(run, with_velocity).collect()
     t, ids = df["t"].to_numpy(), df["id"].to_numpy()
     frames = _frame_major_grains(t, ids)
     if frames is not None:
@@ -999,20 +1004,7 @@ def propagation(
     if tm is None or t_end is None:
         return pl.DataFrame(schema=schema)
     run = as_run(frames, d if d is not None else metrics.d, T if T is not None else metrics.T)
-    window = (
-        _load(run, with_velocity=False)
-        .lazy()
-        .filter((pl.col("t") >= tm) & (pl.col("t") <= t_end))
-        .join(metrics.passing.lazy(), on="id", how="inner")
-        .filter((pl.col("t_pass") >= tm) & (pl.col("t_pass") <= pl.col("t")))
-        .group_by("t")
-        .agg(
-            pl.len().cast(pl.Int64).alias("n"),
-            pl.col("x").mean().alias("X_g"),
-            pl.col("y").mean().alias("Y_g"),
-        )
-        .collect()
-    )
+    window = _passed_centre(run, metrics.passing, tm, t_end)
     recorded = metrics.counts.filter((pl.col("t") >= tm) & (pl.col("t") <= t_end)).select("t")
     named = {t: z for z, t in metrics.tz.items() if t is not None}
     out = (
@@ -1033,6 +1025,38 @@ def propagation(
         pl.col("t").replace_strict(named, default=None, return_dtype=pl.Int64).alias("z"),
     ).with_columns((pl.col("dX_g") / metrics.d).alias("dX_g_d"))
     return out.select(list(schema)).cast(schema)  # type: ignore[arg-type]
+
+
+def _passed_centre(run: RunData, passing: pl.DataFrame, tm: float, t_end: float) -> pl.DataFrame:
+    """Per frame t in [tm, t_end]: the grains that passed in [tm, t], their
+    count and mean position. Only these frames are read, and the sums run
+    over each frame's grains in increasing id (np.bincount adds in row
+    order), so the result does not depend on how the rows were stored."""
+    df = (
+        _free_grains(run, with_velocity=False)
+        .filter((pl.col("t") >= tm) & (pl.col("t") <= t_end))
+        .collect()
+    )
+    t, ids = df["t"].to_numpy(), df["id"].to_numpy().astype(np.int64)
+    order = np.lexsort((ids, t))
+    t, ids = t[order], ids[order]
+    x, y = df["x"].to_numpy()[order], df["y"].to_numpy()[order]
+    pid = passing["id"].to_numpy().astype(np.int64)
+    t_pass = np.full(max(int(ids.max(initial=-1)), int(pid.max(initial=-1))) + 1, np.nan)
+    t_pass[pid] = passing["t_pass"].to_numpy()
+    tp = t_pass[ids]
+    keep = (tp >= tm) & (tp <= t)  # NaN (never passed) compares false
+    times, frame = np.unique(t[keep], return_inverse=True)
+    n = np.bincount(frame, minlength=times.size)
+    return pl.DataFrame(
+        {
+            "t": times,
+            "n": n.astype(np.int64),
+            "X_g": np.bincount(frame, weights=x[keep], minlength=times.size) / n,
+            "Y_g": np.bincount(frame, weights=y[keep], minlength=times.size) / n,
+        },
+        schema={"t": pl.Float64, "n": pl.Int64, "X_g": pl.Float64, "Y_g": pl.Float64},
+    )
 
 
 def propagation_ensemble(tables: Sequence[pl.DataFrame]) -> pl.DataFrame:

@@ -568,6 +568,15 @@ def test_propagation_centre_of_mass_matches_numpy(step):
     assert np.all(np.diff(prop["n"].to_numpy()) >= 0)
 
 
+def test_propagation_does_not_depend_on_how_the_rows_are_stored(step):
+    # The centre of mass sums each frame's grains in increasing id whatever
+    # the rows' order: shuffled frames give the same bits.
+    m = failure(step)
+    shuffled = step.frames.sample(fraction=1.0, shuffle=True, seed=5)
+    again = analysis.propagation(analysis.RunData(shuffled, step.meta, step.grains), m)
+    assert again.equals(analysis.propagation(step, m), null_equal=True)
+
+
 def test_propagation_ensemble_averages_frame_by_frame(ensemble):
     tabs = [analysis.propagation(r, failure(r)) for r in ensemble[:2]]
     ens = analysis.propagation_ensemble(tabs)
