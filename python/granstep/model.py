@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 
 FloatArray = NDArray[np.float64]
 
@@ -159,6 +159,10 @@ class ConstantFrictionFit:
 #: that ends at the bound says the measured alpha does not rise with B as the
 #: model needs, and its n (and B_c, and their errors) mean nothing.
 N_MAX = 1e4
+
+#: The values of n tried before the fit of n at constant mu starts its
+#: optimiser from the best of them (a log grid from 0.1 to N_MAX).
+N_GRID = tuple(float(x) for x in np.geomspace(0.1, N_MAX, 26))
 
 
 def n_at_bound(n: float) -> bool:
@@ -539,8 +543,13 @@ def fit_n_constant_friction(
     """Fit n at a constant friction ``mu`` (e.g. from :func:`fit_constant_friction`).
 
     ``model`` is ``"full"`` (the finite root) or ``"small_bond"`` (the expansion).
-    Points with NaN alpha, and for the full root points above B_c(mu, n) at the
-    fitted n, are excluded and listed in ``bonds_excluded``.
+    Points with NaN alpha are excluded and listed in ``bonds_excluded``. For the
+    full root, so are the largest Bond numbers that no fit can keep below its
+    B_c: the fit takes every Bond number first, then drops the largest one at a
+    time, and keeps the first set whose fitted B_c(mu, n) lies above all of its
+    points. Each fit starts at the best n of :data:`N_GRID`, so the answer does
+    not depend on a starting value (docs/analysis.md, "The fit of n, without
+    its start").
     """
     if model not in ("full", "small_bond"):
         raise ValueError(f"model must be 'full' or 'small_bond', got {model!r}")
@@ -559,24 +568,40 @@ def fit_n_constant_friction(
     def resid(p: FloatArray, bb: FloatArray, aa: FloatArray, ss: FloatArray) -> FloatArray:
         return (predict(float(p[0]), bb) - aa) / ss
 
+    def fit(keep: NDArray[np.bool_]) -> OptimizeResult:
+        args = (b[keep], a[keep], s[keep])
+        # The best of a log grid of n first: the residual of the full root
+        # has more than one minimum in n on a few noisy points, and the
+        # optimiser keeps whichever is downhill of its start.
+        costs = [float(np.sum(resid(np.array([g]), *args) ** 2)) for g in N_GRID]
+        x0 = np.array([N_GRID[int(np.argmin(costs))]])
+        return least_squares(resid, x0, args=args, bounds=([1e-3], [N_MAX]))
+
     keep = np.ones(b.size, dtype=bool)
-    x0 = np.array([5.0])
-    for _ in range(10):  # refit until the set of points below B_c is stable
-        if not np.any(keep):
-            raise ValueError("bond: no point left below B_c to fit n")
-        sol = least_squares(resid, x0, args=(b[keep], a[keep], s[keep]), bounds=([1e-3], [N_MAX]))
-        nn = float(sol.x[0])
-        x0 = sol.x
-        if model != "full":
-            break
-        bc = float(critical_bond(m, nn, h))
-        new_keep = b <= bc
-        if np.array_equal(new_keep, keep):
-            break
-        keep = new_keep
+    sol = fit(keep)
+    nn = float(sol.x[0])
     if model == "full":
+        # B_c grows with n, so the points below it are always the smallest
+        # Bond numbers. From all of them down: the first set whose fit puts
+        # every point of the set below its B_c (a fit that declares the
+        # failures at a measured B impossible is kept only when no larger
+        # set can be fitted without doing so).
+        bonds_desc = np.unique(b)[::-1]
+        for top in bonds_desc:
+            keep = b <= top
+            sol = fit(keep)
+            nn = float(sol.x[0])
+            bc = float(critical_bond(m, nn, h))
+            if top <= bc:
+                break
+        else:
+            raise ValueError("bond: no set of the smallest Bond numbers fits below its B_c")
         for bi in np.unique(b[~keep]):
-            excluded[float(bi)] = f"B above the fitted B_c = {bc:.3g}"
+            excluded[float(bi)] = (
+                f"B above the fitted B_c = {bc:.3g}"
+                if bi > bc
+                else f"every fit with B = {bi:g} in puts its largest B above its B_c"
+            )
     r = sol.fun
     err = _stderr_from_jac(sol.jac, r, absolute_sigma=alpha_std is not None)
     return NFit(

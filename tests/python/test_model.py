@@ -207,6 +207,53 @@ def test_n_fit_at_constant_friction_recovers_n(which):
         model.fit_n_constant_friction(bonds, alpha, mu, model="quadratic")
 
 
+def test_the_full_root_fit_of_n_keeps_every_bond_number_its_b_c_allows():
+    # The reference study's per-Bond means and std (session 26, 11 seeds) at
+    # its mu: the residual has minima at n = 1.6 (two Bond numbers below
+    # their B_c), 2.3 (three) and 25 (all seven). A fit started at n = 5,
+    # as before session 27, stopped at 2.3 and declared the failures
+    # measured at B = 20-50 impossible; every point fits below B_c = 119.
+    bonds = np.array([0.0, 5, 10, 20, 30, 40, 50])
+    alpha = np.array([54.47, 62.387, 57.755, 56.296, 57.249, 52.192, 50.6])
+    std = np.array([4.404, 3.901, 19.501, 17.95, 17.557, 17.622, 19.36])
+    mu = 1.4227387050907012
+    fit = model.fit_n_constant_friction(bonds, alpha, mu, std, 46.29)
+    assert fit.bonds_used == tuple(bonds) and not fit.bonds_excluded
+    assert fit.n == pytest.approx(25.5, rel=0.01)
+    assert model.critical_bond(mu, fit.n, 46.29) > bonds.max()
+
+    # The old start and its refits, kept here as the regression: from n = 5
+    # the optimiser stops at the minimum on three Bond numbers.
+    def resid(p, bb, aa, ss):
+        return (model.failure_angle(bb, mu, float(p[0]), 46.29) - aa) / ss
+
+    from scipy.optimize import least_squares
+
+    old = least_squares(resid, [5.0], args=(bonds[:3], alpha[:3], std[:3]), bounds=([1e-3], [1e4]))
+    assert old.x[0] == pytest.approx(2.27, rel=0.01)
+    assert model.critical_bond(mu, old.x[0], 46.29) < 20.0
+
+
+def test_the_full_root_fit_of_n_leaves_out_what_lies_above_a_real_b_c():
+    # Angles from the model with n = 2 (B_c = 12.76 at mu = 0.9, H = 45 d)
+    # up to B = 8, weighted tightly, then runs at B = 16 and 20 with the
+    # angle the model reaches at its B_c and a loose weight: no n puts
+    # them below B_c and fits the rest, so they are left out, named.
+    mu, n, h = 0.9, 2.0, 45.0
+    below = np.array([0.0, 2, 4, 6, 8])
+    bonds = np.concatenate([below, [16.0, 20.0]])
+    b_c = model.critical_bond(mu, n, h)
+    assert b_c == pytest.approx(12.76, abs=0.01)
+    top = float(model.failure_angle(np.array([b_c]), mu, n, h)[0])
+    alpha = np.concatenate([model.failure_angle(below, mu, n, h), [top, top]])
+    std = np.concatenate([np.full(below.size, 0.01), [5.0, 5.0]])
+    fit = model.fit_n_constant_friction(bonds, alpha, mu, std, H_over_d=h)
+    assert fit.bonds_used == tuple(below)
+    assert set(fit.bonds_excluded) == {16.0, 20.0}
+    assert "B above the fitted B_c = 12.8" in fit.bonds_excluded[16.0]
+    assert fit.n == pytest.approx(n, rel=1e-3)
+
+
 def test_an_n_fit_on_angles_that_do_not_rise_with_bond_says_it_ended_at_its_bound():
     # alpha flat in B: the model's rise needs n -> infinity, the fit stops at N_MAX.
     bonds = np.array([0.0, 5, 10, 20, 30, 40, 50])
