@@ -886,7 +886,10 @@ def _fit_blocks(fits: Fits | None) -> list[Block]:
             "p",
             f"H = {fits.H_over_d:.2f} d (mean over the deposits). n is fitted to the per-Bond "
             "mean alpha, weighted by its std when every Bond number has one; errors are "
-            "asymptotic standard errors. The rows 'on the medians' fit the per-Bond medians "
+            "asymptotic standard errors. A full-root fit at constant mu keeps every Bond "
+            "number it can put below its fitted B_c: the largest Bond numbers are left out "
+            "only when no fit that includes them keeps them all below it. The rows 'on the "
+            "medians' fit the per-Bond medians "
             "instead (weighted by 1.4826 x their median absolute deviation): where they "
             "disagree with the means', a few runs that flipped between failure surfaces "
             "decide the fit."
