@@ -578,9 +578,10 @@ def fit_n_constant_friction(
         return least_squares(resid, x0, args=args, bounds=([1e-3], [N_MAX]))
 
     keep = np.ones(b.size, dtype=bool)
-    sol = fit(keep)
-    nn = float(sol.x[0])
-    if model == "full":
+    if model != "full":
+        sol = fit(keep)
+        nn = float(sol.x[0])
+    else:
         # B_c grows with n, so the points below it are always the smallest
         # Bond numbers. From all of them down: the first set whose fit puts
         # every point of the set below its B_c (a fit that declares the
